@@ -1,0 +1,148 @@
+//! Zenoh defaults shared by every MineLoop process: peer mode, explicit
+//! loopback endpoints and multicast scouting off, so nothing leaves the
+//! machine and side-by-side runs never discover each other.
+
+use std::path::PathBuf;
+
+/// The Zenoh options every MineLoop binary accepts (flatten into a clap parser).
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh endpoint to connect to (repeatable), e.g. `tcp/127.0.0.1:7447`.
+    #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh endpoint to listen on (repeatable), e.g. `tcp/127.0.0.1:7447`.
+    #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// A Zenoh configuration file (JSON5). It replaces MineLoop's defaults,
+    /// so routers and other machines can be reached; `--connect` and
+    /// `--listen` still apply on top of it.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// A Zenoh configuration that cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The configuration file could not be read or parsed.
+    #[error("zenoh config file {path}: {message}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// An endpoint is not a valid Zenoh locator.
+    #[error("invalid zenoh endpoint {endpoint:?} for {field}: {message}")]
+    Endpoint {
+        /// `--connect` or `--listen`.
+        field: &'static str,
+        /// The rejected endpoint.
+        endpoint: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// A setting was refused by Zenoh.
+    #[error("zenoh setting {key}: {message}")]
+    Setting {
+        /// The configuration key.
+        key: &'static str,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+fn set(config: &mut zenoh::Config, key: &'static str, value: &str) -> Result<(), ConfigError> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| ConfigError::Setting {
+            key,
+            message: e.to_string(),
+        })
+}
+
+fn endpoints(field: &'static str, list: &[String]) -> Result<String, ConfigError> {
+    for e in list {
+        e.parse::<zenoh::config::EndPoint>()
+            .map_err(|err| ConfigError::Endpoint {
+                field,
+                endpoint: e.clone(),
+                message: err.to_string(),
+            })?;
+    }
+    serde_json::to_string(list).map_err(|e| ConfigError::Setting {
+        key: "endpoints",
+        message: e.to_string(),
+    })
+}
+
+/// Builds the Zenoh configuration of a MineLoop process.
+///
+/// Without `--zenoh-config`: peer mode, multicast scouting off, gossip on
+/// (peers learn each other over the links they already have), listening on
+/// `--listen` or else on `default_listen` (`tcp/127.0.0.1:0` picks a free
+/// loopback port), connecting to `--connect`.
+pub fn zenoh_config(args: &ZenohArgs, default_listen: &[&str]) -> Result<zenoh::Config, ConfigError> {
+    let mut config = match &args.zenoh_config {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| ConfigError::File {
+            path: path.clone(),
+            message: e.to_string(),
+        })?,
+        None => {
+            let mut c = zenoh::Config::default();
+            set(&mut c, "mode", "\"peer\"")?;
+            set(&mut c, "scouting/multicast/enabled", "false")?;
+            set(&mut c, "scouting/gossip/enabled", "true")?;
+            // Reconnect fast when a peer starts after us (lockstep start-up).
+            set(
+                &mut c,
+                "connect/retry",
+                "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 2}",
+            )?;
+            let listen: Vec<String> = default_listen.iter().map(|s| s.to_string()).collect();
+            set(&mut c, "listen/endpoints", &endpoints("--listen", &listen)?)?;
+            c
+        }
+    };
+    if !args.listen.is_empty() {
+        set(&mut config, "listen/endpoints", &endpoints("--listen", &args.listen)?)?;
+    }
+    if !args.connect.is_empty() {
+        set(&mut config, "connect/endpoints", &endpoints("--connect", &args.connect)?)?;
+    }
+    Ok(config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_turn_multicast_off_and_listen_on_loopback() {
+        let cfg = zenoh_config(&ZenohArgs::default(), &["tcp/127.0.0.1:0"]).expect("valid");
+        let json = format!("{cfg}");
+        let v: serde_json::Value = serde_json::from_str(&json).expect("config is JSON");
+        assert_eq!(v["scouting"]["multicast"]["enabled"], serde_json::json!(false));
+        assert_eq!(v["mode"], serde_json::json!("peer"));
+        assert_eq!(v["listen"]["endpoints"], serde_json::json!(["tcp/127.0.0.1:0"]));
+    }
+
+    #[test]
+    fn bad_endpoint_names_the_flag() {
+        let args = ZenohArgs {
+            connect: vec!["not an endpoint".into()],
+            ..Default::default()
+        };
+        let err = zenoh_config(&args, &[]).expect_err("invalid");
+        assert!(err.to_string().contains("--connect"), "{err}");
+    }
+
+    #[test]
+    fn missing_config_file_names_the_file() {
+        let args = ZenohArgs {
+            zenoh_config: Some("/nonexistent/zenoh.json5".into()),
+            ..Default::default()
+        };
+        let err = zenoh_config(&args, &[]).expect_err("missing");
+        assert!(err.to_string().contains("/nonexistent/zenoh.json5"), "{err}");
+    }
+}

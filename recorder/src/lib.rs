@@ -1,0 +1,23 @@
+//! The MineLoop recorder: subscribes to every key of a session over Zenoh
+//! and writes each sample to an MCAP file (one channel per key, protobuf
+//! schemas from `mineloop_protocol`, stamped with simulation time), plus
+//! reading and summarising such recordings.
+//!
+//! - [`record`]: the recording loop ([`record::record`]).
+//! - [`sink`]: the MCAP writer behind it ([`McapSink`]), usable without Zenoh.
+//! - [`info`]: a summary of a recording ([`info::info`], [`LogInfo`]).
+//! - [`read`]: recorded messages back ([`read::read_messages`],
+//!   [`read::last_status`]).
+
+pub mod info;
+pub mod read;
+pub mod record;
+pub mod sink;
+
+pub use info::{ChannelInfo, InfoError, LogInfo, info};
+pub use read::{LoggedMessage, last_status, read_messages};
+pub use record::{RecordError, RecordOptions, RecordSummary, StopReason, record};
+pub use sink::McapSink;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,117 @@
+//! `mineloop-sim`: the MineLoop simulator process.
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use clap::Parser;
+use mineloop_protocol::ZenohArgs;
+use mineloop_sim::{DEFAULT_SCENARIO, Scenario, ServerOptions, Simulation, StepMode};
+
+/// Runs one MineLoop episode and serves it over Zenoh.
+#[derive(Parser, Debug)]
+#[command(name = "mineloop-sim", version, about)]
+struct Args {
+    /// Built-in scenario name or scenario TOML file.
+    #[arg(long, default_value = DEFAULT_SCENARIO)]
+    scenario: String,
+    /// Episode seed (defaults to the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Session id: all keys live under mineloop/<session>/.
+    #[arg(long, default_value = "default")]
+    session: String,
+    /// Stepping mode.
+    #[arg(long, value_enum, default_value_t = StepMode::Lockstep)]
+    mode: StepMode,
+    /// Roles whose liveliness must be seen before tick 0 (comma separated:
+    /// policy, recorder).
+    #[arg(long, value_delimiter = ',')]
+    wait_for: Vec<String>,
+    /// Seconds to wait for them.
+    #[arg(long, default_value_t = 60.0)]
+    startup_timeout: f64,
+    /// Episode id written into clock and status.
+    #[arg(long)]
+    episode_id: Option<String>,
+    /// Override every LiDAR's column count (lighter sweeps for quick runs).
+    #[arg(long)]
+    lidar_columns: Option<u32>,
+    /// Override every LiDAR's beam count.
+    #[arg(long)]
+    lidar_beams: Option<u32>,
+    /// Run with no LiDAR at all.
+    #[arg(long)]
+    no_lidar: bool,
+    /// Override the scenario's time limit (s).
+    #[arg(long)]
+    time_limit: Option<f64>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn main() -> ExitCode {
+    mineloop_sim::init_logging();
+    let args = Args::parse();
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mineloop-sim: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if args.no_lidar {
+        scenario.lidar.clear();
+    }
+    for l in &mut scenario.lidar {
+        if let Some(c) = args.lidar_columns {
+            l.columns = c.clamp(1, 4096);
+        }
+        if let Some(b) = args.lidar_beams {
+            l.beams = b.clamp(1, 512);
+        }
+    }
+    if let Some(t) = args.time_limit {
+        anyhow::ensure!(t.is_finite() && t > 0.0, "--time-limit must be a positive number of seconds, got {t}");
+        scenario.episode.time_limit_s = t;
+    }
+    for role in &args.wait_for {
+        anyhow::ensure!(
+            ["policy", "recorder"].contains(&role.as_str()),
+            "--wait-for: unknown role {role:?} (expected policy, recorder)"
+        );
+    }
+    anyhow::ensure!(
+        args.startup_timeout.is_finite() && args.startup_timeout > 0.0,
+        "--startup-timeout must be a positive number of seconds"
+    );
+    let seed = args.seed.unwrap_or(scenario.seed);
+    let sim = Simulation::new(scenario, seed)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let opts = ServerOptions {
+        episode_id: args.episode_id.unwrap_or_else(|| format!("{}-{seed}", args.session)),
+        session: args.session,
+        mode: args.mode,
+        zenoh: args.zenoh,
+        wait_for: args.wait_for,
+        startup_timeout: Duration::from_secs_f64(args.startup_timeout),
+    };
+    let out = mineloop_sim::serve(sim, &opts, stop)?;
+    println!(
+        "episode {}: {:?}, route completion {:.1} %, {} ticks, {:.1} s simulated in {:.1} s",
+        opts.episode_id,
+        out.termination,
+        100.0 * out.route_completion,
+        out.ticks,
+        out.sim_time_s,
+        out.wall_time_s
+    );
+    Ok(())
+}

@@ -1,0 +1,288 @@
+//! Scenario files: what world to build, which truck, which sensors and how
+//! the episode runs. TOML, every field checked, unknown fields rejected.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// Built-in scenarios, by name.
+const BUILTIN: &[(&str, &str)] = &[
+    (
+        "haul-road-short",
+        include_str!("../scenarios/haul-road-short.toml"),
+    ),
+    (
+        "haul-road-long",
+        include_str!("../scenarios/haul-road-long.toml"),
+    ),
+];
+
+/// The scenario `mineloop run` uses when none is given.
+pub const DEFAULT_SCENARIO: &str = "haul-road-short";
+
+/// A scenario that cannot be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// Neither a built-in name nor a readable file.
+    #[error("scenario {0:?} is neither a built-in scenario ({list}) nor a readable file: {1}", list = builtin_names().join(", "))]
+    NotFound(String, std::io::Error),
+    /// The file is not valid scenario TOML (the message names the field).
+    #[error("scenario {origin}: {message}")]
+    Parse {
+        /// File path or built-in name.
+        origin: String,
+        /// What is wrong, with the field and line.
+        message: String,
+    },
+    /// A value is out of its allowed range.
+    #[error("scenario {origin}: field `{field}` {message}")]
+    Invalid {
+        /// File path or built-in name.
+        origin: String,
+        /// Dotted path of the field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Names of the built-in scenarios.
+pub fn builtin_names() -> Vec<&'static str> {
+    BUILTIN.iter().map(|(n, _)| *n).collect()
+}
+
+/// A whole scenario.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name shown in results.
+    pub name: String,
+    /// Seed of every random choice (overridable with `--seed`).
+    pub seed: u64,
+    /// Terrain generation.
+    pub terrain: TerrainSpec,
+    /// The haul road and route.
+    pub road: RoadSpec,
+    /// The ego truck.
+    #[serde(default)]
+    pub vehicle: VehicleSpec,
+    /// Stepping, limits and termination.
+    pub episode: EpisodeSpec,
+    /// Ray-cast LiDARs on the ego truck.
+    #[serde(default)]
+    pub lidar: Vec<LidarSpec>,
+}
+
+/// Procedural terrain around the road.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainSpec {
+    /// Side of the square terrain (m).
+    pub size_m: f64,
+    /// Grid spacing (m).
+    pub resolution_m: f64,
+    /// Amplitude of the natural relief (m).
+    pub relief_m: f64,
+}
+
+/// The generated haul road the route follows.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RoadSpec {
+    /// Route length (m).
+    pub length_m: f64,
+    /// Half of the drivable width (m).
+    pub half_width_m: f64,
+    /// Steepest grade of the ramp (rise over run).
+    pub max_grade: f64,
+    /// Height of the berms (windrows) along both edges (m).
+    pub berm_height_m: f64,
+    /// Speed limit (km/h).
+    pub speed_limit_kmh: f64,
+}
+
+/// The ego haul truck.
+#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSpec {
+    /// Payload in the dump body (kg); 0 for an empty truck.
+    #[serde(default)]
+    pub payload_kg: f64,
+}
+
+/// How the episode runs.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeSpec {
+    /// Control period, one tick (s).
+    pub dt_s: f64,
+    /// Physics steps per tick.
+    pub physics_substeps: u32,
+    /// Simulated time after which the episode ends with a timeout (s).
+    pub time_limit_s: f64,
+    /// Continuous off-road time that ends the episode (s).
+    pub off_road_limit_s: f64,
+    /// Lockstep: how long tick k waits for its control (ms).
+    pub control_timeout_ms: u64,
+    /// Consecutive control timeouts that end the episode.
+    pub max_consecutive_timeouts: u32,
+}
+
+/// A ray-cast spinning LiDAR (Ouster OS2-128 geometry by default).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LidarSpec {
+    /// Sensor id (frame and key name).
+    pub id: String,
+    /// Mount position in the ego frame (m).
+    pub mount_xyz: [f64; 3],
+    /// Mount roll, pitch, yaw in the ego frame (degrees).
+    pub mount_rpy_deg: [f64; 3],
+    /// Number of beams (rings), spread uniformly over the vertical field.
+    pub beams: u32,
+    /// Columns per sweep (azimuth steps).
+    pub columns: u32,
+    /// Vertical field of view, symmetric about the horizon (degrees).
+    pub vertical_fov_deg: f64,
+    /// Closest range reported (m).
+    pub range_min_m: f64,
+    /// Farthest range reported (m).
+    pub range_max_m: f64,
+}
+
+impl Scenario {
+    /// Loads a built-in scenario by name, or else a TOML file by path.
+    pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
+        if let Some((name, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
+            return Scenario::parse(text, name);
+        }
+        let path = PathBuf::from(name_or_path);
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| ScenarioError::NotFound(name_or_path.to_string(), e))?;
+        Scenario::parse(&text, &path.display().to_string())
+    }
+
+    /// Loads a scenario file.
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        Scenario::load(&path.display().to_string())
+    }
+
+    /// Parses scenario TOML; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        s.validate(origin)?;
+        Ok(s)
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), ScenarioError> {
+        let bad = |field: &str, message: &str| ScenarioError::Invalid {
+            origin: origin.to_string(),
+            field: field.to_string(),
+            message: message.to_string(),
+        };
+        let positive = [
+            ("terrain.size_m", self.terrain.size_m),
+            ("terrain.resolution_m", self.terrain.resolution_m),
+            ("road.length_m", self.road.length_m),
+            ("road.half_width_m", self.road.half_width_m),
+            ("road.speed_limit_kmh", self.road.speed_limit_kmh),
+            ("episode.dt_s", self.episode.dt_s),
+            ("episode.time_limit_s", self.episode.time_limit_s),
+            ("episode.off_road_limit_s", self.episode.off_road_limit_s),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(field, "must be a positive number"));
+            }
+        }
+        let cells = self.terrain.size_m / self.terrain.resolution_m;
+        if !(2.0..=4096.0).contains(&cells) {
+            return Err(bad(
+                "terrain.resolution_m",
+                "must give between 2 and 4096 cells across terrain.size_m",
+            ));
+        }
+        if self.road.length_m + 100.0 > self.terrain.size_m * 1.6 {
+            return Err(bad(
+                "road.length_m",
+                "is too long for the terrain; raise terrain.size_m",
+            ));
+        }
+        if !(0.0..=0.2).contains(&self.road.max_grade) {
+            return Err(bad("road.max_grade", "must be between 0 and 0.2"));
+        }
+        if !(0.0..=10.0).contains(&self.road.berm_height_m) {
+            return Err(bad("road.berm_height_m", "must be between 0 and 10 m"));
+        }
+        if !(0.0..=400_000.0).contains(&self.vehicle.payload_kg) {
+            return Err(bad("vehicle.payload_kg", "must be between 0 and 400000 kg"));
+        }
+        if !(1..=100).contains(&self.episode.physics_substeps) {
+            return Err(bad("episode.physics_substeps", "must be between 1 and 100"));
+        }
+        if self.episode.control_timeout_ms == 0 {
+            return Err(bad("episode.control_timeout_ms", "must be at least 1"));
+        }
+        for (i, l) in self.lidar.iter().enumerate() {
+            let f = |name: &str| format!("lidar[{i}].{name}");
+            if mineloop_protocol::Keys::new(&l.id).is_err() {
+                return Err(bad(&f("id"), "must be 1-64 characters of [A-Za-z0-9_-]"));
+            }
+            if !(1..=512).contains(&l.beams) {
+                return Err(bad(&f("beams"), "must be between 1 and 512"));
+            }
+            if !(1..=4096).contains(&l.columns) {
+                return Err(bad(&f("columns"), "must be between 1 and 4096"));
+            }
+            if !(l.range_min_m >= 0.0 && l.range_max_m > l.range_min_m) {
+                return Err(bad(&f("range_max_m"), "must exceed range_min_m >= 0"));
+            }
+            if !(0.0..180.0).contains(&l.vertical_fov_deg) {
+                return Err(bad(&f("vertical_fov_deg"), "must be in [0, 180)"));
+            }
+            if self.lidar[..i].iter().any(|o| o.id == l.id) {
+                return Err(bad(&f("id"), "repeats an earlier lidar id"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_parse() {
+        for name in builtin_names() {
+            let s = Scenario::load(name).expect(name);
+            assert_eq!(s.name, name);
+        }
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let text = include_str!("../scenarios/haul-road-short.toml")
+            .replace("relief_m = 10.0", "relief_m = 10.0\nbumpiness = 3");
+        let err = Scenario::parse(&text, "x.toml").expect_err("unknown field");
+        let msg = err.to_string();
+        assert!(msg.contains("x.toml") && msg.contains("bumpiness"), "{msg}");
+    }
+
+    #[test]
+    fn out_of_range_value_names_the_field() {
+        let text = include_str!("../scenarios/haul-road-short.toml")
+            .replace("max_grade = 0.06", "max_grade = 0.9");
+        let err = Scenario::parse(&text, "x.toml").expect_err("bad grade");
+        assert!(err.to_string().contains("road.max_grade"), "{err}");
+    }
+
+    #[test]
+    fn missing_file_lists_builtins() {
+        let err = Scenario::load("/no/such/scenario.toml").expect_err("missing");
+        assert!(err.to_string().contains("haul-road-short"), "{err}");
+    }
+}

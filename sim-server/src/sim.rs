@@ -1,0 +1,368 @@
+//! One episode's simulation, without any networking: the rapier world with
+//! its terrain, the truck, the LiDARs, the route, and the termination rules.
+//! Fixed timestep, single-threaded, explicit RNG: the same scenario, seed and
+//! controls give bit-identical states.
+
+use rapier3d::prelude::*;
+
+use crate::lidar::{Lidar, sweep_rng};
+use crate::scenario::Scenario;
+use crate::vehicle::{Actuation, Truck, TruckSpec};
+use crate::world::{self, Projection, World, WorldError};
+
+/// Why an episode ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ending {
+    /// The truck reached the end of its route.
+    RouteCompleted,
+    /// The chassis touched terrain, a berm or a machine.
+    Collision,
+    /// The truck stayed off the road for too long.
+    OffRoad,
+    /// The scenario's time limit passed.
+    Timeout,
+}
+
+/// A finished LiDAR sweep.
+pub struct Sweep {
+    /// Index of the LiDAR in the scenario.
+    pub sensor: usize,
+    /// Packed points (see `lidar::POINT_STRIDE`).
+    pub data: Vec<u8>,
+    /// Number of points.
+    pub count: usize,
+    /// Sweep sequence number.
+    pub seq: u64,
+}
+
+/// What happened during one tick.
+#[derive(Default)]
+pub struct TickReport {
+    /// The episode ended during this tick.
+    pub ending: Option<Ending>,
+    /// The truck left the road during this tick.
+    pub left_road: bool,
+    /// The truck came back onto the road during this tick.
+    pub back_on_road: bool,
+    /// The chassis started touching something during this tick.
+    pub collided: bool,
+}
+
+/// The simulation of one episode.
+pub struct Simulation {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The episode seed.
+    pub seed: u64,
+    /// Terrain and route.
+    pub world: World,
+    /// The rapier world.
+    pub physics: PhysicsWorld,
+    /// The ego truck.
+    pub truck: Truck,
+    /// The LiDARs.
+    pub lidars: Vec<Lidar>,
+    /// Current tick (0 at episode start).
+    pub tick: u64,
+    /// Progress along the route.
+    pub projection: Projection,
+    /// Largest progress reached (m).
+    pub max_progress: f64,
+    off_road_s: f64,
+    in_collision: bool,
+}
+
+/// Seconds of physics run before tick 0 so the suspension settles.
+const SETTLE_S: f32 = 1.5;
+
+impl Simulation {
+    /// Builds the world of `scenario` with `seed` and places the truck at the
+    /// start of its route.
+    pub fn new(scenario: Scenario, seed: u64) -> Result<Simulation, WorldError> {
+        let world = world::generate(&scenario, seed)?;
+        let mut physics = PhysicsWorld::new();
+        physics.gravity = Vector::new(0.0, 0.0, -9.81);
+        physics.integration_parameters.dt = scenario.episode.dt_s as f32 / scenario.episode.physics_substeps as f32;
+
+        // rapier's heightfield is Y-up with rows along its local z. Rotating
+        // it +90 degrees about x maps local (x, h, z) to world (x, -z, h), so
+        // row i holds world y = -z_i: fill rows from the top of our grid.
+        let t = &world.terrain;
+        let n = t.n;
+        let heights = Array2::from_fn(n, n, |i, j| t.heights[(n - 1 - i) * n + j]);
+        let size = t.size() as f32;
+        let center = Vector::new(
+            (t.x0 + t.size() / 2.0) as f32,
+            (t.y0 + t.size() / 2.0) as f32,
+            0.0,
+        );
+        physics.colliders.insert(
+            ColliderBuilder::heightfield(heights, Vector::new(size, 1.0, size))
+                .translation(center)
+                .rotation(Vector::X * std::f32::consts::FRAC_PI_2)
+                .friction(0.8),
+        );
+
+        let start = world.route.points[0];
+        let spawn = Pose::from_parts(
+            Vector::new(start.x as f32, start.y as f32, start.z as f32 + 0.05),
+            Rotation::from_rotation_z(start.heading as f32),
+        );
+        let spec = TruckSpec::default();
+        let truck = Truck::spawn(&mut physics, spec, scenario.vehicle.payload_kg as f32, spawn);
+        let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
+        let projection = world.route.project(start.x, start.y, None);
+        let mut sim = Simulation {
+            scenario,
+            seed,
+            world,
+            physics,
+            truck,
+            lidars,
+            tick: 0,
+            projection,
+            max_progress: 0.0,
+            off_road_s: 0.0,
+            in_collision: false,
+        };
+        let dt = sim.physics.integration_parameters.dt;
+        let hold = Actuation {
+            brake: 1.0,
+            ..Default::default()
+        };
+        for _ in 0..(SETTLE_S / dt).round() as usize {
+            sim.truck.step(&mut sim.physics, hold, dt);
+        }
+        Ok(sim)
+    }
+
+    /// Control period (s).
+    pub fn dt(&self) -> f64 {
+        self.scenario.episode.dt_s
+    }
+
+    /// Simulation time of the current tick (ns).
+    pub fn sim_time_ns(&self) -> u64 {
+        (self.tick as f64 * self.dt() * 1e9).round() as u64
+    }
+
+    /// world_from_ego.
+    pub fn ego_pose(&self) -> Pose {
+        *self.physics.bodies[self.truck.body].position()
+    }
+
+    /// Route completion in [0, 1].
+    pub fn route_completion(&self) -> f64 {
+        let len = self.world.route.length();
+        if len > 0.0 {
+            (self.max_progress / len).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
+    }
+
+    /// Casts full sweeps of every LiDAR from the current pose (tick 0 has
+    /// no sweep behind it).
+    pub fn initial_sweeps(&mut self) -> Vec<Sweep> {
+        let pose = self.ego_pose();
+        let mut out = Vec::new();
+        for (i, l) in self.lidars.iter_mut().enumerate() {
+            let mut rng = sweep_rng(self.seed, i, l.seq);
+            l.cast_until(&self.physics, self.truck.body, &pose, 1.0, 0.0, &mut rng);
+            let seq = l.seq;
+            let (data, count) = l.finish_sweep();
+            out.push(Sweep {
+                sensor: i,
+                data,
+                count,
+                seq,
+            });
+        }
+        out
+    }
+
+    /// Advances one tick with `act`, sweeping the LiDARs column by column over
+    /// the physics substeps. Returns the sweeps completed in this tick.
+    pub fn step(&mut self, act: Actuation) -> (TickReport, Vec<Sweep>) {
+        let substeps = self.scenario.episode.physics_substeps;
+        let dt = self.physics.integration_parameters.dt;
+        let mut rngs: Vec<_> = self
+            .lidars
+            .iter()
+            .enumerate()
+            .map(|(i, l)| sweep_rng(self.seed, i, l.seq))
+            .collect();
+        let mut collided_now = false;
+        for k in 0..substeps {
+            self.truck.step(&mut self.physics, act, dt);
+            collided_now |= self.truck.in_collision(&self.physics);
+            let pose = self.ego_pose();
+            let fraction = (k + 1) as f32 / substeps as f32;
+            let t = fraction * self.dt() as f32;
+            for (l, rng) in self.lidars.iter_mut().zip(rngs.iter_mut()) {
+                l.cast_until(&self.physics, self.truck.body, &pose, fraction, t, rng);
+            }
+        }
+        let sweeps = self
+            .lidars
+            .iter_mut()
+            .enumerate()
+            .map(|(i, l)| {
+                let seq = l.seq;
+                let (data, count) = l.finish_sweep();
+                Sweep {
+                    sensor: i,
+                    data,
+                    count,
+                    seq,
+                }
+            })
+            .collect();
+        self.tick += 1;
+
+        let mut report = TickReport::default();
+        let p = self.ego_pose().translation;
+        self.projection = self
+            .world
+            .route
+            .project(p.x as f64, p.y as f64, Some(self.projection.index));
+        self.max_progress = self.max_progress.max(self.projection.s);
+        let half_width = self.world.route.points[self.projection.index].half_width;
+        let off_road = self.projection.lateral.abs() > half_width;
+        if off_road {
+            if self.off_road_s == 0.0 {
+                report.left_road = true;
+            }
+            self.off_road_s += self.dt();
+        } else {
+            if self.off_road_s > 0.0 {
+                report.back_on_road = true;
+            }
+            self.off_road_s = 0.0;
+        }
+        report.collided = collided_now && !self.in_collision;
+        self.in_collision = collided_now;
+
+        let goal_gap = self.world.route.length() - self.projection.s;
+        report.ending = if collided_now {
+            Some(Ending::Collision)
+        } else if goal_gap < 2.0 && !off_road {
+            Some(Ending::RouteCompleted)
+        } else if self.off_road_s >= self.scenario.episode.off_road_limit_s {
+            Some(Ending::OffRoad)
+        } else if self.tick as f64 * self.dt() >= self.scenario.episode.time_limit_s {
+            Some(Ending::Timeout)
+        } else {
+            None
+        };
+        if report.ending == Some(Ending::RouteCompleted) {
+            self.max_progress = self.world.route.length();
+        }
+        (report, sweeps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn short() -> Scenario {
+        let mut s = Scenario::load("haul-road-short").expect("builtin");
+        for l in &mut s.lidar {
+            l.beams = 16;
+            l.columns = 64;
+        }
+        s
+    }
+
+    #[test]
+    fn heightfield_orientation_matches_the_terrain_grid() {
+        let sim = Simulation::new(short(), 3).expect("world");
+        let t = &sim.world.terrain;
+        // Off the grid nodes: parry 0.31's heightfield misses a ray that runs
+        // exactly vertically through a vertex (found while writing this test).
+        for (x, y) in [(-199.63, 150.21), (120.4, -80.3), (10.5, 5.5), (-300.2, -310.7)] {
+            let expected = t.height_at(x, y) as f32;
+            let ray = Ray::new(Vector::new(x as f32, y as f32, 500.0), -Vector::Z);
+            let (_, toi) = sim
+                .physics
+                .cast_ray(&ray, 1000.0, true, QueryFilter::default().exclude_rigid_body(sim.truck.body))
+                .expect("terrain below");
+            let hit_z = 500.0 - toi;
+            assert!((hit_z - expected).abs() < 0.3, "({x},{y}): ray {hit_z} grid {expected}");
+        }
+    }
+
+    #[test]
+    fn truck_settles_on_its_wheels_at_the_route_start() {
+        let sim = Simulation::new(short(), 3).expect("world");
+        let start = sim.world.route.points[0];
+        let p = sim.ego_pose().translation;
+        assert!((p.z as f64 - start.z).abs() < 0.15, "ego z {} road {}", p.z, start.z);
+        assert!(sim.truck.wheels().iter().all(|w| w.raycast_info().is_in_contact));
+        assert!(sim.truck.speed(&sim.physics).abs() < 0.05);
+        assert!(!sim.truck.in_collision(&sim.physics));
+    }
+
+    #[test]
+    fn throttle_accelerates_and_brake_stops() {
+        let mut sim = Simulation::new(short(), 3).expect("world");
+        let go = Actuation {
+            throttle: 1.0,
+            ..Default::default()
+        };
+        for _ in 0..50 {
+            sim.step(go);
+        }
+        let v = sim.truck.speed(&sim.physics);
+        // 5 s at full throttle, empty: a real 793F reaches about 25-35 km/h.
+        assert!(v > 5.0 && v < 14.0, "speed after 5 s: {v}");
+        let stop = Actuation {
+            brake: 1.0,
+            ..Default::default()
+        };
+        for _ in 0..60 {
+            sim.step(stop);
+        }
+        assert!(sim.truck.speed(&sim.physics).abs() < 0.2);
+        assert!(sim.max_progress > 10.0);
+    }
+
+    #[test]
+    fn same_seed_same_controls_bit_identical_states() {
+        let run = || {
+            let mut sim = Simulation::new(short(), 9).expect("world");
+            let mut poses = Vec::new();
+            for k in 0..40 {
+                let act = Actuation {
+                    throttle: 0.6,
+                    steer: if k > 20 { 0.3 } else { 0.0 },
+                    ..Default::default()
+                };
+                let (_, sweeps) = sim.step(act);
+                let p = sim.ego_pose();
+                poses.push((p.translation.to_array(), p.rotation.to_array(), sweeps[0].data.clone()));
+            }
+            poses
+        };
+        assert!(run() == run());
+    }
+
+    #[test]
+    fn lidar_sweep_hits_the_ground_around_the_truck() {
+        let mut sim = Simulation::new(short(), 3).expect("world");
+        let sweeps = sim.initial_sweeps();
+        let s = &sweeps[0];
+        // Beams below the horizon hit the terrain within range, except the
+        // one grazing the horizon (it reaches the ground past 200 m).
+        assert!(s.count >= 7 * 64 && s.count < 16 * 64, "points {}", s.count);
+        assert_eq!(s.data.len(), s.count * crate::lidar::POINT_STRIDE);
+        // Ground points below the sensor lie about the mount height down.
+        let z_min = s
+            .data
+            .chunks(crate::lidar::POINT_STRIDE)
+            .map(|c| f32::from_le_bytes([c[8], c[9], c[10], c[11]]))
+            .fold(f32::MAX, f32::min);
+        assert!(z_min < -5.0 && z_min > -12.0, "lowest point z {z_min}");
+    }
+}

@@ -1,0 +1,437 @@
+//! The world of this scenario: a seeded terrain heightfield with a haul road
+//! cut into it (flat carriageway, berms along both edges, a ramp), and the
+//! route along the road's centreline.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::scenario::Scenario;
+
+/// Spacing of route points (m).
+pub const ROUTE_SPACING_M: f64 = 1.0;
+/// Spacing of the sparse target points handed to planners (m).
+pub const CHECKPOINT_SPACING_M: f64 = 50.0;
+/// Width of the flat shoulder between carriageway and berm toe (m).
+const SHOULDER_M: f64 = 1.0;
+/// Half of a berm's base width (m).
+const BERM_HALF_BASE_M: f64 = 2.5;
+/// Distance over which cut/fill blends into the natural terrain (m).
+const BLEND_M: f64 = 35.0;
+
+/// A world that cannot be generated from its scenario.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot build the world of scenario {scenario}: {message}")]
+pub struct WorldError {
+    scenario: String,
+    message: String,
+}
+
+/// A point of the route centreline.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RoutePoint {
+    /// World x (m).
+    pub x: f64,
+    /// World y (m).
+    pub y: f64,
+    /// Road surface height (m).
+    pub z: f64,
+    /// Distance along the route (m).
+    pub s: f64,
+    /// Heading of the centreline (rad).
+    pub heading: f64,
+    /// Speed limit (m/s).
+    pub speed_limit: f64,
+    /// Half of the drivable width (m).
+    pub half_width: f64,
+}
+
+/// Where a position lies relative to the route.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Projection {
+    /// Distance along the route of the closest centreline point (m).
+    pub s: f64,
+    /// Signed lateral offset, positive to the left of travel (m).
+    pub lateral: f64,
+    /// Index of the segment start.
+    pub index: usize,
+}
+
+/// The route: a dense centreline from start to goal.
+#[derive(Clone, Debug)]
+pub struct Route {
+    /// Centreline points, `ROUTE_SPACING_M` apart.
+    pub points: Vec<RoutePoint>,
+}
+
+impl Route {
+    /// Total length (m).
+    pub fn length(&self) -> f64 {
+        self.points.last().map_or(0.0, |p| p.s)
+    }
+
+    /// Sparse target points, every `CHECKPOINT_SPACING_M`, ending at the goal.
+    pub fn checkpoints(&self) -> Vec<RoutePoint> {
+        let step = (CHECKPOINT_SPACING_M / ROUTE_SPACING_M) as usize;
+        let mut out: Vec<RoutePoint> = self.points.iter().skip(step).step_by(step).copied().collect();
+        if let Some(last) = self.points.last()
+            && out.last().is_none_or(|p| p.s < last.s)
+        {
+            out.push(*last);
+        }
+        out
+    }
+
+    /// Projects a position onto the centreline, searching segments near
+    /// `hint` (the previous projection's index) so progress never jumps to a
+    /// nearby but later part of the route.
+    pub fn project(&self, x: f64, y: f64, hint: Option<usize>) -> Projection {
+        let n = self.points.len();
+        let (lo, hi) = match hint {
+            Some(h) => (h.saturating_sub(30), (h + 80).min(n.saturating_sub(1))),
+            None => (0, n.saturating_sub(1)),
+        };
+        let mut best = Projection {
+            s: 0.0,
+            lateral: f64::INFINITY,
+            index: lo,
+        };
+        let mut best_d2 = f64::INFINITY;
+        for i in lo..hi.max(lo + 1).min(n.saturating_sub(1)) {
+            let a = self.points[i];
+            let b = self.points[i + 1];
+            let (dx, dy) = (b.x - a.x, b.y - a.y);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((x - a.x) * dx + (y - a.y) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (px, py) = (a.x + t * dx, a.y + t * dy);
+            let d2 = (x - px).powi(2) + (y - py).powi(2);
+            if d2 < best_d2 {
+                best_d2 = d2;
+                let cross = dx * (y - a.y) - dy * (x - a.x);
+                best = Projection {
+                    s: a.s + t * (b.s - a.s),
+                    lateral: d2.sqrt() * if cross >= 0.0 { 1.0 } else { -1.0 },
+                    index: i,
+                };
+            }
+        }
+        best
+    }
+
+    /// The centreline point at distance `s` (clamped to the route).
+    pub fn at(&self, s: f64) -> RoutePoint {
+        let i = ((s / ROUTE_SPACING_M).floor().max(0.0) as usize).min(self.points.len() - 1);
+        let j = (i + 1).min(self.points.len() - 1);
+        let (a, b) = (self.points[i], self.points[j]);
+        let t = if b.s > a.s { ((s - a.s) / (b.s - a.s)).clamp(0.0, 1.0) } else { 0.0 };
+        RoutePoint {
+            x: a.x + t * (b.x - a.x),
+            y: a.y + t * (b.y - a.y),
+            z: a.z + t * (b.z - a.z),
+            s: a.s + t * (b.s - a.s),
+            ..a
+        }
+    }
+}
+
+/// A regular height grid: `heights[iy * n + ix]` at world
+/// `(x0 + ix * res, y0 + iy * res)`.
+#[derive(Clone, Debug)]
+pub struct Terrain {
+    /// Samples per side.
+    pub n: usize,
+    /// Grid spacing (m).
+    pub res: f64,
+    /// World x of column 0.
+    pub x0: f64,
+    /// World y of row 0.
+    pub y0: f64,
+    /// Heights (m), row-major by y.
+    pub heights: Vec<f32>,
+}
+
+impl Terrain {
+    /// Side length (m).
+    pub fn size(&self) -> f64 {
+        self.res * (self.n - 1) as f64
+    }
+
+    /// Height at a grid node (clamped to the grid).
+    pub fn node(&self, ix: usize, iy: usize) -> f64 {
+        self.heights[iy.min(self.n - 1) * self.n + ix.min(self.n - 1)] as f64
+    }
+
+    /// Bilinear height at a world position (clamped to the grid).
+    pub fn height_at(&self, x: f64, y: f64) -> f64 {
+        let fx = ((x - self.x0) / self.res).clamp(0.0, (self.n - 1) as f64);
+        let fy = ((y - self.y0) / self.res).clamp(0.0, (self.n - 1) as f64);
+        let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
+        let (tx, ty) = (fx - ix as f64, fy - iy as f64);
+        let h00 = self.node(ix, iy);
+        let h10 = self.node(ix + 1, iy);
+        let h01 = self.node(ix, iy + 1);
+        let h11 = self.node(ix + 1, iy + 1);
+        (h00 * (1.0 - tx) + h10 * tx) * (1.0 - ty) + (h01 * (1.0 - tx) + h11 * tx) * ty
+    }
+}
+
+/// Terrain and route of a scenario.
+#[derive(Clone, Debug)]
+pub struct World {
+    /// The heightfield.
+    pub terrain: Terrain,
+    /// The route along the haul road.
+    pub route: Route,
+}
+
+fn smoothstep(t: f64) -> f64 {
+    let t = t.clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Seeded value noise on a lattice, smooth between lattice nodes.
+struct ValueNoise {
+    seed: u64,
+}
+
+impl ValueNoise {
+    fn lattice(&self, ix: i64, iy: i64) -> f64 {
+        // SplitMix64 of the lattice coordinates and seed: stateless, so the
+        // same seed gives the same terrain whatever order cells are visited.
+        let mut z = self
+            .seed
+            .wrapping_add((ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+            .wrapping_add((iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F));
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    }
+
+    fn sample(&self, x: f64, y: f64) -> f64 {
+        let (fx, fy) = (x.floor(), y.floor());
+        let (ix, iy) = (fx as i64, fy as i64);
+        let (tx, ty) = (smoothstep(x - fx), smoothstep(y - fy));
+        let a = self.lattice(ix, iy);
+        let b = self.lattice(ix + 1, iy);
+        let c = self.lattice(ix, iy + 1);
+        let d = self.lattice(ix + 1, iy + 1);
+        (a * (1.0 - tx) + b * tx) * (1.0 - ty) + (c * (1.0 - tx) + d * tx) * ty
+    }
+
+    fn fbm(&self, x: f64, y: f64) -> f64 {
+        let mut sum = 0.0;
+        let mut amp = 0.5;
+        let mut freq = 1.0;
+        for octave in 0..4 {
+            let n = ValueNoise {
+                seed: self.seed.wrapping_add(octave * 0x51_7CC1_B727_220A),
+            };
+            sum += amp * n.sample(x * freq, y * freq);
+            amp *= 0.5;
+            freq *= 2.0;
+        }
+        sum
+    }
+}
+
+/// Generates the world of a scenario; the same scenario and seed always give
+/// the same world.
+pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
+    let err = |message: String| WorldError {
+        scenario: scn.name.clone(),
+        message,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let road = &scn.road;
+    let limit = road.speed_limit_kmh / 3.6;
+
+    // Centreline: heading is a sum of two slow sinusoids, curvature bounded
+    // so the tightest bend has a radius of about 60 m or more.
+    let a1: f64 = rng.random_range(0.25..0.5);
+    let l1: f64 = rng.random_range(300.0..450.0);
+    let p1: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let a2: f64 = rng.random_range(0.1..0.25);
+    let l2: f64 = rng.random_range(160.0..240.0);
+    let p2: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let h0: f64 = rng.random_range(-0.3..0.3);
+    let heading = |s: f64| {
+        let tau = std::f64::consts::TAU;
+        h0 + a1 * ((tau * s / l1 + p1).sin() - p1.sin()) + a2 * ((tau * s / l2 + p2).sin() - p2.sin())
+    };
+    // Ramp: smoothstep climb between 25 % and 75 % of the route, whose
+    // steepest grade is `max_grade` (smoothstep's peak slope is 1.5).
+    let (r0, r1) = (0.25 * road.length_m, 0.75 * road.length_m);
+    let rise = road.max_grade * (r1 - r0) / 1.5;
+    let n_pts = (road.length_m / ROUTE_SPACING_M).round() as usize + 1;
+    let mut pts = Vec::with_capacity(n_pts);
+    let (mut x, mut y) = (0.0f64, 0.0f64);
+    for i in 0..n_pts {
+        let s = i as f64 * ROUTE_SPACING_M;
+        let h = heading(s);
+        pts.push(RoutePoint {
+            x,
+            y,
+            z: rise * smoothstep((s - r0) / (r1 - r0)),
+            s,
+            heading: h,
+            speed_limit: limit,
+            half_width: road.half_width_m,
+        });
+        // Midpoint heading keeps the integration second-order accurate.
+        let hm = heading(s + 0.5 * ROUTE_SPACING_M);
+        x += ROUTE_SPACING_M * hm.cos();
+        y += ROUTE_SPACING_M * hm.sin();
+    }
+    // Centre the route on the terrain.
+    let (mut minx, mut maxx, mut miny, mut maxy) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for p in &pts {
+        minx = minx.min(p.x);
+        maxx = maxx.max(p.x);
+        miny = miny.min(p.y);
+        maxy = maxy.max(p.y);
+    }
+    let margin = road.half_width_m + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + 20.0;
+    let half = scn.terrain.size_m / 2.0;
+    if (maxx - minx) / 2.0 + margin > half || (maxy - miny) / 2.0 + margin > half {
+        return Err(err(format!(
+            "the road spans {:.0} m x {:.0} m, which does not fit terrain.size_m = {} with a {margin:.0} m margin",
+            maxx - minx,
+            maxy - miny,
+            scn.terrain.size_m
+        )));
+    }
+    let (cx, cy) = ((minx + maxx) / 2.0, (miny + maxy) / 2.0);
+    for p in &mut pts {
+        p.x -= cx;
+        p.y -= cy;
+    }
+    let route = Route { points: pts };
+
+    // Terrain: natural relief, then the road cut in.
+    let res = scn.terrain.resolution_m;
+    let n = (scn.terrain.size_m / res).round() as usize + 1;
+    let (x0, y0) = (-half, -half);
+    let noise = ValueNoise {
+        seed: rng.random(),
+    };
+    let relief = scn.terrain.relief_m;
+    let base = rise * 0.5;
+    let mut natural = vec![0f64; n * n];
+    for iy in 0..n {
+        for ix in 0..n {
+            let (wx, wy) = (x0 + ix as f64 * res, y0 + iy as f64 * res);
+            natural[iy * n + ix] = base + relief * noise.fbm(wx / 140.0, wy / 140.0);
+        }
+    }
+    // Nearest centreline point within the road's footprint.
+    let reach = road.half_width_m + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + BLEND_M;
+    let mut nearest: Vec<(f64, usize)> = vec![(f64::INFINITY, 0); n * n];
+    let r_cells = (reach / res).ceil() as i64;
+    for (k, p) in route.points.iter().enumerate() {
+        let cix = ((p.x - x0) / res).round() as i64;
+        let ciy = ((p.y - y0) / res).round() as i64;
+        for iy in (ciy - r_cells).max(0)..=(ciy + r_cells).min(n as i64 - 1) {
+            for ix in (cix - r_cells).max(0)..=(cix + r_cells).min(n as i64 - 1) {
+                let (wx, wy) = (x0 + ix as f64 * res, y0 + iy as f64 * res);
+                let d = ((wx - p.x).powi(2) + (wy - p.y).powi(2)).sqrt();
+                let cell = &mut nearest[iy as usize * n + ix as usize];
+                if d < cell.0 {
+                    *cell = (d, k);
+                }
+            }
+        }
+    }
+    let flat = road.half_width_m + SHOULDER_M;
+    let berm_mid = flat + BERM_HALF_BASE_M;
+    let berm_end = flat + 2.0 * BERM_HALF_BASE_M;
+    let heights = (0..n * n)
+        .map(|c| {
+            let (d, k) = nearest[c];
+            if !d.is_finite() {
+                return natural[c] as f32;
+            }
+            let road_z = route.points[k].z;
+            let h = if d <= flat {
+                road_z
+            } else if d <= berm_end {
+                let u = 1.0 - ((d - berm_mid).abs() / BERM_HALF_BASE_M);
+                road_z + road.berm_height_m * smoothstep(u)
+            } else {
+                let t = smoothstep((d - berm_end) / BLEND_M);
+                road_z * (1.0 - t) + natural[c] * t
+            };
+            h as f32
+        })
+        .collect();
+    Ok(World {
+        terrain: Terrain {
+            n,
+            res,
+            x0,
+            y0,
+            heights,
+        },
+        route,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world() -> World {
+        let scn = Scenario::load("haul-road-short").expect("builtin");
+        generate(&scn, scn.seed).expect("fits")
+    }
+
+    #[test]
+    fn same_seed_same_world_other_seed_other_world() {
+        let scn = Scenario::load("haul-road-short").expect("builtin");
+        let a = generate(&scn, 1).expect("fits");
+        let b = generate(&scn, 1).expect("fits");
+        let c = generate(&scn, 2).expect("fits");
+        assert_eq!(a.terrain.heights, b.terrain.heights);
+        assert_ne!(a.terrain.heights, c.terrain.heights);
+    }
+
+    #[test]
+    fn road_is_flat_across_and_berms_stand_at_the_edges() {
+        let w = world();
+        for p in w.route.points.iter().step_by(25) {
+            let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+            for off in [-10.0, 0.0, 10.0] {
+                let h = w.terrain.height_at(p.x + nx * off, p.y + ny * off);
+                assert!((h - p.z).abs() < 0.35, "road at s={} off={off}: {h} vs {}", p.s, p.z);
+            }
+            let berm_off = p.half_width + SHOULDER_M + BERM_HALF_BASE_M;
+            let hb = w.terrain.height_at(p.x + nx * berm_off, p.y + ny * berm_off);
+            assert!(hb > p.z + 1.0, "berm at s={}: {hb} vs road {}", p.s, p.z);
+        }
+    }
+
+    #[test]
+    fn ramp_grade_stays_under_the_limit() {
+        let w = world();
+        let max = w
+            .route
+            .points
+            .windows(2)
+            .map(|p| (p[1].z - p[0].z).abs() / (p[1].s - p[0].s))
+            .fold(0.0, f64::max);
+        assert!(max <= 0.06 + 1e-3 && max > 0.05, "max grade {max}");
+    }
+
+    #[test]
+    fn projection_recovers_offset_and_progress() {
+        let w = world();
+        let p = w.route.points[200];
+        let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+        let pr = w.route.project(p.x + 3.0 * nx, p.y + 3.0 * ny, Some(190));
+        assert!((pr.lateral - 3.0).abs() < 0.05, "{pr:?}");
+        assert!((pr.s - p.s).abs() < 0.6, "{pr:?}");
+    }
+}
