@@ -1,1 +1,157 @@
-fn main() {}
+//! `mineloop`: the MineLoop command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+use mineloop_launch::run::{RunOptions, print_report, run};
+use mineloop_protocol::ZenohArgs;
+
+/// MineLoop: closed-loop simulation of open-pit mines.
+#[derive(Parser, Debug)]
+#[command(name = "mineloop", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run one closed-loop episode: simulator, policy and recorder as three
+    /// processes over Zenoh, then print the outcome and where the log is.
+    Run(RunArgs),
+    /// Print the channels, message counts and time range of an MCAP log.
+    Info {
+        /// The log.
+        file: PathBuf,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// Built-in scenario name or scenario TOML file.
+    #[arg(long, default_value = mineloop_sim::DEFAULT_SCENARIO)]
+    scenario: String,
+    /// Policy to run, or `external` to wait for one you start yourself.
+    #[arg(long, default_value = "route-follower")]
+    policy: String,
+    /// Episode seed (defaults to the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// MCAP log to write (default runs/<session>.mcap).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Stepping mode.
+    #[arg(long, value_parser = ["lockstep", "realtime"], default_value = "lockstep")]
+    mode: String,
+    /// Session id (default: a fresh one per run).
+    #[arg(long)]
+    session: Option<String>,
+    /// Launch file describing the processes (default: the built-in closed loop).
+    #[arg(long)]
+    launch: Option<PathBuf>,
+    /// Hard limit on the whole run, in seconds.
+    #[arg(long, default_value_t = 900.0)]
+    timeout: f64,
+    /// Override every LiDAR's column count.
+    #[arg(long)]
+    lidar_columns: Option<u32>,
+    /// Run without LiDAR.
+    #[arg(long)]
+    no_lidar: bool,
+    /// Override the scenario's time limit (s).
+    #[arg(long)]
+    time_limit: Option<f64>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn main() -> ExitCode {
+    mineloop_launch::init_logging();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::Run(a) => cmd_run(a),
+        Cmd::Info { file } => mineloop_recorder::info(&file)
+            .map(|i| print!("{i}"))
+            .map_err(anyhow::Error::from),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mineloop: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
+    // Fail early, in this process, on a bad scenario or policy name.
+    mineloop_sim::Scenario::load(&a.scenario)?;
+    if a.policy != "external" && mineloop_policy::make_policy(&a.policy).is_none() {
+        anyhow::bail!(
+            "--policy: unknown policy {:?} (available: {}, external)",
+            a.policy,
+            mineloop_policy::POLICIES.join(", ")
+        );
+    }
+    anyhow::ensure!(a.timeout.is_finite() && a.timeout > 0.0, "--timeout must be a positive number of seconds");
+    let session = match a.session {
+        Some(s) => s,
+        None => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            format!("run-{secs}-{}", std::process::id())
+        }
+    };
+    mineloop_protocol::Keys::new(&session).map_err(|e| anyhow::anyhow!("--session: {e}"))?;
+    let endpoint = match a.zenoh.listen.first() {
+        Some(l) => l.clone(),
+        None => format!("tcp/127.0.0.1:{}", mineloop_launch::free_port()?),
+    };
+    let mut sim_args = Vec::new();
+    if let Some(c) = a.lidar_columns {
+        sim_args.extend(["--lidar-columns".to_string(), c.to_string()]);
+    }
+    if a.no_lidar {
+        sim_args.push("--no-lidar".into());
+    }
+    if let Some(t) = a.time_limit {
+        sim_args.extend(["--time-limit".to_string(), t.to_string()]);
+    }
+    for c in &a.zenoh.connect {
+        sim_args.extend(["--connect".to_string(), c.clone()]);
+    }
+    let mut common_args = Vec::new();
+    if let Some(f) = &a.zenoh.zenoh_config {
+        common_args.extend(["--zenoh-config".to_string(), f.display().to_string()]);
+    }
+    let bin_dir = std::env::current_exe()?
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_default();
+    let opts = RunOptions {
+        record: a.record.unwrap_or_else(|| PathBuf::from(format!("runs/{session}.mcap"))),
+        scenario: a.scenario,
+        policy: a.policy,
+        seed: a.seed,
+        mode: a.mode,
+        session,
+        launch: a.launch,
+        endpoint,
+        sim_args,
+        common_args,
+        timeout: Duration::from_secs_f64(a.timeout),
+        bin_dir,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let report = run(&opts, stop)?;
+    print_report(&report);
+    Ok(())
+}

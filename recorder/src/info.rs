@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::Record;
 use mcap::{McapError, Summary};
 
+use crate::records::Records;
 use crate::sink::{METADATA_NAME, render_mcap};
 
 /// A recording that cannot be read.
@@ -34,6 +35,15 @@ pub enum InfoError {
         path: PathBuf,
         /// The reader's error.
         error: McapError,
+    },
+    /// The file ends before its data section does (e.g. its recorder was
+    /// killed before finishing it).
+    #[error("{path} is truncated: {detail}")]
+    Truncated {
+        /// The file.
+        path: PathBuf,
+        /// Where it ends.
+        detail: String,
     },
     /// A message does not decode as the type its topic carries.
     #[error("{path}: message on {topic} is not a valid {message}: {detail}")]
@@ -181,6 +191,8 @@ impl fmt::Display for LogInfo {
     }
 }
 
+pub(crate) const NO_DATA_END: &str = "the data section ends without its end record";
+
 /// Reads a whole file, naming it on failure.
 pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, InfoError> {
     std::fs::read(path).map_err(|error| InfoError::Read {
@@ -283,6 +295,14 @@ fn from_summary(path: &Path, bytes: &[u8], summary: &Summary) -> Result<LogInfo,
     let mut metadata = None;
     for index in &summary.metadata_indexes {
         if index.name == METADATA_NAME {
+            // `mcap::read::metadata` adds these unchecked.
+            if index
+                .offset
+                .checked_add(index.length)
+                .is_none_or(|end| end > bytes.len() as u64)
+            {
+                return Err(McapError::BadIndex);
+            }
             metadata = Some(mcap::read::metadata(bytes, index)?.metadata);
             break;
         }
@@ -309,14 +329,7 @@ fn finish_info(mut info: LogInfo) -> LogInfo {
 
 /// Scans every record: for files without a (usable) summary section.
 fn scan(path: &Path, bytes: &[u8]) -> Result<LogInfo, InfoError> {
-    let records = mcap::read::ChunkFlattener::new_with_options(
-        bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(|error| InfoError::Malformed {
-        path: path.to_path_buf(),
-        error,
-    })?;
+    let records = Records::new(bytes);
     let mut schemas: HashMap<u16, String> = HashMap::new();
     let mut channels: BTreeMap<u16, ChannelInfo> = BTreeMap::new();
     let mut metadata = None;
@@ -376,7 +389,7 @@ fn scan(path: &Path, bytes: &[u8]) -> Result<LogInfo, InfoError> {
     }
     let (start_time, end_time) = range.unwrap_or((0, 0));
     if incomplete.is_none() && !data_end {
-        incomplete = Some("the data section ends without its end record".to_string());
+        incomplete = Some(NO_DATA_END.to_string());
     }
     Ok(finish_info(LogInfo {
         path: path.to_path_buf(),

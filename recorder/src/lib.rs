@@ -12,6 +12,7 @@
 pub mod info;
 pub mod read;
 pub mod record;
+mod records;
 pub mod sink;
 
 pub use info::{ChannelInfo, InfoError, LogInfo, info};

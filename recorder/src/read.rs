@@ -1,12 +1,16 @@
 //! Reading recorded messages back: for tests, the launcher and quick checks.
 
+use std::collections::HashMap;
 use std::path::Path;
 
+use mcap::McapError;
+use mcap::records::Record;
 use mineloop_protocol::Topic;
 use mineloop_protocol::v1::EpisodeStatus;
 use prost::{Message, Name};
 
-use crate::info::{InfoError, check_magic, read_file};
+use crate::info::{InfoError, NO_DATA_END, check_magic, read_file};
+use crate::records::Records;
 
 /// One recorded message.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -28,34 +32,61 @@ pub fn mcap_topic(topic: &Topic) -> String {
     format!("/{}", topic.suffix())
 }
 
-fn for_each_message(
-    path: &Path,
-    mut f: impl FnMut(mcap::Message<'static>),
-) -> Result<(), InfoError> {
+/// Calls `f` with every message of the file in order, resolving channels
+/// and schemas as they are defined. Strict: a damaged or cut file is an
+/// error (after the messages before the damage were passed to `f`).
+fn for_each_message(path: &Path, mut f: impl FnMut(LoggedMessage)) -> Result<(), InfoError> {
     let bytes = read_file(path)?;
     check_magic(path, &bytes)?;
     let malformed = |error| InfoError::Malformed {
         path: path.to_path_buf(),
         error,
     };
-    for message in mcap::MessageStream::new(&bytes).map_err(malformed)? {
-        f(message.map_err(malformed)?);
+    let mut schemas: HashMap<u16, String> = HashMap::new();
+    let mut channels: HashMap<u16, (String, Option<String>)> = HashMap::new();
+    for record in Records::new(&bytes) {
+        match record.map_err(malformed)? {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let schema = match c.schema_id {
+                    0 => None,
+                    id => Some(
+                        schemas
+                            .get(&id)
+                            .cloned()
+                            .ok_or_else(|| malformed(McapError::UnknownSchema(c.topic.clone(), id)))?,
+                    ),
+                };
+                channels.entry(c.id).or_insert((c.topic, schema));
+            }
+            Record::Message { header, data } => {
+                let (topic, schema) = channels.get(&header.channel_id).ok_or_else(|| {
+                    malformed(McapError::UnknownChannel(header.sequence, header.channel_id))
+                })?;
+                f(LoggedMessage {
+                    topic: topic.clone(),
+                    schema: schema.clone(),
+                    log_time: header.log_time,
+                    sequence: header.sequence,
+                    data: data.into_owned(),
+                });
+            }
+            Record::DataEnd(_) => return Ok(()),
+            _ => {}
+        }
     }
-    Ok(())
+    Err(InfoError::Truncated {
+        path: path.to_path_buf(),
+        detail: NO_DATA_END.to_string(),
+    })
 }
 
 /// Every message of the recording at `path`, in file order.
 pub fn read_messages(path: &Path) -> Result<Vec<LoggedMessage>, InfoError> {
     let mut out = Vec::new();
-    for_each_message(path, |m| {
-        out.push(LoggedMessage {
-            topic: m.channel.topic.clone(),
-            schema: m.channel.schema.as_ref().map(|s| s.name.clone()),
-            log_time: m.log_time,
-            sequence: m.sequence,
-            data: m.data.into_owned(),
-        })
-    })?;
+    for_each_message(path, |m| out.push(m))?;
     Ok(out)
 }
 
@@ -65,8 +96,8 @@ pub fn last_status(path: &Path) -> Result<Option<EpisodeStatus>, InfoError> {
     let topic = mcap_topic(&Topic::Status);
     let mut last: Option<Vec<u8>> = None;
     for_each_message(path, |m| {
-        if m.channel.topic == topic {
-            last = Some(m.data.into_owned());
+        if m.topic == topic {
+            last = Some(m.data);
         }
     })?;
     last.map(|data| {

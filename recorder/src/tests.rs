@@ -347,3 +347,51 @@ fn status_that_does_not_decode_is_an_error_from_last_status() {
     let err = last_status(&path).expect_err("undecodable");
     assert!(err.to_string().contains("mineloop.v1.EpisodeStatus"), "{err}");
 }
+
+#[test]
+fn damaged_files_are_errors_or_partial_info_never_panics() {
+    let path = temp_path("fuzz-src.mcap");
+    write_sample_log(&path);
+    let good = std::fs::read(&path).expect("read");
+    let damaged = temp_path("fuzz.mcap");
+    std::fs::create_dir_all(damaged.parent().expect("parent")).expect("dir");
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    let mut rand = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let mut outcomes = (0usize, 0usize);
+    for round in 0..20000 {
+        let mut bytes = good.clone();
+        match round % 4 {
+            0 => {
+                let at = (rand() as usize) % bytes.len();
+                bytes[at] ^= 0xff;
+            }
+            1 => {
+                let at = (rand() as usize) % (bytes.len() - 8);
+                bytes[at..at + 8].copy_from_slice(&[0xff; 8]);
+            }
+            2 => bytes.truncate((rand() as usize) % bytes.len()),
+            _ => {
+                let at = 8 + (rand() as usize) % (bytes.len() - 16);
+                bytes[at..at + 8].copy_from_slice(&(rand() >> (rand() % 64)).to_le_bytes());
+            }
+        }
+        std::fs::write(&damaged, &bytes).expect("write");
+        match info(&damaged) {
+            Ok(_) => outcomes.0 += 1,
+            Err(e) => {
+                outcomes.1 += 1;
+                assert!(e.to_string().contains(&damaged.display().to_string()), "{e}");
+            }
+        }
+        let _ = read_messages(&damaged);
+        let _ = last_status(&damaged);
+    }
+    // Both kinds of outcome occur: the damage is real, and partial files
+    // are still summarised.
+    assert!(outcomes.0 > 0 && outcomes.1 > 0, "{outcomes:?}");
+}

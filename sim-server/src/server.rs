@@ -524,7 +524,12 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
             if event_tick.insert(kind as i32, tick) == Some(tick) {
                 return Ok(());
             }
-            tracing::warn!(tick, ?kind, "{detail}");
+            match kind {
+                v1::EventKind::EpisodeStart | v1::EventKind::EpisodeEnd | v1::EventKind::BackOnRoad => {
+                    tracing::info!(tick, ?kind, "{detail}")
+                }
+                _ => tracing::warn!(tick, ?kind, "{detail}"),
+            }
             let p = sim.ego_pose().translation;
             pubs.put(
                 &Topic::Events,
