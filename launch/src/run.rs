@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -171,8 +172,12 @@ pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunErr
             args.extend(opts.common_args.iter().cloned());
             let exec = resolve(&n.exec, &opts.bin_dir);
             tracing::debug!(node = %n.name, ?exec, ?args, "starting");
+            // Own process group: a terminal's Ctrl-C reaches only this
+            // supervisor, which then stops the nodes in order (simulator
+            // first, recorder last) so the log gets the final status.
             let child = Command::new(&exec)
                 .args(&args)
+                .process_group(0)
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
                 .spawn()
@@ -265,9 +270,7 @@ fn supervise(running: &mut [Running], opts: &RunOptions, stop: &AtomicBool, star
             return Ok(stop.load(Ordering::Relaxed));
         }
         if stop.load(Ordering::Relaxed) {
-            for r in running.iter().filter(|r| r.status.is_none()) {
-                signal(&r.child, libc::SIGINT);
-            }
+            shut_down_in_order(running);
             return Ok(true);
         }
         // The recorder stops itself on the final status and the policy on
@@ -282,12 +285,36 @@ fn supervise(running: &mut [Running], opts: &RunOptions, stop: &AtomicBool, star
         }
         if start.elapsed() > opts.timeout {
             eprintln!("mineloop: run exceeded {:.0} s; stopping it", opts.timeout.as_secs_f64());
-            for r in running.iter().filter(|r| r.status.is_none()) {
-                signal(&r.child, libc::SIGINT);
-            }
+            shut_down_in_order(running);
             return Ok(true);
         }
         std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+fn wait_role(running: &mut [Running], role: &str, limit: Duration) {
+    let start = Instant::now();
+    for r in running.iter_mut().filter(|r| r.role == role && r.status.is_none()) {
+        while start.elapsed() < limit {
+            if let Ok(Some(st)) = r.child.try_wait() {
+                r.status = Some(st);
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// Stops the simulator and policy first, then gives the recorder time to
+/// receive the final status (it stops itself on it) before interrupting it.
+fn shut_down_in_order(running: &mut [Running]) {
+    for r in running.iter().filter(|r| r.status.is_none() && r.role != "recorder") {
+        signal(&r.child, libc::SIGINT);
+    }
+    wait_role(running, "sim", Duration::from_secs(10));
+    wait_role(running, "recorder", Duration::from_secs(5));
+    for r in running.iter().filter(|r| r.status.is_none()) {
+        signal(&r.child, libc::SIGINT);
     }
 }
 

@@ -133,15 +133,25 @@ impl fmt::Display for LogInfo {
             writeln!(f, "recorder:   {}", get("recorder_version"))?;
         }
         writeln!(f, "messages:   {}", self.messages)?;
-        writeln!(f, "duration:   {} s", secs(self.end_time.saturating_sub(self.start_time)))?;
+        writeln!(
+            f,
+            "duration:   {} s",
+            secs(self.end_time.saturating_sub(self.start_time))
+        )?;
         writeln!(f, "start:      {} s (sim time)", secs(self.start_time))?;
         writeln!(f, "end:        {} s (sim time)", secs(self.end_time))?;
         writeln!(f, "schemas:    {}", self.schemas)?;
         writeln!(f, "channels:   {}", self.channels.len())?;
         if let Some(why) = &self.incomplete {
-            writeln!(f, "WARNING:    file is incomplete ({why}); figures cover what precedes it")?;
+            writeln!(
+                f,
+                "WARNING:    file is incomplete ({why}); figures cover what precedes it"
+            )?;
         } else if !self.from_summary {
-            writeln!(f, "note:       no usable summary section; the file was scanned")?;
+            writeln!(
+                f,
+                "note:       no usable summary section; the file was scanned"
+            )?;
         }
         if self.channels.is_empty() {
             return Ok(());
@@ -257,9 +267,7 @@ fn from_summary(path: &Path, bytes: &[u8], summary: &Summary) -> Result<LogInfo,
         }
         for (channel, entries) in summary.read_message_indexes(bytes, chunk)? {
             for e in entries {
-                let r = ranges
-                    .entry(channel.id)
-                    .or_insert((u64::MAX, u64::MIN, 0));
+                let r = ranges.entry(channel.id).or_insert((u64::MAX, u64::MIN, 0));
                 r.0 = r.0.min(e.log_time);
                 r.1 = r.1.max(e.log_time);
                 r.2 += 1;

@@ -74,13 +74,12 @@ fn init_tracing() {
         .try_init();
 }
 
-/// Sets `stop` on SIGINT and SIGTERM; a second signal while stopping exits
-/// at once (status 1), for a recorder stuck finishing.
+/// Sets `stop` on SIGINT and SIGTERM. Repeated signals do not abort: a
+/// terminal's Ctrl-C reaches the whole process group while a launcher may
+/// forward its own, and the file must still be finished.
 fn install_signal_handlers(stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
     use signal_hook::consts::{SIGINT, SIGTERM};
     for sig in [SIGINT, SIGTERM] {
-        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(stop))
-            .with_context(|| format!("installing the handler for signal {sig}"))?;
         signal_hook::flag::register(sig, Arc::clone(stop))
             .with_context(|| format!("installing the handler for signal {sig}"))?;
     }

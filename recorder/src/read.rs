@@ -50,20 +50,21 @@ fn for_each_message(path: &Path, mut f: impl FnMut(LoggedMessage)) -> Result<(),
                 schemas.insert(header.id, header.name);
             }
             Record::Channel(c) => {
-                let schema = match c.schema_id {
-                    0 => None,
-                    id => Some(
-                        schemas
-                            .get(&id)
-                            .cloned()
-                            .ok_or_else(|| malformed(McapError::UnknownSchema(c.topic.clone(), id)))?,
-                    ),
-                };
+                let schema =
+                    match c.schema_id {
+                        0 => None,
+                        id => Some(schemas.get(&id).cloned().ok_or_else(|| {
+                            malformed(McapError::UnknownSchema(c.topic.clone(), id))
+                        })?),
+                    };
                 channels.entry(c.id).or_insert((c.topic, schema));
             }
             Record::Message { header, data } => {
                 let (topic, schema) = channels.get(&header.channel_id).ok_or_else(|| {
-                    malformed(McapError::UnknownChannel(header.sequence, header.channel_id))
+                    malformed(McapError::UnknownChannel(
+                        header.sequence,
+                        header.channel_id,
+                    ))
                 })?;
                 f(LoggedMessage {
                     topic: topic.clone(),

@@ -193,9 +193,7 @@ fn run<W: std::io::Write + std::io::Seek>(
                 path: opts.out.clone(),
                 error,
             })?;
-        Ok::<bool, RecordError>(
-            opts.until_episode_end && is_episode_end(keys, key, &payload),
-        )
+        Ok::<bool, RecordError>(opts.until_episode_end && is_episode_end(keys, key, &payload))
     };
 
     let started = Instant::now();
@@ -262,7 +260,11 @@ mod tests {
         assert!(!is_episode_end(&keys, &status, &[0xff, 0xff, 0xff]));
         assert!(!is_episode_end(&keys, &keys.key(&Topic::Ego), &finished));
         let other = Keys::new("other").expect("valid");
-        assert!(!is_episode_end(&keys, &other.key(&Topic::Status), &finished));
+        assert!(!is_episode_end(
+            &keys,
+            &other.key(&Topic::Status),
+            &finished
+        ));
     }
 
     #[test]

@@ -44,9 +44,7 @@ impl Iterator for Records<'_> {
             match event {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
                     let len = need.min(self.buf.len());
-                    self.reader
-                        .insert(len)
-                        .copy_from_slice(&self.buf[..len]);
+                    self.reader.insert(len).copy_from_slice(&self.buf[..len]);
                     self.reader.notify_read(len);
                     self.buf = &self.buf[len..];
                 }

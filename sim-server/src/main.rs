@@ -47,6 +47,12 @@ struct Args {
     /// Override the scenario's time limit (s).
     #[arg(long)]
     time_limit: Option<f64>,
+    /// Override how long lockstep tick k waits for its control (ms).
+    #[arg(long)]
+    control_timeout_ms: Option<u64>,
+    /// Override how many consecutive control timeouts end the episode.
+    #[arg(long)]
+    max_consecutive_timeouts: Option<u32>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -79,6 +85,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(t) = args.time_limit {
         anyhow::ensure!(t.is_finite() && t > 0.0, "--time-limit must be a positive number of seconds, got {t}");
         scenario.episode.time_limit_s = t;
+    }
+    if let Some(ms) = args.control_timeout_ms {
+        anyhow::ensure!(ms > 0, "--control-timeout-ms must be at least 1");
+        scenario.episode.control_timeout_ms = ms;
+    }
+    if let Some(n) = args.max_consecutive_timeouts {
+        scenario.episode.max_consecutive_timeouts = n;
     }
     for role in &args.wait_for {
         anyhow::ensure!(

@@ -1,1 +1,149 @@
-//! mineloop-tests
+//! Harness for tests that cross process boundaries: locating the real
+//! binaries, unique sessions and ports, children with hard timeouts, and a
+//! Zenoh client session on loopback.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use mineloop_protocol::{ZenohArgs, zenoh_config};
+use zenoh::Wait;
+
+/// Directory holding the workspace's binaries (`target/<profile>`).
+pub fn bin_dir() -> PathBuf {
+    if let Ok(d) = std::env::var("MINELOOP_BIN_DIR") {
+        return PathBuf::from(d);
+    }
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test>-<hash>
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .map(PathBuf::from)
+        .expect("target dir")
+}
+
+/// Path of a MineLoop binary; panics with a hint when it is not built.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is not built; run the tests with `cargo nextest run --workspace` (or `cargo build --workspace` first)",
+        p.display()
+    );
+    p
+}
+
+/// A session id no other test (or run) uses.
+pub fn unique_session(name: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("t-{name}-{}-{nanos}", std::process::id())
+}
+
+/// A free loopback port.
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind loopback");
+    l.local_addr().expect("addr").port()
+}
+
+/// A child process killed when dropped, so a failing test leaves nothing behind.
+pub struct Proc {
+    /// Name for messages.
+    pub name: String,
+    /// The child.
+    pub child: Child,
+}
+
+impl Proc {
+    /// Starts `bin` with `args`; stdout is captured, stderr inherited.
+    pub fn start(name: &str, args: &[&str]) -> Proc {
+        let child = Command::new(bin(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("start {name}: {e}"));
+        Proc {
+            name: name.to_string(),
+            child,
+        }
+    }
+
+    /// Waits for exit; kills the process and panics past `limit`.
+    pub fn wait(&mut self, limit: Duration) -> ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().expect("try_wait") {
+                return st;
+            }
+            if start.elapsed() > limit {
+                let _ = self.child.kill();
+                panic!("{} did not exit within {:?}", self.name, limit);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Sends a signal (e.g. `libc::SIGINT`).
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(self.child.id() as i32, sig);
+        }
+    }
+
+    /// Captured stdout (after exit).
+    pub fn stdout(&mut self) -> String {
+        use std::io::Read;
+        let mut s = String::new();
+        if let Some(out) = self.child.stdout.as_mut() {
+            let _ = out.read_to_string(&mut s);
+        }
+        s
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// A Zenoh peer session connected to `endpoint`, multicast off.
+pub fn client(endpoint: &str) -> zenoh::Session {
+    let args = ZenohArgs {
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    };
+    let cfg = zenoh_config(&args, &["tcp/127.0.0.1:0"]).expect("config");
+    zenoh::open(cfg).wait().expect("open zenoh")
+}
+
+/// Waits until `key`'s liveliness token is visible (panics after `limit`).
+pub fn wait_alive(session: &zenoh::Session, key: &str, limit: Duration) {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        let replies = session
+            .liveliness()
+            .get(key)
+            .timeout(Duration::from_millis(200))
+            .wait()
+            .expect("liveliness get");
+        while let Ok(r) = replies.recv() {
+            if r.result().is_ok() {
+                return;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    panic!("{key} not alive within {limit:?}");
+}
+
+/// Light LiDAR settings so process tests stay quick while still casting
+/// real sweeps.
+pub const LIGHT_LIDAR: &[&str] = &["--lidar-beams", "16", "--lidar-columns", "64"];
