@@ -2,6 +2,7 @@
 //! closed-loop `run`, and the benchmark programs.
 
 pub mod launchfile;
+pub mod perf;
 pub mod run;
 
 /// Sets up `tracing` output from `RUST_LOG` (default `info`) on stderr.

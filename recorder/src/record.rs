@@ -184,6 +184,7 @@ fn run<W: std::io::Write + std::io::Seek>(
             keys.alive("recorder")
         )))?;
 
+    let status_key = keys.key(&Topic::Status);
     let write = |sink: &mut McapSink<W>, sample: &zenoh::sample::Sample| {
         let key = sample.key_expr().as_str();
         let payload = sample.payload().to_bytes();
@@ -193,7 +194,9 @@ fn run<W: std::io::Write + std::io::Seek>(
                 path: opts.out.clone(),
                 error,
             })?;
-        Ok::<bool, RecordError>(opts.until_episode_end && is_episode_end(keys, key, &payload))
+        Ok::<bool, RecordError>(
+            opts.until_episode_end && key == status_key && is_episode_end(keys, key, &payload),
+        )
     };
 
     let started = Instant::now();

@@ -74,11 +74,12 @@ impl Recorder {
         std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
     }
 
-    fn terminate(&self) {
+    /// Sends `sig` to the child (not yet reaped, so the pid is still ours).
+    fn signal(&self, sig: libc::c_int) {
         let pid = libc::pid_t::try_from(self.child.id()).expect("pid fits");
         // SAFETY: kill(2) on our own child's pid has no memory effects.
-        let rc = unsafe { libc::kill(pid, libc::SIGTERM) };
-        assert_eq!(rc, 0, "kill(SIGTERM) failed");
+        let rc = unsafe { libc::kill(pid, sig) };
+        assert_eq!(rc, 0, "kill({sig}) failed");
     }
 
     /// Waits for exit, failing (after killing it) past `limit`; returns the
@@ -265,10 +266,11 @@ fn max_duration_stops_and_leaves_a_valid_empty_file() {
     assert_eq!(log.messages, 0);
     let meta = log.metadata.expect("mineloop metadata");
     assert_eq!(meta.get("session"), Some(&session));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
-fn sigterm_leaves_a_finished_recording_of_every_message() {
+fn sigterm_then_sigint_leave_a_finished_recording_of_every_message() {
     let dir = temp_dir("sigterm");
     let out = dir.join("nested/dir/x.mcap");
     let session_id = unique_session("sigterm");
@@ -299,7 +301,10 @@ fn sigterm_leaves_a_finished_recording_of_every_message() {
     }
     // Let the samples cross the loopback link before the signal.
     std::thread::sleep(Duration::from_secs(1));
-    rec.terminate();
+    rec.signal(libc::SIGTERM);
+    // A second signal (Ctrl-C reaching the process group as well) must not
+    // abort the finishing recorder.
+    rec.signal(libc::SIGINT);
     let (status, summary) = rec.wait(Duration::from_secs(15));
     let _ = session.close().wait();
     assert!(status.success(), "{status:?}; stderr:\n{}", rec.stderr());
@@ -337,6 +342,7 @@ fn sigterm_leaves_a_finished_recording_of_every_message() {
         })
         .collect();
     assert_eq!(speeds, (0..20).map(|i| i as f64).collect::<Vec<_>>());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -415,4 +421,5 @@ fn until_episode_end_stops_after_the_finished_status() {
     let log = mineloop_recorder::info(&out).expect("info");
     assert_eq!(log.channel("/sim/status").map(|c| c.messages), Some(3));
     assert_eq!(log.end_time, 150_000_000);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -53,6 +53,9 @@ struct Args {
     /// Override how many consecutive control timeouts end the episode.
     #[arg(long)]
     max_consecutive_timeouts: Option<u32>,
+    /// Write per-tick lockstep round trips (JSON) here when the episode ends.
+    #[arg(long)]
+    stats_out: Option<std::path::PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -117,6 +120,16 @@ fn run(args: Args) -> anyhow::Result<()> {
         startup_timeout: Duration::from_secs_f64(args.startup_timeout),
     };
     let out = mineloop_sim::serve(sim, &opts, stop)?;
+    if let Some(path) = &args.stats_out {
+        let json = format!(
+            "{{\"ticks\": {}, \"wall_time_s\": {}, \"sim_time_s\": {}, \"round_trips_us\": [{}]}}\n",
+            out.ticks,
+            out.wall_time_s,
+            out.sim_time_s,
+            out.round_trips_us.iter().map(|v| format!("{v:.2}")).collect::<Vec<_>>().join(",")
+        );
+        std::fs::write(path, json).map_err(|e| anyhow::anyhow!("--stats-out {}: {e}", path.display()))?;
+    }
     println!(
         "episode {}: {:?}, route completion {:.1} %, {} ticks, {:.1} s simulated in {:.1} s",
         opts.episode_id,

@@ -65,6 +65,9 @@ pub struct Outcome {
     pub controls_clamped: u64,
     /// Ticks whose control did not arrive in time.
     pub control_timeouts: u64,
+    /// Lockstep round trip of each answered tick: from publishing the frame
+    /// bundle to receiving its control (microseconds).
+    pub round_trips_us: Vec<f64>,
 }
 
 /// A simulator process that cannot run.
@@ -510,6 +513,7 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
     let mut event_tick = std::collections::HashMap::<i32, u64>::new();
     let mut event_counts = std::collections::HashMap::<i32, u64>::new();
     let dt = sim.dt();
+    let mut round_trips_us = Vec::new();
 
     let termination = loop {
         let tick = sim.tick;
@@ -581,6 +585,7 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
             captures,
             keyframe: tick % 5 == 0,
         };
+        let bundle_sent = Instant::now();
         pubs.put(&Topic::Bundle, &bundle, att)?;
         let wall = start.elapsed().as_secs_f64();
         pubs.put(&Topic::Status, &status(&sim, v1::EpisodeState::Running, v1::Termination::Unspecified, &stats, wall), att)?;
@@ -607,7 +612,10 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
                             stats.wrong_tick += 1;
                             event(&mut pubs, &sim, v1::EventKind::ControlWrongTick, format!("control stamped tick {} while waiting for tick {tick}; ignored", c.tick))?;
                         }
-                        Checked::Valid(c, clamped) => found = Some((c, clamped)),
+                        Checked::Valid(c, clamped) => {
+                            round_trips_us.push(bundle_sent.elapsed().as_secs_f64() * 1e6);
+                            found = Some((c, clamped));
+                        }
                     }
                 }
                 match found {
@@ -733,5 +741,6 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
         controls_rejected: stats.rejected,
         controls_clamped: stats.clamped,
         control_timeouts: stats.timeouts,
+        round_trips_us,
     })
 }

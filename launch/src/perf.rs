@@ -1,0 +1,221 @@
+//! Benchmark programs (not tests): the lockstep control round trip against
+//! a raw Zenoh ping-pong of the same payload sizes measured in the same run,
+//! and headless simulation speed with and without LiDAR.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use mineloop_policy::{Observation, Policy, RouteFollower};
+use mineloop_protocol::v1::FrameBundle;
+use mineloop_protocol::{Keys, ZenohArgs, encode, zenoh_config};
+use mineloop_sim::server::{ego_state, navigation, route_msg};
+use mineloop_sim::vehicle::Actuation;
+use mineloop_sim::{Scenario, Simulation};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+/// Median and 99th percentile of a sample (sorted copy).
+pub fn median_p99(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let at = |q: f64| s[((s.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+/// Sizes of the lockstep messages: an encoded frame bundle without sensors
+/// and an encoded control, taken from a real simulation.
+pub fn lockstep_payload_sizes() -> anyhow::Result<(usize, usize)> {
+    let mut scn = Scenario::load(mineloop_sim::DEFAULT_SCENARIO)?;
+    scn.lidar.clear();
+    let sim = Simulation::new(scn, 7)?;
+    let bundle = FrameBundle {
+        stamp: Some(mineloop_protocol::stamp(100, 10_000_000_000)),
+        ego: Some(ego_state(&sim)),
+        navigation: Some(navigation(&sim)),
+        captures: vec![],
+        keyframe: false,
+    };
+    let control = mineloop_protocol::v1::Control {
+        tick: 100,
+        steer: -0.123,
+        throttle: 0.456,
+        brake: 0.0,
+        reverse: false,
+        source: "route-follower".into(),
+    };
+    Ok((encode(&bundle).len(), encode(&control).len()))
+}
+
+/// The answering side of the raw ping-pong: a peer that echoes every ping
+/// with `size` bytes, as a policy answers bundles with controls.
+pub fn pong(session: &str, endpoint: &str, size: usize) -> anyhow::Result<()> {
+    let keys = Keys::new(session)?;
+    let args = ZenohArgs {
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    };
+    let z = zenoh::open(zenoh_config(&args, &["tcp/127.0.0.1:0"])?).wait().map_err(anyhow::Error::msg)?;
+    let sub = z.declare_subscriber(format!("{}/perf/ping", keys.prefix())).wait().map_err(anyhow::Error::msg)?;
+    let publisher = z
+        .declare_publisher(format!("{}/perf/pong", keys.prefix()))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(anyhow::Error::msg)?;
+    let _token = z.liveliness().declare_token(keys.alive("pong")).wait().map_err(anyhow::Error::msg)?;
+    let reply = vec![0x5au8; size];
+    while let Ok(s) = sub.recv() {
+        if s.payload().len() == 0 {
+            break;
+        }
+        publisher.put(reply.clone()).wait().map_err(anyhow::Error::msg)?;
+    }
+    Ok(())
+}
+
+struct Kill(Child);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Raw Zenoh ping-pong between this process (router on `endpoint`, like the
+/// simulator) and a `pong` child (peer, like a policy): round trips in us.
+pub fn raw_ping_pong(bin_dir: &Path, req: usize, resp: usize, n: usize) -> anyhow::Result<Vec<f64>> {
+    let session = format!("perf-pp-{}", std::process::id());
+    let keys = Keys::new(&session)?;
+    let port = crate::free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let args = ZenohArgs {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    };
+    let mut cfg = zenoh_config(&args, &[])?;
+    cfg.insert_json5("mode", "\"router\"").map_err(anyhow::Error::msg)?;
+    let z = zenoh::open(cfg).wait().map_err(anyhow::Error::msg)?;
+    let sub = z.declare_subscriber(format!("{}/perf/pong", keys.prefix())).wait().map_err(anyhow::Error::msg)?;
+    let publisher = z
+        .declare_publisher(format!("{}/perf/ping", keys.prefix()))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(anyhow::Error::msg)?;
+    let _child = Kill(
+        Command::new(bin_dir.join("mineloop-perf"))
+            .args(["pong", "--session", &session, "--connect", &endpoint, "--size", &resp.to_string()])
+            .stdin(Stdio::null())
+            .spawn()?,
+    );
+    let start = Instant::now();
+    loop {
+        let replies = z.liveliness().get(keys.alive("pong")).timeout(Duration::from_millis(200)).wait().map_err(anyhow::Error::msg)?;
+        if std::iter::from_fn(|| replies.recv().ok()).any(|r| r.result().is_ok()) {
+            break;
+        }
+        anyhow::ensure!(start.elapsed() < Duration::from_secs(20), "pong process never came up");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let ping = vec![0xa5u8; req.max(1)];
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n + n / 10 {
+        let t = Instant::now();
+        publisher.put(ping.clone()).wait().map_err(anyhow::Error::msg)?;
+        sub.recv_timeout(Duration::from_secs(5))
+            .map_err(anyhow::Error::msg)?
+            .ok_or_else(|| anyhow::anyhow!("pong timed out"))?;
+        if i >= n / 10 {
+            out.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    publisher.put(Vec::<u8>::new()).wait().map_err(anyhow::Error::msg)?;
+    Ok(out)
+}
+
+/// Runs a real lockstep episode (mineloop-sim and mineloop-policy
+/// processes) and returns the simulator's per-tick round trips in us, with
+/// the episode's sim and wall seconds.
+pub fn lockstep_round_trips(bin_dir: &Path, sim_extra: &[&str]) -> anyhow::Result<(Vec<f64>, f64, f64)> {
+    let session = format!("perf-ls-{}-{}", std::process::id(), crate::free_port()?);
+    let endpoint = format!("tcp/127.0.0.1:{}", crate::free_port()?);
+    let stats = std::env::temp_dir().join(format!("{session}.json"));
+    let stats_s = stats.display().to_string();
+    let mut sim_args = vec!["--session", &session, "--listen", &endpoint, "--wait-for", "policy", "--stats-out", &stats_s];
+    sim_args.extend_from_slice(sim_extra);
+    let mut sim = Kill(
+        Command::new(bin_dir.join("mineloop-sim"))
+            .args(&sim_args)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()?,
+    );
+    let _policy = Kill(
+        Command::new(bin_dir.join("mineloop-policy"))
+            .args(["--session", &session, "--connect", &endpoint])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?,
+    );
+    let status = sim.0.wait()?;
+    anyhow::ensure!(status.success(), "mineloop-sim failed: {status}");
+    let text = std::fs::read_to_string(&stats)?;
+    let _ = std::fs::remove_file(&stats);
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let rtts = v["round_trips_us"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default();
+    Ok((rtts, v["sim_time_s"].as_f64().unwrap_or(0.0), v["wall_time_s"].as_f64().unwrap_or(0.0)))
+}
+
+/// Headless speed: the simulation and the route follower in one process,
+/// no networking. Returns (simulated s per wall s, rays per second).
+pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result<(f64, f64)> {
+    let mut scn = Scenario::load(mineloop_sim::DEFAULT_SCENARIO)?;
+    match lidar {
+        None => scn.lidar.clear(),
+        Some((beams, cols)) => {
+            for l in &mut scn.lidar {
+                l.beams = beams;
+                l.columns = cols;
+            }
+        }
+    }
+    let rays_per_tick: usize = scn.lidar.iter().map(|l| (l.beams * l.columns) as usize).sum();
+    let mut sim = Simulation::new(scn, 7)?;
+    let mut policy = RouteFollower::default();
+    policy.reset(&route_msg(&sim));
+    let ticks = (seconds / sim.dt()).round() as usize;
+    let start = Instant::now();
+    for _ in 0..ticks {
+        let obs = Observation {
+            bundle: FrameBundle {
+                ego: Some(ego_state(&sim)),
+                navigation: Some(navigation(&sim)),
+                ..Default::default()
+            },
+            lidar: vec![],
+        };
+        let c = policy.act(&obs);
+        let (report, _) = sim.step(Actuation {
+            steer: c.steer as f32,
+            throttle: c.throttle as f32,
+            brake: c.brake as f32,
+            reverse: false,
+        });
+        if report.ending.is_some() {
+            break;
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let simulated = sim.tick as f64 * sim.dt();
+    Ok((simulated / wall, rays_per_tick as f64 * sim.tick as f64 / wall))
+}
