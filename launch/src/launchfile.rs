@@ -102,7 +102,10 @@ impl LaunchFile {
                 )));
             }
             if lf.node[..i].iter().any(|o| o.name == n.name) {
-                return Err(invalid(format!("node[{i}]: field `name` {:?} is used twice", n.name)));
+                return Err(invalid(format!(
+                    "node[{i}]: field `name` {:?} is used twice",
+                    n.name
+                )));
             }
         }
         if lf.node.iter().filter(|n| n.role == "sim").count() != 1 {
@@ -152,10 +155,17 @@ mod tests {
     #[test]
     fn bad_role_and_unknown_field_are_named() {
         let bad = "[[node]]\nname='a'\nexec='x'\nrole='boss'\n";
-        let e = LaunchFile::parse(bad, "l.toml").expect_err("bad role").to_string();
-        assert!(e.contains("role") && e.contains("boss") && e.contains("l.toml"), "{e}");
+        let e = LaunchFile::parse(bad, "l.toml")
+            .expect_err("bad role")
+            .to_string();
+        assert!(
+            e.contains("role") && e.contains("boss") && e.contains("l.toml"),
+            "{e}"
+        );
         let unknown = "[[node]]\nname='a'\nexec='x'\nrole='sim'\ncolour='red'\n";
-        let e = LaunchFile::parse(unknown, "l.toml").expect_err("unknown").to_string();
+        let e = LaunchFile::parse(unknown, "l.toml")
+            .expect_err("unknown")
+            .to_string();
         assert!(e.contains("colour"), "{e}");
     }
 
@@ -163,7 +173,10 @@ mod tests {
     fn placeholders_expand_and_unknown_ones_fail() {
         let mut vars = BTreeMap::new();
         vars.insert("session", "s1".to_string());
-        assert_eq!(expand("--x={session}/y", &vars, "n").expect("ok"), "--x=s1/y");
+        assert_eq!(
+            expand("--x={session}/y", &vars, "n").expect("ok"),
+            "--x=s1/y"
+        );
         let e = expand("{nope}", &vars, "n").expect_err("unknown");
         assert!(e.contains("{nope}"), "{e}");
     }

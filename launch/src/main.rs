@@ -22,7 +22,7 @@ struct Cli {
 enum Cmd {
     /// Run one closed-loop episode: simulator, policy and recorder as three
     /// processes over Zenoh, then print the outcome and where the log is.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Print the channels, message counts and time range of an MCAP log.
     Info {
         /// The log.
@@ -73,7 +73,7 @@ fn main() -> ExitCode {
     mineloop_launch::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
-        Cmd::Run(a) => cmd_run(a),
+        Cmd::Run(a) => cmd_run(*a),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -97,7 +97,10 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
             mineloop_policy::POLICIES.join(", ")
         );
     }
-    anyhow::ensure!(a.timeout.is_finite() && a.timeout > 0.0, "--timeout must be a positive number of seconds");
+    anyhow::ensure!(
+        a.timeout.is_finite() && a.timeout > 0.0,
+        "--timeout must be a positive number of seconds"
+    );
     let session = match a.session {
         Some(s) => s,
         None => {
@@ -135,7 +138,9 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
         .map(PathBuf::from)
         .unwrap_or_default();
     let opts = RunOptions {
-        record: a.record.unwrap_or_else(|| PathBuf::from(format!("runs/{session}.mcap"))),
+        record: a
+            .record
+            .unwrap_or_else(|| PathBuf::from(format!("runs/{session}.mcap"))),
         scenario: a.scenario,
         policy: a.policy,
         seed: a.seed,

@@ -58,21 +58,33 @@ pub fn pong(session: &str, endpoint: &str, size: usize) -> anyhow::Result<()> {
         connect: vec![endpoint.to_string()],
         ..Default::default()
     };
-    let z = zenoh::open(zenoh_config(&args, &["tcp/127.0.0.1:0"])?).wait().map_err(anyhow::Error::msg)?;
-    let sub = z.declare_subscriber(format!("{}/perf/ping", keys.prefix())).wait().map_err(anyhow::Error::msg)?;
+    let z = zenoh::open(zenoh_config(&args, &["tcp/127.0.0.1:0"])?)
+        .wait()
+        .map_err(anyhow::Error::msg)?;
+    let sub = z
+        .declare_subscriber(format!("{}/perf/ping", keys.prefix()))
+        .wait()
+        .map_err(anyhow::Error::msg)?;
     let publisher = z
         .declare_publisher(format!("{}/perf/pong", keys.prefix()))
         .congestion_control(CongestionControl::Block)
         .express(true)
         .wait()
         .map_err(anyhow::Error::msg)?;
-    let _token = z.liveliness().declare_token(keys.alive("pong")).wait().map_err(anyhow::Error::msg)?;
+    let _token = z
+        .liveliness()
+        .declare_token(keys.alive("pong"))
+        .wait()
+        .map_err(anyhow::Error::msg)?;
     let reply = vec![0x5au8; size];
     while let Ok(s) = sub.recv() {
-        if s.payload().len() == 0 {
+        if s.payload().is_empty() {
             break;
         }
-        publisher.put(reply.clone()).wait().map_err(anyhow::Error::msg)?;
+        publisher
+            .put(reply.clone())
+            .wait()
+            .map_err(anyhow::Error::msg)?;
     }
     Ok(())
 }
@@ -87,7 +99,15 @@ impl Drop for Kill {
 
 /// Raw Zenoh ping-pong between this process (router on `endpoint`, like the
 /// simulator) and a `pong` child (peer, like a policy): round trips in us.
-pub fn raw_ping_pong(bin_dir: &Path, req: usize, resp: usize, n: usize) -> anyhow::Result<Vec<f64>> {
+/// `gap` idles between pings, as a simulator busy stepping leaves its
+/// policy idle between ticks (an idle process wakes up more slowly).
+pub fn raw_ping_pong(
+    bin_dir: &Path,
+    req: usize,
+    resp: usize,
+    n: usize,
+    gap: Duration,
+) -> anyhow::Result<Vec<f64>> {
     let session = format!("perf-pp-{}", std::process::id());
     let keys = Keys::new(&session)?;
     let port = crate::free_port()?;
@@ -97,9 +117,13 @@ pub fn raw_ping_pong(bin_dir: &Path, req: usize, resp: usize, n: usize) -> anyho
         ..Default::default()
     };
     let mut cfg = zenoh_config(&args, &[])?;
-    cfg.insert_json5("mode", "\"router\"").map_err(anyhow::Error::msg)?;
+    cfg.insert_json5("mode", "\"router\"")
+        .map_err(anyhow::Error::msg)?;
     let z = zenoh::open(cfg).wait().map_err(anyhow::Error::msg)?;
-    let sub = z.declare_subscriber(format!("{}/perf/pong", keys.prefix())).wait().map_err(anyhow::Error::msg)?;
+    let sub = z
+        .declare_subscriber(format!("{}/perf/pong", keys.prefix()))
+        .wait()
+        .map_err(anyhow::Error::msg)?;
     let publisher = z
         .declare_publisher(format!("{}/perf/ping", keys.prefix()))
         .congestion_control(CongestionControl::Block)
@@ -108,24 +132,46 @@ pub fn raw_ping_pong(bin_dir: &Path, req: usize, resp: usize, n: usize) -> anyho
         .map_err(anyhow::Error::msg)?;
     let _child = Kill(
         Command::new(bin_dir.join("mineloop-perf"))
-            .args(["pong", "--session", &session, "--connect", &endpoint, "--size", &resp.to_string()])
+            .args([
+                "pong",
+                "--session",
+                &session,
+                "--connect",
+                &endpoint,
+                "--size",
+                &resp.to_string(),
+            ])
             .stdin(Stdio::null())
             .spawn()?,
     );
     let start = Instant::now();
     loop {
-        let replies = z.liveliness().get(keys.alive("pong")).timeout(Duration::from_millis(200)).wait().map_err(anyhow::Error::msg)?;
+        let replies = z
+            .liveliness()
+            .get(keys.alive("pong"))
+            .timeout(Duration::from_millis(200))
+            .wait()
+            .map_err(anyhow::Error::msg)?;
         if std::iter::from_fn(|| replies.recv().ok()).any(|r| r.result().is_ok()) {
             break;
         }
-        anyhow::ensure!(start.elapsed() < Duration::from_secs(20), "pong process never came up");
+        anyhow::ensure!(
+            start.elapsed() < Duration::from_secs(20),
+            "pong process never came up"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     let ping = vec![0xa5u8; req.max(1)];
     let mut out = Vec::with_capacity(n);
     for i in 0..n + n / 10 {
+        if !gap.is_zero() {
+            std::thread::sleep(gap);
+        }
         let t = Instant::now();
-        publisher.put(ping.clone()).wait().map_err(anyhow::Error::msg)?;
+        publisher
+            .put(ping.clone())
+            .wait()
+            .map_err(anyhow::Error::msg)?;
         sub.recv_timeout(Duration::from_secs(5))
             .map_err(anyhow::Error::msg)?
             .ok_or_else(|| anyhow::anyhow!("pong timed out"))?;
@@ -133,19 +179,34 @@ pub fn raw_ping_pong(bin_dir: &Path, req: usize, resp: usize, n: usize) -> anyho
             out.push(t.elapsed().as_secs_f64() * 1e6);
         }
     }
-    publisher.put(Vec::<u8>::new()).wait().map_err(anyhow::Error::msg)?;
+    publisher
+        .put(Vec::<u8>::new())
+        .wait()
+        .map_err(anyhow::Error::msg)?;
     Ok(out)
 }
 
 /// Runs a real lockstep episode (mineloop-sim and mineloop-policy
 /// processes) and returns the simulator's per-tick round trips in us, with
 /// the episode's sim and wall seconds.
-pub fn lockstep_round_trips(bin_dir: &Path, sim_extra: &[&str]) -> anyhow::Result<(Vec<f64>, f64, f64)> {
+pub fn lockstep_round_trips(
+    bin_dir: &Path,
+    sim_extra: &[&str],
+) -> anyhow::Result<(Vec<f64>, f64, f64)> {
     let session = format!("perf-ls-{}-{}", std::process::id(), crate::free_port()?);
     let endpoint = format!("tcp/127.0.0.1:{}", crate::free_port()?);
     let stats = std::env::temp_dir().join(format!("{session}.json"));
     let stats_s = stats.display().to_string();
-    let mut sim_args = vec!["--session", &session, "--listen", &endpoint, "--wait-for", "policy", "--stats-out", &stats_s];
+    let mut sim_args = vec![
+        "--session",
+        &session,
+        "--listen",
+        &endpoint,
+        "--wait-for",
+        "policy",
+        "--stats-out",
+        &stats_s,
+    ];
     sim_args.extend_from_slice(sim_extra);
     let mut sim = Kill(
         Command::new(bin_dir.join("mineloop-sim"))
@@ -173,7 +234,11 @@ pub fn lockstep_round_trips(bin_dir: &Path, sim_extra: &[&str]) -> anyhow::Resul
         .as_array()
         .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
         .unwrap_or_default();
-    Ok((rtts, v["sim_time_s"].as_f64().unwrap_or(0.0), v["wall_time_s"].as_f64().unwrap_or(0.0)))
+    Ok((
+        rtts,
+        v["sim_time_s"].as_f64().unwrap_or(0.0),
+        v["wall_time_s"].as_f64().unwrap_or(0.0),
+    ))
 }
 
 /// Headless speed: the simulation and the route follower in one process,
@@ -189,7 +254,11 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
             }
         }
     }
-    let rays_per_tick: usize = scn.lidar.iter().map(|l| (l.beams * l.columns) as usize).sum();
+    let rays_per_tick: usize = scn
+        .lidar
+        .iter()
+        .map(|l| (l.beams * l.columns) as usize)
+        .sum();
     let mut sim = Simulation::new(scn, 7)?;
     let mut policy = RouteFollower::default();
     policy.reset(&route_msg(&sim));
@@ -217,5 +286,8 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
     }
     let wall = start.elapsed().as_secs_f64();
     let simulated = sim.tick as f64 * sim.dt();
-    Ok((simulated / wall, rays_per_tick as f64 * sim.tick as f64 / wall))
+    Ok((
+        simulated / wall,
+        rays_per_tick as f64 * sim.tick as f64 / wall,
+    ))
 }

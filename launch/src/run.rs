@@ -2,8 +2,8 @@
 //! propagates Ctrl-C, and reports the episode from its MCAP log.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -144,7 +144,11 @@ pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunErr
     vars.insert("session", opts.session.clone());
     vars.insert("endpoint", opts.endpoint.clone());
     vars.insert("scenario", opts.scenario.clone());
-    vars.insert("seed", opts.seed.map_or_else(|| "scenario".into(), |s| s.to_string()));
+    vars.insert(
+        "seed",
+        opts.seed
+            .map_or_else(|| "scenario".into(), |s| s.to_string()),
+    );
     vars.insert("mode", opts.mode.clone());
     vars.insert("record", opts.record.display().to_string());
     vars.insert("policy", opts.policy.clone());
@@ -159,7 +163,10 @@ pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunErr
             while i < n.args.len() {
                 let a = expand(&n.args[i], &vars, &n.name).map_err(RunError::Expand)?;
                 // `--seed scenario` means: let the simulator use the scenario's seed.
-                if a == "--seed" && n.args.get(i + 1).map(String::as_str) == Some("{seed}") && opts.seed.is_none() {
+                if a == "--seed"
+                    && n.args.get(i + 1).map(String::as_str) == Some("{seed}")
+                    && opts.seed.is_none()
+                {
                     i += 2;
                     continue;
                 }
@@ -249,7 +256,12 @@ pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunErr
 }
 
 /// Waits for the episode to end. Returns whether it was interrupted.
-fn supervise(running: &mut [Running], opts: &RunOptions, stop: &AtomicBool, start: Instant) -> Result<bool, RunError> {
+fn supervise(
+    running: &mut [Running],
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    start: Instant,
+) -> Result<bool, RunError> {
     let mut sim_done_at: Option<Instant> = None;
     loop {
         for r in running.iter_mut().filter(|r| r.status.is_none()) {
@@ -284,7 +296,10 @@ fn supervise(running: &mut [Running], opts: &RunOptions, stop: &AtomicBool, star
             sim_done_at = None;
         }
         if start.elapsed() > opts.timeout {
-            eprintln!("mineloop: run exceeded {:.0} s; stopping it", opts.timeout.as_secs_f64());
+            eprintln!(
+                "mineloop: run exceeded {:.0} s; stopping it",
+                opts.timeout.as_secs_f64()
+            );
             shut_down_in_order(running);
             return Ok(true);
         }
@@ -294,7 +309,10 @@ fn supervise(running: &mut [Running], opts: &RunOptions, stop: &AtomicBool, star
 
 fn wait_role(running: &mut [Running], role: &str, limit: Duration) {
     let start = Instant::now();
-    for r in running.iter_mut().filter(|r| r.role == role && r.status.is_none()) {
+    for r in running
+        .iter_mut()
+        .filter(|r| r.role == role && r.status.is_none())
+    {
         while start.elapsed() < limit {
             if let Ok(Some(st)) = r.child.try_wait() {
                 r.status = Some(st);
@@ -308,7 +326,10 @@ fn wait_role(running: &mut [Running], role: &str, limit: Duration) {
 /// Stops the simulator and policy first, then gives the recorder time to
 /// receive the final status (it stops itself on it) before interrupting it.
 fn shut_down_in_order(running: &mut [Running]) {
-    for r in running.iter().filter(|r| r.status.is_none() && r.role != "recorder") {
+    for r in running
+        .iter()
+        .filter(|r| r.status.is_none() && r.role != "recorder")
+    {
         signal(&r.child, libc::SIGINT);
     }
     wait_role(running, "sim", Duration::from_secs(10));
@@ -324,17 +345,31 @@ pub fn print_report(r: &RunReport) {
     match &r.status {
         Some(st) => {
             let term = mineloop_protocol::v1::Termination::try_from(st.termination)
-                .map(|t| t.as_str_name().trim_start_matches("TERMINATION_").to_lowercase())
+                .map(|t| {
+                    t.as_str_name()
+                        .trim_start_matches("TERMINATION_")
+                        .to_lowercase()
+                })
                 .unwrap_or_else(|_| "unknown".into());
             let state = mineloop_protocol::v1::EpisodeState::try_from(st.state)
-                .map(|t| t.as_str_name().trim_start_matches("EPISODE_STATE_").to_lowercase())
+                .map(|t| {
+                    t.as_str_name()
+                        .trim_start_matches("EPISODE_STATE_")
+                        .to_lowercase()
+                })
                 .unwrap_or_else(|_| "unknown".into());
             println!("  scenario          {} (seed {})", st.scenario, st.seed);
             println!("  state             {state}");
             println!("  termination       {term}");
             println!("  route completion  {:.1} %", 100.0 * st.route_completion);
-            println!("  ticks             {} ({:.1} s simulated)", st.ticks, st.sim_time_s);
-            println!("  episode wall time {:.1} s (run total {:.1} s)", st.wall_time_s, r.wall_s);
+            println!(
+                "  ticks             {} ({:.1} s simulated)",
+                st.ticks, st.sim_time_s
+            );
+            println!(
+                "  episode wall time {:.1} s (run total {:.1} s)",
+                st.wall_time_s, r.wall_s
+            );
             println!(
                 "  controls          {} rejected, {} clamped, {} timed out",
                 st.controls_rejected, st.controls_clamped, st.control_timeouts
@@ -345,5 +380,9 @@ pub fn print_report(r: &RunReport) {
     if r.interrupted {
         println!("  interrupted       yes");
     }
-    println!("  log               {} ({} messages)", r.record.display(), r.messages);
+    println!(
+        "  log               {} ({} messages)",
+        r.record.display(),
+        r.messages
+    );
 }

@@ -4,7 +4,10 @@
 use std::process::Command;
 
 fn mineloop(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mineloop")).args(args).output().expect("run mineloop");
+    let out = Command::new(env!("CARGO_BIN_EXE_mineloop"))
+        .args(args)
+        .output()
+        .expect("run mineloop");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -23,7 +26,10 @@ fn help_lists_the_commands() {
 fn unknown_policy_and_scenario_are_named() {
     let (code, _, err) = mineloop(&["run", "--policy", "teleport"]);
     assert_eq!(code, 1);
-    assert!(err.contains("teleport") && err.contains("external"), "{err}");
+    assert!(
+        err.contains("teleport") && err.contains("external"),
+        "{err}"
+    );
     let (code, _, err) = mineloop(&["run", "--scenario", "nowhere"]);
     assert_eq!(code, 1);
     assert!(err.contains("nowhere"), "{err}");
@@ -32,14 +38,25 @@ fn unknown_policy_and_scenario_are_named() {
 #[test]
 fn bad_launch_file_names_the_field() {
     let path = std::env::temp_dir().join(format!("bad-launch-{}.toml", std::process::id()));
-    std::fs::write(&path, "[[node]]\nname = 'sim'\nexec = 'mineloop-sim'\nrole = 'sim'\nargs = ['{nope}']\n").expect("write");
+    std::fs::write(
+        &path,
+        "[[node]]\nname = 'sim'\nexec = 'mineloop-sim'\nrole = 'sim'\nargs = ['{nope}']\n",
+    )
+    .expect("write");
     let (code, _, err) = mineloop(&["run", "--launch", &path.display().to_string(), "--no-lidar"]);
     assert_eq!(code, 1);
     assert!(err.contains("{nope}"), "{err}");
-    std::fs::write(&path, "[[node]]\nname = 'sim'\nexec = 'mineloop-sim'\nrole = 'sim'\nretries = 3\n").expect("write");
+    std::fs::write(
+        &path,
+        "[[node]]\nname = 'sim'\nexec = 'mineloop-sim'\nrole = 'sim'\nretries = 3\n",
+    )
+    .expect("write");
     let (code, _, err) = mineloop(&["run", "--launch", &path.display().to_string()]);
     assert_eq!(code, 1);
-    assert!(err.contains("retries") && err.contains(&path.display().to_string()), "{err}");
+    assert!(
+        err.contains("retries") && err.contains(&path.display().to_string()),
+        "{err}"
+    );
     let _ = std::fs::remove_file(path);
 }
 

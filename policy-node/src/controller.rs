@@ -95,13 +95,18 @@ impl TrajectoryController {
             };
         }
         // Steering: pure pursuit on the first point beyond the lookahead.
-        let ld = (c.lookahead_base_m + c.lookahead_gain_s * v.max(0.0)).clamp(c.lookahead_min_m, c.lookahead_max_m);
+        let ld = (c.lookahead_base_m + c.lookahead_gain_s * v.max(0.0))
+            .clamp(c.lookahead_min_m, c.lookahead_max_m);
         let target = traj
             .iter()
             .find(|p| p.x > 0.0 && (p.x * p.x + p.y * p.y).sqrt() >= ld)
             .or(traj.last())
             .copied()
-            .unwrap_or(TrajectoryPoint { x: ld, y: 0.0, v: 0.0 });
+            .unwrap_or(TrajectoryPoint {
+                x: ld,
+                y: 0.0,
+                v: 0.0,
+            });
         let d2 = (target.x * target.x + target.y * target.y).max(1e-6);
         let curvature = 2.0 * target.y / d2;
         let steer = ((c.wheelbase_m * curvature).atan() / c.max_steer_rad).clamp(-1.0, 1.0);
@@ -145,7 +150,13 @@ mod tests {
     use super::*;
 
     fn straight(v: f64) -> Vec<TrajectoryPoint> {
-        (1..60).map(|i| TrajectoryPoint { x: i as f64, y: 0.0, v }).collect()
+        (1..60)
+            .map(|i| TrajectoryPoint {
+                x: i as f64,
+                y: 0.0,
+                v,
+            })
+            .collect()
     }
 
     #[test]
@@ -160,9 +171,18 @@ mod tests {
     #[test]
     fn steers_towards_the_side_of_the_path() {
         let mut c = TrajectoryController::default();
-        let left: Vec<_> = (1..60).map(|i| TrajectoryPoint { x: i as f64, y: 0.05 * i as f64, v: 5.0 }).collect();
+        let left: Vec<_> = (1..60)
+            .map(|i| TrajectoryPoint {
+                x: i as f64,
+                y: 0.05 * i as f64,
+                v: 5.0,
+            })
+            .collect();
         assert!(c.control(&left, 5.0, 0.1).steer > 0.05);
-        let right: Vec<_> = left.iter().map(|p| TrajectoryPoint { y: -p.y, ..*p }).collect();
+        let right: Vec<_> = left
+            .iter()
+            .map(|p| TrajectoryPoint { y: -p.y, ..*p })
+            .collect();
         assert!(c.control(&right, 5.0, 0.1).steer < -0.05);
         assert!(c.control(&straight(5.0), 5.0, 0.1).steer.abs() < 1e-9);
     }

@@ -40,7 +40,11 @@ fn main() -> ExitCode {
 
 fn run(args: Args) -> anyhow::Result<()> {
     let Some(mut policy) = make_policy(&args.policy) else {
-        anyhow::bail!("--policy: unknown policy {:?} (available: {})", args.policy, POLICIES.join(", "));
+        anyhow::bail!(
+            "--policy: unknown policy {:?} (available: {})",
+            args.policy,
+            POLICIES.join(", ")
+        );
     };
     anyhow::ensure!(
         args.startup_timeout.is_finite() && args.startup_timeout > 0.0,

@@ -42,7 +42,9 @@ pub enum NodeError {
     #[error("zenoh: {0}")]
     Zenoh(String),
     /// The simulator never answered.
-    #[error("no route on {key} after {secs:.0} s: is mineloop-sim running with --session {session}?")]
+    #[error(
+        "no route on {key} after {secs:.0} s: is mineloop-sim running with --session {session}?"
+    )]
     NoRoute {
         /// Queried key.
         key: String,
@@ -68,11 +70,20 @@ pub struct NodeSummary {
     pub termination: Option<v1::Termination>,
 }
 
-fn fetch_route(session: &zenoh::Session, keys: &Keys, opts: &NodeOptions, stop: &AtomicBool) -> Result<v1::Route, NodeError> {
+fn fetch_route(
+    session: &zenoh::Session,
+    keys: &Keys,
+    opts: &NodeOptions,
+    stop: &AtomicBool,
+) -> Result<v1::Route, NodeError> {
     let key = keys.key(&Topic::Route);
     let start = Instant::now();
     while start.elapsed() < opts.startup_timeout && !stop.load(Ordering::Relaxed) {
-        let replies = session.get(key.clone()).timeout(Duration::from_millis(500)).wait().map_err(zerr)?;
+        let replies = session
+            .get(key.clone())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(zerr)?;
         while let Ok(reply) = replies.recv() {
             if let Ok(sample) = reply.result() {
                 match decode::<v1::Route>(&sample.payload().to_bytes()) {
@@ -91,7 +102,11 @@ fn fetch_route(session: &zenoh::Session, keys: &Keys, opts: &NodeOptions, stop: 
 }
 
 /// Runs `policy` until the episode finishes or `stop` is set.
-pub fn run_node(policy: &mut dyn Policy, opts: &NodeOptions, stop: Arc<AtomicBool>) -> Result<NodeSummary, NodeError> {
+pub fn run_node(
+    policy: &mut dyn Policy,
+    opts: &NodeOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<NodeSummary, NodeError> {
     let keys = Keys::new(&opts.session)?;
     let mut zargs = opts.zenoh.clone();
     if zargs.connect.is_empty() && zargs.zenoh_config.is_none() {
@@ -99,10 +114,21 @@ pub fn run_node(policy: &mut dyn Policy, opts: &NodeOptions, stop: Arc<AtomicBoo
     }
     let config = mineloop_protocol::zenoh_config(&zargs, &["tcp/127.0.0.1:0"])?;
     let session = zenoh::open(config).wait().map_err(zerr)?;
-    let bundles = session.declare_subscriber(keys.key(&Topic::Bundle)).wait().map_err(zerr)?;
-    let status = session.declare_subscriber(keys.key(&Topic::Status)).wait().map_err(zerr)?;
+    let bundles = session
+        .declare_subscriber(keys.key(&Topic::Bundle))
+        .wait()
+        .map_err(zerr)?;
+    let status = session
+        .declare_subscriber(keys.key(&Topic::Status))
+        .wait()
+        .map_err(zerr)?;
     let sensors = if policy.wants_lidar() {
-        Some(session.declare_subscriber(keys.all_sensors()).wait().map_err(zerr)?)
+        Some(
+            session
+                .declare_subscriber(keys.all_sensors())
+                .wait()
+                .map_err(zerr)?,
+        )
     } else {
         None
     };
@@ -114,8 +140,16 @@ pub fn run_node(policy: &mut dyn Policy, opts: &NodeOptions, stop: Arc<AtomicBoo
         .map_err(zerr)?;
     let route = fetch_route(&session, &keys, opts, &stop)?;
     policy.reset(&route);
-    tracing::info!(policy = policy.name(), route_m = route.length_m, "policy ready");
-    let _token = session.liveliness().declare_token(keys.alive("policy")).wait().map_err(zerr)?;
+    tracing::info!(
+        policy = policy.name(),
+        route_m = route.length_m,
+        "policy ready"
+    );
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive("policy"))
+        .wait()
+        .map_err(zerr)?;
 
     let mut summary = NodeSummary::default();
     let mut pending_clouds: HashMap<String, (u64, PointCloud)> = HashMap::new();
@@ -128,7 +162,10 @@ pub fn run_node(policy: &mut dyn Policy, opts: &NodeOptions, stop: Arc<AtomicBoo
                 return finish(session, summary);
             }
         }
-        let Some(sample) = bundles.recv_timeout(Duration::from_millis(100)).map_err(zerr)? else {
+        let Some(sample) = bundles
+            .recv_timeout(Duration::from_millis(100))
+            .map_err(zerr)?
+        else {
             continue;
         };
         let bundle = match decode::<v1::FrameBundle>(&sample.payload().to_bytes()) {
@@ -148,7 +185,9 @@ pub fn run_node(policy: &mut dyn Policy, opts: &NodeOptions, stop: Arc<AtomicBoo
             // Sensor payloads are published before their bundle on the same
             // link, so they are already queued; keep the ones of this tick.
             while let Some(s) = sub.try_recv().map_err(zerr)? {
-                let att = s.attachment().and_then(|a| Attachment::from_bytes(&a.to_bytes()).ok());
+                let att = s
+                    .attachment()
+                    .and_then(|a| Attachment::from_bytes(&a.to_bytes()).ok());
                 if let (Some(att), Ok(pc)) = (att, decode::<PointCloud>(&s.payload().to_bytes())) {
                     pending_clouds.insert(s.key_expr().to_string(), (att.tick, pc));
                 }
@@ -173,7 +212,14 @@ pub fn run_node(policy: &mut dyn Policy, opts: &NodeOptions, stop: Arc<AtomicBoo
             .map_or(0, mineloop_protocol::timestamp_to_nanos);
         publisher
             .put(encode(&control))
-            .attachment(Attachment { tick, sim_time_ns: sim_ns }.to_bytes().to_vec())
+            .attachment(
+                Attachment {
+                    tick,
+                    sim_time_ns: sim_ns,
+                }
+                .to_bytes()
+                .to_vec(),
+            )
             .wait()
             .map_err(zerr)?;
         summary.controls += 1;

@@ -41,7 +41,11 @@ impl RouteFollower {
         }
         let ds = (self.points[c].2 - self.points[a].2).max(1e-3) / 2.0;
         let k = dh.abs() / ds;
-        if k < 1e-6 { f64::INFINITY } else { (LATERAL_ACCEL / k).sqrt() }
+        if k < 1e-6 {
+            f64::INFINITY
+        } else {
+            (LATERAL_ACCEL / k).sqrt()
+        }
     }
 }
 
@@ -71,7 +75,11 @@ impl Policy for RouteFollower {
                 ..Default::default()
             };
         };
-        let pos = ego.pose.as_ref().and_then(|p| p.position).unwrap_or_default();
+        let pos = ego
+            .pose
+            .as_ref()
+            .and_then(|p| p.position)
+            .unwrap_or_default();
         let yaw = ego.yaw;
         if self.points.is_empty() {
             return self.controller.control(&[], ego.speed, 0.1);
@@ -80,7 +88,9 @@ impl Policy for RouteFollower {
         let lo = self.index.saturating_sub(10);
         let hi = (self.index + 60).min(self.points.len());
         let d2 = |i: usize| (self.points[i].0 - pos.x).powi(2) + (self.points[i].1 - pos.y).powi(2);
-        self.index = (lo..hi).min_by(|&a, &b| d2(a).total_cmp(&d2(b))).unwrap_or(self.index);
+        self.index = (lo..hi)
+            .min_by(|&a, &b| d2(a).total_cmp(&d2(b)))
+            .unwrap_or(self.index);
         let (c, s) = (yaw.cos(), yaw.sin());
         let s0 = self.points[self.index].2;
         let mut traj = Vec::new();

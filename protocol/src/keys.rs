@@ -206,7 +206,9 @@ impl Keys {
     /// other sessions and for keys this scheme does not define.
     pub fn topic_of(&self, key: &str) -> Option<Topic> {
         let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
-        let rest = rest.strip_prefix(self.session.as_str())?.strip_prefix('/')?;
+        let rest = rest
+            .strip_prefix(self.session.as_str())?
+            .strip_prefix('/')?;
         Topic::parse(rest)
     }
 

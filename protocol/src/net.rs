@@ -81,7 +81,10 @@ fn endpoints(field: &'static str, list: &[String]) -> Result<String, ConfigError
 /// (peers learn each other over the links they already have), listening on
 /// `--listen` or else on `default_listen` (`tcp/127.0.0.1:0` picks a free
 /// loopback port), connecting to `--connect`.
-pub fn zenoh_config(args: &ZenohArgs, default_listen: &[&str]) -> Result<zenoh::Config, ConfigError> {
+pub fn zenoh_config(
+    args: &ZenohArgs,
+    default_listen: &[&str],
+) -> Result<zenoh::Config, ConfigError> {
     let mut config = match &args.zenoh_config {
         Some(path) => zenoh::Config::from_file(path).map_err(|e| ConfigError::File {
             path: path.clone(),
@@ -104,10 +107,18 @@ pub fn zenoh_config(args: &ZenohArgs, default_listen: &[&str]) -> Result<zenoh::
         }
     };
     if !args.listen.is_empty() {
-        set(&mut config, "listen/endpoints", &endpoints("--listen", &args.listen)?)?;
+        set(
+            &mut config,
+            "listen/endpoints",
+            &endpoints("--listen", &args.listen)?,
+        )?;
     }
     if !args.connect.is_empty() {
-        set(&mut config, "connect/endpoints", &endpoints("--connect", &args.connect)?)?;
+        set(
+            &mut config,
+            "connect/endpoints",
+            &endpoints("--connect", &args.connect)?,
+        )?;
     }
     Ok(config)
 }
@@ -121,9 +132,15 @@ mod tests {
         let cfg = zenoh_config(&ZenohArgs::default(), &["tcp/127.0.0.1:0"]).expect("valid");
         let json = format!("{cfg}");
         let v: serde_json::Value = serde_json::from_str(&json).expect("config is JSON");
-        assert_eq!(v["scouting"]["multicast"]["enabled"], serde_json::json!(false));
+        assert_eq!(
+            v["scouting"]["multicast"]["enabled"],
+            serde_json::json!(false)
+        );
         assert_eq!(v["mode"], serde_json::json!("peer"));
-        assert_eq!(v["listen"]["endpoints"], serde_json::json!(["tcp/127.0.0.1:0"]));
+        assert_eq!(
+            v["listen"]["endpoints"],
+            serde_json::json!(["tcp/127.0.0.1:0"])
+        );
     }
 
     #[test]
@@ -143,6 +160,9 @@ mod tests {
             ..Default::default()
         };
         let err = zenoh_config(&args, &[]).expect_err("missing");
-        assert!(err.to_string().contains("/nonexistent/zenoh.json5"), "{err}");
+        assert!(
+            err.to_string().contains("/nonexistent/zenoh.json5"),
+            "{err}"
+        );
     }
 }

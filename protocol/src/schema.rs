@@ -88,7 +88,8 @@ mod tests {
             Topic::Control,
             Topic::GtScene,
         ] {
-            let bytes = descriptor_set_for(t.schema_name()).expect(t.schema_name());
+            let name = t.schema_name();
+            let bytes = descriptor_set_for(name).unwrap_or_else(|| panic!("{name}"));
             let set = FileDescriptorSet::decode(bytes.as_slice()).expect("decodes");
             let names: Vec<&str> = set.file.iter().map(|f| f.name()).collect();
             // Every import of every file is present before the file itself.

@@ -86,7 +86,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if let Some(t) = args.time_limit {
-        anyhow::ensure!(t.is_finite() && t > 0.0, "--time-limit must be a positive number of seconds, got {t}");
+        anyhow::ensure!(
+            t.is_finite() && t > 0.0,
+            "--time-limit must be a positive number of seconds, got {t}"
+        );
         scenario.episode.time_limit_s = t;
     }
     if let Some(ms) = args.control_timeout_ms {
@@ -112,7 +115,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
     let opts = ServerOptions {
-        episode_id: args.episode_id.unwrap_or_else(|| format!("{}-{seed}", args.session)),
+        episode_id: args
+            .episode_id
+            .unwrap_or_else(|| format!("{}-{seed}", args.session)),
         session: args.session,
         mode: args.mode,
         zenoh: args.zenoh,
@@ -126,9 +131,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             out.ticks,
             out.wall_time_s,
             out.sim_time_s,
-            out.round_trips_us.iter().map(|v| format!("{v:.2}")).collect::<Vec<_>>().join(",")
+            out.round_trips_us
+                .iter()
+                .map(|v| format!("{v:.2}"))
+                .collect::<Vec<_>>()
+                .join(",")
         );
-        std::fs::write(path, json).map_err(|e| anyhow::anyhow!("--stats-out {}: {e}", path.display()))?;
+        std::fs::write(path, json)
+            .map_err(|e| anyhow::anyhow!("--stats-out {}: {e}", path.display()))?;
     }
     println!(
         "episode {}: {:?}, route completion {:.1} %, {} ticks, {:.1} s simulated in {:.1} s",

@@ -80,7 +80,9 @@ pub enum ServerError {
     #[error("zenoh: {0}")]
     Zenoh(String),
     /// A process the episode needs never appeared.
-    #[error("waited {secs:.0} s for {missing:?} on {prefix}/alive/*; start them or drop --wait-for")]
+    #[error(
+        "waited {secs:.0} s for {missing:?} on {prefix}/alive/*; start them or drop --wait-for"
+    )]
     Startup {
         /// Seconds waited.
         secs: f64,
@@ -108,7 +110,12 @@ struct Publishers<'a> {
 }
 
 impl Publishers<'_> {
-    fn put(&mut self, topic: &Topic, msg: &impl Message, att: Attachment) -> Result<(), ServerError> {
+    fn put(
+        &mut self,
+        topic: &Topic,
+        msg: &impl Message,
+        att: Attachment,
+    ) -> Result<(), ServerError> {
         let key = self.keys.key(topic);
         if !self.pubs.contains_key(&key) {
             let p = self
@@ -151,7 +158,11 @@ fn check(sample: &Sample) -> Checked {
         Ok(c) => c,
         Err(e) => return Checked::Malformed(e.to_string()),
     };
-    for (name, v) in [("steer", c.steer), ("throttle", c.throttle), ("brake", c.brake)] {
+    for (name, v) in [
+        ("steer", c.steer),
+        ("throttle", c.throttle),
+        ("brake", c.brake),
+    ] {
         if !v.is_finite() {
             return Checked::Malformed(format!("control for tick {}: {name} is {v}", c.tick));
         }
@@ -305,7 +316,11 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
             })
             .collect(),
         length_m: r.length(),
-        checkpoints: r.checkpoints().iter().map(|c| point(c.x, c.y, c.z)).collect(),
+        checkpoints: r
+            .checkpoints()
+            .iter()
+            .map(|c| point(c.x, c.y, c.z))
+            .collect(),
     }
 }
 
@@ -317,9 +332,9 @@ fn point_cloud(sim: &Simulation, sensor: usize, data: Vec<u8>) -> fg::PointCloud
         r#type: ty as i32,
     };
     fg::PointCloud {
-        timestamp: Some(mineloop_protocol::duration_to_timestamp(Duration::from_nanos(
-            sim.sim_time_ns(),
-        ))),
+        timestamp: Some(mineloop_protocol::duration_to_timestamp(
+            Duration::from_nanos(sim.sim_time_ns()),
+        )),
         frame_id: sim.lidars[sensor].spec.id.clone(),
         pose: Some(pose_msg(&rapier3d::prelude::Pose::identity())),
         point_stride: POINT_STRIDE as u32,
@@ -373,11 +388,19 @@ fn scene(sim: &Simulation) -> fg::SceneUpdate {
             .iter()
             .map(|p| {
                 let (nx, ny) = (-p.heading.sin(), p.heading.cos());
-                point(p.x + side * p.half_width * nx, p.y + side * p.half_width * ny, p.z + 0.1)
+                point(
+                    p.x + side * p.half_width * nx,
+                    p.y + side * p.half_width * ny,
+                    p.z + 0.1,
+                )
             })
             .collect::<Vec<_>>()
     };
-    let centre = route.points.iter().map(|p| point(p.x, p.y, p.z + 0.1)).collect();
+    let centre = route
+        .points
+        .iter()
+        .map(|p| point(p.x, p.y, p.z + 0.1))
+        .collect();
     fg::SceneUpdate {
         deletions: vec![],
         entities: vec![fg::SceneEntity {
@@ -441,7 +464,11 @@ fn wait_for_roles(
 }
 
 /// Runs one episode of `sim` over Zenoh until it ends or `stop` is set.
-pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -> Result<Outcome, ServerError> {
+pub fn serve(
+    mut sim: Simulation,
+    opts: &ServerOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<Outcome, ServerError> {
     let keys = Keys::new(&opts.session)?;
     let mut config = mineloop_protocol::zenoh_config(&opts.zenoh, &[DEFAULT_LISTEN])?;
     // The simulator is the hub of a session: in router mode it forwards
@@ -476,7 +503,11 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
         pubs: Default::default(),
     };
 
-    let status = |sim: &Simulation, state: v1::EpisodeState, term: v1::Termination, st: &ControlStats, wall: f64| {
+    let status = |sim: &Simulation,
+                  state: v1::EpisodeState,
+                  term: v1::Termination,
+                  st: &ControlStats,
+                  wall: f64| {
         v1::EpisodeStatus {
             stamp: Some(stamp(sim.tick, sim.sim_time_ns())),
             episode_id: opts.episode_id.clone(),
@@ -498,13 +529,23 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
     let att0 = Attachment::default();
     pubs.put(
         &Topic::Status,
-        &status(&sim, v1::EpisodeState::Waiting, v1::Termination::Unspecified, &stats, 0.0),
+        &status(
+            &sim,
+            v1::EpisodeState::Waiting,
+            v1::Termination::Unspecified,
+            &stats,
+            0.0,
+        ),
         att0,
     )?;
     wait_for_roles(&session, &keys, &opts.wait_for, opts.startup_timeout, &stop)?;
     tracing::info!(session = %opts.session, mode = ?opts.mode, "episode starts");
 
-    pubs.put(&Topic::Route, &v1::Route::decode(encode(&route_msg(&sim)).as_slice()).unwrap_or_default(), att0)?;
+    pubs.put(
+        &Topic::Route,
+        &v1::Route::decode(encode(&route_msg(&sim)).as_slice()).unwrap_or_default(),
+        att0,
+    )?;
     pubs.put(&Topic::GtScene, &scene(&sim), att0)?;
     let start = Instant::now();
     let mut sweeps = sim.initial_sweeps();
@@ -521,34 +562,42 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
             tick,
             sim_time_ns: sim.sim_time_ns(),
         };
-        let mut event = |pubs: &mut Publishers, sim: &Simulation, kind: v1::EventKind, detail: String| {
-            let count = event_counts.entry(kind as i32).or_insert(0);
-            *count += 1;
-            // At most one event of a kind per tick; `count` carries the total.
-            if event_tick.insert(kind as i32, tick) == Some(tick) {
-                return Ok(());
-            }
-            match kind {
-                v1::EventKind::EpisodeStart | v1::EventKind::EpisodeEnd | v1::EventKind::BackOnRoad => {
-                    tracing::info!(tick, ?kind, "{detail}")
+        let mut event =
+            |pubs: &mut Publishers, sim: &Simulation, kind: v1::EventKind, detail: String| {
+                let count = event_counts.entry(kind as i32).or_insert(0);
+                *count += 1;
+                // At most one event of a kind per tick; `count` carries the total.
+                if event_tick.insert(kind as i32, tick) == Some(tick) {
+                    return Ok(());
                 }
-                _ => tracing::warn!(tick, ?kind, "{detail}"),
-            }
-            let p = sim.ego_pose().translation;
-            pubs.put(
-                &Topic::Events,
-                &v1::EpisodeEvent {
-                    stamp: Some(stamp(tick, sim.sim_time_ns())),
-                    kind: kind as i32,
-                    detail,
-                    position: Some(point(p.x as f64, p.y as f64, p.z as f64)),
-                    count: *count,
-                },
-                att,
-            )
-        };
+                match kind {
+                    v1::EventKind::EpisodeStart
+                    | v1::EventKind::EpisodeEnd
+                    | v1::EventKind::BackOnRoad => {
+                        tracing::info!(tick, ?kind, "{detail}")
+                    }
+                    _ => tracing::warn!(tick, ?kind, "{detail}"),
+                }
+                let p = sim.ego_pose().translation;
+                pubs.put(
+                    &Topic::Events,
+                    &v1::EpisodeEvent {
+                        stamp: Some(stamp(tick, sim.sim_time_ns())),
+                        kind: kind as i32,
+                        detail,
+                        position: Some(point(p.x as f64, p.y as f64, p.z as f64)),
+                        count: *count,
+                    },
+                    att,
+                )
+            };
         if tick == 0 {
-            event(&mut pubs, &sim, v1::EventKind::EpisodeStart, format!("scenario {} seed {}", sim.scenario.name, sim.seed))?;
+            event(
+                &mut pubs,
+                &sim,
+                v1::EventKind::EpisodeStart,
+                format!("scenario {} seed {}", sim.scenario.name, sim.seed),
+            )?;
         }
         let clock = v1::Clock {
             stamp: Some(stamp(tick, att.sim_time_ns)),
@@ -583,24 +632,38 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
             ego: Some(ego),
             navigation: Some(nav),
             captures,
-            keyframe: tick % 5 == 0,
+            keyframe: tick.is_multiple_of(5),
         };
         let bundle_sent = Instant::now();
         pubs.put(&Topic::Bundle, &bundle, att)?;
         let wall = start.elapsed().as_secs_f64();
-        pubs.put(&Topic::Status, &status(&sim, v1::EpisodeState::Running, v1::Termination::Unspecified, &stats, wall), att)?;
+        pubs.put(
+            &Topic::Status,
+            &status(
+                &sim,
+                v1::EpisodeState::Running,
+                v1::Termination::Unspecified,
+                &stats,
+                wall,
+            ),
+            att,
+        )?;
 
         // Take the control of this tick.
         let (chosen, applied_status) = match opts.mode {
             StepMode::Lockstep => {
-                let deadline = Instant::now() + Duration::from_millis(sim.scenario.episode.control_timeout_ms);
+                let deadline =
+                    Instant::now() + Duration::from_millis(sim.scenario.episode.control_timeout_ms);
                 let mut found = None;
                 while found.is_none() && !stop.load(Ordering::Relaxed) {
                     let left = deadline.saturating_duration_since(Instant::now());
                     if left.is_zero() {
                         break;
                     }
-                    let Some(sample) = controls.recv_timeout(left.min(Duration::from_millis(100))).map_err(zerr)? else {
+                    let Some(sample) = controls
+                        .recv_timeout(left.min(Duration::from_millis(100)))
+                        .map_err(zerr)?
+                    else {
                         continue;
                     };
                     match check(&sample) {
@@ -610,7 +673,15 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
                         }
                         Checked::Valid(c, _) if c.tick != tick => {
                             stats.wrong_tick += 1;
-                            event(&mut pubs, &sim, v1::EventKind::ControlWrongTick, format!("control stamped tick {} while waiting for tick {tick}; ignored", c.tick))?;
+                            event(
+                                &mut pubs,
+                                &sim,
+                                v1::EventKind::ControlWrongTick,
+                                format!(
+                                    "control stamped tick {} while waiting for tick {tick}; ignored",
+                                    c.tick
+                                ),
+                            )?;
                         }
                         Checked::Valid(c, clamped) => {
                             round_trips_us.push(bundle_sent.elapsed().as_secs_f64() * 1e6);
@@ -623,7 +694,15 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
                         stats.consecutive_timeouts = 0;
                         if clamped {
                             stats.clamped += 1;
-                            event(&mut pubs, &sim, v1::EventKind::ControlClamped, format!("control for tick {tick} out of range (steer {}, throttle {}, brake {}); clamped", c.steer, c.throttle, c.brake))?;
+                            event(
+                                &mut pubs,
+                                &sim,
+                                v1::EventKind::ControlClamped,
+                                format!(
+                                    "control for tick {tick} out of range (steer {}, throttle {}, brake {}); clamped",
+                                    c.steer, c.throttle, c.brake
+                                ),
+                            )?;
                         }
                         (Some(c), if clamped { "clamped" } else { "ok" })
                     }
@@ -633,7 +712,15 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
                         }
                         stats.timeouts += 1;
                         stats.consecutive_timeouts += 1;
-                        event(&mut pubs, &sim, v1::EventKind::ControlTimeout, format!("no control for tick {tick} within {} ms; braking", sim.scenario.episode.control_timeout_ms))?;
+                        event(
+                            &mut pubs,
+                            &sim,
+                            v1::EventKind::ControlTimeout,
+                            format!(
+                                "no control for tick {tick} within {} ms; braking",
+                                sim.scenario.episode.control_timeout_ms
+                            ),
+                        )?;
                         (None, "timeout_brake")
                     }
                 }
@@ -648,21 +735,32 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
                         Checked::Valid(c, clamped) => {
                             if clamped {
                                 stats.clamped += 1;
-                                event(&mut pubs, &sim, v1::EventKind::ControlClamped, format!("control for tick {} out of range; clamped", c.tick))?;
+                                event(
+                                    &mut pubs,
+                                    &sim,
+                                    v1::EventKind::ControlClamped,
+                                    format!("control for tick {} out of range; clamped", c.tick),
+                                )?;
                             }
                             latest = Some(c);
                             last_control_wall = Instant::now();
                         }
                     }
                 }
-                let fresh = last_control_wall.elapsed() < Duration::from_millis(sim.scenario.episode.control_timeout_ms);
+                let fresh = last_control_wall.elapsed()
+                    < Duration::from_millis(sim.scenario.episode.control_timeout_ms);
                 if latest.is_some() && fresh {
                     stats.consecutive_timeouts = 0;
                     (latest.clone(), "latest")
                 } else {
                     stats.timeouts += 1;
                     stats.consecutive_timeouts += 1;
-                    event(&mut pubs, &sim, v1::EventKind::ControlTimeout, format!("no fresh control at tick {tick}; braking"))?;
+                    event(
+                        &mut pubs,
+                        &sim,
+                        v1::EventKind::ControlTimeout,
+                        format!("no fresh control at tick {tick}; braking"),
+                    )?;
                     (None, "timeout_brake")
                 }
             }
@@ -691,13 +789,31 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
         let (report, new_sweeps): (TickReport, _) = sim.step(act);
         sweeps = new_sweeps;
         if report.left_road {
-            event(&mut pubs, &sim, v1::EventKind::OffRoad, format!("left the road at s = {:.1} m, lateral {:.1} m", sim.projection.s, sim.projection.lateral))?;
+            event(
+                &mut pubs,
+                &sim,
+                v1::EventKind::OffRoad,
+                format!(
+                    "left the road at s = {:.1} m, lateral {:.1} m",
+                    sim.projection.s, sim.projection.lateral
+                ),
+            )?;
         }
         if report.back_on_road {
-            event(&mut pubs, &sim, v1::EventKind::BackOnRoad, format!("back on the road at s = {:.1} m", sim.projection.s))?;
+            event(
+                &mut pubs,
+                &sim,
+                v1::EventKind::BackOnRoad,
+                format!("back on the road at s = {:.1} m", sim.projection.s),
+            )?;
         }
         if report.collided {
-            event(&mut pubs, &sim, v1::EventKind::Collision, "chassis contact with terrain, berm or machine".into())?;
+            event(
+                &mut pubs,
+                &sim,
+                v1::EventKind::Collision,
+                "chassis contact with terrain, berm or machine".into(),
+            )?;
         }
         if let Some(end) = report.ending {
             break match end {
@@ -728,7 +844,11 @@ pub fn serve(mut sim: Simulation, opts: &ServerOptions, stop: Arc<AtomicBool>) -
         count: 1,
     };
     pubs.put(&Topic::Events, &end_event, att)?;
-    pubs.put(&Topic::Status, &status(&sim, v1::EpisodeState::Finished, termination, &stats, wall), att)?;
+    pubs.put(
+        &Topic::Status,
+        &status(&sim, v1::EpisodeState::Finished, termination, &stats, wall),
+        att,
+    )?;
     drop(pubs);
     // Closing flushes what is queued before the process exits.
     session.close().wait().map_err(zerr)?;

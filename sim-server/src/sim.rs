@@ -82,7 +82,8 @@ impl Simulation {
         let world = world::generate(&scenario, seed)?;
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::new(0.0, 0.0, -9.81);
-        physics.integration_parameters.dt = scenario.episode.dt_s as f32 / scenario.episode.physics_substeps as f32;
+        physics.integration_parameters.dt =
+            scenario.episode.dt_s as f32 / scenario.episode.physics_substeps as f32;
 
         // rapier's heightfield is Y-up with rows along its local z. Rotating
         // it +90 degrees about x maps local (x, h, z) to world (x, -z, h), so
@@ -109,7 +110,12 @@ impl Simulation {
             Rotation::from_rotation_z(start.heading as f32),
         );
         let spec = TruckSpec::default();
-        let truck = Truck::spawn(&mut physics, spec, scenario.vehicle.payload_kg as f32, spawn);
+        let truck = Truck::spawn(
+            &mut physics,
+            spec,
+            scenario.vehicle.payload_kg as f32,
+            spawn,
+        );
         let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
         let projection = world.route.project(start.x, start.y, None);
         let mut sim = Simulation {
@@ -222,10 +228,10 @@ impl Simulation {
 
         let mut report = TickReport::default();
         let p = self.ego_pose().translation;
-        self.projection = self
-            .world
-            .route
-            .project(p.x as f64, p.y as f64, Some(self.projection.index));
+        self.projection =
+            self.world
+                .route
+                .project(p.x as f64, p.y as f64, Some(self.projection.index));
         self.max_progress = self.max_progress.max(self.projection.s);
         let half_width = self.world.route.points[self.projection.index].half_width;
         let off_road = self.projection.lateral.abs() > half_width;
@@ -281,15 +287,28 @@ mod tests {
         let t = &sim.world.terrain;
         // Off the grid nodes: parry 0.31's heightfield misses a ray that runs
         // exactly vertically through a vertex (found while writing this test).
-        for (x, y) in [(-199.63, 150.21), (120.4, -80.3), (10.5, 5.5), (-300.2, -310.7)] {
+        for (x, y) in [
+            (-199.63, 150.21),
+            (120.4, -80.3),
+            (10.5, 5.5),
+            (-300.2, -310.7),
+        ] {
             let expected = t.height_at(x, y) as f32;
             let ray = Ray::new(Vector::new(x as f32, y as f32, 500.0), -Vector::Z);
             let (_, toi) = sim
                 .physics
-                .cast_ray(&ray, 1000.0, true, QueryFilter::default().exclude_rigid_body(sim.truck.body))
+                .cast_ray(
+                    &ray,
+                    1000.0,
+                    true,
+                    QueryFilter::default().exclude_rigid_body(sim.truck.body),
+                )
                 .expect("terrain below");
             let hit_z = 500.0 - toi;
-            assert!((hit_z - expected).abs() < 0.3, "({x},{y}): ray {hit_z} grid {expected}");
+            assert!(
+                (hit_z - expected).abs() < 0.3,
+                "({x},{y}): ray {hit_z} grid {expected}"
+            );
         }
     }
 
@@ -298,8 +317,18 @@ mod tests {
         let sim = Simulation::new(short(), 3).expect("world");
         let start = sim.world.route.points[0];
         let p = sim.ego_pose().translation;
-        assert!((p.z as f64 - start.z).abs() < 0.15, "ego z {} road {}", p.z, start.z);
-        assert!(sim.truck.wheels().iter().all(|w| w.raycast_info().is_in_contact));
+        assert!(
+            (p.z as f64 - start.z).abs() < 0.15,
+            "ego z {} road {}",
+            p.z,
+            start.z
+        );
+        assert!(
+            sim.truck
+                .wheels()
+                .iter()
+                .all(|w| w.raycast_info().is_in_contact)
+        );
         assert!(sim.truck.speed(&sim.physics).abs() < 0.05);
         assert!(!sim.truck.in_collision(&sim.physics));
     }
@@ -341,7 +370,11 @@ mod tests {
                 };
                 let (_, sweeps) = sim.step(act);
                 let p = sim.ego_pose();
-                poses.push((p.translation.to_array(), p.rotation.to_array(), sweeps[0].data.clone()));
+                poses.push((
+                    p.translation.to_array(),
+                    p.rotation.to_array(),
+                    sweeps[0].data.clone(),
+                ));
             }
             poses
         };

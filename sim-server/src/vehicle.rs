@@ -138,7 +138,11 @@ impl Truck {
         let box_h = (spec.height_m - spec.clearance_m) / 2.0;
         let collider = world.insert_collider(
             ColliderBuilder::cuboid(spec.length_m / 2.0, spec.width_m / 2.0, box_h)
-                .translation(Vector::new(spec.wheelbase_m / 2.0, 0.0, spec.clearance_m + box_h))
+                .translation(Vector::new(
+                    spec.wheelbase_m / 2.0,
+                    0.0,
+                    spec.clearance_m + box_h,
+                ))
                 .mass(spec.empty_mass_kg)
                 .friction(0.4)
                 .active_events(ActiveEvents::COLLISION_EVENTS),
@@ -269,9 +273,19 @@ impl Truck {
             &mut world.colliders,
             filter,
         );
-        let before: Vec<f32> = self.controller.wheels().iter().map(|w| w.rotation).collect();
+        let before: Vec<f32> = self
+            .controller
+            .wheels()
+            .iter()
+            .map(|w| w.rotation)
+            .collect();
         self.controller.update_vehicle(dt, queries);
-        for ((rate, w), b) in self.spin_rates.iter_mut().zip(self.controller.wheels()).zip(before) {
+        for ((rate, w), b) in self
+            .spin_rates
+            .iter_mut()
+            .zip(self.controller.wheels())
+            .zip(before)
+        {
             *rate = (w.rotation - b) / dt;
         }
         world.step();

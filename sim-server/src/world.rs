@@ -72,7 +72,13 @@ impl Route {
     /// Sparse target points, every `CHECKPOINT_SPACING_M`, ending at the goal.
     pub fn checkpoints(&self) -> Vec<RoutePoint> {
         let step = (CHECKPOINT_SPACING_M / ROUTE_SPACING_M) as usize;
-        let mut out: Vec<RoutePoint> = self.points.iter().skip(step).step_by(step).copied().collect();
+        let mut out: Vec<RoutePoint> = self
+            .points
+            .iter()
+            .skip(step)
+            .step_by(step)
+            .copied()
+            .collect();
         if let Some(last) = self.points.last()
             && out.last().is_none_or(|p| p.s < last.s)
         {
@@ -126,7 +132,11 @@ impl Route {
         let i = ((s / ROUTE_SPACING_M).floor().max(0.0) as usize).min(self.points.len() - 1);
         let j = (i + 1).min(self.points.len() - 1);
         let (a, b) = (self.points[i], self.points[j]);
-        let t = if b.s > a.s { ((s - a.s) / (b.s - a.s)).clamp(0.0, 1.0) } else { 0.0 };
+        let t = if b.s > a.s {
+            ((s - a.s) / (b.s - a.s)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         RoutePoint {
             x: a.x + t * (b.x - a.x),
             y: a.y + t * (b.y - a.y),
@@ -260,7 +270,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let h0: f64 = rng.random_range(-0.3..0.3);
     let heading = |s: f64| {
         let tau = std::f64::consts::TAU;
-        h0 + a1 * ((tau * s / l1 + p1).sin() - p1.sin()) + a2 * ((tau * s / l2 + p2).sin() - p2.sin())
+        h0 + a1 * ((tau * s / l1 + p1).sin() - p1.sin())
+            + a2 * ((tau * s / l2 + p2).sin() - p2.sin())
     };
     // Ramp: smoothstep climb between 25 % and 75 % of the route, whose
     // steepest grade is `max_grade` (smoothstep's peak slope is 1.5).
@@ -315,9 +326,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let res = scn.terrain.resolution_m;
     let n = (scn.terrain.size_m / res).round() as usize + 1;
     let (x0, y0) = (-half, -half);
-    let noise = ValueNoise {
-        seed: rng.random(),
-    };
+    let noise = ValueNoise { seed: rng.random() };
     let relief = scn.terrain.relief_m;
     let base = rise * 0.5;
     let mut natural = vec![0f64; n * n];
@@ -405,10 +414,17 @@ mod tests {
             let (nx, ny) = (-p.heading.sin(), p.heading.cos());
             for off in [-10.0, 0.0, 10.0] {
                 let h = w.terrain.height_at(p.x + nx * off, p.y + ny * off);
-                assert!((h - p.z).abs() < 0.35, "road at s={} off={off}: {h} vs {}", p.s, p.z);
+                assert!(
+                    (h - p.z).abs() < 0.35,
+                    "road at s={} off={off}: {h} vs {}",
+                    p.s,
+                    p.z
+                );
             }
             let berm_off = p.half_width + SHOULDER_M + BERM_HALF_BASE_M;
-            let hb = w.terrain.height_at(p.x + nx * berm_off, p.y + ny * berm_off);
+            let hb = w
+                .terrain
+                .height_at(p.x + nx * berm_off, p.y + ny * berm_off);
             assert!(hb > p.z + 1.0, "berm at s={}: {hb} vs road {}", p.s, p.z);
         }
     }

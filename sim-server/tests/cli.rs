@@ -3,15 +3,24 @@
 use std::process::Command;
 
 fn sim(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mineloop-sim")).args(args).output().expect("run mineloop-sim");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = Command::new(env!("CARGO_BIN_EXE_mineloop-sim"))
+        .args(args)
+        .output()
+        .expect("run mineloop-sim");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 #[test]
 fn unknown_scenario_lists_the_builtins() {
     let (code, err) = sim(&["--scenario", "no-such-mine"]);
     assert_eq!(code, 1);
-    assert!(err.contains("no-such-mine") && err.contains("haul-road-short"), "{err}");
+    assert!(
+        err.contains("no-such-mine") && err.contains("haul-road-short"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -20,7 +29,10 @@ fn bad_scenario_file_names_file_and_field() {
     std::fs::write(&path, "name = 'x'\nseed = 'seven'\n").expect("write");
     let (code, err) = sim(&["--scenario", &path.display().to_string()]);
     assert_eq!(code, 1);
-    assert!(err.contains(&path.display().to_string()) && err.contains("seed"), "{err}");
+    assert!(
+        err.contains(&path.display().to_string()) && err.contains("seed"),
+        "{err}"
+    );
     assert!(!err.contains("panicked"), "{err}");
     let _ = std::fs::remove_file(path);
 }

@@ -4,8 +4,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
-use mineloop_protocol::v1::{AppliedControl, Clock, Control, EpisodeState, FrameBundle, Termination};
 use mineloop_protocol::decode;
+use mineloop_protocol::v1::{
+    AppliedControl, Clock, Control, EpisodeState, FrameBundle, Termination,
+};
 use mineloop_tests::{LIGHT_LIDAR, Proc, free_port, unique_session};
 
 #[test]
@@ -17,22 +19,49 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
     let log_s = log.display().to_string();
 
     let mut sim_args = vec![
-        "--session", &session, "--listen", &endpoint, "--wait-for", "policy,recorder",
-        "--startup-timeout", "60",
+        "--session",
+        &session,
+        "--listen",
+        &endpoint,
+        "--wait-for",
+        "policy,recorder",
+        "--startup-timeout",
+        "60",
     ];
     sim_args.extend_from_slice(LIGHT_LIDAR);
     let mut sim = Proc::start("mineloop-sim", &sim_args);
     let mut rec = Proc::start(
         "mineloop-recorder",
-        &["record", "--session", &session, "--out", &log_s, "--until-episode-end", "--connect", &endpoint],
+        &[
+            "record",
+            "--session",
+            &session,
+            "--out",
+            &log_s,
+            "--until-episode-end",
+            "--connect",
+            &endpoint,
+        ],
     );
-    let mut pol = Proc::start("mineloop-policy", &["--session", &session, "--connect", &endpoint]);
+    let mut pol = Proc::start(
+        "mineloop-policy",
+        &["--session", &session, "--connect", &endpoint],
+    );
 
-    assert!(sim.wait(Duration::from_secs(300)).success(), "simulator failed");
-    assert!(rec.wait(Duration::from_secs(30)).success(), "recorder failed");
+    assert!(
+        sim.wait(Duration::from_secs(300)).success(),
+        "simulator failed"
+    );
+    assert!(
+        rec.wait(Duration::from_secs(30)).success(),
+        "recorder failed"
+    );
     assert!(pol.wait(Duration::from_secs(30)).success(), "policy failed");
     let sim_out = sim.stdout();
-    assert!(sim_out.contains("RouteCompleted"), "simulator said: {sim_out}");
+    assert!(
+        sim_out.contains("RouteCompleted"),
+        "simulator said: {sim_out}"
+    );
 
     // Every expected channel is there with its schema.
     let info = mineloop_recorder::info(&log).expect("log readable");
@@ -51,7 +80,9 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
         ("/gt/scene", "foxglove.SceneUpdate"),
     ];
     for (topic, schema) in expected {
-        let ch = info.channel(topic).unwrap_or_else(|| panic!("{topic} missing: {info}"));
+        let ch = info
+            .channel(topic)
+            .unwrap_or_else(|| panic!("{topic} missing: {info}"));
         assert_eq!(ch.schema.as_deref(), Some(schema), "{topic}");
         assert!(ch.messages > 0, "{topic} empty");
     }
@@ -63,15 +94,25 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
     for m in msgs.iter().filter(|m| m.topic == "/sim/clock") {
         let c: Clock = decode(&m.data).expect("clock");
         let tick = c.stamp.expect("stamp").tick;
-        assert!(last.is_none_or(|l| tick == l + 1), "clock tick {tick} after {last:?}");
-        assert_eq!(m.log_time, (tick as f64 * c.dt * 1e9).round() as u64, "log time of tick {tick}");
+        assert!(
+            last.is_none_or(|l| tick == l + 1),
+            "clock tick {tick} after {last:?}"
+        );
+        assert_eq!(
+            m.log_time,
+            (tick as f64 * c.dt * 1e9).round() as u64,
+            "log time of tick {tick}"
+        );
         last = Some(tick);
     }
     let mut last_bundle: Option<u64> = None;
     for m in msgs.iter().filter(|m| m.topic == "/sim/bundle") {
         let b: FrameBundle = decode(&m.data).expect("bundle");
         let tick = b.stamp.expect("stamp").tick;
-        assert!(last_bundle.is_none_or(|l| tick > l), "bundle tick {tick} after {last_bundle:?}");
+        assert!(
+            last_bundle.is_none_or(|l| tick > l),
+            "bundle tick {tick} after {last_bundle:?}"
+        );
         assert_eq!(b.captures.len(), 1, "one LiDAR sweep per bundle");
         last_bundle = Some(tick);
         bundles += 1;
@@ -101,10 +142,16 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
         assert_eq!(a.brake, f(got.brake));
         applied_ticks.insert(tick);
     }
-    assert_eq!(applied_ticks.len(), sent.len(), "every control sent was applied");
+    assert_eq!(
+        applied_ticks.len(),
+        sent.len(),
+        "every control sent was applied"
+    );
 
     // The last status says the route was completed.
-    let st = mineloop_recorder::last_status(&log).expect("read").expect("status");
+    let st = mineloop_recorder::last_status(&log)
+        .expect("read")
+        .expect("status");
     assert_eq!(st.state, EpisodeState::Finished as i32);
     assert_eq!(st.termination, Termination::RouteCompleted as i32);
     assert!((st.route_completion - 1.0).abs() < 1e-9);
@@ -112,7 +159,12 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
     // at the time of the tick they answer.
     for m in msgs.iter().filter(|m| m.topic == "/policy/control") {
         let c: Control = decode(&m.data).expect("control");
-        assert_eq!(m.log_time, c.tick * 100_000_000, "control of tick {}", c.tick);
+        assert_eq!(
+            m.log_time,
+            c.tick * 100_000_000,
+            "control of tick {}",
+            c.tick
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

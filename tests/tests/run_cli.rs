@@ -27,22 +27,47 @@ fn two_lockstep_runs_with_one_seed_give_identical_trajectories() {
         let mut run = Proc::start(
             "mineloop",
             &[
-                "run", "--seed", "5", "--session", &session, "--record", &log_s, "--time-limit", "15",
-                "--lidar-columns", "32",
+                "run",
+                "--seed",
+                "5",
+                "--session",
+                &session,
+                "--record",
+                &log_s,
+                "--time-limit",
+                "15",
+                "--lidar-columns",
+                "32",
             ],
         );
-        assert!(run.wait(Duration::from_secs(240)).success(), "run {i} failed");
+        assert!(
+            run.wait(Duration::from_secs(240)).success(),
+            "run {i} failed"
+        );
         let out = run.stdout();
         assert!(out.contains("termination       timeout"), "run {i}: {out}");
         assert!(out.contains(&log_s), "report names the log: {out}");
         trajectories.push(ego_trajectory(&log));
     }
     assert_eq!(trajectories[0].len(), 150, "15 s at 10 Hz");
-    let moved = trajectories[0].last().and_then(|e| e.pose).and_then(|p| p.position).expect("pose");
-    let start = trajectories[0][0].pose.and_then(|p| p.position).expect("pose");
-    assert!((moved.x - start.x).hypot(moved.y - start.y) > 30.0, "the truck drove");
+    let moved = trajectories[0]
+        .last()
+        .and_then(|e| e.pose)
+        .and_then(|p| p.position)
+        .expect("pose");
+    let start = trajectories[0][0]
+        .pose
+        .and_then(|p| p.position)
+        .expect("pose");
+    assert!(
+        (moved.x - start.x).hypot(moved.y - start.y) > 30.0,
+        "the truck drove"
+    );
     // Exact equality: same seed and policy give bit-identical states.
-    assert!(trajectories[0] == trajectories[1], "ego trajectories differ");
+    assert!(
+        trajectories[0] == trajectories[1],
+        "ego trajectories differ"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -54,7 +79,15 @@ fn ctrl_c_mid_episode_leaves_a_valid_log() {
     let session = unique_session("sigint");
     let mut run = Proc::start(
         "mineloop",
-        &["run", "--session", &session, "--record", &log_s, "--lidar-columns", "32"],
+        &[
+            "run",
+            "--session",
+            &session,
+            "--record",
+            &log_s,
+            "--lidar-columns",
+            "32",
+        ],
     );
     // Let the episode get going, then interrupt it like a user would.
     let start = std::time::Instant::now();
@@ -69,11 +102,23 @@ fn ctrl_c_mid_episode_leaves_a_valid_log() {
     let status = run.wait(Duration::from_secs(60));
     assert!(status.success(), "mineloop run exit after Ctrl-C: {status}");
     let info = mineloop_recorder::info(&log).expect("valid log after Ctrl-C");
-    assert!(info.from_summary, "log was finalized (has its summary): {info}");
+    assert!(
+        info.from_summary,
+        "log was finalized (has its summary): {info}"
+    );
     assert!(info.incomplete.is_none(), "{info}");
-    let st = mineloop_recorder::last_status(&log).expect("read").expect("status");
-    assert_eq!(st.state, EpisodeState::Finished as i32, "final status recorded");
-    assert_eq!(st.termination, mineloop_protocol::v1::Termination::Interrupted as i32);
+    let st = mineloop_recorder::last_status(&log)
+        .expect("read")
+        .expect("status");
+    assert_eq!(
+        st.state,
+        EpisodeState::Finished as i32,
+        "final status recorded"
+    );
+    assert_eq!(
+        st.termination,
+        mineloop_protocol::v1::Termination::Interrupted as i32
+    );
     let out = run.stdout();
     assert!(out.contains("interrupted"), "{out}");
     let _ = std::fs::remove_dir_all(&dir);
