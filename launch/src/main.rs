@@ -70,7 +70,7 @@ struct RunArgs {
 }
 
 fn main() -> ExitCode {
-    mineloop_launch::init_logging();
+    mineloop_protocol::init_logging("info,zenoh=warn");
     let cli = Cli::parse();
     let result = match cli.command {
         Cmd::Run(a) => cmd_run(*a),

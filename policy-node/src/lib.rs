@@ -47,13 +47,3 @@ pub fn make_policy(name: &str) -> Option<Box<dyn Policy>> {
         _ => None,
     }
 }
-
-/// Sets up `tracing` output from `RUST_LOG` (default `info`) on stderr.
-pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
-}

@@ -27,7 +27,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    mineloop_policy::init_logging();
+    mineloop_protocol::init_logging("info,zenoh=warn");
     let args = Args::parse();
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,

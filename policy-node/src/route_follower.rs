@@ -10,6 +10,8 @@ use crate::{Observation, Policy};
 
 /// Lateral acceleration the follower allows in bends (m/s^2).
 const LATERAL_ACCEL: f64 = 1.0;
+/// Control period assumed before two bundles have been seen (s).
+const DEFAULT_DT: f64 = 0.1;
 /// How far ahead the trajectory reaches (m).
 const HORIZON_M: f64 = 90.0;
 
@@ -21,6 +23,7 @@ pub struct RouteFollower {
     length: f64,
     index: usize,
     controller: TrajectoryController,
+    last_sim_ns: Option<u64>,
 }
 
 impl RouteFollower {
@@ -65,6 +68,7 @@ impl Policy for RouteFollower {
             .collect();
         self.length = route.length_m;
         self.index = 0;
+        self.last_sim_ns = None;
         self.controller.reset();
     }
 
@@ -75,6 +79,18 @@ impl Policy for RouteFollower {
                 ..Default::default()
             };
         };
+        // The control period is the time between the bundles answered.
+        let now = obs
+            .bundle
+            .stamp
+            .as_ref()
+            .and_then(|s| s.sim_time.as_ref())
+            .map(mineloop_protocol::timestamp_to_nanos);
+        let dt = match (now, self.last_sim_ns) {
+            (Some(n), Some(l)) if n > l => (n - l) as f64 * 1e-9,
+            _ => DEFAULT_DT,
+        };
+        self.last_sim_ns = now;
         let pos = ego
             .pose
             .as_ref()
@@ -82,7 +98,7 @@ impl Policy for RouteFollower {
             .unwrap_or_default();
         let yaw = ego.yaw;
         if self.points.is_empty() {
-            return self.controller.control(&[], ego.speed, 0.1);
+            return self.controller.control(&[], ego.speed, dt);
         }
         // Closest route point near the last one (progress is monotonic).
         let lo = self.index.saturating_sub(10);
@@ -109,6 +125,6 @@ impl Policy for RouteFollower {
                 v: limit.min(self.curvature_speed(i)).min(v_goal),
             });
         }
-        self.controller.control(&traj, ego.speed, 0.1)
+        self.controller.control(&traj, ego.speed, dt)
     }
 }

@@ -18,6 +18,19 @@ pub use keys::{KeyError, Keys, Topic};
 pub use net::{ConfigError, ZenohArgs, zenoh_config};
 pub use time::{duration_to_timestamp, stamp, timestamp_to_nanos};
 
+/// Sets up `tracing` output on stderr from `RUST_LOG`, or from `default`
+/// (an `EnvFilter` directive such as `info,zenoh=warn`) when it is unset.
+/// For binaries only: libraries never install a subscriber.
+pub fn init_logging(default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    // A second initialisation is ignored.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
 /// Version of the wire protocol. It is the `v1` of the `mineloop.v1`
 /// protobuf package; a breaking change bumps both.
 pub const WIRE_VERSION: u32 = 1;

@@ -64,16 +64,6 @@ fn parse_secs(s: &str) -> Result<Duration, String> {
     Duration::try_from_secs_f64(secs).map_err(|e| format!("{s:?}: {e}"))
 }
 
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    // A second initialisation (impossible here) would only be ignored.
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
-}
-
 /// Sets `stop` on SIGINT and SIGTERM. Repeated signals do not abort: a
 /// terminal's Ctrl-C reaches the whole process group while a launcher may
 /// forward its own, and the file must still be finished.
@@ -116,7 +106,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_tracing();
+    mineloop_protocol::init_logging("warn");
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

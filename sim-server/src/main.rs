@@ -61,7 +61,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    mineloop_sim::init_logging();
+    mineloop_protocol::init_logging("info,zenoh=warn");
     let args = Args::parse();
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,

@@ -541,11 +541,7 @@ pub fn serve(
     wait_for_roles(&session, &keys, &opts.wait_for, opts.startup_timeout, &stop)?;
     tracing::info!(session = %opts.session, mode = ?opts.mode, "episode starts");
 
-    pubs.put(
-        &Topic::Route,
-        &v1::Route::decode(encode(&route_msg(&sim)).as_slice()).unwrap_or_default(),
-        att0,
-    )?;
+    pubs.put(&Topic::Route, &route_msg(&sim), att0)?;
     pubs.put(&Topic::GtScene, &scene(&sim), att0)?;
     let start = Instant::now();
     let mut sweeps = sim.initial_sweeps();
