@@ -205,11 +205,7 @@ impl Keys {
     /// Splits a full key of this session into its topic; `None` for keys of
     /// other sessions and for keys this scheme does not define.
     pub fn topic_of(&self, key: &str) -> Option<Topic> {
-        let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
-        let rest = rest
-            .strip_prefix(self.session.as_str())?
-            .strip_prefix('/')?;
-        Topic::parse(rest)
+        Topic::parse(self.suffix_of(key)?)
     }
 
     /// The key suffix below `mineloop/<session>/`, for any key of this session.
@@ -221,29 +217,31 @@ impl Keys {
     }
 }
 
+/// One topic of every kind, for tests.
+#[cfg(test)]
+pub(crate) fn all_topics() -> Vec<Topic> {
+    vec![
+        Topic::Clock,
+        Topic::Ego,
+        Topic::Navigation,
+        Topic::Route,
+        Topic::Bundle,
+        Topic::Status,
+        Topic::Events,
+        Topic::AppliedControl,
+        Topic::Transforms,
+        Topic::Lidar("lidar_top".into()),
+        Topic::CameraImage("cam_front".into()),
+        Topic::CameraCompressed("cam_front".into()),
+        Topic::CameraCalibration("cam_front".into()),
+        Topic::Control,
+        Topic::GtScene,
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn all_topics() -> Vec<Topic> {
-        vec![
-            Topic::Clock,
-            Topic::Ego,
-            Topic::Navigation,
-            Topic::Route,
-            Topic::Bundle,
-            Topic::Status,
-            Topic::Events,
-            Topic::AppliedControl,
-            Topic::Transforms,
-            Topic::Lidar("lidar_top".into()),
-            Topic::CameraImage("cam_front".into()),
-            Topic::CameraCompressed("cam_front".into()),
-            Topic::CameraCalibration("cam_front".into()),
-            Topic::Control,
-            Topic::GtScene,
-        ]
-    }
 
     #[test]
     fn every_topic_round_trips_through_its_key() {

@@ -67,27 +67,10 @@ pub fn descriptor_set_for(full_name: &str) -> Option<Vec<u8>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::keys::Topic;
 
     #[test]
     fn every_topic_schema_resolves_with_its_imports() {
-        for t in [
-            Topic::Clock,
-            Topic::Ego,
-            Topic::Navigation,
-            Topic::Route,
-            Topic::Bundle,
-            Topic::Status,
-            Topic::Events,
-            Topic::AppliedControl,
-            Topic::Transforms,
-            Topic::Lidar("x".into()),
-            Topic::CameraImage("x".into()),
-            Topic::CameraCompressed("x".into()),
-            Topic::CameraCalibration("x".into()),
-            Topic::Control,
-            Topic::GtScene,
-        ] {
+        for t in crate::keys::all_topics() {
             let name = t.schema_name();
             let bytes = descriptor_set_for(name).unwrap_or_else(|| panic!("{name}"));
             let set = FileDescriptorSet::decode(bytes.as_slice()).expect("decodes");

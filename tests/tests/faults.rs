@@ -17,6 +17,38 @@ struct Harness {
     keys: Keys,
 }
 
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+impl Harness {
+    fn sub(&self, topic: Topic) -> Sub {
+        self.session
+            .declare_subscriber(self.keys.key(&topic))
+            .wait()
+            .expect("subscribe")
+    }
+
+    /// The control publisher, after announcing this client as the policy.
+    fn policy(
+        &self,
+    ) -> (
+        zenoh::pubsub::Publisher<'static>,
+        zenoh::liveliness::LivelinessToken,
+    ) {
+        let control = self
+            .session
+            .declare_publisher(self.keys.key(&Topic::Control))
+            .wait()
+            .expect("publisher");
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(self.keys.alive("policy"))
+            .wait()
+            .expect("token");
+        (control, token)
+    }
+}
+
 fn start(name: &str, extra: &[&str]) -> Harness {
     let sid = unique_session(name);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
@@ -37,9 +69,7 @@ fn start(name: &str, extra: &[&str]) -> Harness {
     Harness { sim, session, keys }
 }
 
-fn drain<T: prost::Message + Default + prost::Name>(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-) -> Vec<T> {
+fn drain<T: prost::Message + Default + prost::Name>(sub: &Sub) -> Vec<T> {
     let mut out = Vec::new();
     while let Ok(Some(s)) = sub.try_recv() {
         out.push(decode::<T>(&s.payload().to_bytes()).expect("decodes"));
@@ -58,37 +88,11 @@ fn a_policy_that_stops_answering_makes_the_truck_brake_to_a_stop() {
             "40",
         ],
     );
-    let bundles = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Bundle))
-        .wait()
-        .expect("sub");
-    let events = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Events))
-        .wait()
-        .expect("sub");
-    let status = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Status))
-        .wait()
-        .expect("sub");
-    let ego = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Ego))
-        .wait()
-        .expect("sub");
-    let control = h
-        .session
-        .declare_publisher(h.keys.key(&Topic::Control))
-        .wait()
-        .expect("pub");
-    let _token = h
-        .session
-        .liveliness()
-        .declare_token(h.keys.alive("policy"))
-        .wait()
-        .expect("token");
+    let bundles = h.sub(Topic::Bundle);
+    let events = h.sub(Topic::Events);
+    let status = h.sub(Topic::Status);
+    let ego = h.sub(Topic::Ego);
+    let (control, _token) = h.policy();
 
     // Answer 60 ticks at full throttle, then go silent.
     let mut answered = 0;
@@ -143,37 +147,11 @@ fn malformed_and_out_of_range_controls_do_not_crash_the_simulator() {
         "malformed",
         &["--control-timeout-ms", "300", "--time-limit", "4"],
     );
-    let bundles = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Bundle))
-        .wait()
-        .expect("sub");
-    let events = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Events))
-        .wait()
-        .expect("sub");
-    let status = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::Status))
-        .wait()
-        .expect("sub");
-    let applied = h
-        .session
-        .declare_subscriber(h.keys.key(&Topic::AppliedControl))
-        .wait()
-        .expect("sub");
-    let control = h
-        .session
-        .declare_publisher(h.keys.key(&Topic::Control))
-        .wait()
-        .expect("pub");
-    let _token = h
-        .session
-        .liveliness()
-        .declare_token(h.keys.alive("policy"))
-        .wait()
-        .expect("token");
+    let bundles = h.sub(Topic::Bundle);
+    let events = h.sub(Topic::Events);
+    let status = h.sub(Topic::Status);
+    let applied = h.sub(Topic::AppliedControl);
+    let (control, _token) = h.policy();
 
     let good = |tick| Control {
         tick,
