@@ -2,6 +2,8 @@
 //! binaries, unique sessions and ports, children with hard timeouts, and a
 //! Zenoh client session on loopback.
 
+pub mod python;
+
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};

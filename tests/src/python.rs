@@ -1,0 +1,67 @@
+//! The Python client's virtual environment, made on first use: the test
+//! command alone sets up what the Python tests need on a fresh machine.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(PathBuf::from)
+        .expect("workspace root")
+}
+
+fn run(cmd: &mut Command, what: &str) {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The venv's `python`, with `python/requirements.txt` installed. Made under
+/// `target/py-venv`, reinstalled when the requirements change; a file lock
+/// serialises tests that race to make it.
+pub fn python() -> PathBuf {
+    let target = crate::bin_dir()
+        .parent()
+        .map(PathBuf::from)
+        .expect("target dir");
+    let venv = target.join("py-venv");
+    let lock = std::fs::File::create(target.join("py-venv.lock")).expect("lock file");
+    // SAFETY: flock(2) on a file descriptor we own; released when `lock` drops.
+    let rc = unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) };
+    assert_eq!(rc, 0, "flock py-venv.lock");
+    let req = repo_root().join("python/requirements.txt");
+    let wanted = std::fs::read_to_string(&req).expect("python/requirements.txt");
+    let stamp = venv.join(".mineloop-requirements");
+    let py = venv.join("bin/python");
+    if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) || !py.exists() {
+        if !py.exists() {
+            run(
+                Command::new("python3").arg("-m").arg("venv").arg(&venv),
+                "python3 -m venv",
+            );
+        }
+        run(
+            Command::new(&py)
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "--disable-pip-version-check",
+                    "-q",
+                    "-r",
+                ])
+                .arg(&req),
+            "pip install -r python/requirements.txt",
+        );
+        std::fs::write(&stamp, &wanted).expect("write stamp");
+    }
+    drop(lock);
+    py
+}
