@@ -28,6 +28,35 @@ enum Cmd {
         /// The log.
         file: PathBuf,
     },
+    /// Re-publish a recorded session onto Zenoh with its original timing.
+    Replay(Box<ReplayArgs>),
+}
+
+#[derive(clap::Args, Debug)]
+struct ReplayArgs {
+    /// The log.
+    file: PathBuf,
+    /// Speed factor (2 = twice as fast; `inf` = as fast as possible).
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// Start again at the offset when the end is reached (until Ctrl-C).
+    #[arg(long = "loop")]
+    looped: bool,
+    /// Seconds of log time to skip.
+    #[arg(long, default_value_t = 0.0)]
+    start_offset: f64,
+    /// Only topics matching this glob (repeatable; `*` within a level, `**` across).
+    #[arg(long = "topics", value_name = "GLOB")]
+    topics: Vec<String>,
+    /// Session id to publish under (default: a fresh `replay-...` id, so a
+    /// replay never collides with a live run).
+    #[arg(long)]
+    session: Option<String>,
+    /// Wait for these roles' liveliness before the first message (e.g. recorder).
+    #[arg(long, value_delimiter = ',')]
+    wait_for: Vec<String>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -74,6 +103,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Cmd::Run(a) => cmd_run(*a),
+        Cmd::Replay(a) => cmd_replay(*a),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -85,6 +115,42 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn cmd_replay(a: ReplayArgs) -> anyhow::Result<()> {
+    let session = a
+        .session
+        .unwrap_or_else(|| format!("replay-{}", std::process::id()));
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let opts = mineloop_recorder::ReplayOptions {
+        file: a.file,
+        session: session.clone(),
+        rate: a.rate,
+        looped: a.looped,
+        start_offset_s: a.start_offset,
+        topics: a.topics,
+        zenoh: a.zenoh,
+        wait_for: a.wait_for,
+        startup_timeout: Duration::from_secs(60),
+    };
+    eprintln!(
+        "mineloop: replaying {} as session {session}",
+        opts.file.display()
+    );
+    let s = mineloop_recorder::replay(&opts, &stop)?;
+    println!(
+        "replayed {} messages ({} pass(es), {:.1} s of log time) in {:.1} s{}",
+        s.messages,
+        s.passes,
+        s.log_span_s,
+        s.wall_s,
+        s.truncated
+            .map(|t| format!("; log damaged, stopped at: {t}"))
+            .unwrap_or_default()
+    );
+    Ok(())
 }
 
 fn cmd_run(a: RunArgs) -> anyhow::Result<()> {

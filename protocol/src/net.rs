@@ -123,6 +123,70 @@ pub fn zenoh_config(
     Ok(config)
 }
 
+/// Processes a session waits for that never appeared.
+#[derive(Debug, thiserror::Error)]
+pub enum WaitError {
+    /// These roles' liveliness tokens were not seen in time.
+    #[error(
+        "waited {secs:.0} s for {missing:?} on {prefix}/alive/*; start them or drop --wait-for"
+    )]
+    Missing {
+        /// Seconds waited.
+        secs: f64,
+        /// Roles not seen.
+        missing: Vec<String>,
+        /// Session prefix.
+        prefix: String,
+    },
+    /// Zenoh refused the liveliness query.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+/// Waits until the liveliness token `alive/<role>` of every role is seen,
+/// polling every 50 ms, for at most `timeout`; returns early when `stop` is set.
+pub fn wait_for_roles(
+    session: &zenoh::Session,
+    keys: &crate::Keys,
+    roles: &[String],
+    timeout: std::time::Duration,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<(), WaitError> {
+    use zenoh::Wait;
+    let start = std::time::Instant::now();
+    let mut missing: Vec<String> = roles.to_vec();
+    while !missing.is_empty() && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let mut still = Vec::new();
+        for role in &missing {
+            let replies = session
+                .liveliness()
+                .get(keys.alive(role))
+                .timeout(std::time::Duration::from_millis(200))
+                .wait()
+                .map_err(|e| WaitError::Zenoh(e.to_string()))?;
+            let mut seen = false;
+            while let Ok(r) = replies.recv() {
+                seen |= r.result().is_ok();
+            }
+            if !seen {
+                still.push(role.clone());
+            }
+        }
+        missing = still;
+        if !missing.is_empty() && start.elapsed() > timeout {
+            return Err(WaitError::Missing {
+                secs: timeout.as_secs_f64(),
+                missing,
+                prefix: keys.prefix(),
+            });
+        }
+        if !missing.is_empty() {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,6 +6,7 @@
 //! - [`record`]: the recording loop ([`record::record`]).
 //! - [`sink`]: the MCAP writer behind it ([`McapSink`]), usable without Zenoh.
 //! - [`info`]: a summary of a recording ([`info::info`], [`LogInfo`]).
+//! - [`replay`]: a recording re-published onto Zenoh with its timing.
 //! - [`read`]: recorded messages back ([`read::read_messages`],
 //!   [`read::last_status`]).
 
@@ -13,11 +14,13 @@ pub mod info;
 pub mod read;
 pub mod record;
 mod records;
+pub mod replay;
 pub mod sink;
 
 pub use info::{ChannelInfo, InfoError, LogInfo, info};
-pub use read::{LoggedMessage, last_status, read_messages};
+pub use read::{LoggedMessage, last_status, read_messages, read_messages_lenient};
 pub use record::{RecordError, RecordOptions, RecordSummary, StopReason, record};
+pub use replay::{ReplayError, ReplayOptions, ReplaySummary, replay};
 pub use sink::McapSink;
 
 #[cfg(test)]

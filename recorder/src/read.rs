@@ -91,6 +91,22 @@ pub fn read_messages(path: &Path) -> Result<Vec<LoggedMessage>, InfoError> {
     Ok(out)
 }
 
+/// Every message before the end or the first damage of the recording, and
+/// what stopped the read when it did not reach the end (a log cut short by a
+/// crash gives the messages of its complete chunks).
+pub fn read_messages_lenient(
+    path: &Path,
+) -> Result<(Vec<LoggedMessage>, Option<String>), InfoError> {
+    let mut out = Vec::new();
+    match for_each_message(path, |m| out.push(m)) {
+        Ok(()) => Ok((out, None)),
+        Err(e @ (InfoError::Truncated { .. } | InfoError::Malformed { .. })) => {
+            Ok((out, Some(e.to_string())))
+        }
+        Err(e) => Err(e),
+    }
+}
+
 /// The last `EpisodeStatus` recorded on `/sim/status`, decoded; `None` when
 /// the recording has no status message.
 pub fn last_status(path: &Path) -> Result<Option<EpisodeStatus>, InfoError> {

@@ -80,17 +80,8 @@ pub enum ServerError {
     #[error("zenoh: {0}")]
     Zenoh(String),
     /// A process the episode needs never appeared.
-    #[error(
-        "waited {secs:.0} s for {missing:?} on {prefix}/alive/*; start them or drop --wait-for"
-    )]
-    Startup {
-        /// Seconds waited.
-        secs: f64,
-        /// Roles not seen.
-        missing: Vec<String>,
-        /// Session prefix.
-        prefix: String,
-    },
+    #[error(transparent)]
+    Startup(#[from] mineloop_protocol::WaitError),
     /// The session id is invalid.
     #[error(transparent)]
     Key(#[from] mineloop_protocol::KeyError),
@@ -421,48 +412,6 @@ fn scene(sim: &Simulation) -> fg::SceneUpdate {
     }
 }
 
-fn wait_for_roles(
-    session: &zenoh::Session,
-    keys: &Keys,
-    roles: &[String],
-    timeout: Duration,
-    stop: &AtomicBool,
-) -> Result<(), ServerError> {
-    let start = Instant::now();
-    let mut missing: Vec<String> = roles.to_vec();
-    while !missing.is_empty() {
-        let mut still = Vec::new();
-        for role in &missing {
-            let replies = session
-                .liveliness()
-                .get(keys.alive(role))
-                .timeout(Duration::from_millis(200))
-                .wait()
-                .map_err(zerr)?;
-            let mut seen = false;
-            while let Ok(r) = replies.recv() {
-                seen |= r.result().is_ok();
-            }
-            if !seen {
-                still.push(role.clone());
-            }
-        }
-        missing = still;
-        if missing.is_empty() || stop.load(Ordering::Relaxed) {
-            break;
-        }
-        if start.elapsed() > timeout {
-            return Err(ServerError::Startup {
-                secs: timeout.as_secs_f64(),
-                missing,
-                prefix: keys.prefix(),
-            });
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Ok(())
-}
-
 /// Runs one episode of `sim` over Zenoh until it ends or `stop` is set.
 pub fn serve(
     mut sim: Simulation,
@@ -538,7 +487,13 @@ pub fn serve(
         ),
         att0,
     )?;
-    wait_for_roles(&session, &keys, &opts.wait_for, opts.startup_timeout, &stop)?;
+    mineloop_protocol::wait_for_roles(
+        &session,
+        &keys,
+        &opts.wait_for,
+        opts.startup_timeout,
+        &stop,
+    )?;
     tracing::info!(session = %opts.session, mode = ?opts.mode, "episode starts");
 
     pubs.put(&Topic::Route, &route_msg(&sim), att0)?;
