@@ -3,6 +3,7 @@
 
 pub mod launchfile;
 pub mod perf;
+pub mod resim;
 pub mod run;
 
 /// A free TCP port on 127.0.0.1 (bound, then released).

@@ -30,6 +30,30 @@ enum Cmd {
     },
     /// Re-publish a recorded session onto Zenoh with its original timing.
     Replay(Box<ReplayArgs>),
+    /// Re-simulate a logged episode: the same scene and the logged controls
+    /// up to a tick (bit-identical), then another policy, closed loop.
+    Resim(Box<ResimArgs>),
+}
+
+#[derive(clap::Args, Debug)]
+struct ResimArgs {
+    /// The log of the original episode.
+    file: PathBuf,
+    /// Tick from which the new policy drives.
+    #[arg(long)]
+    from: u64,
+    /// Policy that takes over at `--from`.
+    #[arg(long, default_value = "route-follower")]
+    policy: String,
+    /// MCAP log of the re-simulation (default runs/<session>.mcap).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Session id (default: a fresh one).
+    #[arg(long)]
+    session: Option<String>,
+    /// Hard limit on the whole run, in seconds.
+    #[arg(long, default_value_t = 900.0)]
+    timeout: f64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -104,6 +128,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Run(a) => cmd_run(*a),
         Cmd::Replay(a) => cmd_replay(*a),
+        Cmd::Resim(a) => cmd_resim(*a),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -115,6 +140,71 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn fresh_session(prefix: &str) -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    format!("{prefix}-{secs}-{}", std::process::id())
+}
+
+fn bin_dir() -> anyhow::Result<PathBuf> {
+    Ok(std::env::current_exe()?
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_default())
+}
+
+fn cmd_resim(a: ResimArgs) -> anyhow::Result<()> {
+    if mineloop_policy::make_policy(&a.policy).is_none() {
+        anyhow::bail!(
+            "--policy: unknown policy {:?} (available: {})",
+            a.policy,
+            mineloop_policy::POLICIES.join(", ")
+        );
+    }
+    let session = a.session.unwrap_or_else(|| fresh_session("resim"));
+    let work = std::env::temp_dir().join(format!("mineloop-{session}"));
+    let plan = mineloop_launch::resim::prepare(&a.file, a.from, &work)?;
+    let opts = RunOptions {
+        record: a
+            .record
+            .unwrap_or_else(|| PathBuf::from(format!("runs/{session}.mcap"))),
+        scenario: plan.scenario_file.display().to_string(),
+        policy: "scripted".into(),
+        seed: Some(plan.seed),
+        mode: "lockstep".into(),
+        endpoint: format!("tcp/127.0.0.1:{}", mineloop_launch::free_port()?),
+        session,
+        launch: None,
+        sim_args: vec![],
+        policy_args: vec![
+            "--script".into(),
+            plan.script_file.display().to_string(),
+            "--then".into(),
+            a.policy.clone(),
+        ],
+        common_args: vec![],
+        timeout: Duration::from_secs_f64(a.timeout),
+        bin_dir: bin_dir()?,
+    };
+    eprintln!(
+        "mineloop: re-simulating {} (scenario {}, seed {}): logged controls for ticks 0..{}, then {}",
+        a.file.display(),
+        plan.scenario_name,
+        plan.seed,
+        a.from,
+        a.policy
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let report = run(&opts, stop);
+    let _ = std::fs::remove_dir_all(&work);
+    print_report(&report?);
+    Ok(())
 }
 
 fn cmd_replay(a: ReplayArgs) -> anyhow::Result<()> {
@@ -167,16 +257,7 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
         a.timeout.is_finite() && a.timeout > 0.0,
         "--timeout must be a positive number of seconds"
     );
-    let session = match a.session {
-        Some(s) => s,
-        None => {
-            let secs = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
-            format!("run-{secs}-{}", std::process::id())
-        }
-    };
+    let session = a.session.unwrap_or_else(|| fresh_session("run"));
     mineloop_protocol::Keys::new(&session).map_err(|e| anyhow::anyhow!("--session: {e}"))?;
     let endpoint = match a.zenoh.listen.first() {
         Some(l) => l.clone(),
@@ -199,10 +280,6 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     if let Some(f) = &a.zenoh.zenoh_config {
         common_args.extend(["--zenoh-config".to_string(), f.display().to_string()]);
     }
-    let bin_dir = std::env::current_exe()?
-        .parent()
-        .map(PathBuf::from)
-        .unwrap_or_default();
     let opts = RunOptions {
         record: a
             .record
@@ -215,9 +292,10 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
         launch: a.launch,
         endpoint,
         sim_args,
+        policy_args: vec![],
         common_args,
         timeout: Duration::from_secs_f64(a.timeout),
-        bin_dir,
+        bin_dir: bin_dir()?,
     };
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;

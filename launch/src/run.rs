@@ -32,6 +32,8 @@ pub struct RunOptions {
     pub endpoint: String,
     /// Extra arguments for the simulator (e.g. LiDAR overrides).
     pub sim_args: Vec<String>,
+    /// Extra arguments for the policy node (e.g. a control script).
+    pub policy_args: Vec<String>,
     /// Extra arguments for every node (Zenoh config file).
     pub common_args: Vec<String>,
     /// Hard limit on the whole run.
@@ -173,8 +175,10 @@ pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunErr
                 args.push(a);
                 i += 1;
             }
-            if n.role == "sim" {
-                args.extend(opts.sim_args.iter().cloned());
+            match n.role.as_str() {
+                "sim" => args.extend(opts.sim_args.iter().cloned()),
+                "policy" => args.extend(opts.policy_args.iter().cloned()),
+                _ => {}
             }
             args.extend(opts.common_args.iter().cloned());
             let exec = resolve(&n.exec, &opts.bin_dir);

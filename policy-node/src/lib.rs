@@ -5,10 +5,12 @@
 pub mod controller;
 pub mod node;
 pub mod route_follower;
+pub mod scripted;
 
 pub use controller::{TrajectoryController, TrajectoryPoint};
 pub use node::{NodeOptions, run_node};
 pub use route_follower::RouteFollower;
+pub use scripted::Scripted;
 
 use mineloop_protocol::foxglove::PointCloud;
 use mineloop_protocol::v1::{Control, FrameBundle, Route};

@@ -19,6 +19,12 @@ struct Args {
     /// Session id of the simulator to drive.
     #[arg(long, default_value = "default")]
     session: String,
+    /// With `--policy scripted`: the `ControlScript` file to play back first.
+    #[arg(long)]
+    script: Option<std::path::PathBuf>,
+    /// With `--policy scripted`: the policy that takes over after the script.
+    #[arg(long, default_value = "route-follower")]
+    then: String,
     /// Seconds to wait for the simulator's route.
     #[arg(long, default_value_t = 60.0)]
     startup_timeout: f64,
@@ -39,12 +45,30 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let Some(mut policy) = make_policy(&args.policy) else {
-        anyhow::bail!(
-            "--policy: unknown policy {:?} (available: {})",
-            args.policy,
-            POLICIES.join(", ")
-        );
+    let mut policy: Box<dyn mineloop_policy::Policy> = if args.policy == "scripted" {
+        let Some(path) = &args.script else {
+            anyhow::bail!("--policy scripted needs --script FILE");
+        };
+        let Some(then) = make_policy(&args.then) else {
+            anyhow::bail!(
+                "--then: unknown policy {:?} (available: {})",
+                args.then,
+                POLICIES.join(", ")
+            );
+        };
+        Box::new(mineloop_policy::Scripted::new(
+            mineloop_policy::Scripted::load(path)?,
+            then,
+        ))
+    } else {
+        match make_policy(&args.policy) {
+            Some(p) => p,
+            None => anyhow::bail!(
+                "--policy: unknown policy {:?} (available: {}, scripted)",
+                args.policy,
+                POLICIES.join(", ")
+            ),
+        }
     };
     anyhow::ensure!(
         args.startup_timeout.is_finite() && args.startup_timeout > 0.0,

@@ -203,7 +203,9 @@ pub fn run_node(
         }
         let mut control = policy.act(&obs);
         control.tick = tick;
-        control.source = policy.name().to_string();
+        if control.source.is_empty() {
+            control.source = policy.name().to_string();
+        }
         let sim_ns = obs
             .bundle
             .stamp

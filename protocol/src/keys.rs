@@ -60,6 +60,8 @@ pub enum Topic {
     AppliedControl,
     /// `sim/tf`: `foxglove.FrameTransforms` (world to ego, ego to sensors).
     Transforms,
+    /// `sim/scenario`: `mineloop.v1.ScenarioDescription`, once at start.
+    Scenario,
     /// `sensor/lidar/<id>`: `foxglove.PointCloud` in the sensor frame.
     Lidar(String),
     /// `sensor/camera/<id>/image`: `foxglove.RawImage`.
@@ -87,6 +89,7 @@ impl Topic {
             Topic::Events => "sim/events".into(),
             Topic::AppliedControl => "sim/applied_control".into(),
             Topic::Transforms => "sim/tf".into(),
+            Topic::Scenario => "sim/scenario".into(),
             Topic::Lidar(id) => format!("sensor/lidar/{id}"),
             Topic::CameraImage(id) => format!("sensor/camera/{id}/image"),
             Topic::CameraCompressed(id) => format!("sensor/camera/{id}/compressed"),
@@ -109,6 +112,7 @@ impl Topic {
             ["sim", "events"] => Topic::Events,
             ["sim", "applied_control"] => Topic::AppliedControl,
             ["sim", "tf"] => Topic::Transforms,
+            ["sim", "scenario"] => Topic::Scenario,
             ["sensor", "lidar", id] => Topic::Lidar(valid(id)?),
             ["sensor", "camera", id, "image"] => Topic::CameraImage(valid(id)?),
             ["sensor", "camera", id, "compressed"] => Topic::CameraCompressed(valid(id)?),
@@ -132,6 +136,7 @@ impl Topic {
             Topic::Events => "mineloop.v1.EpisodeEvent",
             Topic::AppliedControl => "mineloop.v1.AppliedControl",
             Topic::Transforms => "foxglove.FrameTransforms",
+            Topic::Scenario => "mineloop.v1.ScenarioDescription",
             Topic::Lidar(_) => "foxglove.PointCloud",
             Topic::CameraImage(_) => "foxglove.RawImage",
             Topic::CameraCompressed(_) => "foxglove.CompressedImage",
@@ -230,6 +235,7 @@ pub(crate) fn all_topics() -> Vec<Topic> {
         Topic::Events,
         Topic::AppliedControl,
         Topic::Transforms,
+        Topic::Scenario,
         Topic::Lidar("lidar_top".into()),
         Topic::CameraImage("cam_front".into()),
         Topic::CameraCompressed("cam_front".into()),

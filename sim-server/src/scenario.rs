@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Built-in scenarios, by name.
 const BUILTIN: &[(&str, &str)] = &[
@@ -52,7 +52,7 @@ pub fn builtin_names() -> Vec<&'static str> {
 }
 
 /// A whole scenario.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
     /// Name shown in results.
@@ -74,7 +74,7 @@ pub struct Scenario {
 }
 
 /// Procedural terrain around the road.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TerrainSpec {
     /// Side of the square terrain (m).
@@ -86,7 +86,7 @@ pub struct TerrainSpec {
 }
 
 /// The generated haul road the route follows.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RoadSpec {
     /// Route length (m).
@@ -102,7 +102,7 @@ pub struct RoadSpec {
 }
 
 /// The ego haul truck.
-#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, Default)]
 #[serde(deny_unknown_fields)]
 pub struct VehicleSpec {
     /// Payload in the dump body (kg); 0 for an empty truck.
@@ -111,7 +111,7 @@ pub struct VehicleSpec {
 }
 
 /// How the episode runs.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct EpisodeSpec {
     /// Control period, one tick (s).
@@ -129,7 +129,7 @@ pub struct EpisodeSpec {
 }
 
 /// A ray-cast spinning LiDAR (Ouster OS2-128 geometry by default).
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct LidarSpec {
     /// Sensor id (frame and key name).
@@ -165,6 +165,13 @@ impl Scenario {
     /// Loads a scenario file.
     pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
         Scenario::load(&path.display().to_string())
+    }
+
+    /// The scenario as TOML that `Scenario::parse` reads back unchanged.
+    pub fn to_toml(&self) -> String {
+        // Every field is a plain number, string, array or table: serializing
+        // cannot fail for this type.
+        toml::to_string(self).unwrap_or_default()
     }
 
     /// Parses scenario TOML; `origin` names it in errors.
@@ -278,6 +285,17 @@ mod tests {
             .replace("max_grade = 0.06", "max_grade = 0.9");
         let err = Scenario::parse(&text, "x.toml").expect_err("bad grade");
         assert!(err.to_string().contains("road.max_grade"), "{err}");
+    }
+
+    #[test]
+    fn toml_round_trips() {
+        for name in builtin_names() {
+            let s = Scenario::load(name).expect(name);
+            assert_eq!(
+                Scenario::parse(&s.to_toml(), "round trip").expect("parses"),
+                s
+            );
+        }
     }
 
     #[test]

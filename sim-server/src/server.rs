@@ -496,6 +496,15 @@ pub fn serve(
     )?;
     tracing::info!(session = %opts.session, mode = ?opts.mode, "episode starts");
 
+    pubs.put(
+        &Topic::Scenario,
+        &v1::ScenarioDescription {
+            name: sim.scenario.name.clone(),
+            seed: sim.seed,
+            toml: sim.scenario.to_toml(),
+        },
+        att0,
+    )?;
     pubs.put(&Topic::Route, &route_msg(&sim), att0)?;
     pubs.put(&Topic::GtScene, &scene(&sim), att0)?;
     let start = Instant::now();
