@@ -291,3 +291,75 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
         rays_per_tick as f64 * sim.tick as f64 / wall,
     ))
 }
+
+/// Terrain ray casting on the OS2-128 pattern (128 beams over 22.5 degrees,
+/// 1024 columns) from the default LiDAR mount at the route start: parry's
+/// generic heightfield cast against MineLoop's pyramid caster, same rays.
+/// Returns (parry rays/s, pyramid rays/s, hits, largest distance difference
+/// in metres, rays whose hit/miss differs).
+pub fn raycast_comparison(sweeps: usize) -> anyhow::Result<(f64, f64, usize, f32, usize)> {
+    use rapier3d::prelude::{QueryFilter, Ray, Vector};
+    let mut scn = Scenario::load(mineloop_sim::DEFAULT_SCENARIO)?;
+    let mount = scn
+        .lidar
+        .first()
+        .cloned()
+        .ok_or_else(|| anyhow::anyhow!("default scenario has no LiDAR"))?;
+    scn.lidar.clear();
+    let sim = Simulation::new(scn, 7)?;
+    let lidar = mineloop_sim::lidar::Lidar::new(mineloop_sim::scenario::LidarSpec {
+        columns: 1024,
+        beams: 128,
+        ..mount
+    });
+    let sensor = sim.ego_pose() * lidar.mount;
+    let half = (22.5f32 / 2.0).to_radians();
+    let mut dirs = Vec::with_capacity(128 * 1024);
+    for c in 0..1024 {
+        let az = std::f32::consts::TAU * c as f32 / 1024.0;
+        for b in 0..128 {
+            let el = half - 2.0 * half * b as f32 / 127.0;
+            dirs.push(
+                sensor.rotation * Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
+            );
+        }
+    }
+    let o = sensor.translation;
+    let filter = QueryFilter::default().exclude_rigid_body(sim.truck.body);
+    let query = sim.physics.query_pipeline_with_filter(filter);
+    let t = Instant::now();
+    let mut parry = Vec::with_capacity(dirs.len());
+    for _ in 0..sweeps {
+        parry.clear();
+        parry.extend(
+            dirs.iter()
+                .map(|d| query.cast_ray(&Ray::new(o, *d), 200.0, true).map(|h| h.1)),
+        );
+    }
+    let parry_rate = (sweeps * dirs.len()) as f64 / t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let mut ours = Vec::with_capacity(dirs.len());
+    for _ in 0..sweeps {
+        ours.clear();
+        ours.extend(dirs.iter().map(|d| {
+            sim.terrain_caster
+                .cast(o.to_array(), d.to_array(), 200.0)
+                .map(|h| h.t)
+        }));
+    }
+    let our_rate = (sweeps * dirs.len()) as f64 / t.elapsed().as_secs_f64();
+    let mut max_diff = 0f32;
+    let mut mismatched = 0;
+    let mut hits = 0;
+    for (a, b) in parry.iter().zip(&ours) {
+        match (a, b) {
+            (Some(a), Some(b)) => {
+                hits += 1;
+                max_diff = max_diff.max((a - b).abs());
+            }
+            (None, None) => {}
+            _ => mismatched += 1,
+        }
+    }
+    Ok((parry_rate, our_rate, hits, max_diff, mismatched))
+}

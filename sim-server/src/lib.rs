@@ -3,6 +3,7 @@
 //! serves an episode over Zenoh.
 
 pub mod lidar;
+pub mod raymarch;
 pub mod scenario;
 pub mod server;
 pub mod sim;

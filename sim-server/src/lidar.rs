@@ -2,13 +2,15 @@
 //! own time within the sweep, from where the truck is at that time, as a real
 //! spinning sensor sees the world. Points are reported in the sensor frame at
 //! their own capture time (no motion compensation, like the raw Ouster
-//! output). Rays are cast with rapier's query pipeline against the terrain
-//! heightfield and every collider but the ego truck's.
+//! output). Rays are cast against the terrain with the dedicated pyramid
+//! caster (`raymarch`), and against every other collider but the ego
+//! truck's with rapier's query pipeline; the nearer hit wins.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
+use crate::raymarch::TerrainRaycaster;
 use crate::scenario::LidarSpec;
 
 /// Bytes per point: x, y, z, intensity, t as f32, ring as u16, 2 pad bytes.
@@ -71,9 +73,12 @@ impl Lidar {
     /// Casts the columns due by `fraction` (0..=1) of the sweep, from the ego
     /// pose `world_from_ego`, stamping them with `t` seconds since the sweep
     /// start. `rng` drives the range noise.
+    #[allow(clippy::too_many_arguments)]
     pub fn cast_until(
         &mut self,
         world: &PhysicsWorld,
+        terrain: &TerrainRaycaster,
+        terrain_collider: ColliderHandle,
         ego: RigidBodyHandle,
         world_from_ego: &Pose,
         fraction: f32,
@@ -87,8 +92,13 @@ impl Lidar {
         }
         let world_from_sensor = *world_from_ego * self.mount;
         let origin = world_from_sensor.translation;
-        let filter = QueryFilter::default().exclude_rigid_body(ego);
+        let filter = QueryFilter::default()
+            .exclude_rigid_body(ego)
+            .exclude_collider(terrain_collider);
         let query = world.query_pipeline_with_filter(filter);
+        // Terrain and the ego chassis are the only colliders until the world
+        // has machines: then skip the generic pipeline altogether.
+        let others = world.colliders.len() > 2;
         let (rmin, rmax) = (self.spec.range_min_m as f32, self.spec.range_max_m as f32);
         for col in self.next_column..target {
             let az = std::f32::consts::TAU * col as f32 / self.spec.columns as f32;
@@ -97,21 +107,27 @@ impl Lidar {
                 let (sel, cel) = el.sin_cos();
                 let dir_sensor = Vector::new(cel * caz, cel * saz, sel);
                 let dir = world_from_sensor.rotation * dir_sensor;
-                let ray = Ray::new(origin, dir);
-                let Some((handle, hit)) = query.cast_ray_and_get_normal(&ray, rmax, true) else {
-                    continue;
+                let ground = terrain.cast(origin.to_array(), dir.to_array(), rmax);
+                let machine = if others {
+                    query.cast_ray_and_get_normal(
+                        &Ray::new(origin, dir),
+                        ground.map_or(rmax, |g| g.t),
+                        true,
+                    )
+                } else {
+                    None
                 };
-                let sigma = 0.01 + 0.0003 * hit.time_of_impact;
-                let range = hit.time_of_impact + sigma * gaussian(rng);
+                let (toi, normal, reflectivity) = match (ground, machine) {
+                    (_, Some((_, hit))) => (hit.time_of_impact, hit.normal, MACHINE_REFLECTIVITY),
+                    (Some(g), None) => (g.t, Vector::from_array(g.normal), TERRAIN_REFLECTIVITY),
+                    (None, None) => continue,
+                };
+                let sigma = 0.01 + 0.0003 * toi;
+                let range = toi + sigma * gaussian(rng);
                 if range < rmin || range > rmax {
                     continue;
                 }
-                let reflectivity = if world.colliders[handle].parent().is_some() {
-                    MACHINE_REFLECTIVITY
-                } else {
-                    TERRAIN_REFLECTIVITY
-                };
-                let intensity = reflectivity * hit.normal.dot(-dir).abs();
+                let intensity = reflectivity * normal.dot(-dir).abs();
                 let p = dir_sensor * range;
                 for v in [p.x, p.y, p.z, intensity, t] {
                     self.points.extend_from_slice(&v.to_le_bytes());

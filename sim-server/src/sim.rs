@@ -6,6 +6,7 @@
 use rapier3d::prelude::*;
 
 use crate::lidar::{Lidar, sweep_rng};
+use crate::raymarch::TerrainRaycaster;
 use crate::scenario::Scenario;
 use crate::vehicle::{Actuation, Truck, TruckSpec};
 use crate::world::{self, Projection, World, WorldError};
@@ -62,6 +63,10 @@ pub struct Simulation {
     pub truck: Truck,
     /// The LiDARs.
     pub lidars: Vec<Lidar>,
+    /// The terrain's ray caster (LiDAR).
+    pub terrain_caster: TerrainRaycaster,
+    /// The terrain heightfield collider.
+    pub terrain_collider: ColliderHandle,
     /// Current tick (0 at episode start).
     pub tick: u64,
     /// Progress along the route.
@@ -97,7 +102,7 @@ impl Simulation {
             (t.y0 + t.size() / 2.0) as f32,
             0.0,
         );
-        physics.colliders.insert(
+        let terrain_collider = physics.colliders.insert(
             ColliderBuilder::heightfield(heights, Vector::new(size, 1.0, size))
                 .translation(center)
                 .rotation(Vector::X * std::f32::consts::FRAC_PI_2)
@@ -118,7 +123,10 @@ impl Simulation {
         );
         let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
         let projection = world.route.project(start.x, start.y, None);
+        let terrain_caster = TerrainRaycaster::new(&world.terrain);
         let mut sim = Simulation {
+            terrain_caster,
+            terrain_collider,
             scenario,
             seed,
             world,
@@ -174,7 +182,16 @@ impl Simulation {
         let mut out = Vec::new();
         for (i, l) in self.lidars.iter_mut().enumerate() {
             let mut rng = sweep_rng(self.seed, i, l.seq);
-            l.cast_until(&self.physics, self.truck.body, &pose, 1.0, 0.0, &mut rng);
+            l.cast_until(
+                &self.physics,
+                &self.terrain_caster,
+                self.terrain_collider,
+                self.truck.body,
+                &pose,
+                1.0,
+                0.0,
+                &mut rng,
+            );
             let seq = l.seq;
             let (data, count) = l.finish_sweep();
             out.push(Sweep {
@@ -206,7 +223,16 @@ impl Simulation {
             let fraction = (k + 1) as f32 / substeps as f32;
             let t = fraction * self.dt() as f32;
             for (l, rng) in self.lidars.iter_mut().zip(rngs.iter_mut()) {
-                l.cast_until(&self.physics, self.truck.body, &pose, fraction, t, rng);
+                l.cast_until(
+                    &self.physics,
+                    &self.terrain_caster,
+                    self.terrain_collider,
+                    self.truck.body,
+                    &pose,
+                    fraction,
+                    t,
+                    rng,
+                );
             }
         }
         let sweeps = self

@@ -81,6 +81,8 @@ fn ctrl_c_mid_episode_leaves_a_valid_log() {
         "mineloop",
         &[
             "run",
+            "--mode",
+            "realtime",
             "--session",
             &session,
             "--record",
@@ -89,10 +91,11 @@ fn ctrl_c_mid_episode_leaves_a_valid_log() {
             "32",
         ],
     );
-    // Let the episode get going, then interrupt it like a user would.
+    // Real time keeps the episode going for about a minute of wall time;
+    // let it get going, then interrupt it like a user would.
     let start = std::time::Instant::now();
     while start.elapsed() < Duration::from_secs(60) {
-        if mineloop_recorder::info(&log).is_ok_and(|i| i.messages > 200) {
+        if mineloop_recorder::info(&log).is_ok_and(|i| i.messages > 100) {
             break;
         }
         std::thread::sleep(Duration::from_millis(200));

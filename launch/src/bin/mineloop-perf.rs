@@ -8,6 +8,7 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use mineloop_launch::perf::{
     headless_speed, lockstep_payload_sizes, lockstep_round_trips, median_p99, pong, raw_ping_pong,
+    raycast_comparison,
 };
 
 /// Measures the lockstep round trip against raw Zenoh and the simulation speed.
@@ -84,47 +85,68 @@ fn bench(samples: usize, seconds: f64) -> anyhow::Result<()> {
         "| raw Zenoh ping-pong, same sizes, same topology, back to back | {} | {rm:.1} | {rp:.1} |",
         raw.len()
     );
-    let (ls, sim_s, wall_s) = lockstep_round_trips(&bin_dir, &["--no-lidar"])?;
-    let (lm, lp) = median_p99(&ls);
-    println!(
-        "| lockstep tick, LiDAR off (sim + policy processes) | {} | {lm:.1} | {lp:.1} |",
-        ls.len()
-    );
-    let (ls2, sim2, wall2) = lockstep_round_trips(&bin_dir, &[])?;
-    let (lm2, lp2) = median_p99(&ls2);
-    // With LiDAR on, each tick's stepping leaves the policy idle for tens of
-    // milliseconds; the fair baseline idles as long between pings.
-    let gap = Duration::from_secs_f64((wall2 / ls2.len().max(1) as f64 - lm2 * 1e-6).max(0.0));
-    let raw_gap = raw_ping_pong(&bin_dir, req, resp, (samples / 5).max(50), gap)?;
-    let (gm, gp) = median_p99(&raw_gap);
-    println!(
-        "| raw Zenoh ping-pong, same sizes, {:.0} ms idle between pings | {} | {gm:.1} | {gp:.1} |",
-        gap.as_secs_f64() * 1e3,
-        raw_gap.len()
-    );
-    println!(
-        "| lockstep tick, default LiDAR (128 x 256) | {} | {lm2:.1} | {lp2:.1} |",
-        ls2.len()
-    );
+    // Each baseline idles between pings as long as the simulator steps
+    // between ticks, since a process woken after idling answers more slowly.
+    let idle = |rtts: &[f64], wall_s: f64, median_us: f64| {
+        Duration::from_secs_f64((wall_s / rtts.len().max(1) as f64 - median_us * 1e-6).max(0.0))
+    };
+    let mut ratios = Vec::new();
+    let mut speeds = Vec::new();
+    for (label, extra) in [
+        ("LiDAR off", &["--no-lidar"][..]),
+        ("default LiDAR (128 x 256)", &[][..]),
+    ] {
+        let (ls, sim_s, wall) = lockstep_round_trips(&bin_dir, extra)?;
+        speeds.push((label, sim_s / wall));
+        let (lm, lp) = median_p99(&ls);
+        let gap = idle(&ls, wall, lm);
+        let n = if gap > Duration::from_millis(5) {
+            (samples / 5).max(50)
+        } else {
+            samples
+        };
+        let base = raw_ping_pong(&bin_dir, req, resp, n, gap)?;
+        let (bm, bp) = median_p99(&base);
+        println!(
+            "| raw Zenoh ping-pong, same sizes, {:.2} ms idle between pings | {} | {bm:.1} | {bp:.1} |",
+            gap.as_secs_f64() * 1e3,
+            base.len()
+        );
+        println!(
+            "| lockstep tick, {label} (sim + policy processes) | {} | {lm:.1} | {lp:.1} |",
+            ls.len()
+        );
+        ratios.push(format!("{:.2} ({label})", lm / bm));
+    }
     println!();
     println!(
-        "ratio lockstep / raw (median): {:.2} with LiDAR off (vs back-to-back ping-pong), {:.2} with LiDAR on (vs ping-pong with the same idle gap); target <= 1.5",
-        lm / rm,
-        lm2 / gm
+        "ratio lockstep / raw ping-pong with the same idle time (median): {}; target <= 1.5",
+        ratios.join(", ")
+    );
+    println!();
+    println!("## Terrain ray casting, OS2-128 pattern (128 x 1024) from the roof mount, one core");
+    println!();
+    let (parry, ours, hits, diff, mismatched) = raycast_comparison(5)?;
+    println!("| caster | rays / s |");
+    println!("| --- | ---: |");
+    println!(
+        "| parry 0.31 HeightField via rapier's query pipeline (baseline) | {:.2} M |",
+        parry / 1e6
+    );
+    println!("| MineLoop max-height pyramid | {:.2} M |", ours / 1e6);
+    println!();
+    println!(
+        "speed-up {:.1}x; {hits} hits, largest distance difference {diff:.4} m, {mismatched} rays hit by one caster only",
+        ours / parry
     );
     println!();
     println!("## Simulation speed (simulated s per wall s)");
     println!();
     println!("| setup | sim s / wall s | rays / s |");
     println!("| --- | ---: | ---: |");
-    println!(
-        "| closed loop over Zenoh, LiDAR off | {:.1} | - |",
-        sim_s / wall_s
-    );
-    println!(
-        "| closed loop over Zenoh, default LiDAR (128 x 256) | {:.1} | - |",
-        sim2 / wall2
-    );
+    for (label, speed) in &speeds {
+        println!("| closed loop over Zenoh, {label} | {speed:.1} | - |");
+    }
     for (label, lidar) in [
         ("headless, LiDAR off", None),
         ("headless, default LiDAR (128 x 256)", Some((128, 256))),

@@ -1,0 +1,336 @@
+//! A dedicated ray caster for the terrain heightfield: a max-height pyramid
+//! (each level keeps the highest point of 2 x 2 cells of the level below) lets
+//! a ray skip every block of terrain it passes above, and the exact test runs
+//! only in the few cells near the hit. The surface is the same triangle mesh
+//! rapier's `HeightField` collides with (each cell split along its
+//! lower-left to upper-right diagonal in world x/y), so hits agree with the
+//! physics; `mineloop-perf` measures it against parry's generic ray cast.
+
+use crate::world::Terrain;
+
+/// A ray hit on the terrain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TerrainHit {
+    /// Distance along the (unit) ray direction.
+    pub t: f32,
+    /// Unit surface normal of the triangle hit.
+    pub normal: [f32; 3],
+}
+
+/// The terrain with its max-height pyramid.
+pub struct TerrainRaycaster {
+    n: usize,
+    res: f32,
+    x0: f32,
+    y0: f32,
+    heights: Vec<f32>,
+    /// `levels[l]` is `(cells per side, max heights)`; level 0 is per cell.
+    levels: Vec<(usize, Vec<f32>)>,
+}
+
+impl TerrainRaycaster {
+    /// Builds the pyramid of `terrain`.
+    pub fn new(terrain: &Terrain) -> TerrainRaycaster {
+        let n = terrain.n;
+        let h = &terrain.heights;
+        let cells = n - 1;
+        let mut base = vec![0f32; cells * cells];
+        for cy in 0..cells {
+            for cx in 0..cells {
+                let i = cy * n + cx;
+                base[cy * cells + cx] = h[i].max(h[i + 1]).max(h[i + n]).max(h[i + n + 1]);
+            }
+        }
+        let mut levels = vec![(cells, base)];
+        while levels.last().is_some_and(|(side, _)| *side > 1) {
+            let (side, prev) = levels.last().map(|(s, v)| (*s, v)).expect("non-empty");
+            let next_side = side.div_ceil(2);
+            let mut next = vec![f32::MIN; next_side * next_side];
+            for cy in 0..side {
+                for cx in 0..side {
+                    let m = &mut next[(cy / 2) * next_side + cx / 2];
+                    *m = m.max(prev[cy * side + cx]);
+                }
+            }
+            levels.push((next_side, next));
+        }
+        TerrainRaycaster {
+            n,
+            res: terrain.res as f32,
+            x0: terrain.x0 as f32,
+            y0: terrain.y0 as f32,
+            heights: h.clone(),
+            levels,
+        }
+    }
+
+    /// First hit of the ray `origin + t * dir` (`dir` a unit vector) with
+    /// `t` in `[0, max_t]`. A ray starting below the surface hits at `t = 0`.
+    pub fn cast(&self, origin: [f32; 3], dir: [f32; 3], max_t: f32) -> Option<TerrainHit> {
+        let ray = Ray { o: origin, d: dir };
+        let top = self.levels.len() - 1;
+        self.node(&ray, top, 0, 0, 0.0, max_t)
+    }
+
+    /// `t` interval of the ray inside the x/y box of cells
+    /// `[cx0, cx1) x [cy0, cy1)` (`cells = [cx0, cy0, cx1, cy1]`), clipped
+    /// to `[t0, t1]`.
+    fn clip(&self, ray: &Ray, cells: [usize; 4], (t0, t1): (f32, f32)) -> Option<(f32, f32)> {
+        let [cx0, cy0, cx1, cy1] = cells;
+        let (mut a, mut b) = (t0, t1);
+        for axis in 0..2 {
+            let (lo, hi, o, d) = if axis == 0 {
+                (
+                    self.x0 + cx0 as f32 * self.res,
+                    self.x0 + cx1 as f32 * self.res,
+                    ray.o[0],
+                    ray.d[0],
+                )
+            } else {
+                (
+                    self.y0 + cy0 as f32 * self.res,
+                    self.y0 + cy1 as f32 * self.res,
+                    ray.o[1],
+                    ray.d[1],
+                )
+            };
+            if d.abs() < 1e-12 {
+                if o < lo || o > hi {
+                    return None;
+                }
+            } else {
+                let inv = 1.0 / d;
+                let (ta, tb) = if inv > 0.0 {
+                    ((lo - o) * inv, (hi - o) * inv)
+                } else {
+                    ((hi - o) * inv, (lo - o) * inv)
+                };
+                a = a.max(ta);
+                b = b.min(tb);
+            }
+        }
+        (a <= b).then_some((a, b))
+    }
+
+    fn node(
+        &self,
+        ray: &Ray,
+        level: usize,
+        cx: usize,
+        cy: usize,
+        t0: f32,
+        t1: f32,
+    ) -> Option<TerrainHit> {
+        let (side, maxes) = &self.levels[level];
+        let span = 1usize << level;
+        let cells = self.n - 1;
+        let (cx0, cy0) = (cx * span, cy * span);
+        let (cx1, cy1) = (((cx + 1) * span).min(cells), ((cy + 1) * span).min(cells));
+        let (mut a, mut b) = self.clip(ray, [cx0, cy0, cx1, cy1], (t0, t1))?;
+        // Keep only the part of the interval where the ray is not above the
+        // block's highest point: rising rays leave it, falling rays enter it.
+        let top = maxes[cy * side + cx];
+        let (oz, dz) = (ray.o[2], ray.d[2]);
+        if dz > 0.0 {
+            b = b.min((top - oz) / dz);
+        } else if dz < 0.0 {
+            a = a.max((top - oz) / dz);
+        } else if oz > top {
+            return None;
+        }
+        if a > b {
+            return None;
+        }
+        if level == 0 {
+            return self.cell(ray, cx, cy, a, b);
+        }
+        let child_side = self.levels[level - 1].0;
+        let mut kids: [(f32, usize, usize); 4] = [(f32::INFINITY, 0, 0); 4];
+        let mut k = 0;
+        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            let (kx, ky) = (2 * cx + dx, 2 * cy + dy);
+            if kx >= child_side || ky >= child_side {
+                continue;
+            }
+            let s = 1usize << (level - 1);
+            let (x1, y1) = (((kx + 1) * s).min(cells), ((ky + 1) * s).min(cells));
+            if let Some((ka, _)) = self.clip(ray, [kx * s, ky * s, x1, y1], (a, b)) {
+                kids[k] = (ka, kx, ky);
+                k += 1;
+            }
+        }
+        let kids = &mut kids[..k];
+        kids.sort_by(|p, q| p.0.total_cmp(&q.0));
+        kids.iter()
+            .find_map(|&(_, kx, ky)| self.node(ray, level - 1, kx, ky, a, b))
+    }
+
+    /// Exact test in one cell over `[a, b]`: the height along the ray is
+    /// piecewise linear with one kink where it crosses the diagonal.
+    fn cell(&self, ray: &Ray, cx: usize, cy: usize, a: f32, b: f32) -> Option<TerrainHit> {
+        let n = self.n;
+        let h00 = self.heights[cy * n + cx];
+        let h10 = self.heights[cy * n + cx + 1];
+        let h01 = self.heights[(cy + 1) * n + cx];
+        let h11 = self.heights[(cy + 1) * n + cx + 1];
+        let (ox, oy) = (
+            self.x0 + cx as f32 * self.res,
+            self.y0 + cy as f32 * self.res,
+        );
+        let uv = |t: f32| {
+            (
+                (ray.o[0] + ray.d[0] * t - ox) / self.res,
+                (ray.o[1] + ray.d[1] * t - oy) / self.res,
+            )
+        };
+        // Which triangle, and its height and slopes.
+        let surface = |u: f32, v: f32| {
+            if u >= v {
+                (
+                    h00 + u * (h10 - h00) + v * (h11 - h10),
+                    h10 - h00,
+                    h11 - h10,
+                )
+            } else {
+                (
+                    h00 + v * (h01 - h00) + u * (h11 - h01),
+                    h11 - h01,
+                    h01 - h00,
+                )
+            }
+        };
+        let above = |t: f32| {
+            let (u, v) = uv(t);
+            ray.o[2] + ray.d[2] * t - surface(u, v).0
+        };
+        // Split at the diagonal (u = v) when the ray crosses it inside [a, b].
+        let (ua, va) = uv(a);
+        let (ub, vb) = uv(b);
+        let (ga, gb) = (ua - va, ub - vb);
+        let mut cuts = [a, b, b];
+        let mut m = 2;
+        if (ga > 0.0) != (gb > 0.0) && (ga - gb).abs() > 1e-12 {
+            cuts[1] = a + (b - a) * ga / (ga - gb);
+            cuts[2] = b;
+            m = 3;
+        }
+        for w in cuts[..m].windows(2) {
+            let (ta, tb) = (w[0], w[1]);
+            let (fa, fb) = (above(ta), above(tb));
+            if fa <= 0.0 || fb <= 0.0 {
+                let t = if fa <= 0.0 {
+                    ta
+                } else {
+                    ta + (tb - ta) * fa / (fa - fb)
+                };
+                let (u, v) = uv(t);
+                let (_, sx, sy) = surface(u.clamp(0.0, 1.0), v.clamp(0.0, 1.0));
+                let (nx, ny, nz) = (-sx / self.res, -sy / self.res, 1.0);
+                let len = (nx * nx + ny * ny + nz * nz).sqrt();
+                return Some(TerrainHit {
+                    t,
+                    normal: [nx / len, ny / len, nz / len],
+                });
+            }
+        }
+        None
+    }
+}
+
+struct Ray {
+    o: [f32; 3],
+    d: [f32; 3],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+    use crate::sim::Simulation;
+    use rand::{Rng, SeedableRng};
+    use rapier3d::prelude::*;
+
+    /// The pyramid caster and parry's heightfield agree on the same rays:
+    /// same hit or miss, same distance, same normal.
+    #[test]
+    fn agrees_with_parry_on_random_rays() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.lidar.clear();
+        let sim = Simulation::new(scn, 4).expect("world");
+        let caster = TerrainRaycaster::new(&sim.world.terrain);
+        let filter = QueryFilter::default().exclude_rigid_body(sim.truck.body);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let (mut hits, mut checked) = (0, 0);
+        for _ in 0..20_000 {
+            let o = [
+                rng.random_range(-330.0..330.0),
+                rng.random_range(-330.0..330.0),
+                rng.random_range(-5.0..40.0),
+            ];
+            let az: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+            let el: f32 = rng.random_range(-1.4..0.3);
+            let d = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
+            let ours = caster.cast(o, d, 200.0);
+            let ray = rapier3d::prelude::Ray::new(
+                Vector::new(o[0], o[1], o[2]),
+                Vector::new(d[0], d[1], d[2]),
+            );
+            let theirs = sim
+                .physics
+                .cast_ray_and_get_normal(&ray, 200.0, true, filter);
+            let below = o[2] < sim.world.terrain.height_at(o[0] as f64, o[1] as f64) as f32;
+            if below {
+                continue; // parry reports solid-interior hits differently; covered below
+            }
+            checked += 1;
+            match (ours, theirs) {
+                (Some(a), Some((_, b))) => {
+                    hits += 1;
+                    assert!(
+                        (a.t - b.time_of_impact).abs() < 2e-3 * (1.0 + a.t),
+                        "{o:?} {d:?}: {} vs {}",
+                        a.t,
+                        b.time_of_impact
+                    );
+                    let dot = a.normal[0] * b.normal.x
+                        + a.normal[1] * b.normal.y
+                        + a.normal[2] * b.normal.z;
+                    assert!(
+                        dot > 0.999,
+                        "{o:?} {d:?}: normal {:?} vs {:?}",
+                        a.normal,
+                        b.normal
+                    );
+                }
+                (None, None) => {}
+                (a, b) => panic!("{o:?} {d:?}: ours {a:?}, parry {b:?}"),
+            }
+        }
+        assert!(
+            checked > 10_000 && hits > 5_000,
+            "checked {checked}, hits {hits}"
+        );
+    }
+
+    #[test]
+    fn a_ray_from_below_the_surface_hits_at_zero_and_one_above_misses_upwards() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.lidar.clear();
+        let sim = Simulation::new(scn, 4).expect("world");
+        let caster = TerrainRaycaster::new(&sim.world.terrain);
+        let h = sim.world.terrain.height_at(12.3, -45.6) as f32;
+        let below = caster
+            .cast([12.3, -45.6, h - 1.0], [0.0, 0.0, 1.0], 10.0)
+            .expect("inside");
+        assert_eq!(below.t, 0.0);
+        assert!(
+            caster
+                .cast([12.3, -45.6, h + 1.0], [0.0, 0.0, 1.0], 100.0)
+                .is_none()
+        );
+        let down = caster
+            .cast([12.3, -45.6, h + 10.0], [0.0, 0.0, -1.0], 100.0)
+            .expect("ground");
+        assert!((down.t - 10.0).abs() < 0.05, "{}", down.t);
+    }
+}
