@@ -175,68 +175,36 @@ impl Simulation {
         }
     }
 
-    /// Casts full sweeps of every LiDAR from the current pose (tick 0 has
-    /// no sweep behind it).
-    pub fn initial_sweeps(&mut self) -> Vec<Sweep> {
+    /// One RNG per LiDAR for its current sweep.
+    fn sweep_rngs(&self) -> Vec<rand_chacha::ChaCha8Rng> {
+        self.lidars
+            .iter()
+            .enumerate()
+            .map(|(i, l)| sweep_rng(self.seed, i, l.seq))
+            .collect()
+    }
+
+    /// Casts every LiDAR's columns due by `fraction` of its sweep from the
+    /// current pose, stamped `t` seconds into the sweep.
+    fn cast_lidars(&mut self, fraction: f32, t: f32, rngs: &mut [rand_chacha::ChaCha8Rng]) {
         let pose = self.ego_pose();
-        let mut out = Vec::new();
-        for (i, l) in self.lidars.iter_mut().enumerate() {
-            let mut rng = sweep_rng(self.seed, i, l.seq);
+        for (l, rng) in self.lidars.iter_mut().zip(rngs.iter_mut()) {
             l.cast_until(
                 &self.physics,
                 &self.terrain_caster,
                 self.terrain_collider,
                 self.truck.body,
                 &pose,
-                1.0,
-                0.0,
-                &mut rng,
+                fraction,
+                t,
+                rng,
             );
-            let seq = l.seq;
-            let (data, count) = l.finish_sweep();
-            out.push(Sweep {
-                sensor: i,
-                data,
-                count,
-                seq,
-            });
         }
-        out
     }
 
-    /// Advances one tick with `act`, sweeping the LiDARs column by column over
-    /// the physics substeps. Returns the sweeps completed in this tick.
-    pub fn step(&mut self, act: Actuation) -> (TickReport, Vec<Sweep>) {
-        let substeps = self.scenario.episode.physics_substeps;
-        let dt = self.physics.integration_parameters.dt;
-        let mut rngs: Vec<_> = self
-            .lidars
-            .iter()
-            .enumerate()
-            .map(|(i, l)| sweep_rng(self.seed, i, l.seq))
-            .collect();
-        let mut collided_now = false;
-        for k in 0..substeps {
-            self.truck.step(&mut self.physics, act, dt);
-            collided_now |= self.truck.in_collision(&self.physics);
-            let pose = self.ego_pose();
-            let fraction = (k + 1) as f32 / substeps as f32;
-            let t = fraction * self.dt() as f32;
-            for (l, rng) in self.lidars.iter_mut().zip(rngs.iter_mut()) {
-                l.cast_until(
-                    &self.physics,
-                    &self.terrain_caster,
-                    self.terrain_collider,
-                    self.truck.body,
-                    &pose,
-                    fraction,
-                    t,
-                    rng,
-                );
-            }
-        }
-        let sweeps = self
-            .lidars
+    /// Ends every LiDAR's sweep.
+    fn finish_sweeps(&mut self) -> Vec<Sweep> {
+        self.lidars
             .iter_mut()
             .enumerate()
             .map(|(i, l)| {
@@ -249,7 +217,31 @@ impl Simulation {
                     seq,
                 }
             })
-            .collect();
+            .collect()
+    }
+
+    /// Casts full sweeps of every LiDAR from the current pose (tick 0 has
+    /// no sweep behind it).
+    pub fn initial_sweeps(&mut self) -> Vec<Sweep> {
+        let mut rngs = self.sweep_rngs();
+        self.cast_lidars(1.0, 0.0, &mut rngs);
+        self.finish_sweeps()
+    }
+
+    /// Advances one tick with `act`, sweeping the LiDARs column by column over
+    /// the physics substeps. Returns the sweeps completed in this tick.
+    pub fn step(&mut self, act: Actuation) -> (TickReport, Vec<Sweep>) {
+        let substeps = self.scenario.episode.physics_substeps;
+        let dt = self.physics.integration_parameters.dt;
+        let mut rngs = self.sweep_rngs();
+        let mut collided_now = false;
+        for k in 0..substeps {
+            self.truck.step(&mut self.physics, act, dt);
+            collided_now |= self.truck.in_collision(&self.physics);
+            let fraction = (k + 1) as f32 / substeps as f32;
+            self.cast_lidars(fraction, fraction * self.dt() as f32, &mut rngs);
+        }
+        let sweeps = self.finish_sweeps();
         self.tick += 1;
 
         let mut report = TickReport::default();

@@ -149,3 +149,65 @@ pub fn wait_alive(session: &zenoh::Session, key: &str, limit: Duration) {
 /// Light LiDAR settings so process tests stay quick while still casting
 /// real sweeps.
 pub const LIGHT_LIDAR: &[&str] = &["--lidar-beams", "16", "--lidar-columns", "64"];
+
+/// A `mineloop run` started by a test, on its own session and loopback
+/// port, recording into a scratch directory that is removed on drop.
+pub struct Run {
+    /// The `mineloop` process.
+    pub proc: Proc,
+    /// Its session id.
+    pub session: String,
+    /// The endpoint its simulator listens on.
+    pub endpoint: String,
+    /// The log it records.
+    pub log: PathBuf,
+    dir: PathBuf,
+}
+
+impl Run {
+    /// Starts `mineloop run --session S --listen E --record LOG` plus `extra`.
+    pub fn start(name: &str, extra: &[&str]) -> Run {
+        let session = unique_session(name);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let dir = std::env::temp_dir().join(&session);
+        let log = dir.join("run.mcap");
+        let log_s = log.display().to_string();
+        let mut args = vec![
+            "run",
+            "--session",
+            session.as_str(),
+            "--listen",
+            endpoint.as_str(),
+            "--record",
+            log_s.as_str(),
+        ];
+        args.extend_from_slice(extra);
+        let proc = Proc::start("mineloop", &args);
+        Run {
+            proc,
+            session,
+            endpoint,
+            log,
+            dir,
+        }
+    }
+
+    /// Waits for `mineloop run` to exit successfully; returns its report.
+    pub fn finish(&mut self, limit: Duration) -> String {
+        let status = self.proc.wait(limit);
+        let out = self.proc.stdout();
+        assert!(status.success(), "mineloop run failed ({status}): {out}");
+        out
+    }
+
+    /// A path in the scratch directory.
+    pub fn scratch(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}

@@ -5,36 +5,18 @@ use std::time::{Duration, Instant};
 
 use mineloop_protocol::v1::{AppliedControl, Control, FrameBundle, Termination};
 use mineloop_protocol::{Attachment, Keys, Topic, decode, encode};
-use mineloop_tests::{Proc, client, free_port, unique_session, wait_alive};
+use mineloop_tests::{Run, client, wait_alive};
 use zenoh::Wait;
 
 #[test]
 fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
-    let session = unique_session("ext");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let dir = std::env::temp_dir().join(&session);
-    let log = dir.join("run.mcap");
-    let log_s = log.display().to_string();
-    let mut run = Proc::start(
-        "mineloop",
-        &[
-            "run",
-            "--policy",
-            "external",
-            "--session",
-            &session,
-            "--listen",
-            &endpoint,
-            "--record",
-            &log_s,
-            "--time-limit",
-            "3",
-            "--no-lidar",
-        ],
+    let mut run = Run::start(
+        "ext",
+        &["--policy", "external", "--time-limit", "3", "--no-lidar"],
     );
     // The "third party": a plain Zenoh client that knows only the protocol.
-    let z = client(&endpoint);
-    let keys = Keys::new(&session).expect("session");
+    let z = client(&run.endpoint);
+    let keys = Keys::new(&run.session).expect("session");
     wait_alive(&z, &keys.alive("sim"), Duration::from_secs(30));
     let bundles = z
         .declare_subscriber(keys.key(&Topic::Bundle))
@@ -83,10 +65,9 @@ fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
         answered += 1;
     }
     assert_eq!(answered, 30, "30 ticks in 3 s of simulated time");
-    assert!(run.wait(Duration::from_secs(60)).success());
-    let out = run.stdout();
+    let out = run.finish(Duration::from_secs(60));
     assert!(out.contains("termination       timeout"), "{out}");
-    let msgs = mineloop_recorder::read_messages(&log).expect("log");
+    let msgs = mineloop_recorder::read_messages(&run.log).expect("log");
     let applied: Vec<AppliedControl> = msgs
         .iter()
         .filter(|m| m.topic == "/sim/applied_control")
@@ -98,32 +79,16 @@ fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
             |a| a.status == "ok" && a.received.as_ref().is_some_and(|c| c.source == "external")
         )
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn realtime_mode_follows_the_wall_clock_and_applies_the_latest_control() {
-    let session = unique_session("rt");
-    let dir = std::env::temp_dir().join(&session);
-    let log = dir.join("run.mcap");
-    let log_s = log.display().to_string();
-    let mut run = Proc::start(
-        "mineloop",
-        &[
-            "run",
-            "--mode",
-            "realtime",
-            "--session",
-            &session,
-            "--record",
-            &log_s,
-            "--time-limit",
-            "4",
-            "--no-lidar",
-        ],
+    let mut run = Run::start(
+        "rt",
+        &["--mode", "realtime", "--time-limit", "4", "--no-lidar"],
     );
-    assert!(run.wait(Duration::from_secs(90)).success());
-    let st = mineloop_recorder::last_status(&log)
+    run.finish(Duration::from_secs(90));
+    let st = mineloop_recorder::last_status(&run.log)
         .expect("log")
         .expect("status");
     assert_eq!(st.termination, Termination::Timeout as i32);
@@ -134,7 +99,7 @@ fn realtime_mode_follows_the_wall_clock_and_applies_the_latest_control() {
         "4 s simulated in {} s of wall time",
         st.wall_time_s
     );
-    let msgs = mineloop_recorder::read_messages(&log).expect("log");
+    let msgs = mineloop_recorder::read_messages(&run.log).expect("log");
     let latest = msgs
         .iter()
         .filter(|m| m.topic == "/sim/applied_control")
@@ -145,5 +110,4 @@ fn realtime_mode_follows_the_wall_clock_and_applies_the_latest_control() {
         latest >= 30,
         "most ticks applied the policy's latest control ({latest} of 40)"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,28 +3,12 @@
 
 use std::time::{Duration, Instant};
 
-use mineloop_tests::{Proc, free_port, unique_session};
+use mineloop_tests::{Proc, Run, free_port, unique_session};
 
-fn record_original(dir: &std::path::Path) -> std::path::PathBuf {
-    let log = dir.join("orig.mcap");
-    let log_s = log.display().to_string();
-    let session = unique_session("orig");
-    let mut run = Proc::start(
-        "mineloop",
-        &[
-            "run",
-            "--session",
-            &session,
-            "--record",
-            &log_s,
-            "--time-limit",
-            "3",
-            "--lidar-columns",
-            "16",
-        ],
-    );
-    assert!(run.wait(Duration::from_secs(120)).success());
-    log
+fn record_original() -> Run {
+    let mut run = Run::start("orig", &["--time-limit", "3", "--lidar-columns", "16"]);
+    run.finish(Duration::from_secs(120));
+    run
 }
 
 /// Replays `log` with `args` into a recorder on a fresh session; returns the
@@ -79,8 +63,8 @@ fn replay_into_recorder(
 
 #[test]
 fn replay_delivers_every_message_in_order_with_scaled_timing() {
-    let dir = std::env::temp_dir().join(unique_session("replay"));
-    let log = record_original(&dir);
+    let original = record_original();
+    let (dir, log) = (original.scratch(""), original.log.clone());
     let orig = mineloop_recorder::read_messages(&log).expect("original");
     let span = (orig.last().expect("msgs").log_time - orig[0].log_time) as f64 * 1e-9;
     assert!(span > 2.9, "3 s episode, span {span}");
@@ -127,13 +111,12 @@ fn replay_delivers_every_message_in_order_with_scaled_timing() {
             .zip(want)
             .all(|(a, b)| a.data == b.data && a.topic == "/sim/ego")
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_log_cut_short_still_replays_its_complete_part() {
-    let dir = std::env::temp_dir().join(unique_session("cut"));
-    let log = record_original(&dir);
+    let original = record_original();
+    let (dir, log) = (original.scratch(""), original.log.clone());
     let bytes = std::fs::read(&log).expect("read");
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
@@ -150,5 +133,4 @@ fn a_log_cut_short_still_replays_its_complete_part() {
         copy.iter().zip(&orig).all(|(a, b)| a.data == b.data),
         "a prefix of the original"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

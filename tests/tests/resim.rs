@@ -7,7 +7,7 @@ use std::time::Duration;
 use mineloop_protocol::decode;
 use mineloop_protocol::v1::{AppliedControl, EgoState};
 use mineloop_recorder::LoggedMessage;
-use mineloop_tests::{Proc, unique_session};
+use mineloop_tests::{Proc, Run, unique_session};
 
 fn by_tick<'a>(msgs: &'a [LoggedMessage], topic: &str) -> Vec<&'a LoggedMessage> {
     msgs.iter().filter(|m| m.topic == topic).collect()
@@ -15,29 +15,15 @@ fn by_tick<'a>(msgs: &'a [LoggedMessage], topic: &str) -> Vec<&'a LoggedMessage>
 
 #[test]
 fn resim_from_a_tick_reproduces_the_log_up_to_that_tick() {
-    let dir = std::env::temp_dir().join(unique_session("resim"));
-    let orig = dir.join("orig.mcap");
-    let orig_s = orig.display().to_string();
-    let s1 = unique_session("resim-orig");
-    let mut run = Proc::start(
-        "mineloop",
-        &[
-            "run",
-            "--seed",
-            "11",
-            "--session",
-            &s1,
-            "--record",
-            &orig_s,
-            "--time-limit",
-            "8",
-            "--lidar-columns",
-            "16",
-        ],
+    let mut orig_run = Run::start(
+        "resim-orig",
+        &["--seed", "11", "--time-limit", "8", "--lidar-columns", "16"],
     );
-    assert!(run.wait(Duration::from_secs(120)).success());
+    orig_run.finish(Duration::from_secs(120));
+    let orig = orig_run.log.clone();
+    let orig_s = orig.display().to_string();
 
-    let copy = dir.join("resim.mcap");
+    let copy = orig_run.scratch("resim.mcap");
     let copy_s = copy.display().to_string();
     let s2 = unique_session("resim-copy");
     let mut resim = Proc::start(
@@ -88,29 +74,13 @@ fn resim_from_a_tick_reproduces_the_log_up_to_that_tick() {
         };
         assert_eq!(source, want, "tick {tick}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn resim_past_the_end_of_the_log_is_a_clear_error() {
-    let dir = std::env::temp_dir().join(unique_session("resim-bad"));
-    let orig = dir.join("orig.mcap");
-    let orig_s = orig.display().to_string();
-    let s1 = unique_session("resim-short");
-    let mut run = Proc::start(
-        "mineloop",
-        &[
-            "run",
-            "--session",
-            &s1,
-            "--record",
-            &orig_s,
-            "--time-limit",
-            "1",
-            "--no-lidar",
-        ],
-    );
-    assert!(run.wait(Duration::from_secs(120)).success());
+    let mut run = Run::start("resim-short", &["--time-limit", "1", "--no-lidar"]);
+    run.finish(Duration::from_secs(120));
+    let orig_s = run.log.display().to_string();
     let out = std::process::Command::new(mineloop_tests::bin("mineloop"))
         .args(["resim", &orig_s, "--from", "500"])
         .output()
@@ -121,5 +91,4 @@ fn resim_past_the_end_of_the_log_is_a_clear_error() {
         err.contains("tick 10") && err.contains("--from 500"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -4,8 +4,8 @@
 use std::time::Duration;
 
 use mineloop_protocol::decode;
-use mineloop_protocol::v1::{EgoState, EpisodeState};
-use mineloop_tests::{Proc, unique_session};
+use mineloop_protocol::v1::{EgoState, EpisodeState, Termination};
+use mineloop_tests::Run;
 
 fn ego_trajectory(log: &std::path::Path) -> Vec<EgoState> {
     mineloop_recorder::read_messages(log)
@@ -18,36 +18,19 @@ fn ego_trajectory(log: &std::path::Path) -> Vec<EgoState> {
 
 #[test]
 fn two_lockstep_runs_with_one_seed_give_identical_trajectories() {
-    let dir = std::env::temp_dir().join(unique_session("det"));
     let mut trajectories = Vec::new();
     for i in 0..2 {
-        let log = dir.join(format!("run{i}.mcap"));
-        let log_s = log.display().to_string();
-        let session = unique_session(&format!("det{i}"));
-        let mut run = Proc::start(
-            "mineloop",
-            &[
-                "run",
-                "--seed",
-                "5",
-                "--session",
-                &session,
-                "--record",
-                &log_s,
-                "--time-limit",
-                "15",
-                "--lidar-columns",
-                "32",
-            ],
+        let mut run = Run::start(
+            &format!("det{i}"),
+            &["--seed", "5", "--time-limit", "15", "--lidar-columns", "32"],
         );
-        assert!(
-            run.wait(Duration::from_secs(240)).success(),
-            "run {i} failed"
-        );
-        let out = run.stdout();
+        let out = run.finish(Duration::from_secs(240));
         assert!(out.contains("termination       timeout"), "run {i}: {out}");
-        assert!(out.contains(&log_s), "report names the log: {out}");
-        trajectories.push(ego_trajectory(&log));
+        assert!(
+            out.contains(&run.log.display().to_string()),
+            "report names the log: {out}"
+        );
+        trajectories.push(ego_trajectory(&run.log));
     }
     assert_eq!(trajectories[0].len(), 150, "15 s at 10 Hz");
     let moved = trajectories[0]
@@ -68,49 +51,31 @@ fn two_lockstep_runs_with_one_seed_give_identical_trajectories() {
         trajectories[0] == trajectories[1],
         "ego trajectories differ"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn ctrl_c_mid_episode_leaves_a_valid_log() {
-    let dir = std::env::temp_dir().join(unique_session("sigint"));
-    let log = dir.join("run.mcap");
-    let log_s = log.display().to_string();
-    let session = unique_session("sigint");
-    let mut run = Proc::start(
-        "mineloop",
-        &[
-            "run",
-            "--mode",
-            "realtime",
-            "--session",
-            &session,
-            "--record",
-            &log_s,
-            "--lidar-columns",
-            "32",
-        ],
-    );
-    // Real time keeps the episode going for about a minute of wall time;
-    // let it get going, then interrupt it like a user would.
+    // Real time keeps the episode going for about a minute of wall time.
+    let mut run = Run::start("sigint", &["--mode", "realtime", "--lidar-columns", "32"]);
+    // Let it get going, then interrupt it like a user would.
     let start = std::time::Instant::now();
     while start.elapsed() < Duration::from_secs(60) {
-        if mineloop_recorder::info(&log).is_ok_and(|i| i.messages > 100) {
+        if mineloop_recorder::info(&run.log).is_ok_and(|i| i.messages > 100) {
             break;
         }
         std::thread::sleep(Duration::from_millis(200));
     }
     std::thread::sleep(Duration::from_secs(2));
-    run.signal(libc::SIGINT);
-    let status = run.wait(Duration::from_secs(60));
-    assert!(status.success(), "mineloop run exit after Ctrl-C: {status}");
-    let info = mineloop_recorder::info(&log).expect("valid log after Ctrl-C");
+    run.proc.signal(libc::SIGINT);
+    let out = run.finish(Duration::from_secs(60));
+    assert!(out.contains("interrupted"), "{out}");
+    let info = mineloop_recorder::info(&run.log).expect("valid log after Ctrl-C");
     assert!(
         info.from_summary,
         "log was finalized (has its summary): {info}"
     );
     assert!(info.incomplete.is_none(), "{info}");
-    let st = mineloop_recorder::last_status(&log)
+    let st = mineloop_recorder::last_status(&run.log)
         .expect("read")
         .expect("status");
     assert_eq!(
@@ -118,11 +83,5 @@ fn ctrl_c_mid_episode_leaves_a_valid_log() {
         EpisodeState::Finished as i32,
         "final status recorded"
     );
-    assert_eq!(
-        st.termination,
-        mineloop_protocol::v1::Termination::Interrupted as i32
-    );
-    let out = run.stdout();
-    assert!(out.contains("interrupted"), "{out}");
-    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(st.termination, Termination::Interrupted as i32);
 }
