@@ -48,3 +48,14 @@ fn the_gymnasium_env_passes_gymnasiums_checker() {
     let stdout = run_python("python/tests/check_env.py", &[]);
     assert!(stdout.contains("check_env passed"), "{stdout}");
 }
+
+#[test]
+fn the_official_mcap_reader_decodes_every_message_from_the_schemas_in_the_log() {
+    let mut run = Run::start("mcapcheck", &["--time-limit", "3", "--lidar-columns", "16"]);
+    run.finish(Duration::from_secs(120));
+    let stdout = run_python(
+        "python/tests/check_mcap.py",
+        &[&run.log.display().to_string()],
+    );
+    assert!(stdout.contains("on 13 channels"), "{stdout}");
+}
