@@ -3,6 +3,7 @@
 
 pub mod launchfile;
 pub mod perf;
+pub mod render;
 pub mod resim;
 pub mod run;
 

@@ -30,9 +30,35 @@ enum Cmd {
     },
     /// Re-publish a recorded session onto Zenoh with its original timing.
     Replay(Box<ReplayArgs>),
+    /// Scene tools.
+    Scene {
+        #[command(subcommand)]
+        command: SceneCmd,
+    },
     /// Re-simulate a logged episode: the same scene and the logged controls
     /// up to a tick (bit-identical), then another policy, closed loop.
     Resim(Box<ResimArgs>),
+}
+
+#[derive(Subcommand, Debug)]
+enum SceneCmd {
+    /// Write a bird's-eye PNG of a scene: terrain, haul road, route, and
+    /// optionally the trajectory driven in a log.
+    Render {
+        /// Built-in scenario name or scenario TOML file.
+        #[arg(long, default_value = mineloop_sim::DEFAULT_SCENARIO)]
+        scenario: String,
+        /// Seed (defaults to the scenario's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Draw the ego trajectory of this log; its scenario and seed are
+        /// used when --scenario and --seed are not given.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -129,6 +155,15 @@ fn main() -> ExitCode {
         Cmd::Run(a) => cmd_run(*a),
         Cmd::Replay(a) => cmd_replay(*a),
         Cmd::Resim(a) => cmd_resim(*a),
+        Cmd::Scene {
+            command:
+                SceneCmd::Render {
+                    scenario,
+                    seed,
+                    log,
+                    out,
+                },
+        } => cmd_render(&scenario, seed, log.as_deref(), &out),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -155,6 +190,33 @@ fn bin_dir() -> anyhow::Result<PathBuf> {
         .parent()
         .map(PathBuf::from)
         .unwrap_or_default())
+}
+
+fn cmd_render(
+    scenario: &str,
+    seed: Option<u64>,
+    log: Option<&std::path::Path>,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    // With a log and no explicit scene, draw the scene the log was driven in.
+    let from_log = match log {
+        Some(l) if scenario == mineloop_sim::DEFAULT_SCENARIO && seed.is_none() => {
+            mineloop_launch::resim::logged_scenario(l)?
+        }
+        _ => None,
+    };
+    let (scn, seed) = match from_log {
+        Some((scn, s)) => (scn, s),
+        None => {
+            let scn = mineloop_sim::Scenario::load(scenario)?;
+            let s = seed.unwrap_or(scn.seed);
+            (scn, s)
+        }
+    };
+    let world = mineloop_sim::world::generate(&scn, seed)?;
+    mineloop_launch::render::render(&world, log, out)?;
+    println!("wrote {} ({} seed {seed})", out.display(), scn.name);
+    Ok(())
 }
 
 fn cmd_resim(a: ResimArgs) -> anyhow::Result<()> {

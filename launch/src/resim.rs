@@ -47,6 +47,24 @@ pub enum ResimError {
     },
 }
 
+/// The scenario and seed a log was recorded with, when it holds them.
+pub fn logged_scenario(log: &Path) -> Result<Option<(mineloop_sim::Scenario, u64)>, ResimError> {
+    let topic = mcap_topic(&Topic::Scenario);
+    let Some(desc) = mineloop_recorder::read_messages(log)?
+        .iter()
+        .find(|m| m.topic == topic)
+        .and_then(|m| decode::<ScenarioDescription>(&m.data).ok())
+    else {
+        return Ok(None);
+    };
+    let scn = mineloop_sim::Scenario::parse(&desc.toml, &format!("{} ({topic})", log.display()))
+        .map_err(|e| ResimError::Missing {
+            path: log.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    Ok(Some((scn, desc.seed)))
+}
+
 /// Reads `log` and writes the scenario and control script for a
 /// re-simulation that hands over at tick `from` into `work`.
 pub fn prepare(log: &Path, from: u64, work: &Path) -> Result<ResimPlan, ResimError> {

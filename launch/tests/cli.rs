@@ -66,3 +66,32 @@ fn info_on_a_missing_log_names_it() {
     assert_eq!(code, 1);
     assert!(err.contains("/no/such/run.mcap"), "{err}");
 }
+
+#[test]
+fn scene_render_writes_a_png_and_names_a_bad_scenario() {
+    let out = std::env::temp_dir().join(format!("scene-{}.png", std::process::id()));
+    let (code, stdout, err) = mineloop(&[
+        "scene",
+        "render",
+        "--seed",
+        "3",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("seed 3"), "{stdout}");
+    let bytes = std::fs::read(&out).expect("png written");
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "a PNG file");
+    assert!(bytes.len() > 10_000, "an image, not an empty file");
+    let _ = std::fs::remove_file(&out);
+    let (code, _, err) = mineloop(&[
+        "scene",
+        "render",
+        "--scenario",
+        "atlantis",
+        "--out",
+        "/tmp/x.png",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("atlantis"), "{err}");
+}

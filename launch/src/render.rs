@@ -1,0 +1,147 @@
+//! Bird's-eye PNG of a scene: hill-shaded terrain coloured by height, the
+//! haul road, the route, and optionally the trajectory driven in a log.
+
+use std::path::Path;
+
+use mineloop_protocol::decode;
+use mineloop_protocol::v1::EgoState;
+use mineloop_sim::world::World;
+
+/// Largest side of the image in pixels.
+const MAX_SIDE: usize = 1400;
+
+/// A picture that cannot be made.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// The PNG could not be written.
+    #[error("{path}: {message}")]
+    Write {
+        /// The file.
+        path: String,
+        /// Why.
+        message: String,
+    },
+    /// The log could not be read.
+    #[error(transparent)]
+    Log(#[from] mineloop_recorder::InfoError),
+}
+
+struct Canvas {
+    w: usize,
+    h: usize,
+    px: Vec<[u8; 3]>,
+    scale: f64,
+    x0: f64,
+    y1: f64,
+}
+
+impl Canvas {
+    fn to_px(&self, x: f64, y: f64) -> (f64, f64) {
+        ((x - self.x0) * self.scale, (self.y1 - y) * self.scale)
+    }
+
+    fn dot(&mut self, x: f64, y: f64, r: f64, c: [u8; 3]) {
+        let (cx, cy) = self.to_px(x, y);
+        let ri = r.ceil() as i64;
+        for dy in -ri..=ri {
+            for dx in -ri..=ri {
+                if ((dx * dx + dy * dy) as f64) <= r * r {
+                    let (px, py) = (cx as i64 + dx, cy as i64 + dy);
+                    if px >= 0 && py >= 0 && (px as usize) < self.w && (py as usize) < self.h {
+                        self.px[py as usize * self.w + px as usize] = c;
+                    }
+                }
+            }
+        }
+    }
+
+    fn line(&mut self, pts: &[(f64, f64)], r: f64, c: [u8; 3]) {
+        for w in pts.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt() * self.scale;
+            let steps = len.ceil().max(1.0) as usize;
+            for k in 0..=steps {
+                let t = k as f64 / steps as f64;
+                self.dot(a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1), r, c);
+            }
+        }
+    }
+}
+
+/// Renders `world` (and the ego trajectory of `log`, if given) to `out`.
+pub fn render(world: &World, log: Option<&Path>, out: &Path) -> Result<(), RenderError> {
+    let t = &world.terrain;
+    let size = t.size();
+    let side = MAX_SIDE.min(t.n);
+    let scale = side as f64 / size;
+    let mut c = Canvas {
+        w: side,
+        h: side,
+        px: vec![[0, 0, 0]; side * side],
+        scale,
+        x0: t.x0,
+        y1: t.y0 + size,
+    };
+    let (lo, hi) = t
+        .heights
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &h| (a.min(h), b.max(h)));
+    let span = (hi - lo).max(1.0) as f64;
+    for py in 0..side {
+        for px in 0..side {
+            let x = t.x0 + (px as f64 + 0.5) / scale;
+            let y = c.y1 - (py as f64 + 0.5) / scale;
+            let e = t.res;
+            let dzdx = (t.height_at(x + e, y) - t.height_at(x - e, y)) / (2.0 * e);
+            let dzdy = (t.height_at(x, y + e) - t.height_at(x, y - e)) / (2.0 * e);
+            // Lambert shading, sun from the north-west, 45 degrees up.
+            let n = [-dzdx, -dzdy, 1.0];
+            let len = (n[0] * n[0] + n[1] * n[1] + 1.0f64).sqrt();
+            let sun = [-0.5, 0.5, std::f64::consts::FRAC_1_SQRT_2];
+            let shade = ((n[0] * sun[0] + n[1] * sun[1] + n[2] * sun[2]) / len).clamp(0.0, 1.0);
+            let k = (t.height_at(x, y) - lo as f64) / span;
+            // Low ground ochre, high ground pale rock.
+            let base = [150.0 + 70.0 * k, 110.0 + 80.0 * k, 70.0 + 100.0 * k];
+            let l = 0.35 + 0.65 * shade;
+            c.px[py * side + px] = base.map(|v| (v * l).clamp(0.0, 255.0) as u8);
+        }
+    }
+    for p in &world.route.points {
+        c.dot(p.x, p.y, p.half_width * scale, [96, 96, 100]);
+    }
+    let centre: Vec<(f64, f64)> = world.route.points.iter().map(|p| (p.x, p.y)).collect();
+    c.line(&centre, 1.0, [240, 200, 40]);
+    if let Some(log) = log {
+        let traj: Vec<(f64, f64)> = mineloop_recorder::read_messages(log)?
+            .iter()
+            .filter(|m| m.topic == "/sim/ego")
+            .filter_map(|m| decode::<EgoState>(&m.data).ok())
+            .filter_map(|e| e.pose.and_then(|p| p.position))
+            .map(|p| (p.x, p.y))
+            .collect();
+        c.line(&traj, 1.6, [220, 30, 30]);
+    }
+    if let (Some(s), Some(g)) = (world.route.points.first(), world.route.points.last()) {
+        c.dot(s.x, s.y, 6.0, [40, 200, 60]);
+        c.dot(g.x, g.y, 6.0, [40, 90, 230]);
+    }
+    let werr = |message: String| RenderError::Write {
+        path: out.display().to_string(),
+        message,
+    };
+    if let Some(parent) = out.parent()
+        && !parent.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(parent).map_err(|e| werr(e.to_string()))?;
+    }
+    let file = std::fs::File::create(out).map_err(|e| werr(e.to_string()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), side as u32, side as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc.write_header().map_err(|e| werr(e.to_string()))?;
+    let data: Vec<u8> = c.px.iter().flatten().copied().collect();
+    writer
+        .write_image_data(&data)
+        .map_err(|e| werr(e.to_string()))?;
+    writer.finish().map_err(|e| werr(e.to_string()))
+}
