@@ -27,7 +27,7 @@ pub struct Node {
     /// `sim`, `policy`, `recorder` or `other`.
     #[serde(default = "other")]
     pub role: String,
-    /// Arguments, with `{placeholders}`.
+    /// Arguments, with `{substitutions}`.
     #[serde(default)]
     pub args: Vec<String>,
 }
@@ -115,7 +115,7 @@ impl LaunchFile {
     }
 }
 
-/// Fills `{name}` placeholders; an unknown placeholder is an error naming it.
+/// Fills `{name}` substitutions; an unknown substitution is an error naming it.
 pub fn expand(arg: &str, vars: &BTreeMap<&str, String>, node: &str) -> Result<String, String> {
     let mut out = String::new();
     let mut rest = arg;
@@ -130,7 +130,7 @@ pub fn expand(arg: &str, vars: &BTreeMap<&str, String>, node: &str) -> Result<St
             Some(v) => out.push_str(v),
             None => {
                 return Err(format!(
-                    "node {node}: unknown placeholder {{{name}}} in argument {arg:?} (known: {})",
+                    "node {node}: unknown substitution {{{name}}} in argument {arg:?} (known: {})",
                     vars.keys().copied().collect::<Vec<_>>().join(", ")
                 ));
             }
@@ -170,7 +170,7 @@ mod tests {
     }
 
     #[test]
-    fn placeholders_expand_and_unknown_ones_fail() {
+    fn substitutions_expand_and_unknown_ones_fail() {
         let mut vars = BTreeMap::new();
         vars.insert("session", "s1".to_string());
         assert_eq!(

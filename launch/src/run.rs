@@ -63,7 +63,7 @@ pub enum RunError {
     /// The launch file is unusable.
     #[error(transparent)]
     Launch(#[from] crate::launchfile::LaunchError),
-    /// A placeholder could not be filled.
+    /// A substitution could not be filled.
     #[error("{0}")]
     Expand(String),
     /// A binary could not be started.
