@@ -375,8 +375,11 @@ pub fn print_report(r: &RunReport) {
                 st.wall_time_s, r.wall_s
             );
             println!(
-                "  controls          {} rejected, {} clamped, {} timed out",
-                st.controls_rejected, st.controls_clamped, st.control_timeouts
+                "  controls          {} rejected, {} clamped, {} for a wrong tick, {} timed out",
+                st.controls_rejected,
+                st.controls_clamped,
+                st.controls_wrong_tick,
+                st.control_timeouts
             );
         }
         None => println!("  no episode status in the log (interrupted before tick 0?)"),

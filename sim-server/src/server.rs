@@ -471,6 +471,7 @@ pub fn serve(
             controls_rejected: st.rejected,
             controls_clamped: st.clamped,
             control_timeouts: st.timeouts,
+            controls_wrong_tick: st.wrong_tick,
             message: String::new(),
         }
     };

@@ -161,7 +161,7 @@ fn malformed_and_out_of_range_controls_do_not_crash_the_simulator() {
     };
     let mut garbage_sent = 0u64;
     let deadline = Instant::now() + Duration::from_secs(60);
-    let mut ticks = 0;
+    let mut ticks = 0u64;
     while Instant::now() < deadline && ticks < 40 {
         let Ok(Some(s)) = bundles.recv_timeout(Duration::from_millis(500)) else {
             if ticks > 0 { break } else { continue }
@@ -206,6 +206,10 @@ fn malformed_and_out_of_range_controls_do_not_crash_the_simulator() {
         "every malformed control counted"
     );
     assert_eq!(last.controls_clamped, 1);
+    assert_eq!(
+        last.controls_wrong_tick, ticks,
+        "one wrong-tick control per tick"
+    );
     assert_eq!(
         last.control_timeouts, 0,
         "the valid control of every tick was found"
