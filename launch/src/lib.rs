@@ -2,6 +2,7 @@
 //! closed-loop `run`, and the benchmark programs.
 
 pub mod launchfile;
+pub mod openloop;
 pub mod perf;
 pub mod render;
 pub mod resim;

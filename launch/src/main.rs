@@ -30,6 +30,18 @@ enum Cmd {
     },
     /// Re-publish a recorded session onto Zenoh with its original timing.
     Replay(Box<ReplayArgs>),
+    /// Evaluate a policy open loop against a log: replay it tick by tick to
+    /// the policy and compare its controls with the ones that were applied.
+    EvalReplay {
+        /// The log.
+        file: PathBuf,
+        /// Policy to evaluate.
+        #[arg(long, default_value = "route-follower")]
+        policy: String,
+        /// How long to wait for the policy's answer to each tick (s).
+        #[arg(long, default_value_t = 5.0)]
+        tick_timeout: f64,
+    },
     /// Scene tools.
     Scene {
         #[command(subcommand)]
@@ -155,6 +167,11 @@ fn main() -> ExitCode {
         Cmd::Run(a) => cmd_run(*a),
         Cmd::Replay(a) => cmd_replay(*a),
         Cmd::Resim(a) => cmd_resim(*a),
+        Cmd::EvalReplay {
+            file,
+            policy,
+            tick_timeout,
+        } => cmd_eval_replay(&file, &policy, tick_timeout),
         Cmd::Scene {
             command:
                 SceneCmd::Render {
@@ -190,6 +207,37 @@ fn bin_dir() -> anyhow::Result<PathBuf> {
         .parent()
         .map(PathBuf::from)
         .unwrap_or_default())
+}
+
+fn cmd_eval_replay(file: &std::path::Path, policy: &str, tick_timeout: f64) -> anyhow::Result<()> {
+    if mineloop_policy::make_policy(policy).is_none() {
+        anyhow::bail!(
+            "--policy: unknown policy {policy:?} (available: {})",
+            mineloop_policy::POLICIES.join(", ")
+        );
+    }
+    anyhow::ensure!(
+        tick_timeout.is_finite() && tick_timeout > 0.0,
+        "--tick-timeout must be a positive number of seconds"
+    );
+    let r = mineloop_launch::openloop::evaluate(
+        file,
+        policy,
+        &bin_dir()?,
+        Duration::from_secs_f64(tick_timeout),
+    )?;
+    println!(
+        "open-loop evaluation of {policy} against {}",
+        file.display()
+    );
+    println!("  ticks answered    {} of {}", r.answered, r.ticks);
+    println!(
+        "  steer MAE         {:.4} (largest {:.4} at tick {})",
+        r.mae_steer, r.max_steer, r.max_steer_tick
+    );
+    println!("  throttle MAE      {:.4}", r.mae_throttle);
+    println!("  brake MAE         {:.4}", r.mae_brake);
+    Ok(())
 }
 
 fn cmd_render(

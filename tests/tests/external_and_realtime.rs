@@ -111,3 +111,75 @@ fn realtime_mode_follows_the_wall_clock_and_applies_the_latest_control() {
         "most ticks applied the policy's latest control ({latest} of 40)"
     );
 }
+
+fn eval_replay(log: &std::path::Path) -> String {
+    let out = std::process::Command::new(mineloop_tests::bin("mineloop"))
+        .args(["eval-replay", &log.display().to_string()])
+        .output()
+        .expect("run eval-replay");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+#[test]
+fn open_loop_evaluation_matches_the_logged_policy_and_tells_another_apart() {
+    // The route follower replayed against its own log answers every tick
+    // exactly as it drove.
+    let mut own = Run::start("ol-own", &["--time-limit", "4", "--lidar-columns", "16"]);
+    own.finish(Duration::from_secs(120));
+    let report = eval_replay(&own.log);
+    assert!(report.contains("ticks answered    40 of 40"), "{report}");
+    assert!(
+        report.contains("steer MAE         0.0000 (largest 0.0000"),
+        "{report}"
+    );
+    assert!(report.contains("throttle MAE      0.0000"), "{report}");
+
+    // A log driven by another policy (constant steer 0.1, throttle 0.8)
+    // differs from what the route follower would have done.
+    let mut ext = Run::start(
+        "ol-ext",
+        &["--policy", "external", "--time-limit", "2", "--no-lidar"],
+    );
+    let z = client(&ext.endpoint);
+    let keys = Keys::new(&ext.session).expect("session");
+    wait_alive(&z, &keys.alive("sim"), Duration::from_secs(30));
+    let bundles = z
+        .declare_subscriber(keys.key(&Topic::Bundle))
+        .wait()
+        .expect("sub");
+    let control = z
+        .declare_publisher(keys.key(&Topic::Control))
+        .wait()
+        .expect("pub");
+    let _token = z
+        .liveliness()
+        .declare_token(keys.alive("policy"))
+        .wait()
+        .expect("token");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut answered = 0;
+    while answered < 20 && Instant::now() < deadline {
+        let Ok(Some(s)) = bundles.recv_timeout(Duration::from_millis(500)) else {
+            continue;
+        };
+        let b: FrameBundle = decode(&s.payload().to_bytes()).expect("bundle");
+        let c = Control {
+            tick: b.stamp.expect("stamp").tick,
+            steer: 0.1,
+            throttle: 0.8,
+            ..Default::default()
+        };
+        control.put(encode(&c)).wait().expect("put");
+        answered += 1;
+    }
+    ext.finish(Duration::from_secs(60));
+    let report = eval_replay(&ext.log);
+    assert!(report.contains("ticks answered    20 of 20"), "{report}");
+    assert!(!report.contains("steer MAE         0.0000"), "{report}");
+}
