@@ -13,7 +13,6 @@ use mineloop_protocol::v1::{AppliedControl, Clock, Control};
 use mineloop_protocol::{Attachment, Keys, Topic, ZenohArgs, decode, zenoh_config};
 use mineloop_recorder::read::mcap_topic;
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 
 /// How a policy's answers compare with what was driven.
 #[derive(Clone, Debug, PartialEq)]
@@ -143,31 +142,18 @@ pub fn evaluate(
         &never,
     )?;
 
-    let mut pubs = BTreeMap::new();
+    let mut pubs = mineloop_protocol::Publishers::new(&z);
     let mut got: BTreeMap<u64, Control> = BTreeMap::new();
     let mut replayed = 0;
     for (tick, group) in &ticks {
         for &i in group {
             let m = &msgs[i];
             let key = format!("{}/{}", keys.prefix(), m.topic.trim_start_matches('/'));
-            if !pubs.contains_key(&key) {
-                let p = z
-                    .declare_publisher(key.clone())
-                    .congestion_control(CongestionControl::Block)
-                    .express(true)
-                    .wait()
-                    .map_err(zerr)?;
-                pubs.insert(key.clone(), p);
-            }
             let att = Attachment {
                 tick: tick.unwrap_or(0),
                 sim_time_ns: m.log_time,
             };
-            pubs[&key]
-                .put(m.data.clone())
-                .attachment(att.to_bytes().to_vec())
-                .wait()
-                .map_err(zerr)?;
+            pubs.put(&key, m.data.clone(), att).map_err(zerr)?;
         }
         let Some(tick) = tick.filter(|t| logged.contains_key(t)) else {
             continue; // nothing to answer (before tick 0, the closing status)

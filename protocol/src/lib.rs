@@ -15,7 +15,7 @@ mod time;
 pub use attachment::{Attachment, AttachmentError};
 pub use codec::{DecodeError, decode, encode};
 pub use keys::{KeyError, Keys, Topic};
-pub use net::{ConfigError, WaitError, ZenohArgs, wait_for_roles, zenoh_config};
+pub use net::{ConfigError, Publishers, WaitError, ZenohArgs, wait_for_roles, zenoh_config};
 pub use time::{duration_to_timestamp, stamp, timestamp_to_nanos};
 
 /// Sets up `tracing` output on stderr from `RUST_LOG`, or from `default`

@@ -123,6 +123,48 @@ pub fn zenoh_config(
     Ok(config)
 }
 
+/// Publishers declared on first use, one per key, all with MineLoop's QoS:
+/// express (no batching delay) and blocking congestion control (a slow
+/// subscriber such as the recorder slows the publisher instead of losing
+/// samples). Every sample carries its `Attachment`.
+pub struct Publishers<'a> {
+    session: &'a zenoh::Session,
+    pubs: std::collections::HashMap<String, zenoh::pubsub::Publisher<'static>>,
+}
+
+impl<'a> Publishers<'a> {
+    /// No publisher declared yet.
+    pub fn new(session: &'a zenoh::Session) -> Self {
+        Self {
+            session,
+            pubs: Default::default(),
+        }
+    }
+
+    /// Puts `payload` on `key` with `att`, declaring the publisher first.
+    pub fn put(
+        &mut self,
+        key: &str,
+        payload: Vec<u8>,
+        att: crate::Attachment,
+    ) -> Result<(), zenoh::Error> {
+        use zenoh::Wait;
+        if !self.pubs.contains_key(key) {
+            let p = self
+                .session
+                .declare_publisher(key.to_string())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .express(true)
+                .wait()?;
+            self.pubs.insert(key.to_string(), p);
+        }
+        self.pubs[key]
+            .put(payload)
+            .attachment(att.to_bytes().to_vec())
+            .wait()
+    }
+}
+
 /// Processes a session waits for that never appeared.
 #[derive(Debug, thiserror::Error)]
 pub enum WaitError {

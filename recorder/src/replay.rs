@@ -3,7 +3,6 @@
 //! and filtered by topic, under a new session id so a replay never collides
 //! with a live run. Like `ros2 bag play`, for MineLoop's protocol.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -11,7 +10,6 @@ use std::time::{Duration, Instant};
 use mineloop_protocol::v1::Clock;
 use mineloop_protocol::{Attachment, Keys, Topic, ZenohArgs, decode};
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 
 use crate::info::InfoError;
 use crate::read::{LoggedMessage, mcap_topic, read_messages_lenient};
@@ -155,7 +153,7 @@ pub fn replay(opts: &ReplayOptions, stop: &AtomicBool) -> Result<ReplaySummary, 
     mineloop_protocol::wait_for_roles(&session, &keys, &opts.wait_for, opts.startup_timeout, stop)?;
 
     let clock_topic = mcap_topic(&Topic::Clock);
-    let mut pubs: HashMap<String, zenoh::pubsub::Publisher<'static>> = HashMap::new();
+    let mut pubs = mineloop_protocol::Publishers::new(&session);
     let start = Instant::now();
     let mut messages = 0u64;
     let mut passes = 0u64;
@@ -180,26 +178,12 @@ pub fn replay(opts: &ReplayOptions, stop: &AtomicBool) -> Result<ReplaySummary, 
             {
                 tick = c.stamp.map_or(tick, |s| s.tick);
             }
-            let suffix = m.topic.trim_start_matches('/');
-            let key = format!("{}/{suffix}", keys.prefix());
-            if !pubs.contains_key(&key) {
-                let p = session
-                    .declare_publisher(key.clone())
-                    .congestion_control(CongestionControl::Block)
-                    .express(true)
-                    .wait()
-                    .map_err(zerr)?;
-                pubs.insert(key.clone(), p);
-            }
+            let key = format!("{}/{}", keys.prefix(), m.topic.trim_start_matches('/'));
             let att = Attachment {
                 tick,
                 sim_time_ns: m.log_time,
             };
-            pubs[&key]
-                .put(m.data.clone())
-                .attachment(att.to_bytes().to_vec())
-                .wait()
-                .map_err(zerr)?;
+            pubs.put(&key, m.data.clone(), att).map_err(zerr)?;
             messages += 1;
         }
         if !opts.looped {

@@ -12,7 +12,6 @@ use mineloop_protocol::v1;
 use mineloop_protocol::{Attachment, Keys, Topic, ZenohArgs, encode, stamp};
 use prost::Message;
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
 use crate::lidar::POINT_STRIDE;
@@ -94,10 +93,10 @@ fn zerr(e: impl std::fmt::Display) -> ServerError {
 /// The default endpoint the simulator listens on when started by hand.
 pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
 
+/// The session's publishers, keyed by topic, encoding messages.
 struct Publishers<'a> {
-    session: &'a zenoh::Session,
     keys: &'a Keys,
-    pubs: std::collections::HashMap<String, zenoh::pubsub::Publisher<'static>>,
+    inner: mineloop_protocol::Publishers<'a>,
 }
 
 impl Publishers<'_> {
@@ -107,22 +106,8 @@ impl Publishers<'_> {
         msg: &impl Message,
         att: Attachment,
     ) -> Result<(), ServerError> {
-        let key = self.keys.key(topic);
-        if !self.pubs.contains_key(&key) {
-            let p = self
-                .session
-                .declare_publisher(key.clone())
-                .congestion_control(CongestionControl::Block)
-                .express(true)
-                .wait()
-                .map_err(zerr)?;
-            self.pubs.insert(key.clone(), p);
-        }
-        let publisher = &self.pubs[&key];
-        publisher
-            .put(encode(msg))
-            .attachment(att.to_bytes().to_vec())
-            .wait()
+        self.inner
+            .put(&self.keys.key(topic), encode(msg), att)
             .map_err(zerr)
     }
 }
@@ -447,9 +432,8 @@ pub fn serve(
         .wait()
         .map_err(zerr)?;
     let mut pubs = Publishers {
-        session: &session,
         keys: &keys,
-        pubs: Default::default(),
+        inner: mineloop_protocol::Publishers::new(&session),
     };
 
     let status = |sim: &Simulation,

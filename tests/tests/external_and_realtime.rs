@@ -8,13 +8,11 @@ use mineloop_protocol::{Attachment, Keys, Topic, decode, encode};
 use mineloop_tests::{Run, client, wait_alive};
 use zenoh::Wait;
 
-#[test]
-fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
-    let mut run = Run::start(
-        "ext",
-        &["--policy", "external", "--time-limit", "3", "--no-lidar"],
-    );
-    // The "third party": a plain Zenoh client that knows only the protocol.
+/// Plays the third party: a plain Zenoh client that knows only the
+/// protocol answers up to `ticks` bundles of `run` with steer 0.1 and
+/// throttle 0.8 (stamped with the bundle's tick and sim time). Returns how
+/// many it answered.
+fn drive_externally(run: &Run, ticks: usize, source: &str) -> usize {
     let z = client(&run.endpoint);
     let keys = Keys::new(&run.session).expect("session");
     wait_alive(&z, &keys.alive("sim"), Duration::from_secs(30));
@@ -33,7 +31,7 @@ fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
         .expect("token");
     let mut answered = 0;
     let deadline = Instant::now() + Duration::from_secs(60);
-    while answered < 30 && Instant::now() < deadline {
+    while answered < ticks && Instant::now() < deadline {
         let Ok(Some(s)) = bundles.recv_timeout(Duration::from_millis(500)) else {
             continue;
         };
@@ -47,7 +45,7 @@ fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
             tick: st.tick,
             steer: 0.1,
             throttle: 0.8,
-            source: "external".into(),
+            source: source.into(),
             ..Default::default()
         };
         control
@@ -64,6 +62,16 @@ fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
             .expect("put");
         answered += 1;
     }
+    answered
+}
+
+#[test]
+fn an_external_policy_drives_an_episode_started_by_mineloop_run() {
+    let mut run = Run::start(
+        "ext",
+        &["--policy", "external", "--time-limit", "3", "--no-lidar"],
+    );
+    let answered = drive_externally(&run, 30, "external");
     assert_eq!(answered, 30, "30 ticks in 3 s of simulated time");
     let out = run.finish(Duration::from_secs(60));
     assert!(out.contains("termination       timeout"), "{out}");
@@ -146,38 +154,7 @@ fn open_loop_evaluation_matches_the_logged_policy_and_tells_another_apart() {
         "ol-ext",
         &["--policy", "external", "--time-limit", "2", "--no-lidar"],
     );
-    let z = client(&ext.endpoint);
-    let keys = Keys::new(&ext.session).expect("session");
-    wait_alive(&z, &keys.alive("sim"), Duration::from_secs(30));
-    let bundles = z
-        .declare_subscriber(keys.key(&Topic::Bundle))
-        .wait()
-        .expect("sub");
-    let control = z
-        .declare_publisher(keys.key(&Topic::Control))
-        .wait()
-        .expect("pub");
-    let _token = z
-        .liveliness()
-        .declare_token(keys.alive("policy"))
-        .wait()
-        .expect("token");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let mut answered = 0;
-    while answered < 20 && Instant::now() < deadline {
-        let Ok(Some(s)) = bundles.recv_timeout(Duration::from_millis(500)) else {
-            continue;
-        };
-        let b: FrameBundle = decode(&s.payload().to_bytes()).expect("bundle");
-        let c = Control {
-            tick: b.stamp.expect("stamp").tick,
-            steer: 0.1,
-            throttle: 0.8,
-            ..Default::default()
-        };
-        control.put(encode(&c)).wait().expect("put");
-        answered += 1;
-    }
+    assert_eq!(drive_externally(&ext, 20, "constant"), 20);
     ext.finish(Duration::from_secs(60));
     let report = eval_replay(&ext.log);
     assert!(report.contains("ticks answered    20 of 20"), "{report}");
