@@ -30,6 +30,18 @@ enum Cmd {
     },
     /// Re-publish a recorded session onto Zenoh with its original timing.
     Replay(Box<ReplayArgs>),
+    /// Serve a live session (or a replay) to the Foxglove app over its
+    /// WebSocket protocol: open ws://127.0.0.1:8765 in Foxglove.
+    View(Box<mineloop_recorder::live::ViewArgs>),
+    /// Copy the readable part of a damaged log (e.g. its recorder was
+    /// killed) into a new, complete MCAP file.
+    Recover {
+        /// The damaged log.
+        file: PathBuf,
+        /// The recovered log to write.
+        #[arg(short = 'o', long = "out", value_name = "OUT.mcap")]
+        out: PathBuf,
+    },
     /// Evaluate a policy open loop against a log: replay it tick by tick to
     /// the policy and compare its controls with the ones that were applied.
     EvalReplay {
@@ -156,6 +168,10 @@ struct RunArgs {
     /// Override the scenario's time limit (s).
     #[arg(long)]
     time_limit: Option<f64>,
+    /// Also show the run live in Foxglove: serves the session on this
+    /// WebSocket port (8765 when given without a value).
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
+    view: Option<u16>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -166,6 +182,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Run(a) => cmd_run(*a),
         Cmd::Replay(a) => cmd_replay(*a),
+        Cmd::View(a) => cmd_view(&a),
+        Cmd::Recover { file, out } => cmd_recover(&file, &out),
         Cmd::Resim(a) => cmd_resim(*a),
         Cmd::EvalReplay {
             file,
@@ -299,6 +317,7 @@ fn cmd_resim(a: ResimArgs) -> anyhow::Result<()> {
         common_args: vec![],
         timeout: Duration::from_secs_f64(a.timeout),
         bin_dir: bin_dir()?,
+        view: None,
     };
     eprintln!(
         "mineloop: re-simulating {} (scenario {}, seed {}): logged controls for ticks 0..{}, then {}",
@@ -314,6 +333,30 @@ fn cmd_resim(a: ResimArgs) -> anyhow::Result<()> {
     let report = run(&opts, stop);
     let _ = std::fs::remove_dir_all(&work);
     print_report(&report?);
+    Ok(())
+}
+
+fn cmd_view(a: &mineloop_recorder::live::ViewArgs) -> anyhow::Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    mineloop_recorder::live::view_command(a, &stop)?;
+    Ok(())
+}
+
+fn cmd_recover(file: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    let s = mineloop_recorder::recover(file, out)?;
+    println!(
+        "recovered {} messages on {} channels ({} schemas) to {}",
+        s.messages,
+        s.channels,
+        s.schemas,
+        out.display()
+    );
+    match s.damage {
+        Some(d) => println!("the input was damaged; copied everything before: {d}"),
+        None => println!("the input was intact"),
+    }
     Ok(())
 }
 
@@ -406,7 +449,13 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
         common_args,
         timeout: Duration::from_secs_f64(a.timeout),
         bin_dir: bin_dir()?,
+        view: a.view,
     };
+    if let Some(port) = a.view {
+        eprintln!(
+            "mineloop: live view: open ws://127.0.0.1:{port} in the Foxglove app (Open connection); the episode starts once the viewer is up"
+        );
+    }
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::launchfile::{LaunchFile, expand};
+use crate::launchfile::{LaunchFile, Node, expand};
 
 /// What `mineloop run` was asked to do.
 #[derive(Clone, Debug)]
@@ -38,6 +38,10 @@ pub struct RunOptions {
     pub common_args: Vec<String>,
     /// Hard limit on the whole run.
     pub timeout: Duration,
+    /// Also serve the session live to Foxglove on this WebSocket port
+    /// (`mineloop-recorder view`, a node with role `viewer` that the
+    /// simulator waits for).
+    pub view: Option<u16>,
     /// Directory holding the MineLoop binaries.
     pub bin_dir: PathBuf,
 }
@@ -121,14 +125,32 @@ fn resolve(exec: &str, bin_dir: &Path) -> PathBuf {
 pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunError> {
     let lf = LaunchFile::load(opts.launch.as_deref())?;
     let external = opts.policy == "external";
+    let viewer = opts.view.map(|port| Node {
+        name: "viewer".into(),
+        exec: "mineloop-recorder".into(),
+        role: "viewer".into(),
+        args: [
+            "view",
+            "--session",
+            "{session}",
+            "--connect",
+            "{endpoint}",
+            "--until-episode-end",
+            "--port",
+            &port.to_string(),
+        ]
+        .map(String::from)
+        .to_vec(),
+    });
     let nodes: Vec<_> = lf
         .node
         .iter()
+        .chain(viewer.as_ref())
         .filter(|n| !(external && n.role == "policy"))
         .collect();
     let mut wait_for: Vec<&str> = nodes
         .iter()
-        .filter(|n| n.role == "policy" || n.role == "recorder")
+        .filter(|n| matches!(n.role.as_str(), "policy" | "recorder" | "viewer"))
         .map(|n| n.role.as_str())
         .collect();
     if external {

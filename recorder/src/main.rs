@@ -1,5 +1,6 @@
-//! `mineloop-recorder`: records a MineLoop session to MCAP (`record`) and
-//! summarises recordings (`info`).
+//! `mineloop-recorder`: records a MineLoop session to MCAP (`record`),
+//! serves it live to Foxglove (`view`), and summarises (`info`) and repairs
+//! (`recover`) recordings.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,7 +11,8 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mineloop_protocol::ZenohArgs;
-use mineloop_recorder::{RecordOptions, info, record};
+use mineloop_recorder::live::{ViewArgs, view_command};
+use mineloop_recorder::{RecordOptions, info, record, recover};
 
 /// Records a MineLoop session to MCAP, and inspects recordings.
 #[derive(Debug, Parser)]
@@ -28,6 +30,20 @@ enum Command {
     /// --until-episode-end once the episode's final status is recorded; the
     /// file is finished (valid MCAP) in every case.
     Record(RecordArgs),
+    /// Serve a session live to the Foxglove app over its WebSocket protocol
+    /// (open ws://HOST:PORT in Foxglove), with the topics and schemas of a
+    /// recording.
+    View(ViewArgs),
+    /// Copy the readable part of a damaged recording (e.g. its recorder was
+    /// killed) into a new, complete MCAP file.
+    Recover {
+        /// The damaged recording.
+        #[arg(value_name = "FILE.mcap")]
+        file: PathBuf,
+        /// The recovered file to write.
+        #[arg(short = 'o', long = "out", value_name = "OUT.mcap")]
+        out: PathBuf,
+    },
     /// Print the channels, schemas, message counts and time range of a recording.
     Info {
         /// The MCAP file.
@@ -95,6 +111,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 summary.channels,
                 summary.path.display()
             );
+        }
+        Command::View(args) => {
+            let stop = Arc::new(AtomicBool::new(false));
+            install_signal_handlers(&stop)?;
+            view_command(&args, &stop).context("live view failed")?;
+        }
+        Command::Recover { file, out } => {
+            let s = recover(&file, &out)?;
+            println!(
+                "recovered {} messages on {} channels ({} schemas) to {}",
+                s.messages,
+                s.channels,
+                s.schemas,
+                out.display()
+            );
+            match s.damage {
+                Some(d) => println!("the input was damaged; copied everything before: {d}"),
+                None => println!("the input was intact"),
+            }
         }
         Command::Info { file } => {
             let log = info(&file)?;

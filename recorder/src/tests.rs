@@ -292,23 +292,7 @@ fn file_without_summary_is_scanned() {
 #[test]
 fn file_cut_in_its_data_is_reported_incomplete() {
     let path = temp_path("torn.mcap");
-    let keys = Keys::new("torn").expect("valid");
-    let mut sink = McapSink::create(&path, keys.clone()).expect("create");
-    // Enough incompressible data for several chunks.
-    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-    for tick in 0..40u64 {
-        let payload: Vec<u8> = (0..200_000)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                x as u8
-            })
-            .collect();
-        sink.write(&keys.key(&Topic::Ego), &payload, Some(&att(tick, tick)))
-            .expect("write");
-    }
-    sink.finish().expect("finish");
+    write_multichunk_log(&path, 40);
     let bytes = std::fs::read(&path).expect("read");
     let torn = temp_path("torn-cut.mcap");
     std::fs::create_dir_all(torn.parent().expect("parent")).expect("dir");
@@ -419,4 +403,87 @@ fn damaged_files_are_errors_or_partial_info_never_panics() {
     // Both kinds of outcome occur: the damage is real, and partial files
     // are still summarised.
     assert!(outcomes.0 > 0 && outcomes.1 > 0, "{outcomes:?}");
+}
+
+/// A log of `ticks` ego messages of incompressible data (several chunks).
+fn write_multichunk_log(path: &Path, ticks: u64) {
+    let keys = Keys::new("multi").expect("valid");
+    let mut sink = McapSink::create(path, keys.clone()).expect("create");
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for tick in 0..ticks {
+        let payload: Vec<u8> = (0..200_000)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                x as u8
+            })
+            .collect();
+        sink.write(
+            &keys.key(&Topic::Ego),
+            &payload,
+            Some(&att(tick, tick * 100)),
+        )
+        .expect("write");
+    }
+    sink.finish().expect("finish");
+}
+
+#[test]
+fn recover_copies_every_complete_chunk_of_a_cut_log_into_a_complete_file() {
+    let path = temp_path("cut-src.mcap");
+    write_multichunk_log(&path, 40);
+    let original = read_messages(&path).expect("original");
+    let bytes = std::fs::read(&path).expect("read");
+    let cut = temp_path("cut.mcap");
+    std::fs::create_dir_all(cut.parent().expect("parent")).expect("dir");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).expect("write");
+    let fixed = cut.with_file_name("fixed.mcap");
+
+    let s = crate::recover::recover(&cut, &fixed).expect("recover");
+    assert!(s.damage.is_some(), "the cut is reported");
+    assert!(s.messages > 0 && s.messages < 40, "{}", s.messages);
+    // The result is a complete MCAP (summary section, strict reader) whose
+    // messages are a prefix of the original: same bytes, times, sequences.
+    let log = info(&fixed).expect("info");
+    assert!(log.from_summary && log.incomplete.is_none(), "{log}");
+    let recovered = read_messages(&fixed).expect("strict read");
+    assert_eq!(recovered.len() as u64, s.messages);
+    assert_eq!(recovered[..], original[..recovered.len()]);
+    assert_eq!(
+        log.metadata.as_ref().map(|m| m["session"].as_str()),
+        Some("multi")
+    );
+    assert!(
+        !fixed.with_extension("mcap.partial").exists(),
+        "no leftovers"
+    );
+}
+
+#[test]
+fn recover_of_an_intact_log_is_an_identical_copy_and_refuses_in_place() {
+    let path = temp_path("intact.mcap");
+    write_sample_log(&path);
+    let copy = path.with_file_name("copy.mcap");
+    let s = crate::recover::recover(&path, &copy).expect("recover");
+    assert_eq!(s.damage, None);
+    assert_eq!(
+        read_messages(&copy).expect("copy"),
+        read_messages(&path).expect("orig")
+    );
+    let before = std::fs::read(&path).expect("read");
+    let err = crate::recover::recover(&path, &path).expect_err("in place");
+    assert!(err.to_string().contains("is the input"), "{err}");
+    assert_eq!(
+        std::fs::read(&path).expect("read"),
+        before,
+        "input untouched"
+    );
+    // Not an MCAP: a clear error naming the file, nothing written.
+    let garbage = path.with_file_name("garbage.bin");
+    std::fs::write(&garbage, b"hello").expect("write");
+    let out = path.with_file_name("never.mcap");
+    let err = crate::recover::recover(&garbage, &out).expect_err("garbage");
+    assert!(err.to_string().contains("garbage.bin"), "{err}");
+    assert!(!out.exists());
 }

@@ -26,7 +26,7 @@ struct Args {
     #[arg(long, value_enum, default_value_t = StepMode::Lockstep)]
     mode: StepMode,
     /// Roles whose liveliness must be seen before tick 0 (comma separated:
-    /// policy, recorder).
+    /// policy, recorder, viewer).
     #[arg(long, value_delimiter = ',')]
     wait_for: Vec<String>,
     /// Seconds to wait for them.
@@ -101,8 +101,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     for role in &args.wait_for {
         anyhow::ensure!(
-            ["policy", "recorder"].contains(&role.as_str()),
-            "--wait-for: unknown role {role:?} (expected policy, recorder)"
+            ["policy", "recorder", "viewer"].contains(&role.as_str()),
+            "--wait-for: unknown role {role:?} (expected policy, recorder, viewer)"
         );
     }
     anyhow::ensure!(

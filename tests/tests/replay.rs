@@ -134,3 +134,49 @@ fn a_log_cut_short_still_replays_its_complete_part() {
         "a prefix of the original"
     );
 }
+
+#[test]
+fn mineloop_recover_turns_a_cut_log_into_a_complete_one() {
+    let original = record_original();
+    let (dir, log) = (original.scratch(""), original.log.clone());
+    let bytes = std::fs::read(&log).expect("read");
+    let cut = dir.join("crashed.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let fixed = dir.join("recovered.mcap");
+    let (cut_s, fixed_s) = (cut.display().to_string(), fixed.display().to_string());
+    let mut p = Proc::start("mineloop", &["recover", &cut_s, "-o", &fixed_s]);
+    assert!(p.wait(Duration::from_secs(60)).success());
+    let out = p.stdout();
+    assert!(out.contains("the input was damaged"), "{out}");
+    // Complete (strict reader, summary section) and a prefix of the original.
+    let info = mineloop_recorder::info(&fixed).expect("info");
+    assert!(info.from_summary && info.incomplete.is_none(), "{info}");
+    let recovered = mineloop_recorder::read_messages(&fixed).expect("strict read");
+    let orig = mineloop_recorder::read_messages(&log).expect("orig");
+    assert!(!recovered.is_empty() && recovered.len() < orig.len());
+    assert_eq!(recovered[..], orig[..recovered.len()]);
+    assert!(
+        out.contains(&format!("recovered {} messages", recovered.len())),
+        "{out}"
+    );
+    // A file that is not a log: exit 1 with the file named, nothing written.
+    let junk = dir.join("notes.txt");
+    std::fs::write(&junk, "not a log").expect("write");
+    let never = dir.join("never.mcap");
+    let out = std::process::Command::new(mineloop_tests::bin("mineloop"))
+        .args([
+            "recover",
+            &junk.display().to_string(),
+            "-o",
+            &never.display().to_string(),
+        ])
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("notes.txt") && err.contains("not an MCAP"),
+        "{err}"
+    );
+    assert!(!never.exists());
+}
