@@ -10,6 +10,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "proto/mineloop/v1/sim_to_policy.proto",
         "proto/mineloop/v1/policy_to_sim.proto",
         "proto/mineloop/v1/episode.proto",
+        "proto/mineloop/v1/ground_truth.proto",
     ];
     for f in &files {
         println!("cargo:rerun-if-changed={f}");

@@ -38,6 +38,7 @@ def three_d() -> dict:
         for t in LIDARS
     }
     topics["/gt/scene"] = fl.BaseRendererSceneUpdateTopicSettings(visible=True)
+    topics["/gt/agents/scene"] = fl.BaseRendererSceneUpdateTopicSettings(visible=True)
     return config(
         fl.ThreeDeePanel(
             config=fl.ThreeDeeConfig(

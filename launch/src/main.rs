@@ -279,9 +279,14 @@ fn cmd_render(
             (scn, s)
         }
     };
-    let world = mineloop_sim::world::generate(&scn, seed)?;
-    mineloop_launch::render::render(&world, log, out)?;
-    println!("wrote {} ({} seed {seed})", out.display(), scn.name);
+    let name = scn.name.clone();
+    let sim = mineloop_sim::Simulation::new(scn, seed)?;
+    let agents = match log {
+        Some(l) => mineloop_launch::render::footprints_in_log(l)?,
+        None => mineloop_launch::render::footprints_of(&sim),
+    };
+    mineloop_launch::render::render(&sim.world, &agents, log, out)?;
+    println!("wrote {} ({name} seed {seed})", out.display());
     Ok(())
 }
 

@@ -292,6 +292,52 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
     ))
 }
 
+/// Speed of the world alone: `agents` machines (about half per lane) on a
+/// 3 km two-lane haul road, the ego parked at the start with its brakes on,
+/// sensors off, one core. Returns (simulated s per wall s, agents placed,
+/// mean agents on the road while measuring).
+pub fn world_speed(agents: usize, seconds: f64) -> anyhow::Result<(f64, usize, f64)> {
+    let mut scn = Scenario::load("haul-road-long")?;
+    scn.lidar.clear();
+    scn.terrain.size_m = 3200.0;
+    scn.terrain.resolution_m = 2.0;
+    scn.road.length_m = 3000.0;
+    scn.episode.time_limit_s = 1e6;
+    let per_km = agents as f64 / (2.0 * scn.road.length_m / 1000.0);
+    scn.traffic.same_direction_per_km = per_km;
+    scn.traffic.oncoming_per_km = per_km;
+    scn.traffic.ego_clearance_m = 20.0;
+    let mut sim = Simulation::new(scn, 7)?;
+    let placed = sim.traffic.agents.len();
+    let ticks = (seconds / sim.dt()).round() as usize;
+    let hold = Actuation {
+        brake: 1.0,
+        ..Default::default()
+    };
+    let mut on_road = 0usize;
+    let start = Instant::now();
+    for _ in 0..ticks {
+        let (report, _) = sim.step(hold);
+        on_road += sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| mineloop_sim::traffic::Traffic::is_on_road(a))
+            .count();
+        anyhow::ensure!(
+            report.ending.is_none(),
+            "the parked ego's episode ended: {:?}",
+            report.ending
+        );
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok((
+        sim.tick as f64 * sim.dt() / wall,
+        placed,
+        on_road as f64 / ticks.max(1) as f64,
+    ))
+}
+
 /// Terrain ray casting on the OS2-128 pattern (128 beams over 22.5 degrees,
 /// 1024 columns) from the default LiDAR mount at the route start: parry's
 /// generic heightfield cast against MineLoop's pyramid caster, same rays.

@@ -1,10 +1,13 @@
 //! Bird's-eye PNG of a scene: hill-shaded terrain coloured by height, the
-//! haul road, the route, and optionally the trajectory driven in a log.
+//! haul road and its lanes, the route, the agents (at the start, or at the
+//! end of a log), and optionally the trajectory driven in a log.
 
 use std::path::Path;
 
 use mineloop_protocol::decode;
-use mineloop_protocol::v1::EgoState;
+use mineloop_protocol::v1::{AgentKind, AgentStates, EgoState};
+use mineloop_sim::Simulation;
+use mineloop_sim::traffic::{MachineKind, Traffic};
 use mineloop_sim::world::World;
 
 /// Largest side of the image in pixels.
@@ -68,8 +71,96 @@ impl Canvas {
     }
 }
 
-/// Renders `world` (and the ego trajectory of `log`, if given) to `out`.
-pub fn render(world: &World, log: Option<&Path>, out: &Path) -> Result<(), RenderError> {
+/// An agent's footprint to draw.
+#[derive(Clone, Copy, Debug)]
+pub struct Footprint {
+    /// Centre (m).
+    pub x: f64,
+    /// Centre (m).
+    pub y: f64,
+    /// Heading (rad).
+    pub yaw: f64,
+    /// Length and width (m).
+    pub size: (f64, f64),
+    /// Fill colour.
+    pub color: [u8; 3],
+}
+
+fn kind_color(kind: MachineKind, loaded: bool) -> [u8; 3] {
+    match (kind, loaded) {
+        (MachineKind::HaulTruck, false) => [255, 200, 20],
+        (MachineKind::HaulTruck, true) => [220, 140, 0],
+        (MachineKind::LightVehicle, _) => [250, 250, 250],
+        (MachineKind::Boulder, _) => [110, 100, 90],
+        (MachineKind::BrokenDownTruck, _) => [230, 40, 30],
+    }
+}
+
+/// The agents of a simulation at its current tick.
+pub fn footprints_of(sim: &Simulation) -> Vec<Footprint> {
+    sim.traffic
+        .agents
+        .iter()
+        .filter(|a| Traffic::is_on_road(a))
+        .map(|a| {
+            let p = a.pose;
+            let fwd = p.rotation * rapier3d::prelude::Vector::X;
+            let spec = a.spec();
+            Footprint {
+                x: p.translation.x as f64,
+                y: p.translation.y as f64,
+                yaw: (fwd.y as f64).atan2(fwd.x as f64),
+                size: (spec.length_m, spec.width_m),
+                color: kind_color(a.kind, a.loaded),
+            }
+        })
+        .collect()
+}
+
+/// The agents in the last `gt/agents` message of a log.
+pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
+    let last = mineloop_recorder::read_messages(log)?
+        .into_iter()
+        .rev()
+        .find(|m| m.topic == "/gt/agents")
+        .and_then(|m| decode::<AgentStates>(&m.data).ok());
+    Ok(last
+        .map(|s| {
+            s.agents
+                .iter()
+                .filter_map(|a| {
+                    let pose = a.pose?;
+                    let (p, q) = (pose.position?, pose.orientation?);
+                    let size = a.size?;
+                    let yaw =
+                        (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z));
+                    let kind = match a.kind() {
+                        AgentKind::LightVehicle => MachineKind::LightVehicle,
+                        AgentKind::Boulder => MachineKind::Boulder,
+                        AgentKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
+                        _ => MachineKind::HaulTruck,
+                    };
+                    Some(Footprint {
+                        x: p.x,
+                        y: p.y,
+                        yaw,
+                        size: (size.x, size.y),
+                        color: kind_color(kind, a.loaded),
+                    })
+                })
+                .collect()
+        })
+        .unwrap_or_default())
+}
+
+/// Renders `world` with `agents` (and the ego trajectory of `log`, if
+/// given) to `out`.
+pub fn render(
+    world: &World,
+    agents: &[Footprint],
+    log: Option<&Path>,
+    out: &Path,
+) -> Result<(), RenderError> {
     let t = &world.terrain;
     let size = t.size();
     let side = MAX_SIDE.min(t.n);
@@ -106,11 +197,33 @@ pub fn render(world: &World, log: Option<&Path>, out: &Path) -> Result<(), Rende
             c.px[py * side + px] = base.map(|v| (v * l).clamp(0.0, 255.0) as u8);
         }
     }
-    for p in &world.route.points {
+    for p in &world.road.points {
         c.dot(p.x, p.y, p.half_width * scale, [96, 96, 100]);
     }
-    let centre: Vec<(f64, f64)> = world.route.points.iter().map(|p| (p.x, p.y)).collect();
-    c.line(&centre, 1.0, [240, 200, 40]);
+    // Lane divider, dashed.
+    let divider: Vec<(f64, f64)> = world.road.points.iter().map(|p| (p.x, p.y)).collect();
+    for (i, seg) in divider.chunks(6).enumerate() {
+        if i % 2 == 0 {
+            c.line(seg, 0.6, [225, 225, 225]);
+        }
+    }
+    let route: Vec<(f64, f64)> = world.route.points.iter().map(|p| (p.x, p.y)).collect();
+    c.line(&route, 1.0, [240, 200, 40]);
+    for a in agents {
+        // Fill the oriented rectangle with dots on a grid finer than a pixel.
+        let (l, w) = a.size;
+        let step = 0.5 / scale;
+        let (cy, sy) = (a.yaw.cos(), a.yaw.sin());
+        let mut u = -l / 2.0;
+        while u <= l / 2.0 {
+            let mut v = -w / 2.0;
+            while v <= w / 2.0 {
+                c.dot(a.x + u * cy - v * sy, a.y + u * sy + v * cy, 0.5, a.color);
+                v += step;
+            }
+            u += step;
+        }
+    }
     if let Some(log) = log {
         let traj: Vec<(f64, f64)> = mineloop_recorder::read_messages(log)?
             .iter()

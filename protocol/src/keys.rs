@@ -74,6 +74,11 @@ pub enum Topic {
     Control,
     /// `gt/scene`: `foxglove.SceneUpdate`, privileged scene geometry.
     GtScene,
+    /// `gt/agents`: `mineloop.v1.AgentStates`, every agent each tick.
+    GtAgents,
+    /// `gt/agents/scene`: `foxglove.SceneUpdate`, the agents as boxes each
+    /// tick (for Foxglove's 3-D view).
+    GtAgentsScene,
 }
 
 impl Topic {
@@ -96,6 +101,8 @@ impl Topic {
             Topic::CameraCalibration(id) => format!("sensor/camera/{id}/calibration"),
             Topic::Control => "policy/control".into(),
             Topic::GtScene => "gt/scene".into(),
+            Topic::GtAgents => "gt/agents".into(),
+            Topic::GtAgentsScene => "gt/agents/scene".into(),
         }
     }
 
@@ -119,6 +126,8 @@ impl Topic {
             ["sensor", "camera", id, "calibration"] => Topic::CameraCalibration(valid(id)?),
             ["policy", "control"] => Topic::Control,
             ["gt", "scene"] => Topic::GtScene,
+            ["gt", "agents"] => Topic::GtAgents,
+            ["gt", "agents", "scene"] => Topic::GtAgentsScene,
             _ => return None,
         };
         Some(t)
@@ -142,13 +151,17 @@ impl Topic {
             Topic::CameraCompressed(_) => "foxglove.CompressedImage",
             Topic::CameraCalibration(_) => "foxglove.CameraCalibration",
             Topic::Control => "mineloop.v1.Control",
-            Topic::GtScene => "foxglove.SceneUpdate",
+            Topic::GtScene | Topic::GtAgentsScene => "foxglove.SceneUpdate",
+            Topic::GtAgents => "mineloop.v1.AgentStates",
         }
     }
 
     /// Whether the topic is privileged ground truth (hidden from policies).
     pub fn is_privileged(&self) -> bool {
-        matches!(self, Topic::GtScene)
+        matches!(
+            self,
+            Topic::GtScene | Topic::GtAgents | Topic::GtAgentsScene
+        )
     }
 }
 
@@ -242,6 +255,8 @@ pub(crate) fn all_topics() -> Vec<Topic> {
         Topic::CameraCalibration("cam_front".into()),
         Topic::Control,
         Topic::GtScene,
+        Topic::GtAgents,
+        Topic::GtAgentsScene,
     ]
 }
 

@@ -24,6 +24,8 @@ def main(path: str) -> int:
                 assert [fl.name for fl in decoded.fields] == ["x", "y", "z", "intensity", "t", "ring"]
             if channel.topic == "/sim/tf":
                 assert decoded.transforms[0].parent_frame_id == "world"
+            if channel.topic == "/gt/agents":
+                assert decoded.agents and all(a.size.x >= a.size.y > 0 for a in decoded.agents), decoded
             if channel.topic == "/sim/ego":
                 assert decoded.stamp.sim_time.ToNanoseconds() == message.log_time
     for topic in sorted(counts):

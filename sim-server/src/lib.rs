@@ -2,11 +2,13 @@
 //! truck on rapier, ray-cast LiDARs, termination rules, and the process that
 //! serves an episode over Zenoh.
 
+pub mod gt;
 pub mod lidar;
 pub mod raymarch;
 pub mod scenario;
 pub mod server;
 pub mod sim;
+pub mod traffic;
 pub mod vehicle;
 pub mod world;
 

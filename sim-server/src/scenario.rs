@@ -71,6 +71,86 @@ pub struct Scenario {
     /// Ray-cast LiDARs on the ego truck.
     #[serde(default)]
     pub lidar: Vec<LidarSpec>,
+    /// Other machines on the haul road (none when the table is absent).
+    #[serde(default)]
+    pub traffic: TrafficSpec,
+    /// Static obstacles on the road (rocks, a broken-down truck).
+    #[serde(default)]
+    pub obstacle: Vec<ObstacleSpec>,
+}
+
+/// Which side of the haul road the mine drives on.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum TrafficSide {
+    /// Keep right (e.g. the Americas, most of Europe).
+    #[default]
+    Right,
+    /// Keep left (e.g. Australia, South Africa, Indonesia).
+    Left,
+}
+
+/// Traffic on the haul road's two lanes, placed at random (seeded) along
+/// them at episode start. Agents that reach the end of their lane re-enter
+/// at its start once the entry is clear, so the flow keeps up for the
+/// whole episode.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrafficSpec {
+    /// Machines per km in the ego's direction, placed ahead of the ego only
+    /// (at least `ego_clearance_m` ahead).
+    #[serde(default)]
+    pub same_direction_per_km: f64,
+    /// Machines per km in the opposite lane.
+    #[serde(default)]
+    pub oncoming_per_km: f64,
+    /// Share of light vehicles (pickups); the rest are haul trucks.
+    #[serde(default = "default_light_share")]
+    pub light_vehicle_share: f64,
+    /// Free road kept ahead of the ego at the start (m).
+    #[serde(default = "default_clearance")]
+    pub ego_clearance_m: f64,
+}
+
+fn default_light_share() -> f64 {
+    0.2
+}
+
+fn default_clearance() -> f64 {
+    80.0
+}
+
+impl Default for TrafficSpec {
+    fn default() -> Self {
+        Self {
+            same_direction_per_km: 0.0,
+            oncoming_per_km: 0.0,
+            light_vehicle_share: default_light_share(),
+            ego_clearance_m: default_clearance(),
+        }
+    }
+}
+
+/// What a static obstacle is.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObstacleKind {
+    /// A boulder fallen from a highwall or a truck.
+    Boulder,
+    /// A haul truck stopped on the road.
+    BrokenDownTruck,
+}
+
+/// A static obstacle placed along the road.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// What it is.
+    pub kind: ObstacleKind,
+    /// Distance along the road centreline from the route start (m).
+    pub s_m: f64,
+    /// Offset from the centreline, positive to the left of travel (m).
+    pub lateral_m: f64,
 }
 
 /// Procedural terrain around the road.
@@ -99,6 +179,10 @@ pub struct RoadSpec {
     pub berm_height_m: f64,
     /// Speed limit (km/h).
     pub speed_limit_kmh: f64,
+    /// Which side the mine drives on; the ego's route runs in the lane of
+    /// that side.
+    #[serde(default)]
+    pub traffic_side: TrafficSide,
 }
 
 /// The ego haul truck.
@@ -254,6 +338,41 @@ impl Scenario {
                 return Err(bad(&f("id"), "repeats an earlier lidar id"));
             }
         }
+        let t = &self.traffic;
+        for (field, v) in [
+            ("traffic.same_direction_per_km", t.same_direction_per_km),
+            ("traffic.oncoming_per_km", t.oncoming_per_km),
+        ] {
+            if !(0.0..=40.0).contains(&v) {
+                return Err(bad(field, "must be between 0 and 40 machines per km"));
+            }
+        }
+        if !(0.0..=1.0).contains(&t.light_vehicle_share) {
+            return Err(bad(
+                "traffic.light_vehicle_share",
+                "must be between 0 and 1",
+            ));
+        }
+        if !(t.ego_clearance_m.is_finite() && t.ego_clearance_m >= 0.0) {
+            return Err(bad(
+                "traffic.ego_clearance_m",
+                "must be a non-negative number",
+            ));
+        }
+        for (i, o) in self.obstacle.iter().enumerate() {
+            if !(o.s_m.is_finite() && (0.0..=self.road.length_m).contains(&o.s_m)) {
+                return Err(bad(
+                    &format!("obstacle[{i}].s_m"),
+                    "must lie on the road (0 to road.length_m)",
+                ));
+            }
+            if !(o.lateral_m.is_finite() && o.lateral_m.abs() <= self.road.half_width_m) {
+                return Err(bad(
+                    &format!("obstacle[{i}].lateral_m"),
+                    "must lie on the carriageway (|lateral_m| <= road.half_width_m)",
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -296,6 +415,48 @@ mod tests {
                 s
             );
         }
+    }
+
+    #[test]
+    fn traffic_and_obstacle_errors_name_the_field() {
+        let base = include_str!("../scenarios/haul-road-short.toml");
+        let cases = [
+            (
+                base.replace("oncoming_per_km = 4.0", "oncoming_per_km = -1.0"),
+                "traffic.oncoming_per_km",
+            ),
+            (
+                base.replace("light_vehicle_share = 0.25", "light_vehicle_share = 2.0"),
+                "traffic.light_vehicle_share",
+            ),
+            (
+                format!("{base}\n[[obstacle]]\nkind = \"boulder\"\ns_m = 900.0\nlateral_m = 0.0\n"),
+                "obstacle[0].s_m",
+            ),
+            (
+                format!("{base}\n[[obstacle]]\nkind = \"boulder\"\ns_m = 90.0\nlateral_m = 30.0\n"),
+                "obstacle[0].lateral_m",
+            ),
+            (
+                format!("{base}\n[[obstacle]]\nkind = \"meteor\"\ns_m = 90.0\nlateral_m = 0.0\n"),
+                "meteor",
+            ),
+            (
+                base.replace("traffic_side = \"right\"", "traffic_side = \"middle\""),
+                "middle",
+            ),
+        ];
+        for (text, field) in cases {
+            let err = Scenario::parse(&text, "x.toml").expect_err(field);
+            assert!(err.to_string().contains(field), "{field}: {err}");
+        }
+        // A valid obstacle round-trips through TOML.
+        let ok = format!(
+            "{base}\n[[obstacle]]\nkind = \"broken-down-truck\"\ns_m = 90.0\nlateral_m = -7.0\n"
+        );
+        let s = Scenario::parse(&ok, "ok.toml").expect("valid");
+        assert_eq!(s.obstacle[0].kind, ObstacleKind::BrokenDownTruck);
+        assert_eq!(Scenario::parse(&s.to_toml(), "rt").expect("round trip"), s);
     }
 
     #[test]

@@ -14,6 +14,7 @@ use prost::Message;
 use zenoh::Wait;
 use zenoh::sample::Sample;
 
+use crate::gt::{agent_states, agents_scene, scene};
 use crate::lidar::POINT_STRIDE;
 use crate::sim::{Ending, Simulation, TickReport};
 use crate::vehicle::{Actuation, WHEEL_NAMES};
@@ -165,7 +166,7 @@ const BRAKE: Actuation = Actuation {
     reverse: false,
 };
 
-fn vec3(v: rapier3d::prelude::Vector) -> fg::Vector3 {
+pub(crate) fn vec3(v: rapier3d::prelude::Vector) -> fg::Vector3 {
     fg::Vector3 {
         x: v.x as f64,
         y: v.y as f64,
@@ -173,7 +174,7 @@ fn vec3(v: rapier3d::prelude::Vector) -> fg::Vector3 {
     }
 }
 
-fn pose_msg(p: &rapier3d::prelude::Pose) -> fg::Pose {
+pub(crate) fn pose_msg(p: &rapier3d::prelude::Pose) -> fg::Pose {
     let q = p.rotation;
     fg::Pose {
         position: Some(vec3(p.translation)),
@@ -186,7 +187,7 @@ fn pose_msg(p: &rapier3d::prelude::Pose) -> fg::Pose {
     }
 }
 
-fn point(x: f64, y: f64, z: f64) -> fg::Point3 {
+pub(crate) fn point(x: f64, y: f64, z: f64) -> fg::Point3 {
     fg::Point3 { x, y, z }
 }
 
@@ -343,58 +344,6 @@ fn transforms(sim: &Simulation) -> fg::FrameTransforms {
         list.push(tf("ego", &l.spec.id, &l.mount));
     }
     fg::FrameTransforms { transforms: list }
-}
-
-fn scene(sim: &Simulation) -> fg::SceneUpdate {
-    let route = &sim.world.route;
-    let color = |r, g, b| fg::Color { r, g, b, a: 1.0 };
-    let line = |pts: Vec<fg::Point3>, c: fg::Color| fg::LinePrimitive {
-        r#type: fg::line_primitive::Type::LineStrip as i32,
-        pose: Some(pose_msg(&rapier3d::prelude::Pose::identity())),
-        thickness: 0.5,
-        scale_invariant: false,
-        points: pts,
-        color: Some(c),
-        colors: vec![],
-        indices: vec![],
-    };
-    let edge = |side: f64| {
-        route
-            .points
-            .iter()
-            .map(|p| {
-                let (nx, ny) = (-p.heading.sin(), p.heading.cos());
-                point(
-                    p.x + side * p.half_width * nx,
-                    p.y + side * p.half_width * ny,
-                    p.z + 0.1,
-                )
-            })
-            .collect::<Vec<_>>()
-    };
-    let centre = route
-        .points
-        .iter()
-        .map(|p| point(p.x, p.y, p.z + 0.1))
-        .collect();
-    fg::SceneUpdate {
-        deletions: vec![],
-        entities: vec![fg::SceneEntity {
-            timestamp: Some(mineloop_protocol::duration_to_timestamp(Duration::ZERO)),
-            frame_id: "world".into(),
-            id: "route".into(),
-            lifetime: None,
-            frame_locked: false,
-            metadata: vec![],
-            cubes: vec![],
-            lines: vec![
-                line(centre, color(1.0, 0.8, 0.0)),
-                line(edge(1.0), color(0.9, 0.9, 0.9)),
-                line(edge(-1.0), color(0.9, 0.9, 0.9)),
-            ],
-            texts: vec![],
-        }],
-    }
 }
 
 /// Runs one episode of `sim` over Zenoh until it ends or `stop` is set.
@@ -559,6 +508,10 @@ pub fn serve(
         pubs.put(&Topic::Ego, &ego, att)?;
         pubs.put(&Topic::Navigation, &nav, att)?;
         pubs.put(&Topic::Transforms, &transforms(&sim), att)?;
+        if !sim.traffic.agents.is_empty() {
+            pubs.put(&Topic::GtAgents, &agent_states(&sim), att)?;
+            pubs.put(&Topic::GtAgentsScene, &agents_scene(&sim), att)?;
+        }
         let mut captures = Vec::new();
         for sw in sweeps.drain(..) {
             let id = sim.lidars[sw.sensor].spec.id.clone();

@@ -8,6 +8,7 @@ use rapier3d::prelude::*;
 use crate::lidar::{Lidar, sweep_rng};
 use crate::raymarch::TerrainRaycaster;
 use crate::scenario::Scenario;
+use crate::traffic::{EgoOnRoad, Traffic};
 use crate::vehicle::{Actuation, Truck, TruckSpec};
 use crate::world::{self, Projection, World, WorldError};
 
@@ -63,6 +64,8 @@ pub struct Simulation {
     pub truck: Truck,
     /// The LiDARs.
     pub lidars: Vec<Lidar>,
+    /// Other machines and obstacles on the road.
+    pub traffic: Traffic,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -73,6 +76,8 @@ pub struct Simulation {
     pub projection: Projection,
     /// Largest progress reached (m).
     pub max_progress: f64,
+    /// Where the ego is relative to the road centreline (off-road checks).
+    pub road_projection: Projection,
     off_road_s: f64,
     in_collision: bool,
 }
@@ -115,6 +120,7 @@ impl Simulation {
             Rotation::from_rotation_z(start.heading as f32),
         );
         let spec = TruckSpec::default();
+        let spec_wheelbase_half = spec.wheelbase_m / 2.0;
         let truck = Truck::spawn(
             &mut physics,
             spec,
@@ -122,7 +128,22 @@ impl Simulation {
             spawn,
         );
         let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
+        let ego_centre = spawn * Vector::new(spec_wheelbase_half, 0.0, 0.0);
+        let traffic = Traffic::spawn(
+            &scenario,
+            &world,
+            &mut physics,
+            seed,
+            &EgoOnRoad {
+                x: ego_centre.x as f64,
+                y: ego_centre.y as f64,
+                speed: 0.0,
+                length_m: truck.spec.length_m as f64,
+                width_m: truck.spec.width_m as f64,
+            },
+        );
         let projection = world.route.project(start.x, start.y, None);
+        let road_projection = world.road.project(start.x, start.y, None);
         let terrain_caster = TerrainRaycaster::new(&world.terrain);
         let mut sim = Simulation {
             terrain_caster,
@@ -133,8 +154,10 @@ impl Simulation {
             physics,
             truck,
             lidars,
+            traffic,
             tick: 0,
             projection,
+            road_projection,
             max_progress: 0.0,
             off_road_s: 0.0,
             in_collision: false,
@@ -163,6 +186,19 @@ impl Simulation {
     /// world_from_ego.
     pub fn ego_pose(&self) -> Pose {
         *self.physics.bodies[self.truck.body].position()
+    }
+
+    /// The ego as the traffic sees it.
+    fn ego_on_road(&self) -> EgoOnRoad {
+        // The chassis box is centred half a wheelbase ahead of the rear axle.
+        let p = self.ego_pose() * Vector::new(self.truck.spec.wheelbase_m / 2.0, 0.0, 0.0);
+        EgoOnRoad {
+            x: p.x as f64,
+            y: p.y as f64,
+            speed: self.truck.speed(&self.physics) as f64,
+            length_m: self.truck.spec.length_m as f64,
+            width_m: self.truck.spec.width_m as f64,
+        }
     }
 
     /// Route completion in [0, 1].
@@ -236,6 +272,14 @@ impl Simulation {
         let mut rngs = self.sweep_rngs();
         let mut collided_now = false;
         for k in 0..substeps {
+            let ego = self.ego_on_road();
+            self.traffic.step(
+                &self.world,
+                &mut self.physics,
+                &ego,
+                dt as f64,
+                k + 1 == substeps,
+            );
             self.truck.step(&mut self.physics, act, dt);
             collided_now |= self.truck.in_collision(&self.physics);
             let fraction = (k + 1) as f32 / substeps as f32;
@@ -251,8 +295,12 @@ impl Simulation {
                 .route
                 .project(p.x as f64, p.y as f64, Some(self.projection.index));
         self.max_progress = self.max_progress.max(self.projection.s);
-        let half_width = self.world.route.points[self.projection.index].half_width;
-        let off_road = self.projection.lateral.abs() > half_width;
+        self.road_projection =
+            self.world
+                .road
+                .project(p.x as f64, p.y as f64, Some(self.road_projection.index));
+        let half_width = self.world.road.points[self.road_projection.index].half_width;
+        let off_road = self.road_projection.lateral.abs() > half_width;
         if off_road {
             if self.off_road_s == 0.0 {
                 report.left_road = true;

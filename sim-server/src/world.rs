@@ -5,7 +5,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::scenario::Scenario;
+use crate::scenario::{Scenario, TrafficSide};
 
 /// Spacing of route points (m).
 pub const ROUTE_SPACING_M: f64 = 1.0;
@@ -91,9 +91,22 @@ impl Route {
     /// `hint` (the previous projection's index) so progress never jumps to a
     /// nearby but later part of the route.
     pub fn project(&self, x: f64, y: f64, hint: Option<usize>) -> Projection {
+        self.project_within(x, y, hint, 30, 80)
+    }
+
+    /// [`Route::project`] searching `back` segments behind and `ahead` past
+    /// `hint` (everything without a hint).
+    pub fn project_within(
+        &self,
+        x: f64,
+        y: f64,
+        hint: Option<usize>,
+        back: usize,
+        ahead: usize,
+    ) -> Projection {
         let n = self.points.len();
         let (lo, hi) = match hint {
-            Some(h) => (h.saturating_sub(30), (h + 80).min(n.saturating_sub(1))),
+            Some(h) => (h.saturating_sub(back), (h + ahead).min(n.saturating_sub(1))),
             None => (0, n.saturating_sub(1)),
         };
         let mut best = Projection {
@@ -129,7 +142,8 @@ impl Route {
 
     /// The centreline point at distance `s` (clamped to the route).
     pub fn at(&self, s: f64) -> RoutePoint {
-        let i = ((s / ROUTE_SPACING_M).floor().max(0.0) as usize).min(self.points.len() - 1);
+        // Truncation is floor for s >= 0 (and much cheaper than floor()).
+        let i = ((s.max(0.0) / ROUTE_SPACING_M) as usize).min(self.points.len() - 1);
         let j = (i + 1).min(self.points.len() - 1);
         let (a, b) = (self.points[i], self.points[j]);
         let t = if b.s > a.s {
@@ -188,13 +202,139 @@ impl Terrain {
     }
 }
 
-/// Terrain and route of a scenario.
+/// Which way a lane runs relative to the road's centreline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LaneDirection {
+    /// From the route start to its goal (the ego's direction).
+    Forward,
+    /// From the goal back to the start (oncoming traffic).
+    Reverse,
+}
+
+/// One lane of the haul road: its centreline (uniformly resampled, `s` from
+/// the lane's own start), width and direction. A lane is a node of the lane
+/// graph; this road has two, and no junctions yet.
+#[derive(Clone, Debug)]
+pub struct Lane {
+    /// `forward` or `reverse`.
+    pub id: &'static str,
+    /// Direction relative to the road.
+    pub direction: LaneDirection,
+    /// Lane centreline; `half_width` is half the lane width.
+    pub path: Route,
+}
+
+impl Lane {
+    /// Distance along the lane of road centreline distance `road_s`.
+    pub fn s_of_road_s(&self, road_s: f64, road_length: f64) -> f64 {
+        let f = (road_s / road_length.max(1e-9)).clamp(0.0, 1.0);
+        let f = match self.direction {
+            LaneDirection::Forward => f,
+            LaneDirection::Reverse => 1.0 - f,
+        };
+        f * self.path.length()
+    }
+}
+
+/// Terrain, road, lanes and route of a scenario.
 #[derive(Clone, Debug)]
 pub struct World {
     /// The heightfield.
     pub terrain: Terrain,
-    /// The route along the haul road.
+    /// The haul road's centreline; `half_width` is half the carriageway.
+    /// Off-road is measured from it.
+    pub road: Route,
+    /// The road's lanes: `[forward, reverse]`.
+    pub lanes: [Lane; 2],
+    /// The ego's route: the forward lane's centreline, on the mine's
+    /// traffic side.
     pub route: Route,
+}
+
+/// Resamples a polyline to `ROUTE_SPACING_M` steps (the last point kept),
+/// recomputing `s` and the headings.
+fn resample(points: &[RoutePoint]) -> Vec<RoutePoint> {
+    let mut cum = Vec::with_capacity(points.len());
+    let mut acc = 0.0;
+    cum.push(0.0);
+    for w in points.windows(2) {
+        acc += (w[1].x - w[0].x).hypot(w[1].y - w[0].y);
+        cum.push(acc);
+    }
+    let total = acc;
+    let n = (total / ROUTE_SPACING_M).floor() as usize;
+    let mut out = Vec::with_capacity(n + 2);
+    let mut j = 0;
+    let mut emit = |s: f64, out: &mut Vec<RoutePoint>| {
+        while j + 2 < cum.len() && cum[j + 1] < s {
+            j += 1;
+        }
+        let (a, b) = (points[j], points[j + 1]);
+        let seg = cum[j + 1] - cum[j];
+        let t = if seg > 0.0 {
+            ((s - cum[j]) / seg).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        out.push(RoutePoint {
+            x: a.x + t * (b.x - a.x),
+            y: a.y + t * (b.y - a.y),
+            z: a.z + t * (b.z - a.z),
+            s,
+            heading: (b.y - a.y).atan2(b.x - a.x),
+            ..a
+        });
+    };
+    for i in 0..=n {
+        emit(i as f64 * ROUTE_SPACING_M, &mut out);
+    }
+    if total - n as f64 * ROUTE_SPACING_M > 1e-6 {
+        emit(total, &mut out);
+    }
+    out
+}
+
+/// The two lanes of a two-lane road: centrelines offset by a quarter of the
+/// carriageway to each side, the forward one on `side`.
+pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
+    let offset = |p: &RoutePoint, lateral: f64| RoutePoint {
+        x: p.x - lateral * p.heading.sin(),
+        y: p.y + lateral * p.heading.cos(),
+        half_width: p.half_width / 2.0,
+        ..*p
+    };
+    // Lateral is positive to the left of the road's direction.
+    let forward_lateral = match side {
+        TrafficSide::Right => -1.0,
+        TrafficSide::Left => 1.0,
+    };
+    let fwd: Vec<RoutePoint> = road
+        .points
+        .iter()
+        .map(|p| offset(p, forward_lateral * p.half_width / 2.0))
+        .collect();
+    let rev: Vec<RoutePoint> = road
+        .points
+        .iter()
+        .rev()
+        .map(|p| offset(p, -forward_lateral * p.half_width / 2.0))
+        .collect();
+    [
+        Lane {
+            id: "forward",
+            direction: LaneDirection::Forward,
+            path: Route {
+                points: resample(&fwd),
+            },
+        },
+        Lane {
+            id: "reverse",
+            direction: LaneDirection::Reverse,
+            path: Route {
+                points: resample(&rev),
+            },
+        },
+    ]
 }
 
 fn smoothstep(t: f64) -> f64 {
@@ -320,7 +460,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         p.x -= cx;
         p.y -= cy;
     }
-    let route = Route { points: pts };
+    let road_line = Route { points: pts };
+    let route = &road_line;
 
     // Terrain: natural relief, then the road cut in.
     let res = scn.terrain.resolution_m;
@@ -376,6 +517,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             h as f32
         })
         .collect();
+    let lanes = lanes_of(&road_line, road.traffic_side);
     Ok(World {
         terrain: Terrain {
             n,
@@ -384,7 +526,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             y0,
             heights,
         },
-        route,
+        route: lanes[0].path.clone(),
+        lanes,
+        road: road_line,
     })
 }
 
@@ -410,7 +554,7 @@ mod tests {
     #[test]
     fn road_is_flat_across_and_berms_stand_at_the_edges() {
         let w = world();
-        for p in w.route.points.iter().step_by(25) {
+        for p in w.road.points.iter().step_by(25) {
             let (nx, ny) = (-p.heading.sin(), p.heading.cos());
             for off in [-10.0, 0.0, 10.0] {
                 let h = w.terrain.height_at(p.x + nx * off, p.y + ny * off);
@@ -433,7 +577,7 @@ mod tests {
     fn ramp_grade_stays_under_the_limit() {
         let w = world();
         let max = w
-            .route
+            .road
             .points
             .windows(2)
             .map(|p| (p[1].z - p[0].z).abs() / (p[1].s - p[0].s))
@@ -444,10 +588,77 @@ mod tests {
     #[test]
     fn projection_recovers_offset_and_progress() {
         let w = world();
-        let p = w.route.points[200];
+        let p = w.road.points[200];
         let (nx, ny) = (-p.heading.sin(), p.heading.cos());
-        let pr = w.route.project(p.x + 3.0 * nx, p.y + 3.0 * ny, Some(190));
+        let pr = w.road.project(p.x + 3.0 * nx, p.y + 3.0 * ny, Some(190));
         assert!((pr.lateral - 3.0).abs() < 0.05, "{pr:?}");
         assert!((pr.s - p.s).abs() < 0.6, "{pr:?}");
+    }
+
+    #[test]
+    fn lanes_sit_on_their_side_of_the_road_uniformly_sampled_for_both_traffic_sides() {
+        for side in [TrafficSide::Right, TrafficSide::Left] {
+            let mut scn = Scenario::load("haul-road-short").expect("builtin");
+            scn.road.traffic_side = side;
+            for seed in 0..8 {
+                let w = generate(&scn, seed).expect("fits");
+                let [fwd, rev] = &w.lanes;
+                assert_eq!(
+                    w.route.points, fwd.path.points,
+                    "the ego route is the forward lane"
+                );
+                let want = match side {
+                    TrafficSide::Right => -1.0,
+                    TrafficSide::Left => 1.0,
+                };
+                for lane in [fwd, rev] {
+                    let sign = if lane.direction == LaneDirection::Forward {
+                        want
+                    } else {
+                        -want
+                    };
+                    let pts = &lane.path.points;
+                    for w2 in pts.windows(2) {
+                        let d = (w2[1].x - w2[0].x).hypot(w2[1].y - w2[0].y);
+                        // Arc length between samples; the chord cuts corners by a hair.
+                        let ds = w2[1].s - w2[0].s;
+                        assert!(
+                            ds <= ROUTE_SPACING_M + 1e-9 && (-1e-9..1e-3).contains(&(ds - d)),
+                            "ds {ds} chord {d}"
+                        );
+                    }
+                    let mut hint = None;
+                    let pts_iter: Vec<_> = if lane.direction == LaneDirection::Forward {
+                        pts.iter().collect()
+                    } else {
+                        pts.iter().rev().collect()
+                    };
+                    for p in pts_iter.into_iter().step_by(10) {
+                        let pr = w.road.project(p.x, p.y, hint);
+                        hint = Some(pr.index);
+                        let quarter = w.road.points[pr.index].half_width / 2.0;
+                        assert!(
+                            (pr.lateral - sign * quarter).abs() < 0.05,
+                            "{side:?} seed {seed} {} at s={}: lateral {}",
+                            lane.id,
+                            p.s,
+                            pr.lateral
+                        );
+                    }
+                    // Two lanes of at least 3.5 widths of the widest truck.
+                    let truck = crate::vehicle::TruckSpec::default().width_m as f64;
+                    assert!(4.0 * pts[0].half_width >= 3.5 * truck);
+                }
+                // Reverse runs the other way.
+                let (a, b) = (
+                    fwd.path.points[0],
+                    rev.path.points[rev.path.points.len() - 1],
+                );
+                let turn = (a.heading - b.heading).rem_euclid(std::f64::consts::TAU);
+                assert!((turn - std::f64::consts::PI).abs() < 0.05, "{turn}");
+                assert!((fwd.s_of_road_s(0.0, w.road.length()) - 0.0).abs() < 1e-9);
+                assert!((rev.s_of_road_s(0.0, w.road.length()) - rev.path.length()).abs() < 1e-9);
+            }
+        }
     }
 }

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use mineloop_protocol::decode;
 use mineloop_protocol::v1::{
-    AppliedControl, Clock, Control, EpisodeState, FrameBundle, Termination,
+    AgentStates, AppliedControl, Clock, Control, EpisodeState, FrameBundle, Termination,
 };
 use mineloop_tests::{LIGHT_LIDAR, Proc, free_port, unique_session};
 
@@ -78,6 +78,8 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
         ("/sensor/lidar/lidar_top", "foxglove.PointCloud"),
         ("/policy/control", "mineloop.v1.Control"),
         ("/gt/scene", "foxglove.SceneUpdate"),
+        ("/gt/agents", "mineloop.v1.AgentStates"),
+        ("/gt/agents/scene", "foxglove.SceneUpdate"),
     ];
     for (topic, schema) in expected {
         let ch = info
@@ -88,6 +90,33 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
     }
 
     let msgs = mineloop_recorder::read_messages(&log).expect("messages");
+    // The default scenario's oncoming traffic: every tick lists agents in
+    // the reverse lane, moving, and the ego finished without touching one.
+    let agent_ticks: Vec<AgentStates> = msgs
+        .iter()
+        .filter(|m| m.topic == "/gt/agents")
+        .map(|m| decode(&m.data).expect("agents"))
+        .collect();
+    assert_eq!(
+        agent_ticks.len(),
+        info.channel("/sim/ego").expect("ego").messages as usize
+    );
+    let first = &agent_ticks[0];
+    assert!(!first.agents.is_empty());
+    assert!(
+        first
+            .agents
+            .iter()
+            .all(|a| a.lane == "reverse" && a.size.is_some())
+    );
+    let moved = agent_ticks
+        .last()
+        .expect("last")
+        .agents
+        .iter()
+        .filter_map(|a| first.agents.iter().find(|b| b.id == a.id).map(|b| (a, b)))
+        .any(|(a, b)| (a.lane_s - b.lane_s).abs() > 20.0);
+    assert!(moved, "oncoming traffic drives");
     // Ticks strictly increase on the clock and the bundles; log time is sim time.
     let mut last: Option<u64> = None;
     let mut bundles = 0;

@@ -57,5 +57,5 @@ fn the_official_mcap_reader_decodes_every_message_from_the_schemas_in_the_log() 
         "python/tests/check_mcap.py",
         &[&run.log.display().to_string()],
     );
-    assert!(stdout.contains("on 13 channels"), "{stdout}");
+    assert!(stdout.contains("on 15 channels"), "{stdout}");
 }

@@ -8,7 +8,7 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use mineloop_launch::perf::{
     headless_speed, lockstep_payload_sizes, lockstep_round_trips, median_p99, pong, raw_ping_pong,
-    raycast_comparison,
+    raycast_comparison, world_speed,
 };
 
 /// Measures the lockstep round trip against raw Zenoh and the simulation speed.
@@ -27,6 +27,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
+    /// Only the world-speed table (traffic, sensors off).
+    World,
     /// The answering side of the raw ping-pong (started by the benchmark).
     Pong {
         /// Session id.
@@ -49,6 +51,7 @@ fn main() -> ExitCode {
             connect,
             size,
         }) => pong(&session, &connect, size),
+        Some(Cmd::World) => world_table(cli.seconds),
         None => bench(cli.samples, cli.seconds),
     };
     match r {
@@ -159,6 +162,34 @@ fn bench(samples: usize, seconds: f64) -> anyhow::Result<()> {
             "-".into()
         };
         println!("| {label} | {speed:.1} | {rays} |");
+    }
+    world_table(seconds)
+}
+
+/// The world-speed table: 0, 20, 50 and 100 agents, median of 3 runs each.
+fn world_table(seconds: f64) -> anyhow::Result<()> {
+    println!();
+    println!(
+        "## World speed with traffic (3 km two-lane road, ego parked, sensors off, one core; median of 3)"
+    );
+    println!();
+    println!("| agents asked | placed | mean on road | sim s / wall s | vs no agents |");
+    println!("| ---: | ---: | ---: | ---: | ---: |");
+    let mut base = None;
+    for n in [0usize, 20, 50, 100] {
+        let mut runs = Vec::new();
+        let (mut placed, mut on) = (0, 0.0);
+        for _ in 0..3 {
+            let (speed, p, o) = world_speed(n, seconds)?;
+            runs.push(speed);
+            (placed, on) = (p, o);
+        }
+        let (speed, _) = median_p99(&runs);
+        let b = *base.get_or_insert(speed);
+        println!(
+            "| {n} | {placed} | {on:.1} | {speed:.0} | {:.2} |",
+            speed / b
+        );
     }
     Ok(())
 }

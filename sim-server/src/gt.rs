@@ -1,0 +1,175 @@
+//! Privileged ground-truth messages: the road scene and the agents, as our
+//! own `AgentStates` for programs and as Foxglove `SceneUpdate`s for eyes.
+
+use std::time::Duration;
+
+use mineloop_protocol::foxglove as fg;
+use mineloop_protocol::{duration_to_timestamp, stamp, v1};
+
+use crate::server::{point, pose_msg};
+use crate::sim::Simulation;
+use crate::traffic::{Activity, Agent, MachineKind, Traffic};
+
+fn color(r: f64, g: f64, b: f64) -> fg::Color {
+    fg::Color { r, g, b, a: 1.0 }
+}
+
+fn line(pts: Vec<fg::Point3>, c: fg::Color) -> fg::LinePrimitive {
+    fg::LinePrimitive {
+        r#type: fg::line_primitive::Type::LineStrip as i32,
+        pose: Some(pose_msg(&rapier3d::prelude::Pose::identity())),
+        thickness: 0.5,
+        scale_invariant: false,
+        points: pts,
+        color: Some(c),
+        colors: vec![],
+        indices: vec![],
+    }
+}
+
+/// The road once per episode: carriageway edges, the lane divider and the
+/// ego's route (its lane's centreline).
+pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
+    let road = &sim.world.road;
+    let edge = |side: f64| {
+        road.points
+            .iter()
+            .map(|p| {
+                let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+                point(
+                    p.x + side * p.half_width * nx,
+                    p.y + side * p.half_width * ny,
+                    p.z + 0.1,
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let along = |r: &crate::world::Route| {
+        r.points
+            .iter()
+            .map(|p| point(p.x, p.y, p.z + 0.1))
+            .collect::<Vec<_>>()
+    };
+    fg::SceneUpdate {
+        deletions: vec![],
+        entities: vec![fg::SceneEntity {
+            timestamp: Some(duration_to_timestamp(Duration::ZERO)),
+            frame_id: "world".into(),
+            id: "route".into(),
+            lifetime: None,
+            frame_locked: false,
+            metadata: vec![],
+            cubes: vec![],
+            lines: vec![
+                line(along(&sim.world.route), color(1.0, 0.8, 0.0)),
+                line(along(road), color(0.6, 0.6, 0.6)),
+                line(edge(1.0), color(0.9, 0.9, 0.9)),
+                line(edge(-1.0), color(0.9, 0.9, 0.9)),
+            ],
+            texts: vec![],
+        }],
+    }
+}
+
+fn kind_msg(k: MachineKind) -> v1::AgentKind {
+    match k {
+        MachineKind::HaulTruck => v1::AgentKind::HaulTruck,
+        MachineKind::LightVehicle => v1::AgentKind::LightVehicle,
+        MachineKind::Boulder => v1::AgentKind::Boulder,
+        MachineKind::BrokenDownTruck => v1::AgentKind::BrokenDownTruck,
+    }
+}
+
+fn activity_msg(a: Activity) -> v1::AgentActivity {
+    match a {
+        Activity::Driving => v1::AgentActivity::Driving,
+        Activity::Following => v1::AgentActivity::Following,
+        Activity::Stopped => v1::AgentActivity::Stopped,
+        Activity::Static => v1::AgentActivity::Static,
+        Activity::Waiting => v1::AgentActivity::Unspecified,
+    }
+}
+
+fn on_road(sim: &Simulation) -> impl Iterator<Item = &Agent> {
+    sim.traffic.agents.iter().filter(|a| Traffic::is_on_road(a))
+}
+
+/// Every agent on the road at the current tick.
+pub fn agent_states(sim: &Simulation) -> v1::AgentStates {
+    let agents = on_road(sim)
+        .map(|a| {
+            let spec = a.spec();
+            let v = sim.traffic.velocity(&sim.world, a);
+            v1::AgentState {
+                id: a.id,
+                kind: kind_msg(a.kind) as i32,
+                activity: activity_msg(a.activity) as i32,
+                pose: Some(pose_msg(&a.pose)),
+                size: Some(fg::Vector3 {
+                    x: spec.length_m,
+                    y: spec.width_m,
+                    z: spec.height_m,
+                }),
+                velocity_world: Some(fg::Vector3 {
+                    x: v[0],
+                    y: v[1],
+                    z: v[2],
+                }),
+                speed: a.v,
+                loaded: a.loaded,
+                mass_kg: a.mass_kg(),
+                lane: a
+                    .lane
+                    .map(|l| sim.world.lanes[l].id.to_string())
+                    .unwrap_or_default(),
+                lane_s: a.s,
+            }
+        })
+        .collect();
+    v1::AgentStates {
+        stamp: Some(stamp(sim.tick, sim.sim_time_ns())),
+        agents,
+    }
+}
+
+/// The agents as boxes, one entity replaced every tick: haul trucks
+/// yellow (loaded darker), light vehicles white, obstacles grey or red.
+pub fn agents_scene(sim: &Simulation) -> fg::SceneUpdate {
+    let cubes = on_road(sim)
+        .map(|a| {
+            let spec = a.spec();
+            let c = match (a.kind, a.loaded) {
+                (MachineKind::HaulTruck, false) => color(1.0, 0.78, 0.05),
+                (MachineKind::HaulTruck, true) => color(0.85, 0.55, 0.0),
+                (MachineKind::LightVehicle, _) => color(0.95, 0.95, 0.95),
+                (MachineKind::Boulder, _) => color(0.45, 0.4, 0.35),
+                (MachineKind::BrokenDownTruck, _) => color(0.9, 0.15, 0.1),
+            };
+            fg::CubePrimitive {
+                pose: Some(pose_msg(&a.pose)),
+                size: Some(fg::Vector3 {
+                    x: spec.length_m,
+                    y: spec.width_m,
+                    z: spec.height_m,
+                }),
+                color: Some(c),
+            }
+        })
+        .collect();
+    fg::SceneUpdate {
+        deletions: vec![],
+        entities: vec![fg::SceneEntity {
+            timestamp: Some(duration_to_timestamp(Duration::from_nanos(
+                sim.sim_time_ns(),
+            ))),
+            frame_id: "world".into(),
+            id: "agents".into(),
+            lifetime: None,
+            frame_locked: false,
+            metadata: vec![],
+            cubes,
+            lines: vec![],
+            texts: vec![],
+        }],
+    }
+}

@@ -1,0 +1,981 @@
+//! Other machines on the haul road and the behavior engine that drives them.
+//!
+//! Agents move along the lane graph's lanes (`world::Lane`) as kinematic
+//! rapier bodies, so the ego truck collides with them and the LiDAR sees
+//! them. Their longitudinal behavior is the Intelligent Driver Model (IDM,
+//! Treiber et al. 2000) with mine-site parameters: a standstill gap and a
+//! time headway that give the 50 m following distance common in site rules
+//! at haul speed, and a desired speed that is the lowest of the lane's
+//! limit, the machine's top speed, and what its power can hold on the local
+//! grade (a loaded truck crawls up a ramp). The leader of an agent is the
+//! nearest machine ahead in its lane: another agent, a static obstacle, or
+//! the ego truck, so agents slow for, stop and queue behind the ego.
+//! Overtaking is not allowed on this two-lane road (there is no free lane
+//! in the same direction).
+//!
+//! Like CARLA's hybrid physics mode, only agents within
+//! [`PHYSICS_RADIUS_M`] of the ego have a body in the rapier world (moved
+//! every physics step, seen by the LiDAR, able to collide with the ego);
+//! the engine moves every agent, far ones included, and the ground truth
+//! comes from the engine, not from rapier. An agent that reaches the end of its lane leaves
+//! and re-enters at the start once the entry is clear.
+//!
+//! Everything is deterministic: placement draws from the episode seed, and
+//! updates run in a fixed order.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+
+use crate::scenario::{ObstacleKind, Scenario};
+use crate::world::{Lane, Route, World};
+
+/// What kind of machine an agent is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MachineKind {
+    /// A 220-240 t class rigid-frame haul truck.
+    HaulTruck,
+    /// A light vehicle (pickup).
+    LightVehicle,
+    /// A boulder on the road.
+    Boulder,
+    /// A haul truck stopped on the road.
+    BrokenDownTruck,
+}
+
+/// Dimensions and drive limits of a machine (see the table in
+/// sim-server/README.md for sources).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MachineSpec {
+    /// Overall length (m).
+    pub length_m: f64,
+    /// Overall width (m).
+    pub width_m: f64,
+    /// Overall height (m).
+    pub height_m: f64,
+    /// Empty mass (kg).
+    pub empty_mass_kg: f64,
+    /// Mass with a full payload (kg); the empty mass for machines that
+    /// carry none.
+    pub loaded_mass_kg: f64,
+    /// Top speed (m/s).
+    pub max_speed: f64,
+    /// Power at the wheels (W); 0 for static machines.
+    pub power_w: f64,
+    /// IDM maximum acceleration (m/s^2).
+    pub accel: f64,
+    /// IDM comfortable deceleration (m/s^2).
+    pub decel: f64,
+    /// IDM standstill gap to the leader (m).
+    pub min_gap_m: f64,
+    /// IDM time headway (s).
+    pub headway_s: f64,
+}
+
+impl MachineKind {
+    /// The machine's spec.
+    pub fn spec(self) -> MachineSpec {
+        match self {
+            // Caterpillar 793F class; same figures as the ego (vehicle.rs).
+            MachineKind::HaulTruck | MachineKind::BrokenDownTruck => MachineSpec {
+                length_m: 13.0,
+                width_m: 7.6,
+                height_m: 6.5,
+                empty_mass_kg: 159_000.0,
+                loaded_mass_kg: 390_000.0,
+                max_speed: 60.0 / 3.6,
+                power_w: 1_790_000.0,
+                accel: 0.5,
+                decel: 1.5,
+                min_gap_m: 12.0,
+                headway_s: 3.5,
+            },
+            // Toyota Land Cruiser 79 double-cab pickup class.
+            MachineKind::LightVehicle => MachineSpec {
+                length_m: 5.2,
+                width_m: 1.9,
+                height_m: 2.0,
+                empty_mass_kg: 2_300.0,
+                loaded_mass_kg: 3_300.0,
+                max_speed: 60.0 / 3.6,
+                power_w: 130_000.0,
+                accel: 1.5,
+                decel: 2.5,
+                min_gap_m: 8.0,
+                headway_s: 3.0,
+            },
+            // A 2 m boulder.
+            MachineKind::Boulder => MachineSpec {
+                length_m: 2.0,
+                width_m: 2.0,
+                height_m: 1.6,
+                empty_mass_kg: 8_500.0,
+                loaded_mass_kg: 8_500.0,
+                max_speed: 0.0,
+                power_w: 0.0,
+                accel: 0.0,
+                decel: 0.0,
+                min_gap_m: 0.0,
+                headway_s: 0.0,
+            },
+        }
+    }
+
+    /// Whether it moves.
+    pub fn is_static(self) -> bool {
+        matches!(self, MachineKind::Boulder | MachineKind::BrokenDownTruck)
+    }
+}
+
+/// Rolling resistance of a maintained haul road.
+const ROLLING_RESISTANCE: f64 = 0.02;
+/// Share of the wheel power that holds speed on a grade.
+const GRADE_POWER_SHARE: f64 = 0.85;
+/// Hardest deceleration any machine applies, in an emergency (m/s^2).
+const EMERGENCY_DECEL: f64 = 6.0;
+/// How far ahead an agent looks for its leader (m).
+const LOOKAHEAD_M: f64 = 250.0;
+/// Agents closer than this to the ego (m) have an enabled rapier body:
+/// beyond the LiDAR's 200 m range plus the distance two machines close in
+/// a tick.
+pub const PHYSICS_RADIUS_M: f64 = 260.0;
+
+/// What an agent is doing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activity {
+    /// Driving at its desired speed (no leader close enough to matter).
+    Driving,
+    /// Adjusting to a leader ahead.
+    Following,
+    /// Standing, held by a leader or a static machine.
+    Stopped,
+    /// Off the road, waiting for its lane's entry to clear.
+    Waiting,
+    /// A static obstacle.
+    Static,
+}
+
+/// One machine on the road.
+#[derive(Clone, Debug)]
+pub struct Agent {
+    /// Stable id, unique in the episode.
+    pub id: u32,
+    /// What it is.
+    pub kind: MachineKind,
+    /// Carrying a payload.
+    pub loaded: bool,
+    /// Index of its lane in `World::lanes`; `None` for static obstacles
+    /// placed by road position.
+    pub lane: Option<usize>,
+    /// Distance along its lane (m), centre of the machine.
+    pub s: f64,
+    /// Speed along the lane (m/s).
+    pub v: f64,
+    /// Acceleration over the last step (m/s^2).
+    pub a: f64,
+    /// What it is doing.
+    pub activity: Activity,
+    /// world_from_agent, the centre of its box (kept by the engine).
+    pub pose: Pose,
+    /// Its kinematic (or fixed) rigid body, enabled only near the ego.
+    pub body: RigidBodyHandle,
+    /// Its box collider.
+    pub collider: ColliderHandle,
+}
+
+impl Agent {
+    /// The machine's spec.
+    pub fn spec(&self) -> MachineSpec {
+        self.kind.spec()
+    }
+
+    /// Mass (kg).
+    pub fn mass_kg(&self) -> f64 {
+        let s = self.spec();
+        if self.loaded {
+            s.loaded_mass_kg
+        } else {
+            s.empty_mass_kg
+        }
+    }
+}
+
+/// The ego truck as the traffic sees it.
+#[derive(Clone, Copy, Debug)]
+pub struct EgoOnRoad {
+    /// World x, y (m).
+    pub x: f64,
+    /// World y (m).
+    pub y: f64,
+    /// Speed (m/s).
+    pub speed: f64,
+    /// Length (m).
+    pub length_m: f64,
+    /// Width (m).
+    pub width_m: f64,
+}
+
+/// Where the ego is on a lane, for the agents in it.
+#[derive(Clone, Copy, Debug)]
+struct EgoInLane {
+    s: f64,
+    speed: f64,
+}
+
+/// Every agent of an episode and the behavior engine.
+pub struct Traffic {
+    /// The agents, in id order.
+    pub agents: Vec<Agent>,
+    /// Last ego projection index per lane (search hint).
+    ego_hints: Vec<Option<usize>>,
+    /// Static obstacles blocking each lane: (s on the lane, length).
+    lane_obstacles: Vec<Vec<(f64, f64)>>,
+    /// Grade of each lane, per lane point (rise over run).
+    grades: Vec<Vec<f64>>,
+}
+
+/// The lane pose at distance `s`: position, heading, grade.
+fn lane_pose(lane: &Route, s: f64) -> (f64, f64, f64, f64, f64) {
+    let p = lane.at(s);
+    let q = lane.at(s + 2.0);
+    let r = lane.at(s - 2.0);
+    let run = (q.s - r.s).max(1e-6);
+    let grade = (q.z - r.z) / run;
+    (p.x, p.y, p.z, p.heading, grade)
+}
+
+/// Desired speed on a grade: the lowest of the limit, the machine's top
+/// speed and the speed its power holds against grade and rolling
+/// resistance, `P / (m g (grade + rr))`.
+pub fn desired_speed(spec: &MachineSpec, mass_kg: f64, limit: f64, grade: f64) -> f64 {
+    let resist = (grade + ROLLING_RESISTANCE).max(0.005);
+    let power_limited = GRADE_POWER_SHARE * spec.power_w / (mass_kg * 9.81 * resist);
+    limit.min(spec.max_speed).min(power_limited)
+}
+
+/// IDM acceleration for speed `v`, desired speed `v0`, and a leader at
+/// bumper-to-bumper `gap` closing at `dv` (own speed minus leader's).
+pub fn idm_accel(spec: &MachineSpec, v: f64, v0: f64, leader: Option<(f64, f64)>) -> f64 {
+    let free = if v0 > 0.0 {
+        1.0 - (v / v0).powi(4)
+    } else {
+        -1.0
+    };
+    let interaction = match leader {
+        Some((gap, dv)) => {
+            let s_star = spec.min_gap_m
+                + (v * spec.headway_s + v * dv / (2.0 * (spec.accel * spec.decel).sqrt())).max(0.0);
+            (s_star / gap.max(0.1)).powi(2)
+        }
+        None => 0.0,
+    };
+    (spec.accel * (free - interaction)).max(-EMERGENCY_DECEL)
+}
+
+fn box_collider(spec: &MachineSpec) -> ColliderBuilder {
+    ColliderBuilder::cuboid(
+        spec.length_m as f32 / 2.0,
+        spec.width_m as f32 / 2.0,
+        spec.height_m as f32 / 2.0,
+    )
+    .friction(0.6)
+}
+
+fn lane_body_pose(lane: &Route, s: f64, spec: &MachineSpec) -> Pose {
+    let (.., grade) = lane_pose(lane, s);
+    body_pose(&lane.at(s), grade, spec)
+}
+
+/// The box pose of a machine at lane point `p` on `grade`.
+fn body_pose(p: &crate::world::RoutePoint, grade: f64, spec: &MachineSpec) -> Pose {
+    Pose::from_parts(
+        Vector::new(
+            p.x as f32,
+            p.y as f32,
+            (p.z + spec.height_m / 2.0 + 0.05) as f32,
+        ),
+        Rotation::from_rotation_z(p.heading as f32)
+            * Rotation::from_rotation_y(-grade.atan() as f32),
+    )
+}
+
+/// Grade at `s` from a lane's per-point table.
+fn grade_at(grades: &[f64], s: f64) -> f64 {
+    let i = (s.max(0.0) / crate::world::ROUTE_SPACING_M) as usize;
+    grades[i.min(grades.len().saturating_sub(1))]
+}
+
+impl Traffic {
+    /// Places the scenario's traffic and obstacles in `physics`: agents at
+    /// seeded random gaps along both lanes (same-direction ones only ahead
+    /// of the ego's start), obstacles where the scenario puts them.
+    pub fn spawn(
+        scn: &Scenario,
+        world: &World,
+        physics: &mut PhysicsWorld,
+        seed: u64,
+        ego: &EgoOnRoad,
+    ) -> Traffic {
+        // A stream of its own, so traffic never shifts the world's draws.
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7472_6166_6669_6300);
+        let mut agents = Vec::new();
+        let t = &scn.traffic;
+        let ego_len = crate::vehicle::TruckSpec::default().length_m as f64;
+        for (lane_ix, lane) in world.lanes.iter().enumerate() {
+            let per_km = if lane_ix == 0 {
+                t.same_direction_per_km
+            } else {
+                t.oncoming_per_km
+            };
+            if per_km <= 0.0 {
+                continue;
+            }
+            let len = lane.path.length();
+            let mean_gap = 1000.0 / per_km;
+            // Same-direction traffic starts ahead of the ego.
+            let mut s = if lane_ix == 0 {
+                ego_len / 2.0 + t.ego_clearance_m
+            } else {
+                rng.random_range(0.0..mean_gap.min(len))
+            };
+            loop {
+                let kind = if rng.random::<f64>() < t.light_vehicle_share {
+                    MachineKind::LightVehicle
+                } else {
+                    MachineKind::HaulTruck
+                };
+                let spec = kind.spec();
+                s += spec.length_m / 2.0;
+                if s + spec.length_m / 2.0 > len {
+                    break;
+                }
+                let id = agents.len() as u32 + 1;
+                let loaded = lane_loaded(lane);
+                let mut agent = add_agent(physics, id, kind, loaded, lane_ix, s);
+                // Start at the desired speed of the spot.
+                let (.., grade) = lane_pose(&lane.path, s);
+                agent.v = desired_speed(&spec, agent.mass_kg(), lane.path.at(s).speed_limit, grade);
+                agent.pose = lane_body_pose(&lane.path, s, &spec);
+                agents.push(agent);
+                // Exponential gaps, never closer than a safe following gap.
+                let safe = spec.min_gap_m + agent_speed_headway(&spec, &agents);
+                let draw: f64 = rng.random_range(1e-6..1.0);
+                s += spec.length_m / 2.0 + safe.max(-draw.ln() * mean_gap);
+            }
+        }
+        for o in &scn.obstacle {
+            let kind = match o.kind {
+                ObstacleKind::Boulder => MachineKind::Boulder,
+                ObstacleKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
+            };
+            let spec = kind.spec();
+            let p = world.road.at(o.s_m);
+            let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+            let pose = Pose::from_parts(
+                Vector::new(
+                    (p.x + o.lateral_m * nx) as f32,
+                    (p.y + o.lateral_m * ny) as f32,
+                    (p.z + spec.height_m / 2.0) as f32,
+                ),
+                Rotation::from_rotation_z(p.heading as f32),
+            );
+            let body = physics.bodies.insert(RigidBodyBuilder::fixed().pose(pose));
+            let collider = physics.colliders.insert_with_parent(
+                box_collider(&spec),
+                body,
+                &mut physics.bodies,
+            );
+            agents.push(Agent {
+                id: agents.len() as u32 + 1,
+                kind,
+                loaded: false,
+                lane: None,
+                s: o.s_m,
+                v: 0.0,
+                a: 0.0,
+                activity: Activity::Static,
+                pose,
+                body,
+                collider,
+            });
+        }
+        let grades = world
+            .lanes
+            .iter()
+            .map(|l| {
+                l.path
+                    .points
+                    .iter()
+                    .map(|p| lane_pose(&l.path, p.s).4)
+                    .collect()
+            })
+            .collect();
+        let mut traffic = Traffic {
+            ego_hints: vec![None; world.lanes.len()],
+            lane_obstacles: Vec::new(),
+            grades,
+            agents,
+        };
+        traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
+        for a in &traffic.agents {
+            if a.lane.is_some() {
+                sync_body(physics, a, ego, true);
+            }
+        }
+        traffic
+    }
+
+    /// The ego's place on each lane it overlaps: distance along the lane
+    /// and speed, or `None` where it is not in the lane.
+    fn ego_in_lanes(&mut self, world: &World, ego: &EgoOnRoad) -> Vec<Option<EgoInLane>> {
+        world
+            .lanes
+            .iter()
+            .zip(self.ego_hints.iter_mut())
+            .map(|(lane, hint)| {
+                // The ego moves well under a metre per physics step.
+                let pr = lane.path.project_within(ego.x, ego.y, *hint, 4, 8);
+                *hint = Some(pr.index);
+                let half = lane.path.points[pr.index].half_width;
+                (pr.lateral.abs() < half + ego.width_m / 2.0).then_some(EgoInLane {
+                    s: pr.s,
+                    speed: ego.speed,
+                })
+            })
+            .collect()
+    }
+
+    /// Static obstacles on each lane: (s on the lane, length).
+    fn obstacles_in_lanes(&self, world: &World) -> Vec<Vec<(f64, f64)>> {
+        let road_len = world.road.length();
+        world
+            .lanes
+            .iter()
+            .map(|lane| {
+                self.agents
+                    .iter()
+                    .filter(|a| a.lane.is_none())
+                    .filter_map(|a| {
+                        let spec = a.spec();
+                        let p = world.road.at(a.s);
+                        let pr = lane.path.project(p.x, p.y, None);
+                        let half = lane.path.points[pr.index].half_width;
+                        // Any overlap with the lane blocks it.
+                        (pr.lateral.abs() < half + spec.width_m / 2.0)
+                            .then_some((lane.s_of_road_s(a.s, road_len), spec.length_m))
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Advances every moving agent by `dt` and sets its body's next
+    /// kinematic pose (call before the physics step). Poses of agents far
+    /// from the ego are only brought up to date when `all_poses` is set
+    /// (the last physics step of a tick, before anything reads them).
+    pub fn step(
+        &mut self,
+        world: &World,
+        physics: &mut PhysicsWorld,
+        ego: &EgoOnRoad,
+        dt: f64,
+        all_poses: bool,
+    ) {
+        let ego_lanes = self.ego_in_lanes(world, ego);
+        let obstacles = std::mem::take(&mut self.lane_obstacles);
+        for (lane_ix, lane) in world.lanes.iter().enumerate() {
+            // Agents of this lane, front first.
+            let mut order: Vec<usize> = (0..self.agents.len())
+                .filter(|&i| self.agents[i].lane == Some(lane_ix))
+                .collect();
+            order.sort_by(|&a, &b| {
+                let (x, y) = (&self.agents[a], &self.agents[b]);
+                (y.activity != Activity::Waiting)
+                    .cmp(&(x.activity != Activity::Waiting))
+                    .then(y.s.total_cmp(&x.s))
+                    .then(x.id.cmp(&y.id))
+            });
+            let len = lane.path.length();
+            // Leader candidates ahead of a point: (rear s, speed).
+            let mut blockers: Vec<(f64, f64)> = obstacles[lane_ix]
+                .iter()
+                .map(|&(s, l)| (s - l / 2.0, 0.0))
+                .collect();
+            if let Some(e) = ego_lanes[lane_ix] {
+                blockers.push((e.s - ego.length_m / 2.0, e.speed));
+            }
+            let mut front: Option<(f64, f64)> = None; // rear s and speed of the agent ahead
+            for &i in &order {
+                let agent = &self.agents[i];
+                let spec = agent.spec();
+                if agent.activity == Activity::Waiting {
+                    // Enter once the lane's start is clear of everything: the
+                    // entering machine spans [0, length], everything else must
+                    // be at least two standstill gaps ahead of it.
+                    let start = spec.length_m / 2.0;
+                    let margin = spec.min_gap_m * 2.0;
+                    let clear = |rear: f64| rear > spec.length_m + margin;
+                    let ego_clear = ego_lanes[lane_ix].is_none_or(|e| {
+                        clear(e.s - ego.length_m / 2.0) || e.s + ego.length_m / 2.0 < -margin
+                    });
+                    if front.is_none_or(|(rear, _)| clear(rear))
+                        && blockers
+                            .iter()
+                            .all(|&(rear, _)| clear(rear) || rear < -margin)
+                        && ego_clear
+                    {
+                        let (.., grade) = lane_pose(&lane.path, start);
+                        let v0 = desired_speed(
+                            &spec,
+                            agent.mass_kg(),
+                            lane.path.at(start).speed_limit,
+                            grade,
+                        );
+                        let a = &mut self.agents[i];
+                        a.s = start;
+                        a.v = v0 * 0.5;
+                        a.activity = Activity::Driving;
+                        a.pose = lane_body_pose(&lane.path, a.s, &spec);
+                        sync_body(physics, a, ego, true);
+                        front = Some((a.s - spec.length_m / 2.0, a.v));
+                    }
+                    continue;
+                }
+                let front_s = agent.s + spec.length_m / 2.0;
+                let leader = blockers
+                    .iter()
+                    .copied()
+                    .chain(front)
+                    .filter(|&(rear, _)| rear > front_s - 0.5 && rear - front_s < LOOKAHEAD_M)
+                    .min_by(|a, b| a.0.total_cmp(&b.0))
+                    .map(|(rear, v)| (rear - front_s, agent.v - v));
+                let here = lane.path.at(agent.s);
+                let grade = grade_at(&self.grades[lane_ix], agent.s);
+                let v0 = desired_speed(&spec, agent.mass_kg(), here.speed_limit, grade);
+                let acc = idm_accel(&spec, agent.v, v0, leader);
+                let a = &mut self.agents[i];
+                // Ballistic update that stops at zero rather than reversing.
+                let v_new = (a.v + acc * dt).max(0.0);
+                a.s += if v_new > 0.0 {
+                    (a.v + v_new) / 2.0 * dt
+                } else {
+                    a.v * a.v / (2.0 * acc.abs().max(1e-9))
+                }
+                .min(a.v.max(v_new) * dt);
+                a.a = (v_new - a.v) / dt;
+                a.v = v_new;
+                a.activity = match leader {
+                    _ if a.v < 0.05 => Activity::Stopped,
+                    Some((gap, _)) if gap < spec.min_gap_m + a.v * spec.headway_s * 1.5 + 20.0 => {
+                        Activity::Following
+                    }
+                    _ => Activity::Driving,
+                };
+                if a.s + spec.length_m / 2.0 >= len {
+                    // Leave the road; re-enter at the start when clear.
+                    a.activity = Activity::Waiting;
+                    a.v = 0.0;
+                    a.a = 0.0;
+                    sync_body(physics, a, ego, false);
+                    continue;
+                }
+                let p = lane.path.at(a.s);
+                let (dx, dy) = (p.x - ego.x, p.y - ego.y);
+                let near = dx * dx + dy * dy < PHYSICS_RADIUS_M * PHYSICS_RADIUS_M;
+                if near || all_poses || physics.bodies[a.body].is_enabled() {
+                    a.pose = body_pose(&p, grade_at(&self.grades[lane_ix], a.s), &spec);
+                    sync_body(physics, a, ego, false);
+                }
+                front = Some((a.s - spec.length_m / 2.0, a.v));
+            }
+        }
+        self.lane_obstacles = obstacles;
+    }
+
+    /// Whether the agent is on the road (not waiting off it).
+    pub fn is_on_road(agent: &Agent) -> bool {
+        agent.activity != Activity::Waiting
+    }
+
+    /// Velocity of the agent along its lane, in the world frame.
+    pub fn velocity(&self, world: &World, agent: &Agent) -> [f64; 3] {
+        match agent.lane {
+            Some(l) if agent.activity != Activity::Waiting => {
+                let (.., heading, grade) = lane_pose(&world.lanes[l].path, agent.s);
+                let c = 1.0 / (1.0 + grade * grade).sqrt();
+                [
+                    agent.v * c * heading.cos(),
+                    agent.v * c * heading.sin(),
+                    agent.v * c * grade,
+                ]
+            }
+            _ => [0.0; 3],
+        }
+    }
+}
+
+/// Traffic up the ramp (the forward lane climbs) is loaded; down, empty.
+fn lane_loaded(lane: &Lane) -> bool {
+    let pts = &lane.path.points;
+    match (pts.first(), pts.last()) {
+        (Some(a), Some(b)) => b.z > a.z,
+        _ => false,
+    }
+}
+
+/// Headway gap at the speed of the last placed agent.
+fn agent_speed_headway(spec: &MachineSpec, agents: &[Agent]) -> f64 {
+    agents.last().map_or(0.0, |a| a.v * spec.headway_s)
+}
+
+/// Gives the agent's body its pose when the agent is on the road within
+/// [`PHYSICS_RADIUS_M`] of the ego, and disables it otherwise. A body that
+/// is (re)enabled, or `teleport`ed, jumps to the pose; an active one is
+/// moved there over the next physics step.
+fn sync_body(physics: &mut PhysicsWorld, agent: &Agent, ego: &EgoOnRoad, teleport: bool) {
+    let p = agent.pose.translation;
+    let near = (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < PHYSICS_RADIUS_M;
+    let want = near && agent.activity != Activity::Waiting;
+    let body = &mut physics.bodies[agent.body];
+    match (body.is_enabled(), want) {
+        (false, true) => {
+            body.set_enabled(true);
+            body.set_position(agent.pose, true);
+        }
+        (true, true) if teleport => body.set_position(agent.pose, true),
+        (true, true) => body.set_next_kinematic_position(agent.pose),
+        (true, false) => body.set_enabled(false),
+        (false, false) => {}
+    }
+}
+
+fn add_agent(
+    physics: &mut PhysicsWorld,
+    id: u32,
+    kind: MachineKind,
+    loaded: bool,
+    lane: usize,
+    s: f64,
+) -> Agent {
+    let spec = kind.spec();
+    let body = physics
+        .bodies
+        .insert(RigidBodyBuilder::kinematic_position_based().enabled(false));
+    let collider =
+        physics
+            .colliders
+            .insert_with_parent(box_collider(&spec), body, &mut physics.bodies);
+    Agent {
+        id,
+        kind,
+        loaded,
+        lane: Some(lane),
+        s,
+        v: 0.0,
+        a: 0.0,
+        activity: Activity::Driving,
+        pose: Pose::identity(),
+        body,
+        collider,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{ObstacleSpec, TrafficSpec};
+    use crate::sim::{Ending, Simulation};
+    use crate::vehicle::Actuation;
+
+    fn scenario(traffic: TrafficSpec, obstacles: Vec<ObstacleSpec>) -> Scenario {
+        let mut s = Scenario::load("haul-road-long").expect("builtin");
+        s.lidar.clear();
+        s.traffic = traffic;
+        s.obstacle = obstacles;
+        s
+    }
+
+    fn dense(per_km: f64) -> TrafficSpec {
+        TrafficSpec {
+            same_direction_per_km: per_km,
+            oncoming_per_km: per_km,
+            ..TrafficSpec::default()
+        }
+    }
+
+    /// Bumper-to-bumper gaps between consecutive agents of each lane.
+    fn lane_gaps(t: &Traffic) -> Vec<f64> {
+        let mut gaps = Vec::new();
+        for lane in 0..2 {
+            let mut on: Vec<&Agent> = t
+                .agents
+                .iter()
+                .filter(|a| a.lane == Some(lane) && a.activity != Activity::Waiting)
+                .collect();
+            on.sort_by(|a, b| a.s.total_cmp(&b.s));
+            for w in on.windows(2) {
+                gaps.push(
+                    (w[1].s - w[1].spec().length_m / 2.0) - (w[0].s + w[0].spec().length_m / 2.0),
+                );
+            }
+        }
+        gaps
+    }
+
+    #[test]
+    fn idm_follower_settles_at_the_mine_following_distance_behind_a_slow_leader() {
+        let spec = MachineKind::HaulTruck.spec();
+        let (mut s_lead, v_lead) = (200.0, 10.0);
+        let (mut s, mut v) = (0.0, 15.0);
+        let dt = 0.01;
+        let mut min_gap = f64::MAX;
+        for _ in 0..(300.0 / dt) as usize {
+            let gap = s_lead - s - spec.length_m;
+            min_gap = min_gap.min(gap);
+            let a = idm_accel(&spec, v, 16.0, Some((gap, v - v_lead)));
+            v = (v + a * dt).max(0.0);
+            s += v * dt;
+            s_lead += v_lead * dt;
+        }
+        let gap = s_lead - s - spec.length_m;
+        // Equilibrium of IDM: s* / sqrt(1 - (v/v0)^4).
+        let s_star = spec.min_gap_m + v_lead * spec.headway_s;
+        let eq = s_star / (1.0 - (v_lead / 16.0f64).powi(4)).sqrt();
+        assert!(
+            (gap - eq).abs() < 1.0,
+            "gap {gap:.1} vs equilibrium {eq:.1}"
+        );
+        assert!(gap >= 45.0, "about the 50 m site rule at 36 km/h: {gap:.1}");
+        assert!(
+            min_gap >= spec.min_gap_m,
+            "never closer than the standstill gap: {min_gap}"
+        );
+        assert!((v - v_lead).abs() < 0.05, "matches the leader's speed: {v}");
+    }
+
+    #[test]
+    fn a_loaded_truck_crawls_up_a_ramp_and_an_empty_one_runs_at_the_limit() {
+        let spec = MachineKind::HaulTruck.spec();
+        let up = desired_speed(&spec, spec.loaded_mass_kg, 50.0 / 3.6, 0.08);
+        // 0.85 * 1790 kW / (390 t * g * (8 % + 2 %)) = 3.98 m/s: about
+        // 14 km/h, what a loaded 793F does on an 8 % ramp.
+        assert!((up - 3.98).abs() < 0.05, "{up}");
+        let flat_empty = desired_speed(&spec, spec.empty_mass_kg, 35.0 / 3.6, 0.0);
+        assert!((flat_empty - 35.0 / 3.6).abs() < 1e-9);
+        let light = MachineKind::LightVehicle.spec();
+        assert!(desired_speed(&light, light.loaded_mass_kg, 60.0, 0.1) <= light.max_speed);
+    }
+
+    #[test]
+    fn agents_stop_and_queue_behind_a_stopped_ego_in_their_lane() {
+        let scn = scenario(
+            TrafficSpec {
+                same_direction_per_km: 8.0,
+                light_vehicle_share: 0.0,
+                ego_clearance_m: 0.0,
+                ..TrafficSpec::default()
+            },
+            vec![],
+        );
+        let mut sim = Simulation::new(scn, 11).expect("world");
+        let lane = sim.world.lanes[0].path.clone();
+        // A stationary "ego" 600 m along the forward lane, given to the
+        // engine directly.
+        let e = lane.at(600.0);
+        let ego = EgoOnRoad {
+            x: e.x,
+            y: e.y,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+        };
+        let behind: Vec<u32> = sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| a.s < 560.0)
+            .map(|a| a.id)
+            .collect();
+        assert!(behind.len() >= 3, "agents start behind the ego: {behind:?}");
+        for _ in 0..(400.0 / 0.01) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.01, true);
+        }
+        let mut queue: Vec<&Agent> = sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| behind.contains(&a.id))
+            .collect();
+        queue.sort_by(|a, b| b.s.total_cmp(&a.s));
+        // The first stops behind the ego's rear at about the standstill gap:
+        // IDM undershoots it a little when it must brake harder than its
+        // comfortable deceleration (a machine close behind a sudden stop).
+        let first = queue[0];
+        let s0 = first.spec().min_gap_m;
+        let gap = (600.0 - 6.5) - (first.s + first.spec().length_m / 2.0);
+        assert!(
+            gap >= 0.75 * s0 && gap < s0 + 3.0,
+            "gap to the ego {gap:.1}"
+        );
+        assert_eq!(first.activity, Activity::Stopped);
+        for w in queue.windows(2) {
+            assert_eq!(w[1].activity, Activity::Stopped, "agent {} queues", w[1].id);
+            let g = (w[0].s - w[0].spec().length_m / 2.0) - (w[1].s + w[1].spec().length_m / 2.0);
+            assert!(g >= 0.75 * s0 && g < s0 + 3.0, "queue gap {g:.1}");
+        }
+    }
+
+    #[test]
+    fn dense_traffic_never_collides_and_keeps_circulating() {
+        let scn = scenario(dense(10.0), vec![]);
+        let mut sim = Simulation::new(scn, 5).expect("world");
+        let n = sim.traffic.agents.len();
+        assert!(n >= 15, "{n} agents");
+        // The ego parked off the lanes (far away): agents only see each other.
+        let ego = EgoOnRoad {
+            x: 1e6,
+            y: 1e6,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+        };
+        let mut reentries = 0;
+        let mut was_waiting = vec![false; n];
+        for step in 0..(900.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+            if step % 25 == 0 {
+                for g in lane_gaps(&sim.traffic) {
+                    assert!(g > 1.0, "agents too close: {g:.2} m at step {step}");
+                }
+            }
+            for (i, a) in sim.traffic.agents.iter().enumerate() {
+                let w = a.activity == Activity::Waiting;
+                if was_waiting[i] && !w {
+                    reentries += 1;
+                }
+                was_waiting[i] = w;
+            }
+        }
+        assert!(reentries >= n / 2, "{reentries} re-entries of {n} agents");
+    }
+
+    #[test]
+    fn agents_halt_behind_a_broken_down_truck_in_their_lane() {
+        let scn = scenario(
+            TrafficSpec {
+                same_direction_per_km: 6.0,
+                ego_clearance_m: 0.0,
+                ..TrafficSpec::default()
+            },
+            vec![ObstacleSpec {
+                kind: ObstacleKind::BrokenDownTruck,
+                s_m: 900.0,
+                lateral_m: -7.0,
+            }],
+        );
+        let mut sim = Simulation::new(scn, 2).expect("world");
+        let ego = EgoOnRoad {
+            x: 1e6,
+            y: 1e6,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+        };
+        for _ in 0..(600.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+        }
+        let lane_len = sim.world.lanes[0].path.length();
+        let obstacle_s = sim.world.lanes[0].s_of_road_s(900.0, sim.world.road.length());
+        assert!(obstacle_s < lane_len);
+        let past = sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| a.lane == Some(0) && a.activity != Activity::Waiting)
+            .filter(|a| a.s > obstacle_s)
+            .count();
+        assert_eq!(past, 0, "nobody drives through the obstacle");
+        let stopped = sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| a.lane == Some(0) && a.activity == Activity::Stopped)
+            .count();
+        assert!(stopped >= 2, "a queue forms behind it: {stopped}");
+    }
+
+    #[test]
+    fn the_ego_collides_with_a_boulder_on_its_lane() {
+        let scn = scenario(
+            TrafficSpec::default(),
+            vec![ObstacleSpec {
+                kind: ObstacleKind::Boulder,
+                s_m: 60.0,
+                lateral_m: -7.0,
+            }],
+        );
+        let mut scn = scn;
+        scn.road.traffic_side = crate::scenario::TrafficSide::Right;
+        let mut sim = Simulation::new(scn, 1).expect("world");
+        let full = Actuation {
+            throttle: 1.0,
+            ..Default::default()
+        };
+        let mut ending = None;
+        for _ in 0..400 {
+            let (r, _) = sim.step(full);
+            if r.ending.is_some() {
+                ending = r.ending;
+                break;
+            }
+        }
+        assert_eq!(ending, Some(Ending::Collision));
+        assert!(
+            sim.projection.s > 40.0 && sim.projection.s < 60.0,
+            "{}",
+            sim.projection.s
+        );
+    }
+
+    #[test]
+    fn the_lidar_sees_a_truck_ahead() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        for l in &mut scn.lidar {
+            l.beams = 32;
+            l.columns = 256;
+        }
+        scn.obstacle = vec![ObstacleSpec {
+            kind: ObstacleKind::BrokenDownTruck,
+            s_m: 45.0,
+            lateral_m: -7.0,
+        }];
+        let mut sim = Simulation::new(scn, 3).expect("world");
+        let sweeps = sim.initial_sweeps();
+        let truck = sim
+            .traffic
+            .agents
+            .iter()
+            .find(|a| a.kind == MachineKind::BrokenDownTruck)
+            .expect("the obstacle")
+            .clone();
+        let world_from_truck = truck.pose;
+        let world_from_lidar = sim.ego_pose() * sim.lidars[0].mount;
+        let spec = truck.spec();
+        let on_truck = sweeps[0]
+            .data
+            .chunks(crate::lidar::POINT_STRIDE)
+            .filter(|c| {
+                let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+                let p =
+                    world_from_truck.inverse() * (world_from_lidar * Vector::new(f(0), f(4), f(8)));
+                p.x.abs() < spec.length_m as f32 / 2.0 + 0.05
+                    && p.y.abs() < spec.width_m as f32 / 2.0 + 0.05
+                    && p.z.abs() < spec.height_m as f32 / 2.0 + 0.05
+            })
+            .count();
+        assert!(on_truck > 50, "{on_truck} points on the truck");
+    }
+}
