@@ -17,8 +17,15 @@ import pathlib
 
 import foxglove.layouts as fl
 
-# The default scenario's LiDAR; the four-LiDAR suite adds its corners here.
-LIDARS = ["/sensor/lidar/lidar_top"]
+# The default scenario's roof LiDAR and the four corner OS2-128s of
+# `haul-road-os2x4`; Foxglove shows the ones a log has.
+LIDARS = [
+    "/sensor/lidar/lidar_top",
+    "/sensor/lidar/lidar_front_left",
+    "/sensor/lidar/lidar_front_right",
+    "/sensor/lidar/lidar_rear_left",
+    "/sensor/lidar/lidar_rear_right",
+]
 
 
 def config(panel: fl.BasePanel) -> dict:

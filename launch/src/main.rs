@@ -168,6 +168,10 @@ struct RunArgs {
     /// Override the scenario's time limit (s).
     #[arg(long)]
     time_limit: Option<f64>,
+    /// Override the scenario's weather: KIND or KIND:INTENSITY (clear,
+    /// dust, fog, rain, night; intensity in [0, 1]), e.g. `fog:0.6`.
+    #[arg(long, value_name = "KIND[:INTENSITY]")]
+    weather: Option<String>,
     /// Also show the run live in Foxglove: serves the session on this
     /// WebSocket port (8765 when given without a value).
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
@@ -402,8 +406,12 @@ fn cmd_replay(a: ReplayArgs) -> anyhow::Result<()> {
 }
 
 fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
-    // Fail early, in this process, on a bad scenario or policy name.
+    // Fail early, in this process, on a bad scenario, weather or policy.
     mineloop_sim::Scenario::load(&a.scenario)?;
+    if let Some(w) = &a.weather {
+        mineloop_sim::weather::WeatherSpec::parse_cli(w)
+            .map_err(|e| anyhow::anyhow!("--weather: {e}"))?;
+    }
     if a.policy != "external" && mineloop_policy::make_policy(&a.policy).is_none() {
         anyhow::bail!(
             "--policy: unknown policy {:?} (available: {}, external)",
@@ -427,6 +435,9 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     }
     if a.no_lidar {
         sim_args.push("--no-lidar".into());
+    }
+    if let Some(w) = &a.weather {
+        sim_args.extend(["--weather".to_string(), w.clone()]);
     }
     if let Some(t) = a.time_limit {
         sim_args.extend(["--time-limit".to_string(), t.to_string()]);

@@ -292,6 +292,71 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
     ))
 }
 
+/// Headless closed loop (route follower in-process) on `scenario` with
+/// its LiDARs cast on `threads` threads. Returns (simulated s per wall s,
+/// rays cast per wall s).
+pub fn suite_speed(scenario: &str, threads: usize, seconds: f64) -> anyhow::Result<(f64, f64)> {
+    let scn = Scenario::load(scenario)?;
+    let rays_per_tick: usize = scn
+        .lidar
+        .iter()
+        .map(|l| (l.beams * l.columns) as usize)
+        .sum();
+    let mut sim = Simulation::new(scn, 7)?;
+    sim.lidar_threads = threads;
+    let mut policy = RouteFollower::default();
+    policy.reset(&route_msg(&sim));
+    let ticks = (seconds / sim.dt()).round() as usize;
+    let start = Instant::now();
+    for _ in 0..ticks {
+        let obs = Observation {
+            bundle: FrameBundle {
+                ego: Some(ego_state(&sim)),
+                navigation: Some(navigation(&sim)),
+                ..Default::default()
+            },
+            lidar: vec![],
+        };
+        let c = policy.act(&obs);
+        let (report, _) = sim.step(Actuation {
+            steer: c.steer as f32,
+            throttle: c.throttle as f32,
+            brake: c.brake as f32,
+            reverse: false,
+        });
+        if report.ending.is_some() {
+            break;
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok((
+        sim.tick as f64 * sim.dt() / wall,
+        rays_per_tick as f64 * sim.tick as f64 / wall,
+    ))
+}
+
+/// What the full LiDAR suite returns at the start of `scenario` under
+/// `weather`: (points, points nearer than 10 m, points farther than 50 m).
+pub fn weather_returns(
+    scenario: &str,
+    weather: mineloop_sim::weather::WeatherSpec,
+) -> anyhow::Result<(usize, usize, usize)> {
+    let mut scn = Scenario::load(scenario)?;
+    scn.weather = weather;
+    let mut sim = Simulation::new(scn, 7)?;
+    let (mut all, mut near, mut far) = (0, 0, 0);
+    for sw in sim.initial_sweeps() {
+        for c in sw.data.chunks(mineloop_sim::lidar::POINT_STRIDE) {
+            let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+            let r = (f(0) * f(0) + f(4) * f(4) + f(8) * f(8)).sqrt();
+            all += 1;
+            near += usize::from(r < 10.0);
+            far += usize::from(r > 50.0);
+        }
+    }
+    Ok((all, near, far))
+}
+
 /// Speed of the world alone: `agents` machines (about half per lane) on a
 /// 3 km two-lane haul road, the ego parked at the start with its brakes on,
 /// sensors off, one core. Returns (simulated s per wall s, agents placed,
@@ -352,6 +417,9 @@ pub fn raycast_comparison(sweeps: usize) -> anyhow::Result<(f64, f64, usize, f32
         .cloned()
         .ok_or_else(|| anyhow::anyhow!("default scenario has no LiDAR"))?;
     scn.lidar.clear();
+    // Terrain only: parry would also hit the machines.
+    scn.traffic = Default::default();
+    scn.obstacle.clear();
     let sim = Simulation::new(scn, 7)?;
     let lidar = mineloop_sim::lidar::Lidar::new(mineloop_sim::scenario::LidarSpec {
         columns: 1024,

@@ -36,6 +36,16 @@ fn unknown_policy_and_scenario_are_named() {
 }
 
 #[test]
+fn bad_weather_is_refused_before_anything_starts() {
+    let (code, _, err) = mineloop(&["run", "--weather", "smog:0.3"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--weather") && err.contains("smog"), "{err}");
+    let (code, _, err) = mineloop(&["run", "--weather", "fog:1.5"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("1.5"), "{err}");
+}
+
+#[test]
 fn bad_launch_file_names_the_field() {
     let path = std::env::temp_dir().join(format!("bad-launch-{}.toml", std::process::id()));
     std::fs::write(

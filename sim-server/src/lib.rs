@@ -10,6 +10,7 @@ pub mod server;
 pub mod sim;
 pub mod traffic;
 pub mod vehicle;
+pub mod weather;
 pub mod world;
 
 pub use scenario::{DEFAULT_SCENARIO, Scenario};

@@ -12,13 +12,53 @@ use rapier3d::prelude::*;
 
 use crate::raymarch::TerrainRaycaster;
 use crate::scenario::LidarSpec;
+use crate::weather::{Plume, WeatherSpec};
+use crate::world::{Surface, Terrain};
 
 /// Bytes per point: x, y, z, intensity, t as f32, ring as u16, 2 pad bytes.
 pub const POINT_STRIDE: usize = 24;
-/// Reflectivity of bare rock and haul-road gravel.
-const TERRAIN_REFLECTIVITY: f32 = 0.25;
-/// Reflectivity of painted machine bodies.
-const MACHINE_REFLECTIVITY: f32 = 0.6;
+/// Reflectivity of the compacted, dusty haul-road surface.
+const ROAD_REFLECTIVITY: f32 = 0.18;
+/// Reflectivity of loose berm rock.
+const BERM_REFLECTIVITY: f32 = 0.25;
+/// Reflectivity of natural ground and rock faces.
+const ROCK_REFLECTIVITY: f32 = 0.30;
+/// Reflectivity of a machine or obstacle by its collider's `user_data`
+/// (see `traffic::MachineKind::code`): yellow paint, white paint, rock.
+fn machine_reflectivity(user_data: u128) -> f32 {
+    match user_data {
+        1 | 4 => 0.55,
+        2 => 0.7,
+        3 => 0.3,
+        _ => 0.5,
+    }
+}
+/// The OS2-128's rated range: 200 m on a 10 % Lambertian target at normal
+/// incidence. Returned power is `reflectivity * cos(incidence) *
+/// exp(-2 * optical depth) / range^2`; a return is detected when it reaches
+/// what that target gives.
+const DETECTION_THRESHOLD: f32 = 0.1 / (200.0 * 200.0);
+/// Scale of the scattering medium's return (calibrated so that 40 m fog
+/// fills the first metres with returns and 1 km fog almost never does).
+const BACKSCATTER_GAIN: f32 = 0.005;
+/// Range over which the transmitter and receiver fields of view come to
+/// overlap (m): the medium right at the window is not seen.
+const OVERLAP_RANGE_M: f32 = 1.5;
+/// Random words reserved per column in the sweep's RNG stream.
+const WORDS_PER_COLUMN: u128 = 1 << 16;
+
+/// What the rays of a sweep see besides geometry: the weather, dust
+/// plumes, the terrain's surface materials and ground height.
+pub struct SweepMedium<'a> {
+    /// The scenario's weather.
+    pub weather: &'a WeatherSpec,
+    /// Dust plumes behind moving trucks (world frame).
+    pub plumes: &'a [Plume],
+    /// The terrain, for surface materials and the height above ground.
+    pub terrain: &'a Terrain,
+    /// Threads to cast with (1: in the calling thread).
+    pub threads: usize,
+}
 
 /// A LiDAR being swept over one tick.
 pub struct Lidar {
@@ -72,7 +112,9 @@ impl Lidar {
 
     /// Casts the columns due by `fraction` (0..=1) of the sweep, from the ego
     /// pose `world_from_ego`, stamping them with `t` seconds since the sweep
-    /// start. `rng` drives the range noise.
+    /// start. `rng` is the sweep's stream: each column draws from its own
+    /// block of it, so the points do not depend on how columns are split
+    /// over threads.
     #[allow(clippy::too_many_arguments)]
     pub fn cast_until(
         &mut self,
@@ -83,59 +125,50 @@ impl Lidar {
         world_from_ego: &Pose,
         fraction: f32,
         t: f32,
-        rng: &mut ChaCha8Rng,
+        rng: &ChaCha8Rng,
+        medium: &SweepMedium<'_>,
     ) {
         let target = ((fraction.clamp(0.0, 1.0) * self.spec.columns as f32).round() as u32)
             .min(self.spec.columns);
         if target <= self.next_column {
             return;
         }
-        let world_from_sensor = *world_from_ego * self.mount;
-        let origin = world_from_sensor.translation;
-        let filter = QueryFilter::default()
-            .exclude_rigid_body(ego)
-            .exclude_collider(terrain_collider);
-        let query = world.query_pipeline_with_filter(filter);
-        // Terrain and the ego chassis are the only colliders until the world
-        // has machines: then skip the generic pipeline altogether.
-        let others = world.colliders.len() > 2;
-        let (rmin, rmax) = (self.spec.range_min_m as f32, self.spec.range_max_m as f32);
-        for col in self.next_column..target {
-            let az = std::f32::consts::TAU * col as f32 / self.spec.columns as f32;
-            let (saz, caz) = az.sin_cos();
-            for (ring, &el) in self.elevations.iter().enumerate() {
-                let (sel, cel) = el.sin_cos();
-                let dir_sensor = Vector::new(cel * caz, cel * saz, sel);
-                let dir = world_from_sensor.rotation * dir_sensor;
-                let ground = terrain.cast(origin.to_array(), dir.to_array(), rmax);
-                let machine = if others {
-                    query.cast_ray_and_get_normal(
-                        &Ray::new(origin, dir),
-                        ground.map_or(rmax, |g| g.t),
-                        true,
-                    )
-                } else {
-                    None
-                };
-                let (toi, normal, reflectivity) = match (ground, machine) {
-                    (_, Some((_, hit))) => (hit.time_of_impact, hit.normal, MACHINE_REFLECTIVITY),
-                    (Some(g), None) => (g.t, Vector::from_array(g.normal), TERRAIN_REFLECTIVITY),
-                    (None, None) => continue,
-                };
-                let sigma = 0.01 + 0.0003 * toi;
-                let range = toi + sigma * gaussian(rng);
-                if range < rmin || range > rmax {
-                    continue;
-                }
-                let intensity = reflectivity * normal.dot(-dir).abs();
-                let p = dir_sensor * range;
-                for v in [p.x, p.y, p.z, intensity, t] {
-                    self.points.extend_from_slice(&v.to_le_bytes());
-                }
-                self.points.extend_from_slice(&(ring as u16).to_le_bytes());
-                self.points.extend_from_slice(&[0, 0]);
-                self.count += 1;
-            }
+        let first = self.next_column;
+        let threads = medium.threads.clamp(1, 16).min((target - first) as usize);
+        let caster = ColumnCaster {
+            lidar: self,
+            world,
+            terrain,
+            terrain_collider,
+            ego,
+            world_from_sensor: *world_from_ego * self.mount,
+            t,
+            rng,
+            medium,
+        };
+        let chunks: Vec<(Vec<u8>, usize)> = if threads <= 1 {
+            vec![caster.cast(first..target)]
+        } else {
+            let per = (target - first).div_ceil(threads as u32);
+            let caster = &caster;
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..threads as u32)
+                    .map(|k| {
+                        let lo = first + k * per;
+                        let hi = (lo + per).min(target);
+                        scope.spawn(move || caster.cast(lo..hi))
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                    .collect()
+            })
+        };
+        // Column order, whatever the split.
+        for (points, count) in chunks {
+            self.points.extend_from_slice(&points);
+            self.count += count;
         }
         self.next_column = target;
     }
@@ -147,6 +180,142 @@ impl Lidar {
         self.seq += 1;
         let count = std::mem::take(&mut self.count);
         (std::mem::take(&mut self.points), count)
+    }
+}
+
+/// Everything the columns of one cast share; `cast` is called from several
+/// threads at once, each on its own columns.
+struct ColumnCaster<'a> {
+    lidar: &'a Lidar,
+    world: &'a PhysicsWorld,
+    terrain: &'a TerrainRaycaster,
+    terrain_collider: ColliderHandle,
+    ego: RigidBodyHandle,
+    world_from_sensor: Pose,
+    t: f32,
+    rng: &'a ChaCha8Rng,
+    medium: &'a SweepMedium<'a>,
+}
+
+impl ColumnCaster<'_> {
+    fn cast(&self, cols: std::ops::Range<u32>) -> (Vec<u8>, usize) {
+        let spec = &self.lidar.spec;
+        let mut out = Vec::with_capacity(cols.len() * spec.beams as usize * POINT_STRIDE);
+        let mut count = 0;
+        let origin = self.world_from_sensor.translation;
+        let filter = QueryFilter::default()
+            .exclude_rigid_body(self.ego)
+            .exclude_collider(self.terrain_collider);
+        let query = self.world.query_pipeline_with_filter(filter);
+        // Terrain and the ego chassis are the only colliders until the world
+        // has machines: then skip the generic pipeline altogether.
+        let others = self.world.colliders.len() > 2;
+        let (rmin, rmax) = (spec.range_min_m as f32, spec.range_max_m as f32);
+        let weather = self.medium.weather;
+        let murky = weather.affects_lidar() || !self.medium.plumes.is_empty();
+        let o64 = [origin.x as f64, origin.y as f64, origin.z as f64];
+        let ground = self.medium.terrain.height_at(o64[0], o64[1]);
+        let sensor_height = o64[2] - ground;
+        for col in cols {
+            let mut rng = self.rng.clone();
+            rng.set_word_pos(col as u128 * WORDS_PER_COLUMN);
+            let az = std::f32::consts::TAU * col as f32 / spec.columns as f32;
+            let (saz, caz) = az.sin_cos();
+            for (ring, &el) in self.lidar.elevations.iter().enumerate() {
+                let (sel, cel) = el.sin_cos();
+                let dir_sensor = Vector::new(cel * caz, cel * saz, sel);
+                let dir = self.world_from_sensor.rotation * dir_sensor;
+                let hit_ground = self.terrain.cast(origin.to_array(), dir.to_array(), rmax);
+                let machine = if others {
+                    query.cast_ray_and_get_normal(
+                        &Ray::new(origin, dir),
+                        hit_ground.map_or(rmax, |g| g.t),
+                        true,
+                    )
+                } else {
+                    None
+                };
+                let hard = match (hit_ground, machine) {
+                    (_, Some((h, hit))) => Some((
+                        hit.time_of_impact,
+                        hit.normal,
+                        machine_reflectivity(self.world.colliders[h].user_data),
+                    )),
+                    (Some(g), None) => {
+                        let p = origin + dir * g.t;
+                        let r = match self.medium.terrain.surface_at(p.x as f64, p.y as f64) {
+                            Surface::Road => ROAD_REFLECTIVITY,
+                            Surface::Berm => BERM_REFLECTIVITY,
+                            Surface::Rock => ROCK_REFLECTIVITY,
+                        };
+                        Some((g.t, Vector::from_array(g.normal), r))
+                    }
+                    (None, None) => None,
+                };
+                // Optical depth to a range along this ray: ambient weather
+                // (dust thinning with height) plus the plumes it crosses.
+                let depth = |r: f32| -> f32 {
+                    if !murky {
+                        return 0.0;
+                    }
+                    let z1 = sensor_height + dir.z as f64 * r as f64;
+                    let mut tau = weather.mean_extinction(sensor_height, z1) * r as f64;
+                    let d64 = [dir.x as f64, dir.y as f64, dir.z as f64];
+                    for p in self.medium.plumes {
+                        if let Some((len, _)) = p.chord(o64, d64, r as f64) {
+                            tau += p.extinction * len;
+                        }
+                    }
+                    tau as f32
+                };
+                // The hard target's echo, if strong enough.
+                let hard = hard.and_then(|(toi, normal, refl)| {
+                    let cos = normal.dot(-dir).abs();
+                    let atten = (-2.0 * depth(toi)).exp();
+                    let power = refl * cos * atten / (toi * toi);
+                    (power >= DETECTION_THRESHOLD).then_some((toi, refl * cos * atten, power))
+                });
+                // The scattering medium's echo: a range drawn from where the
+                // light is scattered (density alpha * exp(-2 alpha r)), a
+                // speckle amplitude, and the overlap ramp near the window.
+                let mut soft = None;
+                if murky {
+                    let reach = hard.map_or(rmax, |h| h.0).min(rmax);
+                    let alpha = (depth(reach) / reach.max(1e-3)).max(1e-9);
+                    let u: f32 = rng.random_range(f32::EPSILON..1.0);
+                    let span = 1.0 - (-2.0 * alpha * reach).exp();
+                    let r = -(1.0 - u * span).ln() / (2.0 * alpha);
+                    let speckle = -rng.random_range(f32::EPSILON..1.0f32).ln();
+                    if r >= rmin && r < reach {
+                        let overlap = 1.0 - (-(r / OVERLAP_RANGE_M).powi(2)).exp();
+                        let power =
+                            BACKSCATTER_GAIN * alpha * speckle * overlap * (-2.0 * depth(r)).exp()
+                                / (r * r);
+                        if power >= DETECTION_THRESHOLD && hard.is_none_or(|h| power > h.2) {
+                            soft = Some((r, (power * r * r).min(1.0)));
+                        }
+                    }
+                }
+                let (toi, intensity) = match (soft, hard) {
+                    (Some(s), _) => s,
+                    (None, Some((toi, i, _))) => (toi, i),
+                    (None, None) => continue,
+                };
+                let sigma = 0.01 + 0.0003 * toi;
+                let range = toi + sigma * gaussian(&mut rng);
+                if range < rmin || range > rmax {
+                    continue;
+                }
+                let p = dir_sensor * range;
+                for v in [p.x, p.y, p.z, intensity, self.t] {
+                    out.extend_from_slice(&v.to_le_bytes());
+                }
+                out.extend_from_slice(&(ring as u16).to_le_bytes());
+                out.extend_from_slice(&[0, 0]);
+                count += 1;
+            }
+        }
+        (out, count)
     }
 }
 
@@ -163,4 +332,292 @@ pub fn sweep_rng(seed: u64, sensor: usize, seq: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x11DA_5EED);
     rng.set_stream((sensor as u64) << 40 | seq);
     rng
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weather::WeatherKind;
+
+    /// A flat 400 m x 400 m world at z = 0.
+    fn flat() -> Terrain {
+        let n = 401;
+        Terrain {
+            n,
+            res: 1.0,
+            x0: -200.0,
+            y0: -200.0,
+            heights: vec![0.0; n * n],
+            surface: vec![Surface::Rock; n * n],
+        }
+    }
+
+    fn spec(beams: u32, columns: u32, z: f64) -> LidarSpec {
+        LidarSpec {
+            id: "test".into(),
+            mount_xyz: [0.0, 0.0, z],
+            mount_rpy_deg: [0.0, 0.0, 0.0],
+            beams,
+            columns,
+            vertical_fov_deg: 22.5,
+            range_min_m: 0.8,
+            range_max_m: 200.0,
+        }
+    }
+
+    /// (x, y, z, intensity, t, ring) of every point.
+    fn points(data: &[u8]) -> Vec<([f32; 5], u16)> {
+        data.chunks(POINT_STRIDE)
+            .map(|c| {
+                let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+                (
+                    [f(0), f(4), f(8), f(12), f(16)],
+                    u16::from_le_bytes([c[20], c[21]]),
+                )
+            })
+            .collect()
+    }
+
+    /// One full sweep from `world_from_ego`, in `chunks` rolling steps with
+    /// the ego moved by `step` metres along x between them.
+    #[allow(clippy::too_many_arguments)]
+    fn sweep(
+        world: &PhysicsWorld,
+        terrain: &Terrain,
+        lidar: &mut Lidar,
+        weather: &WeatherSpec,
+        threads: usize,
+        chunks: u32,
+        step: f32,
+        seed: u64,
+    ) -> Vec<([f32; 5], u16)> {
+        let caster = TerrainRaycaster::new(terrain);
+        let rng = sweep_rng(seed, 0, lidar.seq);
+        let medium = SweepMedium {
+            weather,
+            plumes: &[],
+            terrain,
+            threads,
+        };
+        for k in 0..chunks {
+            let pose = Pose::from_translation(Vector::new(step * k as f32, 0.0, 0.0));
+            let f = (k + 1) as f32 / chunks as f32;
+            lidar.cast_until(
+                world,
+                &caster,
+                ColliderHandle::invalid(),
+                RigidBodyHandle::invalid(),
+                &pose,
+                f,
+                f * 0.1,
+                &rng,
+                &medium,
+            );
+        }
+        points(&lidar.finish_sweep().0)
+    }
+
+    #[test]
+    fn over_a_flat_plane_each_beam_returns_the_range_of_its_elevation() {
+        let terrain = flat();
+        let world = PhysicsWorld::new();
+        let mut lidar = Lidar::new(spec(32, 128, 10.0));
+        let elevations = lidar.elevations.clone();
+        let pts = sweep(
+            &world,
+            &terrain,
+            &mut lidar,
+            &WeatherSpec::default(),
+            1,
+            1,
+            0.0,
+            1,
+        );
+        let mut per_ring = vec![0usize; 32];
+        for (p, ring) in &pts {
+            let el = elevations[*ring as usize];
+            assert!(el < 0.0, "ring {ring} looks up and hit nothing");
+            let expected = 10.0 / (-el).sin();
+            let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            let sigma = 0.01 + 0.0003 * expected;
+            assert!(
+                (range - expected).abs() < 6.0 * sigma,
+                "ring {ring}: {range} vs {expected}"
+            );
+            per_ring[*ring as usize] += 1;
+        }
+        // Every column of a ring that is seen is seen: full circles.
+        assert!(per_ring.iter().all(|&n| n == 0 || n == 128), "{per_ring:?}");
+        // Grazing rings fade out: a Lambertian return from rock (0.3) at
+        // range r hits the ground at sin(e) = h / r, so it needs
+        // 0.3 h / r^3 >= 0.1 / 200^2: r <= 106.3 m from 10 m up.
+        let limit = (0.3f32 * 10.0 * 200.0 * 200.0 / 0.1).cbrt();
+        let farthest = pts
+            .iter()
+            .map(|(p, _)| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+            .fold(0.0f32, f32::max);
+        assert!(
+            farthest > 80.0 && farthest < limit + 0.2,
+            "{farthest} vs {limit}"
+        );
+    }
+
+    #[test]
+    fn the_points_do_not_depend_on_the_thread_count() {
+        let terrain = flat();
+        let world = PhysicsWorld::new();
+        let dust = WeatherSpec {
+            kind: WeatherKind::Dust,
+            intensity: 0.6,
+        };
+        let run = |threads| {
+            let mut lidar = Lidar::new(spec(16, 200, 6.0));
+            sweep(&world, &terrain, &mut lidar, &dust, threads, 7, 0.3, 9)
+        };
+        let one = run(1);
+        assert!(!one.is_empty());
+        assert_eq!(one, run(2));
+        assert_eq!(one, run(3));
+    }
+
+    #[test]
+    fn more_dust_gives_fewer_far_returns_and_more_near_ones() {
+        let terrain = flat();
+        let world = PhysicsWorld::new();
+        let mut far = Vec::new();
+        let mut near = Vec::new();
+        for (kind, intensity) in [
+            (WeatherKind::Clear, 0.0),
+            (WeatherKind::Dust, 0.3),
+            (WeatherKind::Dust, 0.6),
+            (WeatherKind::Dust, 1.0),
+        ] {
+            let w = WeatherSpec { kind, intensity };
+            let mut lidar = Lidar::new(spec(64, 512, 6.0));
+            let pts = sweep(&world, &terrain, &mut lidar, &w, 2, 1, 0.0, 3);
+            let range = |p: &[f32; 5]| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            far.push(pts.iter().filter(|(p, _)| range(p) > 40.0).count());
+            near.push(pts.iter().filter(|(p, _)| range(p) < 10.0).count());
+        }
+        assert!(far.windows(2).all(|w| w[1] < w[0]), "far returns {far:?}");
+        assert!(
+            near.windows(2).all(|w| w[1] > w[0]),
+            "near returns {near:?}"
+        );
+        assert_eq!(near[0], 0, "clear air has no near returns from a 6 m mount");
+        // The same seed gives the same cloud.
+        let w = WeatherSpec {
+            kind: WeatherKind::Dust,
+            intensity: 0.6,
+        };
+        let again = |seed| {
+            let mut lidar = Lidar::new(spec(64, 512, 6.0));
+            sweep(&world, &terrain, &mut lidar, &w, 2, 1, 0.0, seed)
+        };
+        assert_eq!(again(3), again(3));
+        assert_ne!(again(3), again(4));
+    }
+
+    #[test]
+    fn a_box_returns_points_on_its_faces_only() {
+        let terrain = flat();
+        let mut world = PhysicsWorld::new();
+        // A 4 m cube, centre 20 m ahead at 2 m up, turned 30 degrees.
+        let pose = Pose::from_parts(
+            Vector::new(20.0, 3.0, 2.0),
+            Rotation::from_rotation_z(30f32.to_radians()),
+        );
+        let body = world.insert_body(RigidBodyBuilder::fixed().pose(pose));
+        world.insert_collider(
+            ColliderBuilder::cuboid(2.0, 2.0, 2.0).user_data(3),
+            Some(body),
+        );
+        // Two more colliders so the generic pipeline is used (terrain and ego
+        // normally count), far away.
+        for x in [150.0, -150.0] {
+            let b = world
+                .insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, 150.0, -50.0)));
+            world.insert_collider(ColliderBuilder::ball(0.1), Some(b));
+        }
+        world.step();
+        let mut lidar = Lidar::new(spec(64, 1024, 4.0));
+        let pts = sweep(
+            &world,
+            &terrain,
+            &mut lidar,
+            &WeatherSpec::default(),
+            2,
+            1,
+            0.0,
+            5,
+        );
+        let sensor = Pose::from_translation(Vector::new(0.0, 0.0, 4.0));
+        let mut on_box = 0;
+        for (p, _) in &pts {
+            let w = sensor * Vector::new(p[0], p[1], p[2]);
+            let local = pose.inverse() * w;
+            let m = local.x.abs().max(local.y.abs()).max(local.z.abs());
+            if w.z.abs() < 0.06 && m > 1.94 {
+                // The ground, around the box.
+            } else if m < 2.2 {
+                // Inside the box's neighbourhood: on a face, within noise.
+                assert!((m - 2.0).abs() < 0.06, "point inside the box: {local:?}");
+                on_box += 1;
+            } else {
+                panic!("stray point {w:?}: neither ground nor box");
+            }
+        }
+        assert!(on_box > 100, "{on_box} points on the box");
+    }
+
+    #[test]
+    fn the_rolling_sweep_of_a_moving_truck_shows_the_analytic_skew() {
+        // A wall 60 m ahead across the road; the truck drives at 20 m/s, so
+        // by the end of the 0.1 s sweep it is 2 m closer. Each column is cast
+        // from where the truck is at its chunk's time.
+        let terrain = flat();
+        let mut world = PhysicsWorld::new();
+        let body =
+            world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(60.5, 0.0, 10.0)));
+        world.insert_collider(ColliderBuilder::cuboid(0.5, 80.0, 10.0), Some(body));
+        for x in [150.0, -150.0] {
+            let b = world
+                .insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, 150.0, -50.0)));
+            world.insert_collider(ColliderBuilder::ball(0.1), Some(b));
+        }
+        world.step();
+        let chunks = 10;
+        let v = 20.0f32;
+        let step = v * 0.1 / chunks as f32;
+        let mut lidar = Lidar::new(spec(16, 360, 3.0));
+        let pts = sweep(
+            &world,
+            &terrain,
+            &mut lidar,
+            &WeatherSpec::default(),
+            2,
+            chunks,
+            step,
+            2,
+        );
+        let mut wall = 0;
+        let mut times = std::collections::BTreeSet::new();
+        for (p, _) in &pts {
+            if p[0] > 50.0 {
+                // Sensor-frame x of the wall's face = 60 - distance driven
+                // by the chunk's time t (stamped on the point).
+                let t = p[4];
+                let k = (t / 0.01).round() - 1.0;
+                let expected = 60.0 - step * k;
+                let sigma = 0.01 + 0.0003 * 60.0;
+                assert!((p[0] - expected).abs() < 6.0 * sigma, "x {} at t {t}", p[0]);
+                times.insert((t * 1000.0).round() as i64);
+                wall += 1;
+            }
+        }
+        assert!(
+            wall > 50 && times.len() >= 2,
+            "{wall} wall points over {times:?} ms"
+        );
+    }
 }

@@ -44,6 +44,15 @@ struct Args {
     /// Run with no LiDAR at all.
     #[arg(long)]
     no_lidar: bool,
+    /// Threads to cast LiDAR rays with (default: every core). The points do
+    /// not depend on it.
+    #[arg(long, value_name = "N")]
+    lidar_threads: Option<usize>,
+    /// Override the scenario's weather: KIND or KIND:INTENSITY, with KIND
+    /// one of clear, dust, fog, rain, night and INTENSITY in [0, 1]
+    /// (default 0.5), e.g. `dust:0.8`.
+    #[arg(long, value_name = "KIND[:INTENSITY]", value_parser = mineloop_sim::weather::WeatherSpec::parse_cli)]
+    weather: Option<mineloop_sim::weather::WeatherSpec>,
     /// Override the scenario's time limit (s).
     #[arg(long)]
     time_limit: Option<f64>,
@@ -85,6 +94,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             l.beams = b.clamp(1, 512);
         }
     }
+    if let Some(w) = args.weather {
+        scenario.weather = w;
+    }
     if let Some(t) = args.time_limit {
         anyhow::ensure!(
             t.is_finite() && t > 0.0,
@@ -110,7 +122,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         "--startup-timeout must be a positive number of seconds"
     );
     let seed = args.seed.unwrap_or(scenario.seed);
-    let sim = Simulation::new(scenario, seed)?;
+    let mut sim = Simulation::new(scenario, seed)?;
+    if let Some(n) = args.lidar_threads {
+        anyhow::ensure!(n >= 1, "--lidar-threads must be at least 1");
+        sim.lidar_threads = n;
+    }
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;

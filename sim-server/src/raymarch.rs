@@ -67,7 +67,18 @@ impl TerrainRaycaster {
     /// First hit of the ray `origin + t * dir` (`dir` a unit vector) with
     /// `t` in `[0, max_t]`. A ray starting below the surface hits at `t = 0`.
     pub fn cast(&self, origin: [f32; 3], dir: [f32; 3], max_t: f32) -> Option<TerrainHit> {
-        let ray = Ray { o: origin, d: dir };
+        let inv = |d: f32| {
+            if d.abs() < 1e-12 {
+                f32::INFINITY
+            } else {
+                1.0 / d
+            }
+        };
+        let ray = Ray {
+            o: origin,
+            d: dir,
+            inv: [inv(dir[0]), inv(dir[1])],
+        };
         let top = self.levels.len() - 1;
         self.node(&ray, top, 0, 0, 0.0, max_t)
     }
@@ -99,7 +110,7 @@ impl TerrainRaycaster {
                     return None;
                 }
             } else {
-                let inv = 1.0 / d;
+                let inv = ray.inv[axis];
                 let (ta, tb) = if inv > 0.0 {
                     ((lo - o) * inv, (hi - o) * inv)
                 } else {
@@ -144,6 +155,11 @@ impl TerrainRaycaster {
         if level == 0 {
             return self.cell(ray, cx, cy, a, b);
         }
+        if level <= DDA_LEVEL {
+            // Small blocks: walk their cells in ray order (a 2-D DDA)
+            // rather than recurse; grazing rays spend their time here.
+            return self.walk(ray, [cx0, cy0, cx1, cy1], a, b);
+        }
         let child_side = self.levels[level - 1].0;
         let mut kids: [(f32, usize, usize); 4] = [(f32::INFINITY, 0, 0); 4];
         let mut k = 0;
@@ -163,6 +179,77 @@ impl TerrainRaycaster {
         kids.sort_by(|p, q| p.0.total_cmp(&q.0));
         kids.iter()
             .find_map(|&(_, kx, ky)| self.node(ray, level - 1, kx, ky, a, b))
+    }
+
+    /// Amanatides-Woo walk over the cells of `[cx0, cx1) x [cy0, cy1)` that
+    /// the ray crosses in `[a, b]`, in order, with the exact test in each
+    /// cell the ray is not entirely above.
+    fn walk(&self, ray: &Ray, cells: [usize; 4], a: f32, b: f32) -> Option<TerrainHit> {
+        let [cx0, cy0, cx1, cy1] = cells;
+        let maxes = &self.levels[0].1;
+        let side = self.levels[0].0;
+        let res = self.res;
+        let cell_of = |axis: usize, t: f32, lo: usize, hi: usize| {
+            let origin = if axis == 0 { self.x0 } else { self.y0 };
+            let c = ((ray.o[axis] + ray.d[axis] * t - origin) / res).floor();
+            (c.max(lo as f32) as usize).min(hi - 1)
+        };
+        let mut ix = cell_of(0, a, cx0, cx1);
+        let mut iy = cell_of(1, a, cy0, cy1);
+        let next = |axis: usize, c: usize| -> f32 {
+            let d = ray.d[axis];
+            if d.abs() < 1e-12 {
+                return f32::INFINITY;
+            }
+            let origin = if axis == 0 { self.x0 } else { self.y0 };
+            let edge = origin + (c + usize::from(d > 0.0)) as f32 * res;
+            (edge - ray.o[axis]) * ray.inv[axis]
+        };
+        let mut tx = next(0, ix);
+        let mut ty = next(1, iy);
+        let (dtx, dty) = (res * ray.inv[0].abs(), res * ray.inv[1].abs());
+        let mut t = a;
+        let z = |t: f32| ray.o[2] + ray.d[2] * t;
+        loop {
+            let exit = tx.min(ty).min(b).max(t);
+            if z(t).min(z(exit)) <= maxes[iy * side + ix]
+                && let Some(hit) = self.cell(ray, ix, iy, t, exit)
+            {
+                return Some(hit);
+            }
+            if exit >= b {
+                return None;
+            }
+            if tx <= ty {
+                if ray.d[0] > 0.0 {
+                    ix += 1;
+                    if ix >= cx1 {
+                        return None;
+                    }
+                } else {
+                    if ix == cx0 {
+                        return None;
+                    }
+                    ix -= 1;
+                }
+                t = tx;
+                tx += dtx;
+            } else {
+                if ray.d[1] > 0.0 {
+                    iy += 1;
+                    if iy >= cy1 {
+                        return None;
+                    }
+                } else {
+                    if iy == cy0 {
+                        return None;
+                    }
+                    iy -= 1;
+                }
+                t = ty;
+                ty += dty;
+            }
+        }
     }
 
     /// Exact test in one cell over `[a, b]`: the height along the ray is
@@ -240,7 +327,14 @@ impl TerrainRaycaster {
 struct Ray {
     o: [f32; 3],
     d: [f32; 3],
+    /// 1 / d for x and y (infinite for a zero component).
+    inv: [f32; 2],
 }
+
+/// Pyramid levels at and below which a block's cells are walked in order
+/// instead of descended into (level 5: blocks of 32 x 32 cells; measured
+/// against levels 1 and 3 with `mineloop-perf lidar`).
+const DDA_LEVEL: usize = 5;
 
 #[cfg(test)]
 mod tests {

@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::weather::{WeatherKind, WeatherSpec};
+
 /// Built-in scenarios, by name.
 const BUILTIN: &[(&str, &str)] = &[
     (
@@ -14,6 +16,10 @@ const BUILTIN: &[(&str, &str)] = &[
     (
         "haul-road-long",
         include_str!("../scenarios/haul-road-long.toml"),
+    ),
+    (
+        "haul-road-os2x4",
+        include_str!("../scenarios/haul-road-os2x4.toml"),
     ),
 ];
 
@@ -77,6 +83,9 @@ pub struct Scenario {
     /// Static obstacles on the road (rocks, a broken-down truck).
     #[serde(default)]
     pub obstacle: Vec<ObstacleSpec>,
+    /// Weather: clear, dust, fog, rain or night, with an intensity.
+    #[serde(default)]
+    pub weather: WeatherSpec,
 }
 
 /// Which side of the haul road the mine drives on.
@@ -337,6 +346,9 @@ impl Scenario {
             if self.lidar[..i].iter().any(|o| o.id == l.id) {
                 return Err(bad(&f("id"), "repeats an earlier lidar id"));
             }
+        }
+        if !(0.0..=1.0).contains(&self.weather.intensity) {
+            return Err(bad("weather.intensity", "must be between 0 and 1"));
         }
         let t = &self.traffic;
         for (field, v) in [

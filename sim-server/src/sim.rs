@@ -66,6 +66,8 @@ pub struct Simulation {
     pub lidars: Vec<Lidar>,
     /// Other machines and obstacles on the road.
     pub traffic: Traffic,
+    /// Threads the LiDARs cast with (results do not depend on it).
+    pub lidar_threads: usize,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -155,6 +157,7 @@ impl Simulation {
             truck,
             lidars,
             traffic,
+            lidar_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             tick: 0,
             projection,
             road_projection,
@@ -220,11 +223,51 @@ impl Simulation {
             .collect()
     }
 
+    /// Dust plumes behind the moving trucks near the ego (and the ego's
+    /// own), for the LiDAR's medium.
+    fn plumes(&self) -> Vec<crate::weather::Plume> {
+        let w = &self.scenario.weather;
+        if w.kind != crate::weather::WeatherKind::Dust {
+            return Vec::new();
+        }
+        let ego = self.ego_on_road();
+        let pose = self.ego_pose();
+        let fwd = pose.rotation * Vector::X;
+        let mut out: Vec<_> = w
+            .plume_behind(
+                [ego.x, ego.y, pose.translation.z as f64 + 2.0],
+                (fwd.y as f64).atan2(fwd.x as f64),
+                ego.speed.abs(),
+            )
+            .into_iter()
+            .collect();
+        for a in &self.traffic.agents {
+            let p = a.pose.translation;
+            let near = (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < 250.0;
+            if near && a.kind == crate::traffic::MachineKind::HaulTruck {
+                let f = a.pose.rotation * Vector::X;
+                out.extend(w.plume_behind(
+                    [p.x as f64, p.y as f64, p.z as f64],
+                    (f.y as f64).atan2(f.x as f64),
+                    a.v,
+                ));
+            }
+        }
+        out
+    }
+
     /// Casts every LiDAR's columns due by `fraction` of its sweep from the
     /// current pose, stamped `t` seconds into the sweep.
-    fn cast_lidars(&mut self, fraction: f32, t: f32, rngs: &mut [rand_chacha::ChaCha8Rng]) {
+    fn cast_lidars(&mut self, fraction: f32, t: f32, rngs: &[rand_chacha::ChaCha8Rng]) {
         let pose = self.ego_pose();
-        for (l, rng) in self.lidars.iter_mut().zip(rngs.iter_mut()) {
+        let plumes = self.plumes();
+        let medium = crate::lidar::SweepMedium {
+            weather: &self.scenario.weather,
+            plumes: &plumes,
+            terrain: &self.world.terrain,
+            threads: self.lidar_threads,
+        };
+        for (l, rng) in self.lidars.iter_mut().zip(rngs.iter()) {
             l.cast_until(
                 &self.physics,
                 &self.terrain_caster,
@@ -234,6 +277,7 @@ impl Simulation {
                 fraction,
                 t,
                 rng,
+                &medium,
             );
         }
     }
@@ -259,8 +303,8 @@ impl Simulation {
     /// Casts full sweeps of every LiDAR from the current pose (tick 0 has
     /// no sweep behind it).
     pub fn initial_sweeps(&mut self) -> Vec<Sweep> {
-        let mut rngs = self.sweep_rngs();
-        self.cast_lidars(1.0, 0.0, &mut rngs);
+        let rngs = self.sweep_rngs();
+        self.cast_lidars(1.0, 0.0, &rngs);
         self.finish_sweeps()
     }
 
@@ -269,7 +313,7 @@ impl Simulation {
     pub fn step(&mut self, act: Actuation) -> (TickReport, Vec<Sweep>) {
         let substeps = self.scenario.episode.physics_substeps;
         let dt = self.physics.integration_parameters.dt;
-        let mut rngs = self.sweep_rngs();
+        let rngs = self.sweep_rngs();
         let mut collided_now = false;
         for k in 0..substeps {
             let ego = self.ego_on_road();
@@ -283,7 +327,7 @@ impl Simulation {
             self.truck.step(&mut self.physics, act, dt);
             collided_now |= self.truck.in_collision(&self.physics);
             let fraction = (k + 1) as f32 / substeps as f32;
-            self.cast_lidars(fraction, fraction * self.dt() as f32, &mut rngs);
+            self.cast_lidars(fraction, fraction * self.dt() as f32, &rngs);
         }
         let sweeps = self.finish_sweeps();
         self.tick += 1;

@@ -121,6 +121,17 @@ impl MachineKind {
         }
     }
 
+    /// Code stored in its collider's `user_data`, so ray casts know what
+    /// they hit (the LiDAR's reflectivity).
+    pub fn code(self) -> u128 {
+        match self {
+            MachineKind::HaulTruck => 1,
+            MachineKind::LightVehicle => 2,
+            MachineKind::Boulder => 3,
+            MachineKind::BrokenDownTruck => 4,
+        }
+    }
+
     /// Whether it moves.
     pub fn is_static(self) -> bool {
         matches!(self, MachineKind::Boulder | MachineKind::BrokenDownTruck)
@@ -272,13 +283,15 @@ pub fn idm_accel(spec: &MachineSpec, v: f64, v0: f64, leader: Option<(f64, f64)>
     (spec.accel * (free - interaction)).max(-EMERGENCY_DECEL)
 }
 
-fn box_collider(spec: &MachineSpec) -> ColliderBuilder {
+fn box_collider(kind: MachineKind) -> ColliderBuilder {
+    let spec = kind.spec();
     ColliderBuilder::cuboid(
         spec.length_m as f32 / 2.0,
         spec.width_m as f32 / 2.0,
         spec.height_m as f32 / 2.0,
     )
     .friction(0.6)
+    .user_data(kind.code())
 }
 
 fn lane_body_pose(lane: &Route, s: f64, spec: &MachineSpec) -> Pose {
@@ -380,11 +393,10 @@ impl Traffic {
                 Rotation::from_rotation_z(p.heading as f32),
             );
             let body = physics.bodies.insert(RigidBodyBuilder::fixed().pose(pose));
-            let collider = physics.colliders.insert_with_parent(
-                box_collider(&spec),
-                body,
-                &mut physics.bodies,
-            );
+            let collider =
+                physics
+                    .colliders
+                    .insert_with_parent(box_collider(kind), body, &mut physics.bodies);
             agents.push(Agent {
                 id: agents.len() as u32 + 1,
                 kind,
@@ -657,14 +669,13 @@ fn add_agent(
     lane: usize,
     s: f64,
 ) -> Agent {
-    let spec = kind.spec();
     let body = physics
         .bodies
         .insert(RigidBodyBuilder::kinematic_position_based().enabled(false));
     let collider =
         physics
             .colliders
-            .insert_with_parent(box_collider(&spec), body, &mut physics.bodies);
+            .insert_with_parent(box_collider(kind), body, &mut physics.bodies);
     Agent {
         id,
         kind,

@@ -69,6 +69,36 @@ pub struct Plume {
 }
 
 impl WeatherSpec {
+    /// Parses the command-line form `KIND` or `KIND:INTENSITY` (KIND one of
+    /// clear, dust, fog, rain, night; INTENSITY in [0, 1], 0.5 when left
+    /// out), e.g. `dust:0.8`.
+    pub fn parse_cli(s: &str) -> Result<WeatherSpec, String> {
+        let (kind, intensity) = match s.split_once(':') {
+            Some((k, i)) => (
+                k,
+                i.parse::<f64>()
+                    .map_err(|_| format!("weather intensity {i:?} is not a number"))?,
+            ),
+            None => (s, 0.5),
+        };
+        let kind = match kind {
+            "clear" => WeatherKind::Clear,
+            "dust" => WeatherKind::Dust,
+            "fog" => WeatherKind::Fog,
+            "rain" => WeatherKind::Rain,
+            "night" => WeatherKind::Night,
+            other => {
+                return Err(format!(
+                    "unknown weather {other:?} (expected clear, dust, fog, rain or night)"
+                ));
+            }
+        };
+        if !(0.0..=1.0).contains(&intensity) {
+            return Err(format!("weather intensity {intensity} is not in [0, 1]"));
+        }
+        Ok(WeatherSpec { kind, intensity })
+    }
+
     /// Meteorological visibility (m); infinite in clear weather and at night.
     pub fn visibility_m(&self) -> f64 {
         let i = self.intensity.clamp(0.0, 1.0);
@@ -181,6 +211,19 @@ mod tests {
     }
 
     #[test]
+    fn the_command_line_form_parses_and_bad_values_are_named() {
+        assert_eq!(
+            WeatherSpec::parse_cli("dust:0.8"),
+            Ok(w(WeatherKind::Dust, 0.8))
+        );
+        assert_eq!(WeatherSpec::parse_cli("fog"), Ok(w(WeatherKind::Fog, 0.5)));
+        for (bad, names) in [("smog:0.2", "smog"), ("dust:2", "2"), ("rain:x", "\"x\"")] {
+            let e = WeatherSpec::parse_cli(bad).expect_err(bad);
+            assert!(e.contains(names), "{e}");
+        }
+    }
+
+    #[test]
     fn dust_is_densest_at_the_ground_and_fog_is_uniform() {
         let dust = w(WeatherKind::Dust, 0.8);
         let low = dust.mean_extinction(0.0, 1.0);
@@ -190,22 +233,37 @@ mod tests {
         let mid = dust.mean_extinction(0.0, 20.0);
         assert!(mid < low && mid > high);
         let fog = w(WeatherKind::Fog, 0.8);
-        assert_eq!(fog.mean_extinction(0.0, 1.0), fog.mean_extinction(30.0, 31.0));
+        assert_eq!(
+            fog.mean_extinction(0.0, 1.0),
+            fog.mean_extinction(30.0, 31.0)
+        );
     }
 
     #[test]
     fn plumes_trail_fast_trucks_only_in_dust() {
         let dust = w(WeatherKind::Dust, 0.5);
         assert!(dust.plume_behind([0.0; 3], 0.0, 1.0).is_none());
-        assert!(w(WeatherKind::Fog, 1.0).plume_behind([0.0; 3], 0.0, 10.0).is_none());
-        let p = dust.plume_behind([0.0, 0.0, 3.0], 0.0, 10.0).expect("plume");
-        assert!(p.centre[0] < -10.0 && p.centre[1].abs() < 1e-9, "behind: {p:?}");
+        assert!(
+            w(WeatherKind::Fog, 1.0)
+                .plume_behind([0.0; 3], 0.0, 10.0)
+                .is_none()
+        );
+        let p = dust
+            .plume_behind([0.0, 0.0, 3.0], 0.0, 10.0)
+            .expect("plume");
+        assert!(
+            p.centre[0] < -10.0 && p.centre[1].abs() < 1e-9,
+            "behind: {p:?}"
+        );
         // A ray along the axis through the plume: chord is its diameter.
         let (len, enter) = p
             .chord([-100.0, 0.0, 3.0], [1.0, 0.0, 0.0], 1000.0)
             .expect("hits");
         assert!((len - 2.0 * p.radius).abs() < 1e-9);
         assert!((enter - (100.0 + p.centre[0] - p.radius)).abs() < 1e-9);
-        assert!(p.chord([-100.0, 50.0, 3.0], [1.0, 0.0, 0.0], 1000.0).is_none());
+        assert!(
+            p.chord([-100.0, 50.0, 3.0], [1.0, 0.0, 0.0], 1000.0)
+                .is_none()
+        );
     }
 }

@@ -175,6 +175,20 @@ pub struct Terrain {
     pub y0: f64,
     /// Heights (m), row-major by y.
     pub heights: Vec<f32>,
+    /// Surface material per grid node, row-major by y (see [`Surface`]).
+    pub surface: Vec<Surface>,
+}
+
+/// What the ground is made of at a terrain node: it sets the LiDAR
+/// reflectivity (and, later, the look and the tyre friction).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Surface {
+    /// Natural ground and rock.
+    Rock,
+    /// The haul road's compacted running surface (and its shoulders).
+    Road,
+    /// Berms (windrows) of loose dumped rock.
+    Berm,
 }
 
 impl Terrain {
@@ -186,6 +200,17 @@ impl Terrain {
     /// Height at a grid node (clamped to the grid).
     pub fn node(&self, ix: usize, iy: usize) -> f64 {
         self.heights[iy.min(self.n - 1) * self.n + ix.min(self.n - 1)] as f64
+    }
+
+    /// The surface at the grid node nearest a world position.
+    pub fn surface_at(&self, x: f64, y: f64) -> Surface {
+        let ix = ((x - self.x0) / self.res)
+            .round()
+            .clamp(0.0, (self.n - 1) as f64) as usize;
+        let iy = ((y - self.y0) / self.res)
+            .round()
+            .clamp(0.0, (self.n - 1) as f64) as usize;
+        self.surface[iy * self.n + ix]
     }
 
     /// Bilinear height at a world position (clamped to the grid).
@@ -498,6 +523,18 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let flat = road.half_width_m + SHOULDER_M;
     let berm_mid = flat + BERM_HALF_BASE_M;
     let berm_end = flat + 2.0 * BERM_HALF_BASE_M;
+    let surface = (0..n * n)
+        .map(|c| {
+            let (d, _) = nearest[c];
+            if d <= flat {
+                Surface::Road
+            } else if d <= berm_end {
+                Surface::Berm
+            } else {
+                Surface::Rock
+            }
+        })
+        .collect();
     let heights = (0..n * n)
         .map(|c| {
             let (d, k) = nearest[c];
@@ -525,6 +562,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             x0,
             y0,
             heights,
+            surface,
         },
         route: lanes[0].path.clone(),
         lanes,

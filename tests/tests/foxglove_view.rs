@@ -275,7 +275,30 @@ fn foxglove_layout_names_only_logged_topics() {
     let mut run = Run::start("layout", &["--time-limit", "3", "--lidar-columns", "32"]);
     run.finish(Duration::from_secs(120));
     let info = mineloop_recorder::info(&run.log).expect("log");
-    let logged: BTreeSet<String> = info.channels.iter().map(|c| c.topic.clone()).collect();
+    let mut logged: BTreeSet<String> = info.channels.iter().map(|c| c.topic.clone()).collect();
+    // The four-LiDAR suite's topics, from a short light run of its scenario.
+    let mut suite = Run::start(
+        "layout4",
+        &[
+            "--scenario",
+            "haul-road-os2x4",
+            "--time-limit",
+            "0.5",
+            "--lidar-columns",
+            "8",
+        ],
+    );
+    suite.finish(Duration::from_secs(120));
+    let suite_info = mineloop_recorder::info(&suite.log).expect("log");
+    assert_eq!(
+        suite_info
+            .channels
+            .iter()
+            .filter(|c| c.topic.starts_with("/sensor/lidar/"))
+            .count(),
+        4
+    );
+    logged.extend(suite_info.channels.iter().map(|c| c.topic.clone()));
     for t in layout_topics(&layout) {
         assert!(
             logged.contains(&t),

@@ -8,7 +8,7 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use mineloop_launch::perf::{
     headless_speed, lockstep_payload_sizes, lockstep_round_trips, median_p99, pong, raw_ping_pong,
-    raycast_comparison, world_speed,
+    raycast_comparison, suite_speed, weather_returns, world_speed,
 };
 
 /// Measures the lockstep round trip against raw Zenoh and the simulation speed.
@@ -29,6 +29,9 @@ struct Cli {
 enum Cmd {
     /// Only the world-speed table (traffic, sensors off).
     World,
+    /// Only the LiDAR tables: the full four-OS2-128 suite on one and two
+    /// threads, and what it returns in each weather.
+    Lidar,
     /// The answering side of the raw ping-pong (started by the benchmark).
     Pong {
         /// Session id.
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
             size,
         }) => pong(&session, &connect, size),
         Some(Cmd::World) => world_table(cli.seconds),
+        Some(Cmd::Lidar) => lidar_tables(cli.seconds),
         None => bench(cli.samples, cli.seconds),
     };
     match r {
@@ -163,7 +167,8 @@ fn bench(samples: usize, seconds: f64) -> anyhow::Result<()> {
         };
         println!("| {label} | {speed:.1} | {rays} |");
     }
-    world_table(seconds)
+    world_table(seconds)?;
+    lidar_tables(seconds)
 }
 
 /// The world-speed table: 0, 20, 50 and 100 agents, median of 3 runs each.
@@ -190,6 +195,63 @@ fn world_table(seconds: f64) -> anyhow::Result<()> {
             "| {n} | {placed} | {on:.1} | {speed:.0} | {:.2} |",
             speed / b
         );
+    }
+    Ok(())
+}
+
+/// The LiDAR suite's speed on 1 and 2 threads (median of 3), and its
+/// returns per weather.
+fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
+    use mineloop_sim::weather::{WeatherKind, WeatherSpec};
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!();
+    println!(
+        "## Full LiDAR suite: 4 x OS2-128 (128 x 1024, 10 Hz), headless closed loop, median of 3"
+    );
+    println!();
+    println!("| threads | sim s / wall s | M rays / s | vs 1 thread |");
+    println!("| ---: | ---: | ---: | ---: |");
+    let mut one = None;
+    for threads in [1, cores.max(2)] {
+        let mut speeds = Vec::new();
+        let mut rays = Vec::new();
+        for _ in 0..3 {
+            let (s, r) = suite_speed("haul-road-os2x4", threads, seconds)?;
+            speeds.push(s);
+            rays.push(r);
+        }
+        let (s, _) = median_p99(&speeds);
+        let (r, _) = median_p99(&rays);
+        let base = *one.get_or_insert(r);
+        println!("| {threads} | {s:.2} | {:.2} | {:.2} |", r / 1e6, r / base);
+    }
+    println!();
+    println!("## Full LiDAR suite returns by weather (one sweep of all four at the route start)");
+    println!();
+    println!(
+        "| weather | intensity | visibility (m) | points | nearer than 10 m | farther than 50 m |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: |");
+    for (kind, intensity) in [
+        (WeatherKind::Clear, 0.0),
+        (WeatherKind::Rain, 0.5),
+        (WeatherKind::Rain, 1.0),
+        (WeatherKind::Fog, 0.3),
+        (WeatherKind::Fog, 0.6),
+        (WeatherKind::Fog, 1.0),
+        (WeatherKind::Dust, 0.3),
+        (WeatherKind::Dust, 0.6),
+        (WeatherKind::Dust, 1.0),
+    ] {
+        let w = WeatherSpec { kind, intensity };
+        let (all, near, far) = weather_returns("haul-road-os2x4", w)?;
+        let vis = w.visibility_m();
+        let vis = if vis.is_finite() {
+            format!("{vis:.0}")
+        } else {
+            "-".into()
+        };
+        println!("| {kind:?} | {intensity:.1} | {vis} | {all} | {near} | {far} |");
     }
     Ok(())
 }
