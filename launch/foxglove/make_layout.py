@@ -18,7 +18,7 @@ import pathlib
 import foxglove.layouts as fl
 
 # The default scenario's roof LiDAR and the four corner OS2-128s of
-# `haul-road-os2x4`; Foxglove shows the ones a log has.
+# `haul-road-full-suite`; Foxglove shows the ones a log has.
 LIDARS = [
     "/sensor/lidar/lidar_top",
     "/sensor/lidar/lidar_front_left",
@@ -73,6 +73,41 @@ def three_d() -> dict:
     )
 
 
+CAMERAS = [
+    "cam_front_left",
+    "cam_front",
+    "cam_front_right",
+    "cam_back_left",
+    "cam_back",
+    "cam_back_right",
+]
+
+
+def image(cam: str) -> dict:
+    return config(
+        fl.ImagePanel(
+            config=fl.ImageConfig(
+                image_mode=fl.ImageModeConfig(
+                    image_topic=f"/sensor/camera/{cam}/compressed",
+                    calibration_topic=f"/sensor/camera/{cam}/calibration",
+                )
+            )
+        )
+    )
+
+
+def row(ids: list[str]) -> object:
+    """A row of panels split evenly."""
+    if len(ids) == 1:
+        return ids[0]
+    return {
+        "direction": "row",
+        "first": ids[0],
+        "second": row(ids[1:]),
+        "splitPercentage": 100.0 / len(ids),
+    }
+
+
 def plot(series: list[tuple[str, str]], y_min=None, y_max=None) -> dict:
     return config(
         fl.PlotPanel(
@@ -99,6 +134,7 @@ def raw(topic: str) -> dict:
 def main() -> None:
     panels = {
         "3D!scene": three_d(),
+        **{f"Image!{c}": image(c) for c in CAMERAS},
         "Plot!controls": plot(
             [
                 ("/sim/applied_control.steer", "steer"),
@@ -125,7 +161,17 @@ def main() -> None:
         "playbackConfig": {"speed": 1},
         "layout": {
             "direction": "row",
-            "first": "3D!scene",
+            "first": {
+                "direction": "column",
+                "first": "3D!scene",
+                "second": {
+                    "direction": "column",
+                    "first": row([f"Image!{c}" for c in CAMERAS[:3]]),
+                    "second": row([f"Image!{c}" for c in CAMERAS[3:]]),
+                    "splitPercentage": 50,
+                },
+                "splitPercentage": 55,
+            },
             "second": {
                 "direction": "column",
                 "first": "Plot!controls",

@@ -335,6 +335,40 @@ pub fn suite_speed(scenario: &str, threads: usize, seconds: f64) -> anyhow::Resu
     ))
 }
 
+/// Renders the six cameras of `scenario` at its route start `frames`
+/// times on `threads` threads. Returns (pixels rendered per s, JPEG
+/// encoding time per frame set in ms, JPEG bytes per frame set).
+pub fn camera_speed(
+    scenario: &str,
+    threads: usize,
+    frames: usize,
+) -> anyhow::Result<(f64, f64, usize)> {
+    let scn = Scenario::load(scenario)?;
+    let mut sim = Simulation::new(scn, 7)?;
+    sim.lidar_threads = threads;
+    let all: Vec<usize> = (0..sim.cameras.len()).collect();
+    anyhow::ensure!(!all.is_empty(), "scenario {scenario} has no cameras");
+    let pixels: usize = sim
+        .cameras
+        .iter()
+        .map(|c| (c.spec.width * c.spec.height) as usize)
+        .sum();
+    let start = Instant::now();
+    let mut last = Vec::new();
+    for _ in 0..frames {
+        last = sim.render_cameras(&all);
+    }
+    let rate = (pixels * frames) as f64 / start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let mut bytes = 0;
+    for (_, f) in &last {
+        bytes += mineloop_sim::camera::jpeg(f)
+            .map_err(anyhow::Error::msg)?
+            .len();
+    }
+    Ok((rate, start.elapsed().as_secs_f64() * 1e3, bytes))
+}
+
 /// What the full LiDAR suite returns at the start of `scenario` under
 /// `weather`: (points, points nearer than 10 m, points farther than 50 m).
 pub fn weather_returns(
@@ -343,6 +377,7 @@ pub fn weather_returns(
 ) -> anyhow::Result<(usize, usize, usize)> {
     let mut scn = Scenario::load(scenario)?;
     scn.weather = weather;
+    scn.camera.clear();
     let mut sim = Simulation::new(scn, 7)?;
     let (mut all, mut near, mut far) = (0, 0, 0);
     for sw in sim.initial_sweeps() {

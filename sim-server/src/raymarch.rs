@@ -333,7 +333,7 @@ struct Ray {
 
 /// Pyramid levels at and below which a block's cells are walked in order
 /// instead of descended into (level 5: blocks of 32 x 32 cells; measured
-/// against levels 1 and 3 with `mineloop-perf lidar`).
+/// against levels 1 and 3 with `mineloop-perf sensors`).
 const DDA_LEVEL: usize = 5;
 
 #[cfg(test)]

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::camera::CameraSpec;
 pub use crate::weather::{WeatherKind, WeatherSpec};
 
 /// Built-in scenarios, by name.
@@ -18,8 +19,8 @@ const BUILTIN: &[(&str, &str)] = &[
         include_str!("../scenarios/haul-road-long.toml"),
     ),
     (
-        "haul-road-os2x4",
-        include_str!("../scenarios/haul-road-os2x4.toml"),
+        "haul-road-full-suite",
+        include_str!("../scenarios/haul-road-full-suite.toml"),
     ),
 ];
 
@@ -86,6 +87,9 @@ pub struct Scenario {
     /// Weather: clear, dust, fog, rain or night, with an intensity.
     #[serde(default)]
     pub weather: WeatherSpec,
+    /// Pinhole cameras on the ego truck.
+    #[serde(default)]
+    pub camera: Vec<CameraSpec>,
 }
 
 /// Which side of the haul road the mine drives on.
@@ -345,6 +349,34 @@ impl Scenario {
             }
             if self.lidar[..i].iter().any(|o| o.id == l.id) {
                 return Err(bad(&f("id"), "repeats an earlier lidar id"));
+            }
+        }
+        for (i, c) in self.camera.iter().enumerate() {
+            let f = |name: &str| format!("camera[{i}].{name}");
+            if mineloop_protocol::Keys::new(&c.id).is_err() {
+                return Err(bad(&f("id"), "must be 1-64 characters of [A-Za-z0-9_-]"));
+            }
+            if self.camera[..i].iter().any(|o| o.id == c.id) {
+                return Err(bad(&f("id"), "repeats an earlier camera id"));
+            }
+            if !(16..=4096).contains(&c.width) || !(16..=4096).contains(&c.height) {
+                return Err(bad(
+                    &f("width"),
+                    "width and height must be 16 to 4096 pixels",
+                ));
+            }
+            if !(10.0..=170.0).contains(&c.hfov_deg) {
+                return Err(bad(&f("hfov_deg"), "must be between 10 and 170 degrees"));
+            }
+            let per_tick = 1.0 / (c.rate_hz * self.episode.dt_s);
+            if !(c.rate_hz > 0.0 && per_tick >= 1.0 && (per_tick - per_tick.round()).abs() < 1e-6) {
+                return Err(bad(
+                    &f("rate_hz"),
+                    "must divide the tick rate (1 / episode.dt_s) into whole ticks",
+                ));
+            }
+            if c.format != "jpeg" && c.format != "rgb8" {
+                return Err(bad(&f("format"), "must be \"jpeg\" or \"rgb8\""));
             }
         }
         if !(0.0..=1.0).contains(&self.weather.intensity) {

@@ -85,6 +85,14 @@ pub enum ServerError {
     /// The session id is invalid.
     #[error(transparent)]
     Key(#[from] mineloop_protocol::KeyError),
+    /// A camera frame could not be encoded.
+    #[error("camera {camera}: {message}")]
+    Camera {
+        /// The camera id.
+        camera: String,
+        /// The encoder's message.
+        message: String,
+    },
 }
 
 fn zerr(e: impl std::fmt::Display) -> ServerError {
@@ -343,7 +351,32 @@ fn transforms(sim: &Simulation) -> fg::FrameTransforms {
     for l in &sim.lidars {
         list.push(tf("ego", &l.spec.id, &l.mount));
     }
+    // Camera frames are optical frames (x right, y down, z forward).
+    for c in &sim.cameras {
+        list.push(tf("ego", &c.spec.id, &c.mount));
+    }
     fg::FrameTransforms { transforms: list }
+}
+
+/// A camera's calibration: pinhole, no distortion, `P = [K | 0]`.
+fn calibration(cam: &crate::camera::Camera, sim_time_ns: u64) -> fg::CameraCalibration {
+    let timestamp = Some(mineloop_protocol::duration_to_timestamp(
+        Duration::from_nanos(sim_time_ns),
+    ));
+    let k = cam.k();
+    fg::CameraCalibration {
+        timestamp,
+        frame_id: cam.spec.id.clone(),
+        width: cam.spec.width,
+        height: cam.spec.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: k.to_vec(),
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![
+            k[0], 0.0, k[2], 0.0, 0.0, k[4], k[5], 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+    }
 }
 
 /// Runs one episode of `sim` over Zenoh until it ends or `stop` is set.
@@ -523,6 +556,60 @@ pub fn serve(
                 key: topic.suffix(),
                 stamp: Some(stamp(tick, att.sim_time_ns)),
                 seq: sw.seq,
+            });
+        }
+        for (i, frame) in sim.render_cameras(&sim.cameras_due()) {
+            let cam = &sim.cameras[i];
+            let id = cam.spec.id.clone();
+            let ts = Some(mineloop_protocol::duration_to_timestamp(
+                Duration::from_nanos(att.sim_time_ns),
+            ));
+            let topic = if cam.spec.format == "rgb8" {
+                let t = Topic::CameraImage(id.clone());
+                pubs.put(
+                    &t,
+                    &fg::RawImage {
+                        timestamp: ts,
+                        frame_id: id.clone(),
+                        width: frame.width,
+                        height: frame.height,
+                        encoding: "rgb8".into(),
+                        step: frame.width * 3,
+                        data: frame.rgb,
+                    },
+                    att,
+                )?;
+                t
+            } else {
+                let data = crate::camera::jpeg(&frame).map_err(|message| ServerError::Camera {
+                    camera: id.clone(),
+                    message,
+                })?;
+                let t = Topic::CameraCompressed(id.clone());
+                pubs.put(
+                    &t,
+                    &fg::CompressedImage {
+                        timestamp: ts,
+                        frame_id: id.clone(),
+                        data,
+                        format: "jpeg".into(),
+                    },
+                    att,
+                )?;
+                t
+            };
+            pubs.put(
+                &Topic::CameraCalibration(id.clone()),
+                &calibration(cam, att.sim_time_ns),
+                att,
+            )?;
+            let every = (1.0 / (cam.spec.rate_hz * dt)).round().max(1.0) as u64;
+            captures.push(v1::SensorCapture {
+                sensor_id: id,
+                kind: "camera".into(),
+                key: topic.suffix(),
+                stamp: Some(stamp(tick, att.sim_time_ns)),
+                seq: tick / every,
             });
         }
         let bundle = v1::FrameBundle {

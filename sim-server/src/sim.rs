@@ -68,6 +68,8 @@ pub struct Simulation {
     pub traffic: Traffic,
     /// Threads the LiDARs cast with (results do not depend on it).
     pub lidar_threads: usize,
+    /// The cameras.
+    pub cameras: Vec<crate::camera::Camera>,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -130,6 +132,12 @@ impl Simulation {
             spawn,
         );
         let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
+        let cameras = scenario
+            .camera
+            .iter()
+            .cloned()
+            .map(crate::camera::Camera::new)
+            .collect();
         let ego_centre = spawn * Vector::new(spec_wheelbase_half, 0.0, 0.0);
         let traffic = Traffic::spawn(
             &scenario,
@@ -158,6 +166,7 @@ impl Simulation {
             lidars,
             traffic,
             lidar_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            cameras,
             tick: 0,
             projection,
             road_projection,
@@ -221,6 +230,75 @@ impl Simulation {
             .enumerate()
             .map(|(i, l)| sweep_rng(self.seed, i, l.seq))
             .collect()
+    }
+
+    /// The cameras due at the current tick (index into `cameras`).
+    pub fn cameras_due(&self) -> Vec<usize> {
+        self.cameras
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| {
+                let every = (1.0 / (c.spec.rate_hz * self.dt())).round().max(1.0) as u64;
+                self.tick.is_multiple_of(every)
+            })
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// Renders cameras `which` at the current tick, on `lidar_threads`
+    /// threads (the images do not depend on it).
+    pub fn render_cameras(&self, which: &[usize]) -> Vec<(usize, crate::camera::Frame)> {
+        use crate::camera::{DrawBox, Scene};
+        let ego = self.ego_on_road();
+        let boxes: Vec<DrawBox> = self
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| Traffic::is_on_road(a))
+            .filter(|a| {
+                let p = a.pose.translation;
+                (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < 600.0
+            })
+            .map(|a| {
+                let s = a.spec();
+                DrawBox {
+                    pose: a.pose,
+                    half: [s.length_m, s.width_m, s.height_m].map(|v| v as f32 / 2.0),
+                    color: crate::traffic::display_color(a.kind, a.loaded),
+                }
+            })
+            .collect();
+        let pose = self.ego_pose();
+        let render = |i: usize| {
+            let scene = Scene {
+                terrain: &self.world.terrain,
+                boxes: &boxes,
+                weather: &self.scenario.weather,
+                world_from_ego: pose,
+                noise_seed: self.seed ^ ((i as u64) << 48) ^ self.tick,
+            };
+            (i, self.cameras[i].render(&scene))
+        };
+        let threads = self.lidar_threads.max(1).min(which.len().max(1));
+        if threads <= 1 {
+            return which.iter().map(|&i| render(i)).collect();
+        }
+        let render = &render;
+        std::thread::scope(|s| {
+            let chunks: Vec<Vec<usize>> = (0..threads)
+                .map(|k| which.iter().copied().skip(k).step_by(threads).collect())
+                .collect();
+            let handles: Vec<_> = chunks
+                .into_iter()
+                .map(|c| s.spawn(move || c.into_iter().map(render).collect::<Vec<_>>()))
+                .collect();
+            let mut out: Vec<_> = handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                .collect();
+            out.sort_by_key(|(i, _)| *i);
+            out
+        })
     }
 
     /// Dust plumes behind the moving trucks near the ego (and the ego's

@@ -626,6 +626,19 @@ impl Traffic {
     }
 }
 
+/// Display colour (linear RGB) of a machine: haul trucks yellow (loaded a
+/// deeper amber), light vehicles white, boulders grey, a broken-down truck
+/// red.
+pub fn display_color(kind: MachineKind, loaded: bool) -> [f32; 3] {
+    match (kind, loaded) {
+        (MachineKind::HaulTruck, false) => [0.85, 0.62, 0.02],
+        (MachineKind::HaulTruck, true) => [0.7, 0.4, 0.0],
+        (MachineKind::LightVehicle, _) => [0.85, 0.85, 0.85],
+        (MachineKind::Boulder, _) => [0.25, 0.22, 0.2],
+        (MachineKind::BrokenDownTruck, _) => [0.75, 0.08, 0.05],
+    }
+}
+
 /// Traffic up the ramp (the forward lane climbs) is loaded; down, empty.
 fn lane_loaded(lane: &Lane) -> bool {
     let pts = &lane.path.points;

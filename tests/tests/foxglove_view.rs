@@ -229,6 +229,11 @@ fn layout_topics(layout: &serde_json::Value) -> BTreeSet<String> {
         if let Some(t) = cfg["topicPath"].as_str() {
             out.insert(t.to_string());
         }
+        for key in ["imageTopic", "calibrationTopic"] {
+            if let Some(t) = cfg["imageMode"][key].as_str() {
+                out.insert(t.to_string());
+            }
+        }
         assert!(id.contains('!'), "panel id {id} is TYPE!ID");
     }
     out
@@ -276,12 +281,13 @@ fn foxglove_layout_names_only_logged_topics() {
     run.finish(Duration::from_secs(120));
     let info = mineloop_recorder::info(&run.log).expect("log");
     let mut logged: BTreeSet<String> = info.channels.iter().map(|c| c.topic.clone()).collect();
-    // The four-LiDAR suite's topics, from a short light run of its scenario.
+    // The full suite's topics (four LiDARs, six cameras), from a short
+    // light run of its scenario.
     let mut suite = Run::start(
         "layout4",
         &[
             "--scenario",
-            "haul-road-os2x4",
+            "haul-road-full-suite",
             "--time-limit",
             "0.5",
             "--lidar-columns",
@@ -298,7 +304,56 @@ fn foxglove_layout_names_only_logged_topics() {
             .count(),
         4
     );
+    assert_eq!(
+        suite_info
+            .channels
+            .iter()
+            .filter(|c| c.topic.ends_with("/compressed"))
+            .count(),
+        6
+    );
     logged.extend(suite_info.channels.iter().map(|c| c.topic.clone()));
+    // The cameras' frames are JPEGs of the configured size, on the bundle's
+    // keyframes, with a pinhole calibration.
+    let msgs = mineloop_recorder::read_messages(&suite.log).expect("suite log");
+    let image = msgs
+        .iter()
+        .find(|m| m.topic == "/sensor/camera/cam_front/compressed")
+        .expect("front image");
+    let img = decode::<mineloop_protocol::foxglove::CompressedImage>(&image.data).expect("image");
+    assert_eq!(img.format, "jpeg");
+    assert_eq!(&img.data[..2], &[0xFF, 0xD8], "JPEG start of image");
+    let sof = img
+        .data
+        .windows(2)
+        .position(|w| w == [0xFF, 0xC0])
+        .expect("baseline frame header");
+    let dims = |o: usize| u16::from_be_bytes([img.data[sof + o], img.data[sof + o + 1]]);
+    assert_eq!((dims(7), dims(5)), (1920, 1080), "width x height");
+    let calib = msgs
+        .iter()
+        .find(|m| m.topic == "/sensor/camera/cam_front/calibration")
+        .map(|m| decode::<mineloop_protocol::foxglove::CameraCalibration>(&m.data).expect("calib"))
+        .expect("calibration");
+    assert_eq!((calib.width, calib.height, calib.k.len()), (1920, 1080, 9));
+    assert!((calib.k[2] - 959.5).abs() < 1e-9 && (calib.k[5] - 539.5).abs() < 1e-9);
+    let bundle = msgs
+        .iter()
+        .find(|m| m.topic == "/sim/bundle")
+        .map(|m| decode::<mineloop_protocol::v1::FrameBundle>(&m.data).expect("bundle"))
+        .expect("bundle");
+    let kinds: Vec<&str> = bundle.captures.iter().map(|c| c.kind.as_str()).collect();
+    assert_eq!(
+        kinds.iter().filter(|k| **k == "camera").count(),
+        6,
+        "{kinds:?}"
+    );
+    assert_eq!(
+        kinds.iter().filter(|k| **k == "lidar").count(),
+        4,
+        "{kinds:?}"
+    );
+    assert!(bundle.keyframe);
     for t in layout_topics(&layout) {
         assert!(
             logged.contains(&t),

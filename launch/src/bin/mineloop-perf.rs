@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use mineloop_launch::perf::{
-    headless_speed, lockstep_payload_sizes, lockstep_round_trips, median_p99, pong, raw_ping_pong,
-    raycast_comparison, suite_speed, weather_returns, world_speed,
+    camera_speed, headless_speed, lockstep_payload_sizes, lockstep_round_trips, median_p99, pong,
+    raw_ping_pong, raycast_comparison, suite_speed, weather_returns, world_speed,
 };
 
 /// Measures the lockstep round trip against raw Zenoh and the simulation speed.
@@ -29,9 +29,10 @@ struct Cli {
 enum Cmd {
     /// Only the world-speed table (traffic, sensors off).
     World,
-    /// Only the LiDAR tables: the full four-OS2-128 suite on one and two
-    /// threads, and what it returns in each weather.
-    Lidar,
+    /// Only the sensor tables: the full suite (four OS2-128, six cameras)
+    /// on one and two threads, the cameras alone, and what the LiDARs return
+    /// in each weather.
+    Sensors,
     /// The answering side of the raw ping-pong (started by the benchmark).
     Pong {
         /// Session id.
@@ -55,7 +56,7 @@ fn main() -> ExitCode {
             size,
         }) => pong(&session, &connect, size),
         Some(Cmd::World) => world_table(cli.seconds),
-        Some(Cmd::Lidar) => lidar_tables(cli.seconds),
+        Some(Cmd::Sensors) => lidar_tables(cli.seconds),
         None => bench(cli.samples, cli.seconds),
     };
     match r {
@@ -206,7 +207,7 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!();
     println!(
-        "## Full LiDAR suite: 4 x OS2-128 (128 x 1024, 10 Hz), headless closed loop, median of 3"
+        "## Full sensor suite: 4 x OS2-128 (128 x 1024, 10 Hz) + 6 cameras (1920 x 1080, 2 Hz, JPEG), headless closed loop, median of 3"
     );
     println!();
     println!("| threads | sim s / wall s | M rays / s | vs 1 thread |");
@@ -216,7 +217,7 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
         let mut speeds = Vec::new();
         let mut rays = Vec::new();
         for _ in 0..3 {
-            let (s, r) = suite_speed("haul-road-os2x4", threads, seconds)?;
+            let (s, r) = suite_speed("haul-road-full-suite", threads, seconds)?;
             speeds.push(s);
             rays.push(r);
         }
@@ -224,6 +225,32 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
         let (r, _) = median_p99(&rays);
         let base = *one.get_or_insert(r);
         println!("| {threads} | {s:.2} | {:.2} | {:.2} |", r / 1e6, r / base);
+    }
+    println!();
+    println!(
+        "## Cameras alone: 6 x 1920 x 1080 at the route start, median of 3 runs of 4 frame sets"
+    );
+    println!();
+    println!(
+        "| threads | M pixels / s | vs 1 thread | JPEG encode per set (ms) | JPEG per set (KB) |"
+    );
+    println!("| ---: | ---: | ---: | ---: | ---: |");
+    let mut one = None;
+    for threads in [1, cores.max(2)] {
+        let mut runs = Vec::new();
+        let (mut enc, mut kb) = (0.0, 0);
+        for _ in 0..3 {
+            let (r, e, b) = camera_speed("haul-road-full-suite", threads, 4)?;
+            runs.push(r);
+            (enc, kb) = (e, b / 1024);
+        }
+        let (r, _) = median_p99(&runs);
+        let base = *one.get_or_insert(r);
+        println!(
+            "| {threads} | {:.1} | {:.2} | {enc:.0} | {kb} |",
+            r / 1e6,
+            r / base
+        );
     }
     println!();
     println!("## Full LiDAR suite returns by weather (one sweep of all four at the route start)");
@@ -244,7 +271,7 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
         (WeatherKind::Dust, 1.0),
     ] {
         let w = WeatherSpec { kind, intensity };
-        let (all, near, far) = weather_returns("haul-road-os2x4", w)?;
+        let (all, near, far) = weather_returns("haul-road-full-suite", w)?;
         let vis = w.visibility_m();
         let vis = if vis.is_finite() {
             format!("{vis:.0}")

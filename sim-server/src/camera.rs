@@ -1,0 +1,682 @@
+//! Surround cameras: pinhole models and a CPU renderer.
+//!
+//! The renderer is a column renderer over the terrain heightfield (the
+//! "voxel space" technique): for each image column it marches the ground
+//! along the column's horizontal direction, front to back, projects every
+//! terrain sample exactly through the pinhole model and fills the column
+//! from the sample's row up to the highest row drawn so far. It is exact
+//! for level cameras (no pitch or roll) and approximate in proportion to
+//! the pitch otherwise. Machines are boxes, rasterised with a depth buffer
+//! after the terrain. On top come shading by slope and material with a sun,
+//! a sky, Koschmieder extinction and airlight for dust and fog, rain
+//! streaks, and night with the truck's headlights and sensor noise.
+//!
+//! The image frame is the ROS optical frame (x right, y down, z forward);
+//! pixel (i, j) has its centre at (u, v) = (i, j), and `K` uses that
+//! convention.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::weather::{WeatherKind, WeatherSpec};
+use crate::world::{Surface, Terrain};
+
+/// A camera of the scenario.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    /// Camera id (frame and key name).
+    pub id: String,
+    /// Mount position in the ego frame (m).
+    pub mount_xyz: [f64; 3],
+    /// Mount roll, pitch, yaw in the ego frame (degrees), of the camera
+    /// body (x forward, y left, z up).
+    pub mount_rpy_deg: [f64; 3],
+    /// Image width (pixels).
+    pub width: u32,
+    /// Image height (pixels).
+    pub height: u32,
+    /// Horizontal field of view (degrees).
+    pub hfov_deg: f64,
+    /// Frames per second (a divisor of the tick rate).
+    pub rate_hz: f64,
+    /// `jpeg` (foxglove.CompressedImage) or `rgb8` (foxglove.RawImage).
+    #[serde(default = "default_format")]
+    pub format: String,
+}
+
+fn default_format() -> String {
+    "jpeg".into()
+}
+
+/// A box to draw: world_from_box, half extents, colour.
+#[derive(Clone, Copy, Debug)]
+pub struct DrawBox {
+    /// world_from_box (centre).
+    pub pose: Pose,
+    /// Half extents (m).
+    pub half: [f32; 3],
+    /// Base colour, linear 0..1.
+    pub color: [f32; 3],
+}
+
+/// What a frame shows besides the terrain.
+pub struct Scene<'a> {
+    /// The terrain.
+    pub terrain: &'a Terrain,
+    /// Machines and obstacles.
+    pub boxes: &'a [DrawBox],
+    /// Weather.
+    pub weather: &'a WeatherSpec,
+    /// world_from_ego (for the headlights).
+    pub world_from_ego: Pose,
+    /// Seed of this frame's noise (episode seed, camera, frame).
+    pub noise_seed: u64,
+}
+
+/// A rendered frame: RGB8 pixels, row-major, and the depth (optical z, m;
+/// infinite for sky) of each pixel.
+pub struct Frame {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// RGB8, row-major.
+    pub rgb: Vec<u8>,
+    /// Optical-frame depth per pixel (m).
+    pub depth: Vec<f32>,
+}
+
+/// A pinhole camera on the ego truck.
+#[derive(Clone, Debug)]
+pub struct Camera {
+    /// Its configuration.
+    pub spec: CameraSpec,
+    /// ego_from_optical: the optical frame (x right, y down, z forward).
+    pub mount: Pose,
+    /// Focal length (pixels), fx = fy.
+    pub f: f32,
+    /// Principal point (pixels).
+    pub c: [f32; 2],
+}
+
+/// Sun direction (towards the sun), world frame: north-west, 40 degrees up.
+const SUN: [f32; 3] = [-0.542, 0.542, 0.643];
+
+impl Camera {
+    /// The camera of `spec`.
+    pub fn new(spec: CameraSpec) -> Camera {
+        let [x, y, z] = spec.mount_xyz.map(|v| v as f32);
+        let [r, p, yaw] = spec.mount_rpy_deg.map(|v| (v as f32).to_radians());
+        let body = Rotation::from_euler(rapier3d::glamx::EulerRot::ZYX, yaw, p, r);
+        // Optical axes in body axes: z = body x, x = -body y, y = -body z.
+        let body_from_optical = Rotation::from_mat3(&rapier3d::glamx::Mat3::from_cols(
+            Vector::new(0.0, -1.0, 0.0),
+            Vector::new(0.0, 0.0, -1.0),
+            Vector::new(1.0, 0.0, 0.0),
+        ));
+        let f = (spec.width as f32 / 2.0) / (spec.hfov_deg as f32 / 2.0).to_radians().tan();
+        Camera {
+            mount: Pose::from_parts(Vector::new(x, y, z), body * body_from_optical),
+            f,
+            c: [
+                (spec.width as f32 - 1.0) / 2.0,
+                (spec.height as f32 - 1.0) / 2.0,
+            ],
+            spec,
+        }
+    }
+
+    /// Row-major 3x3 intrinsic matrix `K`.
+    pub fn k(&self) -> [f64; 9] {
+        let (f, [cx, cy]) = (self.f as f64, self.c.map(|v| v as f64));
+        [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0]
+    }
+
+    /// Pixel coordinates of a world point seen from `world_from_ego`, or
+    /// `None` behind the camera.
+    pub fn project(&self, world_from_ego: &Pose, p: Vector) -> Option<[f32; 2]> {
+        let q = (*world_from_ego * self.mount).inverse() * p;
+        (q.z > 1e-3).then(|| {
+            [
+                self.f * q.x / q.z + self.c[0],
+                self.f * q.y / q.z + self.c[1],
+            ]
+        })
+    }
+
+    /// Renders the scene from `world_from_ego`.
+    pub fn render(&self, scene: &Scene<'_>) -> Frame {
+        let (w, h) = (self.spec.width as usize, self.spec.height as usize);
+        let world_from_cam = scene.world_from_ego * self.mount;
+        let mut rgb = vec![[0f32; 3]; w * h];
+        let mut depth = vec![f32::INFINITY; w * h];
+        let eye = world_from_cam.translation;
+        let right = world_from_cam.rotation * Vector::X;
+        let down = world_from_cam.rotation * Vector::Y;
+        let fwd = world_from_cam.rotation * Vector::Z;
+        let weather = scene.weather;
+        let night = weather.kind == WeatherKind::Night;
+        let light = Light::new(weather, &scene.world_from_ego);
+        let t = scene.terrain;
+        let ground = t.height_at(eye.x as f64, eye.y as f64);
+        let eye_h = eye.z as f64 - ground;
+        // Horizontal forward and right (level cameras: exact).
+        let fh = Vector::new(fwd.x, fwd.y, 0.0).normalize_or_zero();
+        let rh = Vector::new(right.x, right.y, 0.0).normalize_or_zero();
+        let far = 800.0f32
+            .min(weather.visibility_m().min(1e9) as f32 * 2.0)
+            .max(60.0);
+        for i in 0..w {
+            let a = (i as f32 - self.c[0]) / self.f;
+            let dir = (fh + rh * a).normalize_or_zero();
+            let mut top = h as i64; // rows [top, h) are drawn
+            let mut d = 1.0f32;
+            while d < far && top > 0 {
+                let px = eye.x + dir.x * d;
+                let py = eye.y + dir.y * d;
+                let z = t.height_at(px as f64, py as f64) as f32;
+                let rel = Vector::new(px - eye.x, py - eye.y, z - eye.z);
+                let zc = rel.dot(fwd);
+                if zc > 0.1 {
+                    let v = self.f * rel.dot(down) / zc + self.c[1];
+                    let row = v.ceil().max(0.0) as i64;
+                    if row < top {
+                        let n = normal_at(t, px as f64, py as f64);
+                        let surface = t.surface_at(px as f64, py as f64);
+                        let base = surface_color(surface, z);
+                        let dist = rel.length();
+                        let hit_h = z as f64 - ground;
+                        let c = light.shade(base, n, Vector::new(px, py, z), night);
+                        let c = fog(weather, c, dist, eye_h, hit_h, night);
+                        for r in row.max(0)..top.min(h as i64) {
+                            let k = r as usize * w + i;
+                            rgb[k] = c;
+                            depth[k] = zc;
+                        }
+                        top = row;
+                    }
+                }
+                d += (0.004 * d).max(0.25);
+            }
+            // Sky above the horizon line reached.
+            for r in 0..top.clamp(0, h as i64) as usize {
+                let up = -(r as f32 - self.c[1]) / self.f;
+                rgb[r * w + i] = sky(weather, up, night);
+            }
+        }
+        for b in scene.boxes {
+            self.draw_box(b, &world_from_cam, &mut rgb, &mut depth, &light, scene);
+        }
+        if weather.kind == WeatherKind::Rain && weather.intensity > 0.0 {
+            rain_streaks(&mut rgb, w, h, weather.intensity, scene.noise_seed);
+        }
+        // Sensor noise, in display values: grows as the light fades (the
+        // gain goes up at night).
+        let sigma = if night { 5.0 } else { 1.5 };
+        let mut rng = ChaCha8Rng::seed_from_u64(scene.noise_seed);
+        let out = rgb
+            .iter()
+            .flat_map(|c| {
+                let n: f32 = rng.random_range(-1.0..1.0) * sigma * 1.7;
+                c.map(|v| (v.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0 + n).clamp(0.0, 255.0) as u8)
+            })
+            .collect();
+        Frame {
+            width: w as u32,
+            height: h as u32,
+            rgb: out,
+            depth,
+        }
+    }
+
+    fn draw_box(
+        &self,
+        b: &DrawBox,
+        world_from_cam: &Pose,
+        rgb: &mut [[f32; 3]],
+        depth: &mut [f32],
+        light: &Light,
+        scene: &Scene<'_>,
+    ) {
+        let (w, h) = (self.spec.width as i64, self.spec.height as i64);
+        let cam_from_world = world_from_cam.inverse();
+        let [hx, hy, hz] = b.half;
+        let corner = |sx: f32, sy: f32, sz: f32| b.pose * Vector::new(sx * hx, sy * hy, sz * hz);
+        // Faces as (outward normal in box axes, 4 corners in order).
+        let faces: [([f32; 3], [[f32; 3]; 4]); 6] = [
+            (
+                [1.0, 0.0, 0.0],
+                [
+                    [1.0, -1.0, -1.0],
+                    [1.0, 1.0, -1.0],
+                    [1.0, 1.0, 1.0],
+                    [1.0, -1.0, 1.0],
+                ],
+            ),
+            (
+                [-1.0, 0.0, 0.0],
+                [
+                    [-1.0, 1.0, -1.0],
+                    [-1.0, -1.0, -1.0],
+                    [-1.0, -1.0, 1.0],
+                    [-1.0, 1.0, 1.0],
+                ],
+            ),
+            (
+                [0.0, 1.0, 0.0],
+                [
+                    [1.0, 1.0, -1.0],
+                    [-1.0, 1.0, -1.0],
+                    [-1.0, 1.0, 1.0],
+                    [1.0, 1.0, 1.0],
+                ],
+            ),
+            (
+                [0.0, -1.0, 0.0],
+                [
+                    [-1.0, -1.0, -1.0],
+                    [1.0, -1.0, -1.0],
+                    [1.0, -1.0, 1.0],
+                    [-1.0, -1.0, 1.0],
+                ],
+            ),
+            (
+                [0.0, 0.0, 1.0],
+                [
+                    [1.0, -1.0, 1.0],
+                    [1.0, 1.0, 1.0],
+                    [-1.0, 1.0, 1.0],
+                    [-1.0, -1.0, 1.0],
+                ],
+            ),
+            (
+                [0.0, 0.0, -1.0],
+                [
+                    [1.0, 1.0, -1.0],
+                    [1.0, -1.0, -1.0],
+                    [-1.0, -1.0, -1.0],
+                    [-1.0, 1.0, -1.0],
+                ],
+            ),
+        ];
+        let eye = world_from_cam.translation;
+        let night = scene.weather.kind == WeatherKind::Night;
+        let ground = scene.terrain.height_at(eye.x as f64, eye.y as f64);
+        for (n_box, quad) in faces {
+            let n = b.pose.rotation * Vector::from_array(n_box);
+            let world: Vec<Vector> = quad.iter().map(|c| corner(c[0], c[1], c[2])).collect();
+            if n.dot(eye - world[0]) <= 0.0 {
+                continue; // back face
+            }
+            let cam: Vec<Vector> = world.iter().map(|p| cam_from_world * *p).collect();
+            if cam.iter().any(|p| p.z < 0.2) {
+                continue; // crossing the image plane: skip rather than clip
+            }
+            let px: Vec<[f32; 3]> = cam
+                .iter()
+                .map(|p| {
+                    [
+                        self.f * p.x / p.z + self.c[0],
+                        self.f * p.y / p.z + self.c[1],
+                        1.0 / p.z,
+                    ]
+                })
+                .collect();
+            let centre = b.pose.translation;
+            let dist = (centre - eye).length();
+            let shaded = light.shade(b.color, n, centre, night);
+            // Work lights and beacons keep a machine faintly visible at night.
+            let emissive = if night { 0.006 } else { 0.0 };
+            let shaded = shaded.map(|v| v + emissive);
+            let c = fog(
+                scene.weather,
+                shaded,
+                dist,
+                eye.z as f64 - ground,
+                centre.z as f64 - ground,
+                night,
+            );
+            for tri in [[0, 1, 2], [0, 2, 3]] {
+                let [a, bb, cc] = tri.map(|k| px[k]);
+                let (x0, x1) = (a[0].min(bb[0]).min(cc[0]), a[0].max(bb[0]).max(cc[0]));
+                let (y0, y1) = (a[1].min(bb[1]).min(cc[1]), a[1].max(bb[1]).max(cc[1]));
+                let area = (bb[0] - a[0]) * (cc[1] - a[1]) - (bb[1] - a[1]) * (cc[0] - a[0]);
+                if area.abs() < 1e-9 {
+                    continue;
+                }
+                for y in (y0.ceil().max(0.0) as i64)..=(y1.floor() as i64).min(h - 1) {
+                    for x in (x0.ceil().max(0.0) as i64)..=(x1.floor() as i64).min(w - 1) {
+                        let (fx, fy) = (x as f32, y as f32);
+                        let w0 = ((bb[0] - fx) * (cc[1] - fy) - (bb[1] - fy) * (cc[0] - fx)) / area;
+                        let w1 = ((cc[0] - fx) * (a[1] - fy) - (cc[1] - fy) * (a[0] - fx)) / area;
+                        let w2 = 1.0 - w0 - w1;
+                        if w0 < -1e-6 || w1 < -1e-6 || w2 < -1e-6 {
+                            continue;
+                        }
+                        let inv_z = w0 * a[2] + w1 * bb[2] + w2 * cc[2];
+                        let z = 1.0 / inv_z;
+                        let k = y as usize * w as usize + x as usize;
+                        if z < depth[k] {
+                            depth[k] = z;
+                            rgb[k] = c;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Sun and, at night, the headlights.
+struct Light {
+    sun: f32,
+    ambient: f32,
+    /// Headlight origin and axis (world), at night.
+    head: Option<(Vector, Vector)>,
+}
+
+impl Light {
+    fn new(weather: &WeatherSpec, world_from_ego: &Pose) -> Light {
+        match weather.kind {
+            WeatherKind::Night => Light {
+                sun: 0.0,
+                ambient: 0.004,
+                head: Some((
+                    *world_from_ego * Vector::new(9.0, 0.0, 2.5),
+                    (world_from_ego.rotation * Vector::new(1.0, 0.0, -0.08)).normalize(),
+                )),
+            },
+            WeatherKind::Fog | WeatherKind::Rain => Light {
+                sun: 0.35,
+                ambient: 0.45,
+                head: None,
+            },
+            _ => Light {
+                sun: 0.75,
+                ambient: 0.3,
+                head: None,
+            },
+        }
+    }
+
+    fn shade(&self, base: [f32; 3], n: Vector, p: Vector, _night: bool) -> [f32; 3] {
+        let lambert = n.dot(Vector::from_array(SUN)).max(0.0);
+        let mut l = self.ambient + self.sun * lambert;
+        if let Some((o, axis)) = self.head {
+            let to = p - o;
+            let d = to.length().max(1.0);
+            let cos = (to / d).dot(axis);
+            // A 40 degree beam, inverse-square, reaching about 120 m.
+            if cos > 0.94 {
+                let spot = ((cos - 0.94) / 0.06).min(1.0);
+                l += spot * 900.0 / (d * d) * n.dot(-to / d).max(0.0);
+            }
+        }
+        base.map(|v| v * l)
+    }
+}
+
+fn normal_at(t: &Terrain, x: f64, y: f64) -> Vector {
+    let e = t.res;
+    let dzdx = (t.height_at(x + e, y) - t.height_at(x - e, y)) / (2.0 * e);
+    let dzdy = (t.height_at(x, y + e) - t.height_at(x, y - e)) / (2.0 * e);
+    Vector::new(-dzdx as f32, -dzdy as f32, 1.0).normalize()
+}
+
+/// Base colour (linear) of a surface: the road grey-brown, berms darker
+/// loose rock, natural ground ochre getting paler with height.
+fn surface_color(s: Surface, z: f32) -> [f32; 3] {
+    match s {
+        Surface::Road => [0.30, 0.27, 0.23],
+        Surface::Berm => [0.22, 0.18, 0.14],
+        Surface::Rock => {
+            let k = (z / 40.0).clamp(-0.5, 0.5);
+            [0.42 + 0.1 * k, 0.30 + 0.08 * k, 0.18 + 0.08 * k]
+        }
+    }
+}
+
+/// The sky: blue with a paler horizon by day, near black at night, the
+/// airlight colour in fog and dust.
+fn sky(w: &WeatherSpec, up: f32, night: bool) -> [f32; 3] {
+    let t = up.clamp(0.0, 1.0);
+    let clear = if night {
+        [0.0008, 0.001, 0.0025]
+    } else {
+        [0.55 - 0.3 * t, 0.68 - 0.25 * t, 0.85 - 0.1 * t]
+    };
+    let k = (1.0 - (-w.extinction() * 300.0).exp()) as f32;
+    let air = airlight(w, night);
+    [0, 1, 2].map(|i| clear[i] * (1.0 - k) + air[i] * k)
+}
+
+fn airlight(w: &WeatherSpec, night: bool) -> [f32; 3] {
+    let c = match w.kind {
+        WeatherKind::Dust => [0.55, 0.45, 0.32],
+        WeatherKind::Rain => [0.5, 0.52, 0.55],
+        _ => [0.72, 0.73, 0.75],
+    };
+    if night { c.map(|v| v * 0.005) } else { c }
+}
+
+/// Koschmieder: the object's colour attenuated by `exp(-alpha d)`, plus
+/// airlight for the rest.
+fn fog(w: &WeatherSpec, c: [f32; 3], dist: f32, h0: f64, h1: f64, night: bool) -> [f32; 3] {
+    let alpha = w.mean_extinction(h0, h1);
+    if alpha <= 0.0 {
+        return c;
+    }
+    let t = (-alpha * dist as f64).exp() as f32;
+    let air = airlight(w, night);
+    [0, 1, 2].map(|i| c[i] * t + air[i] * (1.0 - t))
+}
+
+/// Bright, slanted streaks scattered over the image.
+fn rain_streaks(rgb: &mut [[f32; 3]], w: usize, h: usize, intensity: f64, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5241_494e);
+    let n = (intensity * (w * h) as f64 / 400.0) as usize;
+    let len = (h / 40).max(3);
+    for _ in 0..n {
+        let (x, y) = (rng.random_range(0..w), rng.random_range(0..h));
+        for k in 0..len {
+            let (px, py) = (x + k / 4, y + k);
+            if px < w && py < h {
+                let c = &mut rgb[py * w + px];
+                *c = c.map(|v| v * 0.6 + 0.35);
+            }
+        }
+    }
+}
+
+/// Encodes a frame as JPEG (quality 85).
+pub fn jpeg(frame: &Frame) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    let enc = jpeg_encoder::Encoder::new(&mut out, 85);
+    enc.encode(
+        &frame.rgb,
+        frame.width as u16,
+        frame.height as u16,
+        jpeg_encoder::ColorType::Rgb,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{ObstacleKind, ObstacleSpec, Scenario, TrafficSpec};
+    use crate::sim::Simulation;
+
+    fn cam(id: &str, yaw: f64, w: u32, h: u32, hfov: f64) -> CameraSpec {
+        CameraSpec {
+            id: id.into(),
+            mount_xyz: [9.0, 0.0, 4.0],
+            mount_rpy_deg: [0.0, 0.0, yaw],
+            width: w,
+            height: h,
+            hfov_deg: hfov,
+            rate_hz: 2.0,
+            format: "jpeg".into(),
+        }
+    }
+
+    #[test]
+    fn points_on_the_axis_and_at_the_field_edge_project_where_k_says() {
+        let ego = Pose::from_parts(
+            Vector::new(10.0, -5.0, 100.0),
+            Rotation::from_rotation_z(0.7),
+        );
+        for (k, yaw) in [0.0, 60.0, 120.0, 180.0, -120.0, -60.0]
+            .into_iter()
+            .enumerate()
+        {
+            let c = Camera::new(cam(&format!("c{k}"), yaw, 1920, 1080, 70.0));
+            let world_from_cam = ego * c.mount;
+            let axis = world_from_cam * Vector::new(0.0, 0.0, 50.0);
+            let [u, v] = c.project(&ego, axis).expect("in front");
+            assert!(
+                (u - 959.5).abs() < 1e-2 && (v - 539.5).abs() < 1e-2,
+                "{u} {v}"
+            );
+            // Half the field of view to the right: the far edge of the last column.
+            let half = (35.0f32).to_radians();
+            let edge = world_from_cam * Vector::new(50.0 * half.tan(), 0.0, 50.0);
+            let [u, _] = c.project(&ego, edge).expect("in front");
+            assert!((u - 1919.5).abs() < 1e-2, "{u}");
+            // The body's x axis is the optical z: yaw turns the view.
+            let body_fwd =
+                ego.rotation * Rotation::from_rotation_z((yaw as f32).to_radians()) * Vector::X;
+            let ahead = world_from_cam.translation + body_fwd * 30.0;
+            let [u, v] = c.project(&ego, ahead).expect("in front");
+            assert!(
+                (u - 959.5).abs() < 1e-2 && (v - 539.5).abs() < 1e-2,
+                "yaw {yaw}: {u} {v}"
+            );
+            assert!(
+                c.project(&ego, world_from_cam.translation - body_fwd * 30.0)
+                    .is_none()
+            );
+        }
+    }
+
+    fn truck_ahead() -> Simulation {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.traffic = TrafficSpec::default();
+        for l in &mut scn.lidar {
+            l.columns = 512;
+        }
+        scn.obstacle = vec![ObstacleSpec {
+            kind: ObstacleKind::BrokenDownTruck,
+            s_m: 45.0,
+            lateral_m: -7.0,
+        }];
+        scn.camera = vec![cam("front", 0.0, 640, 360, 90.0)];
+        Simulation::new(scn, 3).expect("world")
+    }
+
+    #[test]
+    fn lidar_points_on_a_truck_project_onto_its_pixels() {
+        let mut sim = truck_ahead();
+        let frame = sim.render_cameras(&[0]).pop().expect("frame").1;
+        let sweeps = sim.initial_sweeps();
+        let truck = sim.traffic.agents[0].clone();
+        let spec = truck.spec();
+        let ego = sim.ego_pose();
+        let world_from_lidar = ego * sim.lidars[0].mount;
+        let (mut on, mut red) = (0, 0);
+        for c in sweeps[0].data.chunks(crate::lidar::POINT_STRIDE) {
+            let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+            let w = world_from_lidar * Vector::new(f(0), f(4), f(8));
+            let l = truck.pose.inverse() * w;
+            if l.x.abs() > spec.length_m as f32 / 2.0 + 0.05
+                || l.y.abs() > spec.width_m as f32 / 2.0 + 0.05
+                || l.z.abs() > spec.height_m as f32 / 2.0 + 0.05
+            {
+                continue;
+            }
+            let Some([u, v]) = sim.cameras[0].project(&ego, w) else {
+                continue;
+            };
+            let (i, j) = (u.round() as i64, v.round() as i64);
+            if i < 0 || j < 0 || i >= 640 || j >= 360 {
+                continue;
+            }
+            on += 1;
+            let k = (j as usize * 640 + i as usize) * 3;
+            let (r, g, b) = (
+                frame.rgb[k] as f32,
+                frame.rgb[k + 1] as f32,
+                frame.rgb[k + 2] as f32,
+            );
+            if r > 1.5 * g && r > 1.5 * b {
+                red += 1;
+            }
+        }
+        assert!(on > 100, "{on} truck points in view");
+        assert!(
+            red as f32 >= 0.95 * on as f32,
+            "{red} of {on} on red pixels"
+        );
+    }
+
+    fn stats(f: &Frame) -> (f32, f32) {
+        let lum: Vec<f32> = f
+            .rgb
+            .chunks(3)
+            .map(|c| 0.3 * c[0] as f32 + 0.59 * c[1] as f32 + 0.11 * c[2] as f32)
+            .collect();
+        let mean = lum.iter().sum::<f32>() / lum.len() as f32;
+        let var = lum.iter().map(|l| (l - mean).powi(2)).sum::<f32>() / lum.len() as f32;
+        (mean, var.sqrt())
+    }
+
+    #[test]
+    fn fog_lowers_contrast_night_darkens_and_headlights_light_the_road() {
+        let mut sim = truck_ahead();
+        let clear = sim.render_cameras(&[0]).pop().expect("frame").1;
+        sim.scenario.weather = WeatherSpec {
+            kind: WeatherKind::Fog,
+            intensity: 0.8,
+        };
+        let fogged = sim.render_cameras(&[0]).pop().expect("frame").1;
+        sim.scenario.weather = WeatherSpec {
+            kind: WeatherKind::Night,
+            intensity: 1.0,
+        };
+        let night = sim.render_cameras(&[0]).pop().expect("frame").1;
+        if let Ok(dir) = std::env::var("MINELOOP_DUMP") {
+            for (name, f) in [("clear", &clear), ("fog", &fogged), ("night", &night)] {
+                let path = std::path::Path::new(&dir).join(format!("{name}.jpg"));
+                std::fs::write(path, jpeg(f).expect("jpeg")).expect("write");
+            }
+        }
+        let (mc, sc) = stats(&clear);
+        let (_, sf) = stats(&fogged);
+        let (mn, _) = stats(&night);
+        assert!(sf < 0.6 * sc, "contrast clear {sc} fog {sf}");
+        assert!(mn < 0.25 * mc, "brightness clear {mc} night {mn}");
+        // Road just ahead, centre bottom, against the dark sides.
+        let patch = |f: &Frame, x0: usize, y0: usize| {
+            let mut s = 0.0;
+            for y in y0..y0 + 20 {
+                for x in x0..x0 + 40 {
+                    s += f.rgb[(y * 640 + x) * 3] as f32;
+                }
+            }
+            s / 800.0
+        };
+        let centre = patch(&night, 300, 330);
+        let corner = patch(&night, 0, 330);
+        assert!(
+            centre > 2.0 * corner + 5.0,
+            "headlights {centre} vs {corner}"
+        );
+        // Same seed, same frame.
+        let again = sim.render_cameras(&[0]).pop().expect("frame").1;
+        assert_eq!(night.rgb, again.rgb);
+    }
+}
