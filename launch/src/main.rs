@@ -59,6 +59,11 @@ enum Cmd {
         #[command(subcommand)]
         command: SceneCmd,
     },
+    /// Scenario tools.
+    Scenario {
+        #[command(subcommand)]
+        command: ScenarioCmd,
+    },
     /// Re-simulate a logged episode: the same scene and the logged controls
     /// up to a tick (bit-identical), then another policy, closed loop.
     Resim(Box<ResimArgs>),
@@ -80,6 +85,33 @@ enum SceneCmd {
         #[arg(long)]
         log: Option<PathBuf>,
         /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum ScenarioCmd {
+    /// Print the built-in scenarios, one a line.
+    List,
+    /// Write stress-test variants of a scenario: every combination of the
+    /// given weathers, traffic densities and obstacles, as TOML files that
+    /// `--scenario FILE` runs.
+    Sweep {
+        /// Built-in scenario name or scenario TOML file to vary.
+        #[arg(long, default_value = mineloop_sim::DEFAULT_SCENARIO)]
+        base: String,
+        /// Weathers, comma separated: KIND or KIND:INTENSITY.
+        #[arg(long, value_delimiter = ',')]
+        weather: Vec<String>,
+        /// Traffic densities (machines per km in each lane), comma separated.
+        #[arg(long, value_delimiter = ',')]
+        density: Vec<f64>,
+        /// Obstacles in the ego's lane at 60 % of the road, comma separated:
+        /// none, boulder, broken-down-truck.
+        #[arg(long, value_delimiter = ',')]
+        obstacle: Vec<String>,
+        /// Directory to write the variants into.
         #[arg(long)]
         out: PathBuf,
     },
@@ -203,6 +235,24 @@ fn main() -> ExitCode {
                     out,
                 },
         } => cmd_render(&scenario, seed, log.as_deref(), &out),
+        Cmd::Scenario {
+            command: ScenarioCmd::List,
+        } => {
+            for n in mineloop_sim::scenario::builtin_names() {
+                println!("{n}");
+            }
+            Ok(())
+        }
+        Cmd::Scenario {
+            command:
+                ScenarioCmd::Sweep {
+                    base,
+                    weather,
+                    density,
+                    obstacle,
+                    out,
+                },
+        } => cmd_sweep(&base, &weather, &density, &obstacle, &out),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -342,6 +392,49 @@ fn cmd_resim(a: ResimArgs) -> anyhow::Result<()> {
     let report = run(&opts, stop);
     let _ = std::fs::remove_dir_all(&work);
     print_report(&report?);
+    Ok(())
+}
+
+fn cmd_sweep(
+    base: &str,
+    weather: &[String],
+    density: &[f64],
+    obstacle: &[String],
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    use mineloop_sim::scenario::ObstacleKind;
+    let base = mineloop_sim::Scenario::load(base)?;
+    let weathers = weather
+        .iter()
+        .map(|w| {
+            mineloop_sim::weather::WeatherSpec::parse_cli(w)
+                .map_err(|e| anyhow::anyhow!("--weather: {e}"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let obstacles = obstacle
+        .iter()
+        .map(|o| match o.as_str() {
+            "none" => Ok(None),
+            "boulder" => Ok(Some(ObstacleKind::Boulder)),
+            "broken-down-truck" => Ok(Some(ObstacleKind::BrokenDownTruck)),
+            other => Err(anyhow::anyhow!(
+                "--obstacle: unknown obstacle {other:?} (expected none, boulder, broken-down-truck)"
+            )),
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let variants = mineloop_sim::scenario::variants(&base, &weathers, density, &obstacles)?;
+    std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("creating {}: {e}", out.display()))?;
+    for v in &variants {
+        let path = out.join(format!("{}.toml", v.name));
+        std::fs::write(&path, v.to_toml())
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+        println!("{}", path.display());
+    }
+    eprintln!(
+        "mineloop: wrote {} variants of {}",
+        variants.len(),
+        base.name
+    );
     Ok(())
 }
 

@@ -336,8 +336,8 @@ pub fn suite_speed(scenario: &str, threads: usize, seconds: f64) -> anyhow::Resu
 }
 
 /// Renders the six cameras of `scenario` at its route start `frames`
-/// times on `threads` threads. Returns (pixels rendered per s, JPEG
-/// encoding time per frame set in ms, JPEG bytes per frame set).
+/// times on `threads` threads. Returns (pixels rendered per s, time to
+/// render and JPEG-encode a frame set in ms, JPEG bytes per frame set).
 pub fn camera_speed(
     scenario: &str,
     threads: usize,
@@ -354,19 +354,25 @@ pub fn camera_speed(
         .map(|c| (c.spec.width * c.spec.height) as usize)
         .sum();
     let start = Instant::now();
-    let mut last = Vec::new();
     for _ in 0..frames {
-        last = sim.render_cameras(&all);
+        sim.render_cameras(&all, false);
     }
     let rate = (pixels * frames) as f64 / start.elapsed().as_secs_f64();
+    // Rendering and encoding together, as the simulator does.
     let start = Instant::now();
     let mut bytes = 0;
-    for (_, f) in &last {
-        bytes += mineloop_sim::camera::jpeg(f)
-            .map_err(anyhow::Error::msg)?
-            .len();
+    for _ in 0..frames {
+        bytes = 0;
+        for r in sim.render_cameras(&all, true) {
+            bytes += r
+                .jpeg
+                .unwrap_or(Ok(Vec::new()))
+                .map_err(anyhow::Error::msg)?
+                .len();
+        }
     }
-    Ok((rate, start.elapsed().as_secs_f64() * 1e3, bytes))
+    let both = start.elapsed().as_secs_f64() / frames as f64 * 1e3;
+    Ok((rate, both, bytes))
 }
 
 /// What the full LiDAR suite returns at the start of `scenario` under

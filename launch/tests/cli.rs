@@ -46,6 +46,43 @@ fn bad_weather_is_refused_before_anything_starts() {
 }
 
 #[test]
+fn scenario_sweep_writes_runnable_variants_and_names_bad_values() {
+    let dir = std::env::temp_dir().join(format!("sweep-{}", std::process::id()));
+    let d = dir.display().to_string();
+    let (code, out, err) = mineloop(&[
+        "scenario",
+        "sweep",
+        "--weather",
+        "clear,fog:0.7",
+        "--density",
+        "0,6",
+        "--obstacle",
+        "none,boulder",
+        "--out",
+        &d,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let files: Vec<&str> = out.lines().collect();
+    assert_eq!(files.len(), 8, "{out}");
+    for f in &files {
+        let text = std::fs::read_to_string(f).expect("written");
+        assert!(text.contains("[weather]"), "{f}");
+    }
+    assert!(
+        files
+            .iter()
+            .any(|f| f.ends_with("haul-road-short-fog70-d6-boulder.toml"))
+    );
+    let (code, _, err) = mineloop(&["scenario", "sweep", "--obstacle", "cow", "--out", &d]);
+    assert_eq!(code, 1);
+    assert!(err.contains("cow"), "{err}");
+    let (code, out, _) = mineloop(&["scenario", "list"]);
+    assert_eq!(code, 0);
+    assert!(out.lines().any(|l| l == "haul-road-full-suite"), "{out}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_launch_file_names_the_field() {
     let path = std::env::temp_dir().join(format!("bad-launch-{}.toml", std::process::id()));
     std::fs::write(

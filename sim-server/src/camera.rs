@@ -581,7 +581,7 @@ mod tests {
     #[test]
     fn lidar_points_on_a_truck_project_onto_its_pixels() {
         let mut sim = truck_ahead();
-        let frame = sim.render_cameras(&[0]).pop().expect("frame").1;
+        let frame = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         let sweeps = sim.initial_sweeps();
         let truck = sim.traffic.agents[0].clone();
         let spec = truck.spec();
@@ -637,17 +637,17 @@ mod tests {
     #[test]
     fn fog_lowers_contrast_night_darkens_and_headlights_light_the_road() {
         let mut sim = truck_ahead();
-        let clear = sim.render_cameras(&[0]).pop().expect("frame").1;
+        let clear = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         sim.scenario.weather = WeatherSpec {
             kind: WeatherKind::Fog,
             intensity: 0.8,
         };
-        let fogged = sim.render_cameras(&[0]).pop().expect("frame").1;
+        let fogged = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         sim.scenario.weather = WeatherSpec {
             kind: WeatherKind::Night,
             intensity: 1.0,
         };
-        let night = sim.render_cameras(&[0]).pop().expect("frame").1;
+        let night = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         if let Ok(dir) = std::env::var("MINELOOP_DUMP") {
             for (name, f) in [("clear", &clear), ("fog", &fogged), ("night", &night)] {
                 let path = std::path::Path::new(&dir).join(format!("{name}.jpg"));
@@ -676,7 +676,7 @@ mod tests {
             "headlights {centre} vs {corner}"
         );
         // Same seed, same frame.
-        let again = sim.render_cameras(&[0]).pop().expect("frame").1;
+        let again = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         assert_eq!(night.rgb, again.rgb);
     }
 }

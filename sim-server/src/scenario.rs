@@ -421,9 +421,138 @@ impl Scenario {
     }
 }
 
+/// One axis value of a stress-test sweep: an obstacle placed in the ego's
+/// lane at 60 % of the road, or none.
+pub type ObstaclePick = Option<ObstacleKind>;
+
+/// Stress-test variants of `base`: every combination of `weathers`,
+/// traffic `densities` (machines per km in each lane) and `obstacles`, each
+/// named after what it changes (`<base>-<weather>-d<density>-<obstacle>`)
+/// and checked like a scenario file. An empty axis keeps the base's value.
+pub fn variants(
+    base: &Scenario,
+    weathers: &[WeatherSpec],
+    densities: &[f64],
+    obstacles: &[ObstaclePick],
+) -> Result<Vec<Scenario>, ScenarioError> {
+    let keep_w = [base.weather];
+    let keep_d = [base.traffic.oncoming_per_km];
+    let keep_o: [ObstaclePick; 1] = [None];
+    let ws = if weathers.is_empty() {
+        &keep_w[..]
+    } else {
+        weathers
+    };
+    let ds = if densities.is_empty() {
+        &keep_d[..]
+    } else {
+        densities
+    };
+    let os = if obstacles.is_empty() {
+        &keep_o[..]
+    } else {
+        obstacles
+    };
+    // The ego's lane is a quarter of the carriageway to its side.
+    let lane = match base.road.traffic_side {
+        TrafficSide::Right => -base.road.half_width_m / 2.0,
+        TrafficSide::Left => base.road.half_width_m / 2.0,
+    };
+    let mut out = Vec::new();
+    for w in ws {
+        for &d in ds {
+            for o in os {
+                let mut v = base.clone();
+                v.weather = *w;
+                if !densities.is_empty() {
+                    v.traffic.oncoming_per_km = d;
+                    v.traffic.same_direction_per_km = d;
+                }
+                let obstacle = match o {
+                    Some(kind) => {
+                        v.obstacle.push(ObstacleSpec {
+                            kind: *kind,
+                            s_m: 0.6 * base.road.length_m,
+                            lateral_m: lane,
+                        });
+                        match kind {
+                            ObstacleKind::Boulder => "boulder",
+                            ObstacleKind::BrokenDownTruck => "broken-down-truck",
+                        }
+                    }
+                    None => "none",
+                };
+                let weather = match w.kind {
+                    WeatherKind::Clear => "clear".to_string(),
+                    k => {
+                        let kind = format!("{k:?}").to_lowercase();
+                        format!("{kind}{:.0}", w.intensity * 100.0)
+                    }
+                };
+                v.name = format!("{}-{weather}-d{d}-{obstacle}", base.name);
+                v.validate(&v.name)?;
+                out.push(v);
+            }
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn variants_cover_every_combination_and_read_back() {
+        let base = Scenario::load("haul-road-short").expect("builtin");
+        let weathers = [
+            WeatherSpec::default(),
+            WeatherSpec {
+                kind: WeatherKind::Dust,
+                intensity: 0.6,
+            },
+            WeatherSpec {
+                kind: WeatherKind::Night,
+                intensity: 1.0,
+            },
+        ];
+        let v = variants(
+            &base,
+            &weathers,
+            &[0.0, 8.0],
+            &[None, Some(ObstacleKind::BrokenDownTruck)],
+        )
+        .expect("valid");
+        assert_eq!(v.len(), 12);
+        let names: std::collections::BTreeSet<&str> = v.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names.len(), 12, "{names:?}");
+        assert!(
+            names.contains("haul-road-short-dust60-d8-broken-down-truck"),
+            "{names:?}"
+        );
+        for s in &v {
+            assert_eq!(
+                Scenario::parse(&s.to_toml(), "variant").expect("reads back"),
+                *s
+            );
+        }
+        let with = v
+            .iter()
+            .find(|s| s.name.ends_with("-d8-broken-down-truck"))
+            .expect("one");
+        assert_eq!(with.traffic.oncoming_per_km, 8.0);
+        assert_eq!(with.obstacle.len(), 1);
+        assert_eq!(
+            with.obstacle[0].lateral_m, -7.0,
+            "in the ego's (right) lane"
+        );
+        // A density past the limit is refused, naming the field.
+        let err = variants(&base, &[], &[100.0], &[]).expect_err("too dense");
+        assert!(
+            err.to_string().contains("_per_km") && err.to_string().contains("d100"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn builtins_parse() {

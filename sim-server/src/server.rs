@@ -558,7 +558,12 @@ pub fn serve(
                 seq: sw.seq,
             });
         }
-        for (i, frame) in sim.render_cameras(&sim.cameras_due()) {
+        for crate::sim::RenderedFrame {
+            camera: i,
+            frame,
+            jpeg,
+        } in sim.render_cameras(&sim.cameras_due(), true)
+        {
             let cam = &sim.cameras[i];
             let id = cam.spec.id.clone();
             let ts = Some(mineloop_protocol::duration_to_timestamp(
@@ -581,10 +586,12 @@ pub fn serve(
                 )?;
                 t
             } else {
-                let data = crate::camera::jpeg(&frame).map_err(|message| ServerError::Camera {
-                    camera: id.clone(),
-                    message,
-                })?;
+                let data = jpeg
+                    .unwrap_or_else(|| crate::camera::jpeg(&frame))
+                    .map_err(|message| ServerError::Camera {
+                        camera: id.clone(),
+                        message,
+                    })?;
                 let t = Topic::CameraCompressed(id.clone());
                 pubs.put(
                     &t,

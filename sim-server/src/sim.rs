@@ -50,6 +50,17 @@ pub struct TickReport {
     pub collided: bool,
 }
 
+/// A rendered camera frame.
+pub struct RenderedFrame {
+    /// Index of the camera in `Simulation::cameras`.
+    pub camera: usize,
+    /// The pixels.
+    pub frame: crate::camera::Frame,
+    /// The JPEG, when asked for and the camera's format is `jpeg` (or the
+    /// encoder's error).
+    pub jpeg: Option<Result<Vec<u8>, String>>,
+}
+
 /// The simulation of one episode.
 pub struct Simulation {
     /// The scenario.
@@ -246,8 +257,9 @@ impl Simulation {
     }
 
     /// Renders cameras `which` at the current tick, on `lidar_threads`
-    /// threads (the images do not depend on it).
-    pub fn render_cameras(&self, which: &[usize]) -> Vec<(usize, crate::camera::Frame)> {
+    /// threads (the images do not depend on it). With `encode`, cameras in
+    /// `jpeg` format are also JPEG-encoded, in the same threads.
+    pub fn render_cameras(&self, which: &[usize], encode: bool) -> Vec<RenderedFrame> {
         use crate::camera::{DrawBox, Scene};
         let ego = self.ego_on_road();
         let boxes: Vec<DrawBox> = self
@@ -277,7 +289,14 @@ impl Simulation {
                 world_from_ego: pose,
                 noise_seed: self.seed ^ ((i as u64) << 48) ^ self.tick,
             };
-            (i, self.cameras[i].render(&scene))
+            let frame = self.cameras[i].render(&scene);
+            let jpeg = (encode && self.cameras[i].spec.format == "jpeg")
+                .then(|| crate::camera::jpeg(&frame));
+            RenderedFrame {
+                camera: i,
+                frame,
+                jpeg,
+            }
         };
         let threads = self.lidar_threads.max(1).min(which.len().max(1));
         if threads <= 1 {
@@ -296,7 +315,7 @@ impl Simulation {
                 .into_iter()
                 .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
                 .collect();
-            out.sort_by_key(|(i, _)| *i);
+            out.sort_by_key(|r| r.camera);
             out
         })
     }

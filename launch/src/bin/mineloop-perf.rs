@@ -232,7 +232,7 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
     );
     println!();
     println!(
-        "| threads | M pixels / s | vs 1 thread | JPEG encode per set (ms) | JPEG per set (KB) |"
+        "| threads | M pixels / s (render) | vs 1 thread | render + JPEG per set (ms) | JPEG per set (KB) |"
     );
     println!("| ---: | ---: | ---: | ---: | ---: |");
     let mut one = None;
