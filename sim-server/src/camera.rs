@@ -64,6 +64,8 @@ pub struct DrawBox {
 
 /// What a frame shows besides the terrain.
 pub struct Scene<'a> {
+    /// The road's condition (its look).
+    pub road: crate::scenario::RoadCondition,
     /// The terrain.
     pub terrain: &'a Terrain,
     /// Machines and obstacles.
@@ -186,7 +188,7 @@ impl Camera {
                     if row < top {
                         let n = normal_at(t, px as f64, py as f64);
                         let surface = t.surface_at(px as f64, py as f64);
-                        let base = surface_color(surface, z);
+                        let base = surface_color(surface, z, scene.road);
                         let dist = rel.length();
                         let hit_h = z as f64 - ground;
                         let c = light.shade(base, n, Vector::new(px, py, z), night);
@@ -426,11 +428,18 @@ fn normal_at(t: &Terrain, x: f64, y: f64) -> Vector {
     Vector::new(-dzdx as f32, -dzdy as f32, 1.0).normalize()
 }
 
-/// Base colour (linear) of a surface: the road grey-brown, berms darker
-/// loose rock, natural ground ochre getting paler with height.
-fn surface_color(s: Surface, z: f32) -> [f32; 3] {
+/// Base colour (linear) of a surface: the road grey-brown (darker and
+/// bluer when wet, browner when muddy, paler under loose gravel), berms
+/// darker loose rock, natural ground ochre getting paler with height.
+fn surface_color(s: Surface, z: f32, road: crate::scenario::RoadCondition) -> [f32; 3] {
+    use crate::scenario::RoadCondition;
     match s {
-        Surface::Road => [0.30, 0.27, 0.23],
+        Surface::Road => match road {
+            RoadCondition::Dry => [0.30, 0.27, 0.23],
+            RoadCondition::Wet => [0.14, 0.14, 0.15],
+            RoadCondition::Muddy => [0.20, 0.14, 0.08],
+            RoadCondition::LooseGravel => [0.38, 0.34, 0.29],
+        },
         Surface::Berm => [0.22, 0.18, 0.14],
         Surface::Rock => {
             let k = (z / 40.0).clamp(-0.5, 0.5);

@@ -196,6 +196,47 @@ pub struct RoadSpec {
     /// that side.
     #[serde(default)]
     pub traffic_side: TrafficSide,
+    /// Condition of the running surface: sets tyre friction and rolling
+    /// resistance on the road and off it, and the look of the road.
+    #[serde(default)]
+    pub condition: RoadCondition,
+}
+
+/// Condition of the haul road's surface (and of the ground around it).
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum RoadCondition {
+    /// Dry, compacted and maintained.
+    #[default]
+    Dry,
+    /// Wet: after rain or the water cart.
+    Wet,
+    /// Muddy: wet fines on the surface.
+    Muddy,
+    /// Loose gravel over the running surface.
+    LooseGravel,
+}
+
+impl RoadCondition {
+    /// Tyre-ground friction coefficient and rolling resistance on a
+    /// surface in this condition. Values are typical figures for haul
+    /// roads (dry compacted gravel about 0.65 and 2 %, wet 0.45, mud 0.3;
+    /// loose material raises the rolling resistance), rounded; off-road
+    /// ground and berms are rougher and looser than the road.
+    pub fn grip(self, surface: crate::world::Surface) -> (f32, f32) {
+        use crate::world::Surface;
+        let (mu, rr) = match self {
+            RoadCondition::Dry => (0.65, 0.02),
+            RoadCondition::Wet => (0.45, 0.03),
+            RoadCondition::Muddy => (0.30, 0.08),
+            RoadCondition::LooseGravel => (0.50, 0.04),
+        };
+        match surface {
+            Surface::Road => (mu, rr),
+            Surface::Berm => (mu * 0.8, rr + 0.06),
+            Surface::Rock => (mu * 0.9, rr + 0.03),
+        }
+    }
 }
 
 /// The ego haul truck.
@@ -617,6 +658,13 @@ mod tests {
             (
                 base.replace("traffic_side = \"right\"", "traffic_side = \"middle\""),
                 "middle",
+            ),
+            (
+                base.replace(
+                    "traffic_side = \"right\"",
+                    "traffic_side = \"right\"\ncondition = \"icy\"",
+                ),
+                "icy",
             ),
         ];
         for (text, field) in cases {

@@ -283,6 +283,7 @@ impl Simulation {
         let pose = self.ego_pose();
         let render = |i: usize| {
             let scene = Scene {
+                road: self.scenario.road.condition,
                 terrain: &self.world.terrain,
                 boxes: &boxes,
                 weather: &self.scenario.weather,
@@ -420,6 +421,12 @@ impl Simulation {
                 &ego,
                 dt as f64,
                 k + 1 == substeps,
+            );
+            let wheels = self.truck.wheel_positions(&self.physics);
+            let condition = self.scenario.road.condition;
+            let terrain = &self.world.terrain;
+            self.truck.set_grip(
+                wheels.map(|p| condition.grip(terrain.surface_at(p.x as f64, p.y as f64))),
             );
             self.truck.step(&mut self.physics, act, dt);
             collided_now |= self.truck.in_collision(&self.physics);
@@ -604,5 +611,40 @@ mod tests {
             .map(|c| f32::from_le_bytes([c[8], c[9], c[10], c[11]]))
             .fold(f32::MAX, f32::min);
         assert!(z_min < -5.0 && z_min > -12.0, "lowest point z {z_min}");
+    }
+
+    #[test]
+    fn a_slippery_road_lengthens_the_braking_distance() {
+        use crate::scenario::RoadCondition;
+        let mut distances = Vec::new();
+        for condition in [RoadCondition::Dry, RoadCondition::Wet, RoadCondition::Muddy] {
+            let mut scn = short();
+            scn.lidar.clear();
+            scn.traffic = Default::default();
+            scn.road.condition = condition;
+            let mut sim = Simulation::new(scn, 3).expect("world");
+            let go = Actuation {
+                throttle: 1.0,
+                ..Default::default()
+            };
+            while sim.truck.speed(&sim.physics) < 9.0 {
+                sim.step(go);
+                assert!(sim.tick < 400, "{condition:?}: never reached 9 m/s");
+            }
+            let start = sim.ego_pose().translation;
+            let stop = Actuation {
+                brake: 1.0,
+                ..Default::default()
+            };
+            while sim.truck.speed(&sim.physics) > 0.2 {
+                sim.step(stop);
+                assert!(sim.tick < 800, "{condition:?}: never stopped");
+            }
+            distances.push((sim.ego_pose().translation - start).length());
+        }
+        assert!(
+            distances[0] < distances[1] && distances[1] < distances[2],
+            "dry, wet, muddy: {distances:?}"
+        );
     }
 }

@@ -243,6 +243,9 @@ pub struct Traffic {
     lane_obstacles: Vec<Vec<(f64, f64)>>,
     /// Grade of each lane, per lane point (rise over run).
     grades: Vec<Vec<f64>>,
+    /// Road friction over the dry value: drivers brake more gently and
+    /// keep longer gaps on a slippery road.
+    grip_ratio: f64,
 }
 
 /// The lane pose at distance `s`: position, heading, grade.
@@ -426,6 +429,10 @@ impl Traffic {
             ego_hints: vec![None; world.lanes.len()],
             lane_obstacles: Vec::new(),
             grades,
+            grip_ratio: scn.road.condition.grip(crate::world::Surface::Road).0 as f64
+                / crate::scenario::RoadCondition::Dry
+                    .grip(crate::world::Surface::Road)
+                    .0 as f64,
             agents,
         };
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
@@ -519,7 +526,7 @@ impl Traffic {
             let mut front: Option<(f64, f64)> = None; // rear s and speed of the agent ahead
             for &i in &order {
                 let agent = &self.agents[i];
-                let spec = agent.spec();
+                let spec = adjusted(agent.spec(), self.grip_ratio);
                 if agent.activity == Activity::Waiting {
                     // Enter once the lane's start is clear of everything: the
                     // entering machine spans [0, length], everything else must
@@ -653,6 +660,15 @@ fn agent_speed_headway(spec: &MachineSpec, agents: &[Agent]) -> f64 {
     agents.last().map_or(0.0, |a| a.v * spec.headway_s)
 }
 
+/// A machine's IDM parameters on a road with `grip_ratio` of the dry
+/// friction: comfortable deceleration scaled down, headway stretched.
+fn adjusted(mut spec: MachineSpec, grip_ratio: f64) -> MachineSpec {
+    let r = grip_ratio.clamp(0.2, 1.0);
+    spec.decel *= r;
+    spec.headway_s /= r.sqrt();
+    spec
+}
+
 /// Gives the agent's body its pose when the agent is on the road within
 /// [`PHYSICS_RADIUS_M`] of the ego, and disables it otherwise. A body that
 /// is (re)enabled, or `teleport`ed, jumps to the pose; an active one is
@@ -775,6 +791,16 @@ mod tests {
             "never closer than the standstill gap: {min_gap}"
         );
         assert!((v - v_lead).abs() < 0.05, "matches the leader's speed: {v}");
+    }
+
+    #[test]
+    fn on_a_wet_road_agents_brake_gentler_and_keep_longer_gaps() {
+        let dry = MachineKind::HaulTruck.spec();
+        let wet = adjusted(dry, 0.45 / 0.65);
+        assert!(wet.decel < dry.decel && wet.headway_s > dry.headway_s);
+        let gap = |s: &MachineSpec| s.min_gap_m + 10.0 * s.headway_s;
+        assert!(gap(&wet) > gap(&dry) + 5.0, "{} vs {}", gap(&wet), gap(&dry));
+        assert_eq!(adjusted(dry, 1.0), dry);
     }
 
     #[test]

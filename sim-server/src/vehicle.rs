@@ -119,6 +119,8 @@ pub struct Truck {
     prev_speed: f32,
     accel: f32,
     spin_rates: [f32; 4],
+    /// Friction coefficient and rolling resistance under each wheel.
+    grip: [(f32, f32); 4],
 }
 
 impl Truck {
@@ -184,6 +186,7 @@ impl Truck {
                 &tuning,
             );
         }
+        let (spec_friction, spec_rr) = (spec.friction, spec.rolling_resistance);
         Truck {
             spec,
             payload_kg,
@@ -194,7 +197,22 @@ impl Truck {
             prev_speed: 0.0,
             accel: 0.0,
             spin_rates: [0.0; 4],
+            grip: [(spec_friction, spec_rr); 4],
         }
+    }
+
+    /// Sets the friction coefficient and rolling resistance under each
+    /// wheel (in `WHEEL_NAMES` order) for the next steps.
+    pub fn set_grip(&mut self, grip: [(f32, f32); 4]) {
+        self.grip = grip;
+    }
+
+    /// World positions of the wheels' centres (where the ground under them
+    /// is looked up).
+    pub fn wheel_positions(&self, world: &PhysicsWorld) -> [Vector; 4] {
+        let pose = world.bodies[self.body].position();
+        let w = self.controller.wheels();
+        [0, 1, 2, 3].map(|i| pose * w[i].chassis_connection_point_cs)
     }
 
     /// Total mass (kg).
@@ -250,11 +268,13 @@ impl Truck {
         // resistance always.
         let retard = spec.max_retarder_force_n.min(spec.retarder_power_w / v_abs);
         let brake_force = act.brake.clamp(0.0, 1.0) * (retard + spec.max_service_brake_force_n);
-        let rolling = spec.rolling_resistance * weight;
         let braking = act.brake > 0.0 || drive == 0.0;
 
         for (i, w) in self.controller.wheels_mut().iter_mut().enumerate() {
             let front = i < 2;
+            let (mu, rr) = self.grip[i];
+            w.friction_slip = mu;
+            let rolling = rr * weight;
             w.steering = if front { self.steer_angle } else { 0.0 };
             if braking {
                 w.engine_force = 0.0;
