@@ -293,10 +293,19 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
 }
 
 /// Headless closed loop (route follower in-process) on `scenario` with
-/// its LiDARs cast on `threads` threads. Returns (simulated s per wall s,
+/// its LiDARs cast (and, with `cameras`, its cameras rendered) on
+/// `threads` threads. Returns (simulated s per wall s,
 /// rays cast per wall s).
-pub fn suite_speed(scenario: &str, threads: usize, seconds: f64) -> anyhow::Result<(f64, f64)> {
-    let scn = Scenario::load(scenario)?;
+pub fn suite_speed(
+    scenario: &str,
+    threads: usize,
+    seconds: f64,
+    cameras: bool,
+) -> anyhow::Result<(f64, f64)> {
+    let mut scn = Scenario::load(scenario)?;
+    if !cameras {
+        scn.camera.clear();
+    }
     let rays_per_tick: usize = scn
         .lidar
         .iter()
@@ -318,6 +327,12 @@ pub fn suite_speed(scenario: &str, threads: usize, seconds: f64) -> anyhow::Resu
             lidar: vec![],
         };
         let c = policy.act(&obs);
+        // As the simulator process does: the cameras due, rendered and
+        // encoded.
+        let due = sim.cameras_due();
+        if !due.is_empty() {
+            sim.render_cameras(&due, true);
+        }
         let (report, _) = sim.step(Actuation {
             steer: c.steer as f32,
             throttle: c.throttle as f32,

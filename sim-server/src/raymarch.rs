@@ -80,7 +80,9 @@ impl TerrainRaycaster {
             inv: [inv(dir[0]), inv(dir[1])],
         };
         let top = self.levels.len() - 1;
-        self.node(&ray, top, 0, 0, 0.0, max_t)
+        let cells = self.n - 1;
+        let (a, b) = self.clip(&ray, [0, 0, cells, cells], (0.0, max_t))?;
+        self.node(&ray, top, 0, 0, a, b)
     }
 
     /// `t` interval of the ray inside the x/y box of cells
@@ -123,6 +125,8 @@ impl TerrainRaycaster {
         (a <= b).then_some((a, b))
     }
 
+    /// The ray in block `(cx, cy)` of `level` over `[t0, t1]`, the part of
+    /// the ray inside the block (the caller has clipped it).
     fn node(
         &self,
         ray: &Ray,
@@ -135,9 +139,7 @@ impl TerrainRaycaster {
         let (side, maxes) = &self.levels[level];
         let span = 1usize << level;
         let cells = self.n - 1;
-        let (cx0, cy0) = (cx * span, cy * span);
-        let (cx1, cy1) = (((cx + 1) * span).min(cells), ((cy + 1) * span).min(cells));
-        let (mut a, mut b) = self.clip(ray, [cx0, cy0, cx1, cy1], (t0, t1))?;
+        let (mut a, mut b) = (t0, t1);
         // Keep only the part of the interval where the ray is not above the
         // block's highest point: rising rays leave it, falling rays enter it.
         let top = maxes[cy * side + cx];
@@ -158,64 +160,109 @@ impl TerrainRaycaster {
         if level <= DDA_LEVEL {
             // Small blocks: walk their cells in ray order (a 2-D DDA)
             // rather than recurse; grazing rays spend their time here.
-            return self.walk(ray, [cx0, cy0, cx1, cy1], a, b);
+            let (cx0, cy0) = (cx * span, cy * span);
+            let (cx1, cy1) = (((cx + 1) * span).min(cells), ((cy + 1) * span).min(cells));
+            return self.walk(ray, 0, [cx0, cy0, cx1, cy1], a, b);
         }
+        // The four children meet at the block's mid lines: the ray crosses
+        // them at two times that cut [a, b] into at most three pieces, each
+        // in one child, already in ray order.
         let child_side = self.levels[level - 1].0;
-        let mut kids: [(f32, usize, usize); 4] = [(f32::INFINITY, 0, 0); 4];
-        let mut k = 0;
-        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-            let (kx, ky) = (2 * cx + dx, 2 * cy + dy);
-            if kx >= child_side || ky >= child_side {
+        let half = span / 2;
+        let (kx0, ky0) = (2 * cx, 2 * cy);
+        let xmid = self.x0 + ((kx0 + 1) * half) as f32 * self.res;
+        let ymid = self.y0 + ((ky0 + 1) * half) as f32 * self.res;
+        let cross = |axis: usize, mid: f32| {
+            let t = (mid - ray.o[axis]) * ray.inv[axis];
+            if t.is_finite() && t > a && t < b {
+                t
+            } else {
+                b
+            }
+        };
+        let (tx, ty) = (cross(0, xmid), cross(1, ymid));
+        let cuts = [a, tx.min(ty), tx.max(ty), b];
+        for w in cuts.windows(2) {
+            let (u, v) = (w[0], w[1]);
+            if v < u || (v == u && u != a) {
                 continue;
             }
-            let s = 1usize << (level - 1);
-            let (x1, y1) = (((kx + 1) * s).min(cells), ((ky + 1) * s).min(cells));
-            if let Some((ka, _)) = self.clip(ray, [kx * s, ky * s, x1, y1], (a, b)) {
-                kids[k] = (ka, kx, ky);
-                k += 1;
+            let tm = 0.5 * (u + v);
+            let px = ray.o[0] + ray.d[0] * tm;
+            let py = ray.o[1] + ray.d[1] * tm;
+            let kx = kx0 + usize::from(px >= xmid);
+            let ky = ky0 + usize::from(py >= ymid);
+            if kx < child_side
+                && ky < child_side
+                && let Some(hit) = self.node(ray, level - 1, kx, ky, u, v)
+            {
+                return Some(hit);
             }
         }
-        let kids = &mut kids[..k];
-        kids.sort_by(|p, q| p.0.total_cmp(&q.0));
-        kids.iter()
-            .find_map(|&(_, kx, ky)| self.node(ray, level - 1, kx, ky, a, b))
+        None
     }
 
-    /// Amanatides-Woo walk over the cells of `[cx0, cx1) x [cy0, cy1)` that
-    /// the ray crosses in `[a, b]`, in order, with the exact test in each
-    /// cell the ray is not entirely above.
-    fn walk(&self, ray: &Ray, cells: [usize; 4], a: f32, b: f32) -> Option<TerrainHit> {
+    /// Amanatides-Woo walk over the level-`level` cells of the region
+    /// `[cx0, cx1) x [cy0, cy1)` (in level-0 cells) that the ray crosses in
+    /// `[a, b]`, in order. Where the ray is not entirely above a cell's
+    /// highest point it walks that cell's finer cells the same way, down to
+    /// the exact test at level 0 (a hierarchical DDA). The caster walks
+    /// single cells (level 0): starting at 2 x 2 or 4 x 4 cells measured no
+    /// faster.
+    fn walk(
+        &self,
+        ray: &Ray,
+        level: usize,
+        cells: [usize; 4],
+        a: f32,
+        b: f32,
+    ) -> Option<TerrainHit> {
         let [cx0, cy0, cx1, cy1] = cells;
-        let maxes = &self.levels[0].1;
-        let side = self.levels[0].0;
-        let res = self.res;
+        let (side, maxes) = (&self.levels[level].0, &self.levels[level].1);
+        let span = 1usize << level;
+        let size = self.res * span as f32;
+        let cells0 = self.n - 1;
+        // The region in this level's cells.
+        let (lx0, ly0) = (cx0 / span, cy0 / span);
+        let (lx1, ly1) = (cx1.div_ceil(span), cy1.div_ceil(span));
         let cell_of = |axis: usize, t: f32, lo: usize, hi: usize| {
             let origin = if axis == 0 { self.x0 } else { self.y0 };
-            let c = ((ray.o[axis] + ray.d[axis] * t - origin) / res).floor();
+            let c = ((ray.o[axis] + ray.d[axis] * t - origin) / size).floor();
             (c.max(lo as f32) as usize).min(hi - 1)
         };
-        let mut ix = cell_of(0, a, cx0, cx1);
-        let mut iy = cell_of(1, a, cy0, cy1);
+        let mut ix = cell_of(0, a, lx0, lx1);
+        let mut iy = cell_of(1, a, ly0, ly1);
         let next = |axis: usize, c: usize| -> f32 {
             let d = ray.d[axis];
             if d.abs() < 1e-12 {
                 return f32::INFINITY;
             }
             let origin = if axis == 0 { self.x0 } else { self.y0 };
-            let edge = origin + (c + usize::from(d > 0.0)) as f32 * res;
+            let edge = origin + (c + usize::from(d > 0.0)) as f32 * size;
             (edge - ray.o[axis]) * ray.inv[axis]
         };
         let mut tx = next(0, ix);
         let mut ty = next(1, iy);
-        let (dtx, dty) = (res * ray.inv[0].abs(), res * ray.inv[1].abs());
+        let (dtx, dty) = (size * ray.inv[0].abs(), size * ray.inv[1].abs());
         let mut t = a;
         let z = |t: f32| ray.o[2] + ray.d[2] * t;
         loop {
             let exit = tx.min(ty).min(b).max(t);
-            if z(t).min(z(exit)) <= maxes[iy * side + ix]
-                && let Some(hit) = self.cell(ray, ix, iy, t, exit)
-            {
-                return Some(hit);
+            if z(t).min(z(exit)) <= maxes[iy * side + ix] {
+                let hit = if level == 0 {
+                    self.cell(ray, ix, iy, t, exit)
+                } else {
+                    let region = [
+                        ix * span,
+                        iy * span,
+                        ((ix + 1) * span).min(cells0),
+                        ((iy + 1) * span).min(cells0),
+                    ];
+                    self.walk(ray, level - 1, region, t, exit)
+                };
+                if hit.is_some() {
+                    return hit;
+                }
             }
             if exit >= b {
                 return None;
@@ -223,11 +270,11 @@ impl TerrainRaycaster {
             if tx <= ty {
                 if ray.d[0] > 0.0 {
                     ix += 1;
-                    if ix >= cx1 {
+                    if ix >= lx1 {
                         return None;
                     }
                 } else {
-                    if ix == cx0 {
+                    if ix == lx0 {
                         return None;
                     }
                     ix -= 1;
@@ -237,11 +284,11 @@ impl TerrainRaycaster {
             } else {
                 if ray.d[1] > 0.0 {
                     iy += 1;
-                    if iy >= cy1 {
+                    if iy >= ly1 {
                         return None;
                     }
                 } else {
-                    if iy == cy0 {
+                    if iy == ly0 {
                         return None;
                     }
                     iy -= 1;
@@ -332,9 +379,11 @@ struct Ray {
 }
 
 /// Pyramid levels at and below which a block's cells are walked in order
-/// instead of descended into (level 5: blocks of 32 x 32 cells; measured
-/// against levels 1 and 3 with `mineloop-perf sensors`).
-const DDA_LEVEL: usize = 5;
+/// instead of descended into (level 3: blocks of 8 x 8 cells). Measured
+/// with `mineloop-perf sensors` on the four corner OS2-128s, two threads:
+/// levels 2 to 7 with walks starting at levels 0 to 2 all fell within 5 %
+/// of this choice, with 5.17 M rays/s the best.
+const DDA_LEVEL: usize = 3;
 
 #[cfg(test)]
 mod tests {

@@ -799,7 +799,12 @@ mod tests {
         let wet = adjusted(dry, 0.45 / 0.65);
         assert!(wet.decel < dry.decel && wet.headway_s > dry.headway_s);
         let gap = |s: &MachineSpec| s.min_gap_m + 10.0 * s.headway_s;
-        assert!(gap(&wet) > gap(&dry) + 5.0, "{} vs {}", gap(&wet), gap(&dry));
+        assert!(
+            gap(&wet) > gap(&dry) + 5.0,
+            "{} vs {}",
+            gap(&wet),
+            gap(&dry)
+        );
         assert_eq!(adjusted(dry, 1.0), dry);
     }
 

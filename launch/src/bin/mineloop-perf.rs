@@ -210,21 +210,27 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
         "## Full sensor suite: 4 x OS2-128 (128 x 1024, 10 Hz) + 6 cameras (1920 x 1080, 2 Hz, JPEG), headless closed loop, median of 3"
     );
     println!();
-    println!("| threads | sim s / wall s | M rays / s | vs 1 thread |");
-    println!("| ---: | ---: | ---: | ---: |");
-    let mut one = None;
-    for threads in [1, cores.max(2)] {
-        let mut speeds = Vec::new();
-        let mut rays = Vec::new();
-        for _ in 0..3 {
-            let (s, r) = suite_speed("haul-road-full-suite", threads, seconds)?;
-            speeds.push(s);
-            rays.push(r);
+    println!("| sensors | threads | sim s / wall s | M rays / s | vs 1 thread |");
+    println!("| --- | ---: | ---: | ---: | ---: |");
+    for (label, cameras) in [("LiDARs only", false), ("LiDARs and cameras", true)] {
+        let mut one = None;
+        for threads in [1, cores.max(2)] {
+            let mut speeds = Vec::new();
+            let mut rays = Vec::new();
+            for _ in 0..3 {
+                let (s, r) = suite_speed("haul-road-full-suite", threads, seconds, cameras)?;
+                speeds.push(s);
+                rays.push(r);
+            }
+            let (s, _) = median_p99(&speeds);
+            let (r, _) = median_p99(&rays);
+            let base = *one.get_or_insert(r);
+            println!(
+                "| {label} | {threads} | {s:.2} | {:.2} | {:.2} |",
+                r / 1e6,
+                r / base
+            );
         }
-        let (s, _) = median_p99(&speeds);
-        let (r, _) = median_p99(&rays);
-        let base = *one.get_or_insert(r);
-        println!("| {threads} | {s:.2} | {:.2} | {:.2} |", r / 1e6, r / base);
     }
     println!();
     println!(
