@@ -379,6 +379,94 @@ fn calibration(cam: &crate::camera::Camera, sim_time_ns: u64) -> fg::CameraCalib
     }
 }
 
+/// Publishes the tick's finished LiDAR sweeps and the camera frames due
+/// (rendered and encoded on every core), with each camera's calibration;
+/// returns what the frame bundle lists.
+fn publish_sensors(
+    pubs: &mut Publishers,
+    sim: &Simulation,
+    sweeps: Vec<crate::sim::Sweep>,
+    att: Attachment,
+) -> Result<Vec<v1::SensorCapture>, ServerError> {
+    let tick = att.tick;
+    let dt = sim.dt();
+    let mut captures = Vec::new();
+    for sw in sweeps {
+        let id = sim.lidars[sw.sensor].spec.id.clone();
+        let topic = Topic::Lidar(id.clone());
+        pubs.put(&topic, &point_cloud(sim, sw.sensor, sw.data), att)?;
+        captures.push(v1::SensorCapture {
+            sensor_id: id,
+            kind: "lidar".into(),
+            key: topic.suffix(),
+            stamp: Some(stamp(tick, att.sim_time_ns)),
+            seq: sw.seq,
+        });
+    }
+    for crate::sim::RenderedFrame {
+        camera: i,
+        frame,
+        jpeg,
+    } in sim.render_cameras(&sim.cameras_due(), true)
+    {
+        let cam = &sim.cameras[i];
+        let id = cam.spec.id.clone();
+        let ts = Some(mineloop_protocol::duration_to_timestamp(
+            Duration::from_nanos(att.sim_time_ns),
+        ));
+        let topic = if cam.spec.format == "rgb8" {
+            let t = Topic::CameraImage(id.clone());
+            pubs.put(
+                &t,
+                &fg::RawImage {
+                    timestamp: ts,
+                    frame_id: id.clone(),
+                    width: frame.width,
+                    height: frame.height,
+                    encoding: "rgb8".into(),
+                    step: frame.width * 3,
+                    data: frame.rgb,
+                },
+                att,
+            )?;
+            t
+        } else {
+            let data = jpeg
+                .unwrap_or_else(|| crate::camera::jpeg(&frame))
+                .map_err(|message| ServerError::Camera {
+                    camera: id.clone(),
+                    message,
+                })?;
+            let t = Topic::CameraCompressed(id.clone());
+            pubs.put(
+                &t,
+                &fg::CompressedImage {
+                    timestamp: ts,
+                    frame_id: id.clone(),
+                    data,
+                    format: "jpeg".into(),
+                },
+                att,
+            )?;
+            t
+        };
+        pubs.put(
+            &Topic::CameraCalibration(id.clone()),
+            &calibration(cam, att.sim_time_ns),
+            att,
+        )?;
+        let every = (1.0 / (cam.spec.rate_hz * dt)).round().max(1.0) as u64;
+        captures.push(v1::SensorCapture {
+            sensor_id: id,
+            kind: "camera".into(),
+            key: topic.suffix(),
+            stamp: Some(stamp(tick, att.sim_time_ns)),
+            seq: tick / every,
+        });
+    }
+    Ok(captures)
+}
+
 /// Runs one episode of `sim` over Zenoh until it ends or `stop` is set.
 pub fn serve(
     mut sim: Simulation,
@@ -545,80 +633,7 @@ pub fn serve(
             pubs.put(&Topic::GtAgents, &agent_states(&sim), att)?;
             pubs.put(&Topic::GtAgentsScene, &agents_scene(&sim), att)?;
         }
-        let mut captures = Vec::new();
-        for sw in sweeps.drain(..) {
-            let id = sim.lidars[sw.sensor].spec.id.clone();
-            let topic = Topic::Lidar(id.clone());
-            pubs.put(&topic, &point_cloud(&sim, sw.sensor, sw.data), att)?;
-            captures.push(v1::SensorCapture {
-                sensor_id: id,
-                kind: "lidar".into(),
-                key: topic.suffix(),
-                stamp: Some(stamp(tick, att.sim_time_ns)),
-                seq: sw.seq,
-            });
-        }
-        for crate::sim::RenderedFrame {
-            camera: i,
-            frame,
-            jpeg,
-        } in sim.render_cameras(&sim.cameras_due(), true)
-        {
-            let cam = &sim.cameras[i];
-            let id = cam.spec.id.clone();
-            let ts = Some(mineloop_protocol::duration_to_timestamp(
-                Duration::from_nanos(att.sim_time_ns),
-            ));
-            let topic = if cam.spec.format == "rgb8" {
-                let t = Topic::CameraImage(id.clone());
-                pubs.put(
-                    &t,
-                    &fg::RawImage {
-                        timestamp: ts,
-                        frame_id: id.clone(),
-                        width: frame.width,
-                        height: frame.height,
-                        encoding: "rgb8".into(),
-                        step: frame.width * 3,
-                        data: frame.rgb,
-                    },
-                    att,
-                )?;
-                t
-            } else {
-                let data = jpeg
-                    .unwrap_or_else(|| crate::camera::jpeg(&frame))
-                    .map_err(|message| ServerError::Camera {
-                        camera: id.clone(),
-                        message,
-                    })?;
-                let t = Topic::CameraCompressed(id.clone());
-                pubs.put(
-                    &t,
-                    &fg::CompressedImage {
-                        timestamp: ts,
-                        frame_id: id.clone(),
-                        data,
-                        format: "jpeg".into(),
-                    },
-                    att,
-                )?;
-                t
-            };
-            pubs.put(
-                &Topic::CameraCalibration(id.clone()),
-                &calibration(cam, att.sim_time_ns),
-                att,
-            )?;
-            let every = (1.0 / (cam.spec.rate_hz * dt)).round().max(1.0) as u64;
-            captures.push(v1::SensorCapture {
-                sensor_id: id,
-                kind: "camera".into(),
-                key: topic.suffix(),
-                stamp: Some(stamp(tick, att.sim_time_ns)),
-                seq: tick / every,
-            });
-        }
+        let captures = publish_sensors(&mut pubs, &sim, std::mem::take(&mut sweeps), att)?;
         let bundle = v1::FrameBundle {
             stamp: Some(stamp(tick, att.sim_time_ns)),
             ego: Some(ego),
