@@ -447,18 +447,7 @@ fn cmd_view(a: &mineloop_recorder::live::ViewArgs) -> anyhow::Result<()> {
 }
 
 fn cmd_recover(file: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
-    let s = mineloop_recorder::recover(file, out)?;
-    println!(
-        "recovered {} messages on {} channels ({} schemas) to {}",
-        s.messages,
-        s.channels,
-        s.schemas,
-        out.display()
-    );
-    match s.damage {
-        Some(d) => println!("the input was damaged; copied everything before: {d}"),
-        None => println!("the input was intact"),
-    }
+    print!("{}", mineloop_recorder::recover(file, out)?);
     Ok(())
 }
 

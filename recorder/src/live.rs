@@ -300,10 +300,7 @@ impl LiveView {
     }
 
     fn advertise(&mut self, key: &str) -> Option<Arc<RawChannel>> {
-        let topic = match self.keys.suffix_of(key) {
-            Some(suffix) => format!("/{suffix}"),
-            None => format!("/{}", key.trim_start_matches('/')),
-        };
+        let topic = crate::sink::topic_of_key(&self.keys, key);
         let schema = self
             .keys
             .topic_of(key)

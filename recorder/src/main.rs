@@ -118,18 +118,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             view_command(&args, &stop).context("live view failed")?;
         }
         Command::Recover { file, out } => {
-            let s = recover(&file, &out)?;
-            println!(
-                "recovered {} messages on {} channels ({} schemas) to {}",
-                s.messages,
-                s.channels,
-                s.schemas,
-                out.display()
-            );
-            match s.damage {
-                Some(d) => println!("the input was damaged; copied everything before: {d}"),
-                None => println!("the input was intact"),
-            }
+            print!("{}", recover(&file, &out)?);
         }
         Command::Info { file } => {
             let log = info(&file)?;

@@ -50,6 +50,26 @@ pub struct RecoverSummary {
     /// What stopped the copy before the end of the data section, if
     /// anything: the input's damage. `None` for an intact input.
     pub damage: Option<String>,
+    /// The recovered file.
+    pub output: PathBuf,
+}
+
+impl std::fmt::Display for RecoverSummary {
+    /// The report `mineloop recover` prints.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "recovered {} messages on {} channels ({} schemas) to {}",
+            self.messages,
+            self.channels,
+            self.schemas,
+            self.output.display()
+        )?;
+        match &self.damage {
+            Some(d) => writeln!(f, "the input was damaged; copied everything before: {d}"),
+            None => writeln!(f, "the input was intact"),
+        }
+    }
 }
 
 /// Copies the readable part of `input` into a new MCAP at `output`. The
@@ -86,6 +106,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
         schemas: 0,
         other_records: 0,
         damage: None,
+        output: output.to_path_buf(),
     };
     let mut reached_end = false;
     for record in Records::new(&bytes) {

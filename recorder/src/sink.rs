@@ -132,6 +132,16 @@ impl<W: Write + Seek> std::fmt::Debug for McapSink<W> {
     }
 }
 
+/// The MCAP (and live-view) topic of a Zenoh key of session `keys`: `/` +
+/// the suffix below `mineloop/<session>/`, or `/` + the whole key for a key
+/// outside the session.
+pub fn topic_of_key(keys: &Keys, key: &str) -> String {
+    match keys.suffix_of(key) {
+        Some(suffix) => format!("/{suffix}"),
+        None => format!("/{}", key.trim_start_matches('/')),
+    }
+}
+
 impl McapSink<BufWriter<File>> {
     /// Creates `path` (and its missing parent directories) and starts an
     /// MCAP recording of session `keys` in it.
@@ -188,10 +198,7 @@ impl<W: Write + Seek> McapSink<W> {
     /// The MCAP topic of a key: `/` + the suffix below `mineloop/<session>/`,
     /// or `/` + the whole key for a key outside the session.
     pub fn topic_for(&self, key: &str) -> String {
-        match self.keys.suffix_of(key) {
-            Some(suffix) => format!("/{suffix}"),
-            None => format!("/{}", key.trim_start_matches('/')),
-        }
+        topic_of_key(&self.keys, key)
     }
 
     /// Channel id and sequence number for the next message on `key`,
