@@ -254,42 +254,7 @@ pub fn headless_speed(lidar: Option<(u32, u32)>, seconds: f64) -> anyhow::Result
             }
         }
     }
-    let rays_per_tick: usize = scn
-        .lidar
-        .iter()
-        .map(|l| (l.beams * l.columns) as usize)
-        .sum();
-    let mut sim = Simulation::new(scn, 7)?;
-    let mut policy = RouteFollower::default();
-    policy.reset(&route_msg(&sim));
-    let ticks = (seconds / sim.dt()).round() as usize;
-    let start = Instant::now();
-    for _ in 0..ticks {
-        let obs = Observation {
-            bundle: FrameBundle {
-                ego: Some(ego_state(&sim)),
-                navigation: Some(navigation(&sim)),
-                ..Default::default()
-            },
-            lidar: vec![],
-        };
-        let c = policy.act(&obs);
-        let (report, _) = sim.step(Actuation {
-            steer: c.steer as f32,
-            throttle: c.throttle as f32,
-            brake: c.brake as f32,
-            reverse: false,
-        });
-        if report.ending.is_some() {
-            break;
-        }
-    }
-    let wall = start.elapsed().as_secs_f64();
-    let simulated = sim.tick as f64 * sim.dt();
-    Ok((
-        simulated / wall,
-        rays_per_tick as f64 * sim.tick as f64 / wall,
-    ))
+    drive_headless(scn, None, seconds)
 }
 
 /// Headless closed loop (route follower in-process) on `scenario` with
@@ -306,13 +271,28 @@ pub fn suite_speed(
     if !cameras {
         scn.camera.clear();
     }
+    drive_headless(scn, Some(threads), seconds)
+}
+
+/// Drives `scn` (seed 7) with the route follower in-process for `seconds`
+/// of simulated time or until the episode ends, rendering and encoding the
+/// cameras due on each tick as the simulator process does, with the LiDARs
+/// and cameras on `threads` threads (every core when `None`). Returns
+/// (simulated s per wall s, rays cast per wall s).
+fn drive_headless(
+    scn: Scenario,
+    threads: Option<usize>,
+    seconds: f64,
+) -> anyhow::Result<(f64, f64)> {
     let rays_per_tick: usize = scn
         .lidar
         .iter()
         .map(|l| (l.beams * l.columns) as usize)
         .sum();
     let mut sim = Simulation::new(scn, 7)?;
-    sim.lidar_threads = threads;
+    if let Some(t) = threads {
+        sim.lidar_threads = t;
+    }
     let mut policy = RouteFollower::default();
     policy.reset(&route_msg(&sim));
     let ticks = (seconds / sim.dt()).round() as usize;
@@ -327,8 +307,6 @@ pub fn suite_speed(
             lidar: vec![],
         };
         let c = policy.act(&obs);
-        // As the simulator process does: the cameras due, rendered and
-        // encoded.
         let due = sim.cameras_due();
         if !due.is_empty() {
             sim.render_cameras(&due, true);
@@ -402,9 +380,8 @@ pub fn weather_returns(
     let mut sim = Simulation::new(scn, 7)?;
     let (mut all, mut near, mut far) = (0, 0, 0);
     for sw in sim.initial_sweeps() {
-        for c in sw.data.chunks(mineloop_sim::lidar::POINT_STRIDE) {
-            let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
-            let r = (f(0) * f(0) + f(4) * f(4) + f(8) * f(8)).sqrt();
+        for (p, _) in mineloop_sim::lidar::unpack(&sw.data) {
+            let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
             all += 1;
             near += usize::from(r < 10.0);
             far += usize::from(r > 50.0);

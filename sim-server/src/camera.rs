@@ -597,9 +597,8 @@ mod tests {
         let ego = sim.ego_pose();
         let world_from_lidar = ego * sim.lidars[0].mount;
         let (mut on, mut red) = (0, 0);
-        for c in sweeps[0].data.chunks(crate::lidar::POINT_STRIDE) {
-            let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
-            let w = world_from_lidar * Vector::new(f(0), f(4), f(8));
+        for (p, _) in crate::lidar::unpack(&sweeps[0].data) {
+            let w = world_from_lidar * Vector::new(p[0], p[1], p[2]);
             let l = truck.pose.inverse() * w;
             if l.x.abs() > spec.length_m as f32 / 2.0 + 0.05
                 || l.y.abs() > spec.width_m as f32 / 2.0 + 0.05

@@ -319,6 +319,18 @@ impl ColumnCaster<'_> {
     }
 }
 
+/// The points of packed sweep data (see [`POINT_STRIDE`]):
+/// `[x, y, z, intensity, t]` in the sensor frame, and the ring.
+pub fn unpack(data: &[u8]) -> impl Iterator<Item = ([f32; 5], u16)> + '_ {
+    data.chunks_exact(POINT_STRIDE).map(|c| {
+        let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+        (
+            [f(0), f(4), f(8), f(12), f(16)],
+            u16::from_le_bytes([c[20], c[21]]),
+        )
+    })
+}
+
 /// One standard normal sample (Box-Muller) from the episode's RNG.
 fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
     let u1: f32 = rng.random_range(f32::EPSILON..1.0);
@@ -365,17 +377,8 @@ mod tests {
         }
     }
 
-    /// (x, y, z, intensity, t, ring) of every point.
     fn points(data: &[u8]) -> Vec<([f32; 5], u16)> {
-        data.chunks(POINT_STRIDE)
-            .map(|c| {
-                let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
-                (
-                    [f(0), f(4), f(8), f(12), f(16)],
-                    u16::from_le_bytes([c[20], c[21]]),
-                )
-            })
-            .collect()
+        unpack(data).collect()
     }
 
     /// One full sweep from `world_from_ego`, in `chunks` rolling steps with

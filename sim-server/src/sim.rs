@@ -605,10 +605,8 @@ mod tests {
         assert!(s.count >= 7 * 64 && s.count < 16 * 64, "points {}", s.count);
         assert_eq!(s.data.len(), s.count * crate::lidar::POINT_STRIDE);
         // Ground points below the sensor lie about the mount height down.
-        let z_min = s
-            .data
-            .chunks(crate::lidar::POINT_STRIDE)
-            .map(|c| f32::from_le_bytes([c[8], c[9], c[10], c[11]]))
+        let z_min = crate::lidar::unpack(&s.data)
+            .map(|(p, _)| p[2])
             .fold(f32::MAX, f32::min);
         assert!(z_min < -5.0 && z_min > -12.0, "lowest point z {z_min}");
     }

@@ -743,6 +743,17 @@ mod tests {
         }
     }
 
+    /// The ego parked far off the lanes: agents only see each other.
+    fn far_ego() -> EgoOnRoad {
+        EgoOnRoad {
+            x: 1e6,
+            y: 1e6,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+        }
+    }
+
     /// Bumper-to-bumper gaps between consecutive agents of each lane.
     fn lane_gaps(t: &Traffic) -> Vec<f64> {
         let mut gaps = Vec::new();
@@ -887,14 +898,7 @@ mod tests {
         let mut sim = Simulation::new(scn, 5).expect("world");
         let n = sim.traffic.agents.len();
         assert!(n >= 15, "{n} agents");
-        // The ego parked off the lanes (far away): agents only see each other.
-        let ego = EgoOnRoad {
-            x: 1e6,
-            y: 1e6,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-        };
+        let ego = far_ego();
         let mut reentries = 0;
         let mut was_waiting = vec![false; n];
         for step in 0..(900.0 / 0.02) as usize {
@@ -931,13 +935,7 @@ mod tests {
             }],
         );
         let mut sim = Simulation::new(scn, 2).expect("world");
-        let ego = EgoOnRoad {
-            x: 1e6,
-            y: 1e6,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-        };
+        let ego = far_ego();
         for _ in 0..(600.0 / 0.02) as usize {
             sim.traffic
                 .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
@@ -1019,13 +1017,10 @@ mod tests {
         let world_from_truck = truck.pose;
         let world_from_lidar = sim.ego_pose() * sim.lidars[0].mount;
         let spec = truck.spec();
-        let on_truck = sweeps[0]
-            .data
-            .chunks(crate::lidar::POINT_STRIDE)
-            .filter(|c| {
-                let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+        let on_truck = crate::lidar::unpack(&sweeps[0].data)
+            .filter(|(q, _)| {
                 let p =
-                    world_from_truck.inverse() * (world_from_lidar * Vector::new(f(0), f(4), f(8)));
+                    world_from_truck.inverse() * (world_from_lidar * Vector::new(q[0], q[1], q[2]));
                 p.x.abs() < spec.length_m as f32 / 2.0 + 0.05
                     && p.y.abs() < spec.width_m as f32 / 2.0 + 0.05
                     && p.z.abs() < spec.height_m as f32 / 2.0 + 0.05
