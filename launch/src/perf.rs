@@ -307,10 +307,7 @@ fn drive_headless(
             lidar: vec![],
         };
         let c = policy.act(&obs);
-        let due = sim.cameras_due();
-        if !due.is_empty() {
-            sim.render_cameras(&due, true);
-        }
+        sim.render_cameras(&sim.cameras_due(), true);
         let (report, _) = sim.step(Actuation {
             steer: c.steer as f32,
             throttle: c.throttle as f32,

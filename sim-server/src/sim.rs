@@ -261,6 +261,10 @@ impl Simulation {
     /// `jpeg` format are also JPEG-encoded, in the same threads.
     pub fn render_cameras(&self, which: &[usize], encode: bool) -> Vec<RenderedFrame> {
         use crate::camera::{DrawBox, Scene};
+        // Most ticks have no camera due: skip collecting the boxes.
+        if which.is_empty() {
+            return Vec::new();
+        }
         let ego = self.ego_on_road();
         let boxes: Vec<DrawBox> = self
             .traffic
