@@ -87,13 +87,7 @@ pub struct Footprint {
 }
 
 fn kind_color(kind: MachineKind, loaded: bool) -> [u8; 3] {
-    match (kind, loaded) {
-        (MachineKind::HaulTruck, false) => [255, 200, 20],
-        (MachineKind::HaulTruck, true) => [220, 140, 0],
-        (MachineKind::LightVehicle, _) => [250, 250, 250],
-        (MachineKind::Boulder, _) => [110, 100, 90],
-        (MachineKind::BrokenDownTruck, _) => [230, 40, 30],
-    }
+    mineloop_sim::traffic::display_color(kind, loaded).map(|v| (v * 255.0).round() as u8)
 }
 
 /// The agents of a simulation at its current tick.
@@ -207,7 +201,7 @@ pub fn render(
             c.line(seg, 0.6, [225, 225, 225]);
         }
     }
-    let route: Vec<(f64, f64)> = world.route.points.iter().map(|p| (p.x, p.y)).collect();
+    let route: Vec<(f64, f64)> = world.route().points.iter().map(|p| (p.x, p.y)).collect();
     c.line(&route, 1.0, [240, 200, 40]);
     for a in agents {
         // Fill the oriented rectangle with dots on a grid finer than a pixel.
@@ -234,7 +228,7 @@ pub fn render(
             .collect();
         c.line(&traj, 1.6, [220, 30, 30]);
     }
-    if let (Some(s), Some(g)) = (world.route.points.first(), world.route.points.last()) {
+    if let (Some(s), Some(g)) = (world.route().points.first(), world.route().points.last()) {
         c.dot(s.x, s.y, 6.0, [40, 200, 60]);
         c.dot(g.x, g.y, 6.0, [40, 90, 230]);
     }

@@ -61,7 +61,7 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
             metadata: vec![],
             cubes: vec![],
             lines: vec![
-                line(along(&sim.world.route), color(1.0, 0.8, 0.0)),
+                line(along(sim.world.route()), color(1.0, 0.8, 0.0)),
                 line(along(road), color(0.6, 0.6, 0.6)),
                 line(edge(1.0), color(0.9, 0.9, 0.9)),
                 line(edge(-1.0), color(0.9, 0.9, 0.9)),
@@ -132,19 +132,13 @@ pub fn agent_states(sim: &Simulation) -> v1::AgentStates {
     }
 }
 
-/// The agents as boxes, one entity replaced every tick: haul trucks
-/// yellow (loaded darker), light vehicles white, obstacles grey or red.
+/// The agents as boxes in their display colours
+/// (`traffic::display_color`), one entity replaced every tick.
 pub fn agents_scene(sim: &Simulation) -> fg::SceneUpdate {
     let cubes = on_road(sim)
         .map(|a| {
             let spec = a.spec();
-            let c = match (a.kind, a.loaded) {
-                (MachineKind::HaulTruck, false) => color(1.0, 0.78, 0.05),
-                (MachineKind::HaulTruck, true) => color(0.85, 0.55, 0.0),
-                (MachineKind::LightVehicle, _) => color(0.95, 0.95, 0.95),
-                (MachineKind::Boulder, _) => color(0.45, 0.4, 0.35),
-                (MachineKind::BrokenDownTruck, _) => color(0.9, 0.15, 0.1),
-            };
+            let [r, g, b] = crate::traffic::display_color(a.kind, a.loaded);
             fg::CubePrimitive {
                 pose: Some(pose_msg(&a.pose)),
                 size: Some(fg::Vector3 {
@@ -152,7 +146,7 @@ pub fn agents_scene(sim: &Simulation) -> fg::SceneUpdate {
                     y: spec.width_m,
                     z: spec.height_m,
                 }),
-                color: Some(c),
+                color: Some(color(r as f64, g as f64, b as f64)),
             }
         })
         .collect();

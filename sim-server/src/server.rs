@@ -241,7 +241,7 @@ pub fn ego_state(sim: &Simulation) -> v1::EgoState {
 /// Builds the navigation command of the current tick: the next checkpoint
 /// as target point and a command from the turn ahead of the truck.
 pub fn navigation(sim: &Simulation) -> v1::NavigationCommand {
-    let route = &sim.world.route;
+    let route = &sim.world.route();
     let s = sim.projection.s;
     let target = route
         .checkpoints()
@@ -287,7 +287,7 @@ pub fn navigation(sim: &Simulation) -> v1::NavigationCommand {
 
 /// The route message.
 pub fn route_msg(sim: &Simulation) -> v1::Route {
-    let r = &sim.world.route;
+    let r = &sim.world.route();
     v1::Route {
         name: sim.scenario.name.clone(),
         points: r

@@ -129,7 +129,7 @@ impl Simulation {
                 .friction(0.8),
         );
 
-        let start = world.route.points[0];
+        let start = world.route().points[0];
         let spawn = Pose::from_parts(
             Vector::new(start.x as f32, start.y as f32, start.z as f32 + 0.05),
             Rotation::from_rotation_z(start.heading as f32),
@@ -163,7 +163,7 @@ impl Simulation {
                 width_m: truck.spec.width_m as f64,
             },
         );
-        let projection = world.route.project(start.x, start.y, None);
+        let projection = world.route().project(start.x, start.y, None);
         let road_projection = world.road.project(start.x, start.y, None);
         let terrain_caster = TerrainRaycaster::new(&world.terrain);
         let mut sim = Simulation {
@@ -226,7 +226,7 @@ impl Simulation {
 
     /// Route completion in [0, 1].
     pub fn route_completion(&self) -> f64 {
-        let len = self.world.route.length();
+        let len = self.world.route().length();
         if len > 0.0 {
             (self.max_progress / len).clamp(0.0, 1.0)
         } else {
@@ -280,7 +280,8 @@ impl Simulation {
                 DrawBox {
                     pose: a.pose,
                     half: [s.length_m, s.width_m, s.height_m].map(|v| v as f32 / 2.0),
-                    color: crate::traffic::display_color(a.kind, a.loaded),
+                    // The renderer shades in linear light.
+                    color: crate::traffic::display_color(a.kind, a.loaded).map(|v| v.powf(2.2)),
                 }
             })
             .collect();
@@ -444,7 +445,7 @@ impl Simulation {
         let p = self.ego_pose().translation;
         self.projection =
             self.world
-                .route
+                .route()
                 .project(p.x as f64, p.y as f64, Some(self.projection.index));
         self.max_progress = self.max_progress.max(self.projection.s);
         self.road_projection =
@@ -467,7 +468,7 @@ impl Simulation {
         report.collided = collided_now && !self.in_collision;
         self.in_collision = collided_now;
 
-        let goal_gap = self.world.route.length() - self.projection.s;
+        let goal_gap = self.world.route().length() - self.projection.s;
         report.ending = if collided_now {
             Some(Ending::Collision)
         } else if goal_gap < 2.0 && !off_road {
@@ -480,7 +481,7 @@ impl Simulation {
             None
         };
         if report.ending == Some(Ending::RouteCompleted) {
-            self.max_progress = self.world.route.length();
+            self.max_progress = self.world.route().length();
         }
         (report, sweeps)
     }
@@ -533,7 +534,7 @@ mod tests {
     #[test]
     fn truck_settles_on_its_wheels_at_the_route_start() {
         let sim = Simulation::new(short(), 3).expect("world");
-        let start = sim.world.route.points[0];
+        let start = sim.world.route().points[0];
         let p = sim.ego_pose().translation;
         assert!(
             (p.z as f64 - start.z).abs() < 0.15,

@@ -633,16 +633,17 @@ impl Traffic {
     }
 }
 
-/// Display colour (linear RGB) of a machine: haul trucks yellow (loaded a
-/// deeper amber), light vehicles white, boulders grey, a broken-down truck
-/// red.
+/// Display colour (sRGB, 0 to 1) of a machine, shared by the Foxglove
+/// scene, the bird's-eye picture and the cameras: haul trucks yellow
+/// (loaded a deeper amber), light vehicles white, boulders grey, a
+/// broken-down truck red.
 pub fn display_color(kind: MachineKind, loaded: bool) -> [f32; 3] {
     match (kind, loaded) {
-        (MachineKind::HaulTruck, false) => [0.85, 0.62, 0.02],
-        (MachineKind::HaulTruck, true) => [0.7, 0.4, 0.0],
-        (MachineKind::LightVehicle, _) => [0.85, 0.85, 0.85],
-        (MachineKind::Boulder, _) => [0.25, 0.22, 0.2],
-        (MachineKind::BrokenDownTruck, _) => [0.75, 0.08, 0.05],
+        (MachineKind::HaulTruck, false) => [1.0, 0.78, 0.05],
+        (MachineKind::HaulTruck, true) => [0.85, 0.55, 0.0],
+        (MachineKind::LightVehicle, _) => [0.95, 0.95, 0.95],
+        (MachineKind::Boulder, _) => [0.45, 0.4, 0.35],
+        (MachineKind::BrokenDownTruck, _) => [0.9, 0.15, 0.1],
     }
 }
 

@@ -271,9 +271,14 @@ pub struct World {
     pub road: Route,
     /// The road's lanes: `[forward, reverse]`.
     pub lanes: [Lane; 2],
+}
+
+impl World {
     /// The ego's route: the forward lane's centreline, on the mine's
     /// traffic side.
-    pub route: Route,
+    pub fn route(&self) -> &Route {
+        &self.lanes[0].path
+    }
 }
 
 /// Resamples a polyline to `ROUTE_SPACING_M` steps (the last point kept),
@@ -564,7 +569,6 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             heights,
             surface,
         },
-        route: lanes[0].path.clone(),
         lanes,
         road: road_line,
     })
@@ -642,7 +646,8 @@ mod tests {
                 let w = generate(&scn, seed).expect("fits");
                 let [fwd, rev] = &w.lanes;
                 assert_eq!(
-                    w.route.points, fwd.path.points,
+                    w.route().points,
+                    fwd.path.points,
                     "the ego route is the forward lane"
                 );
                 let want = match side {
