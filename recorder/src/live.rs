@@ -29,9 +29,6 @@ use crate::record::DEFAULT_LISTEN;
 /// suggests.
 pub const DEFAULT_PORT: u16 = 8765;
 
-/// How often the stop flag and the deadline are checked.
-const POLL_INTERVAL: Duration = Duration::from_millis(100);
-
 /// How long the view stays up after the episode's final status, so that
 /// clients' queues drain.
 const END_LINGER: Duration = Duration::from_secs(1);
@@ -242,12 +239,8 @@ impl LiveView {
             if stop.load(Ordering::SeqCst) || ended_at.is_some_and(|t| t.elapsed() > END_LINGER) {
                 break;
             }
-            let wait = match opts.max_duration {
-                Some(max) => match max.checked_sub(started.elapsed()) {
-                    Some(left) if !left.is_zero() => left.min(POLL_INTERVAL),
-                    _ => break,
-                },
-                None => POLL_INTERVAL,
+            let Some(wait) = crate::record::next_wait(started, opts.max_duration) else {
+                break;
             };
             match subscriber.recv_timeout(wait) {
                 Ok(Some(sample)) => {

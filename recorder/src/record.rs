@@ -110,6 +110,18 @@ fn zenoh_err(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> RecordErro
     }
 }
 
+/// How long to wait for the next sample: [`POLL_INTERVAL`], or less when
+/// `max_duration` (counted from `started`) ends sooner; `None` once it has.
+pub(crate) fn next_wait(started: Instant, max_duration: Option<Duration>) -> Option<Duration> {
+    match max_duration {
+        Some(max) => match max.checked_sub(started.elapsed()) {
+            Some(left) if !left.is_zero() => Some(left.min(POLL_INTERVAL)),
+            _ => None,
+        },
+        None => Some(POLL_INTERVAL),
+    }
+}
+
 /// Whether `payload` on `key` is an `EpisodeStatus` in state `Finished`.
 /// A payload that does not decode is not the end of anything.
 pub fn is_episode_end(keys: &Keys, key: &str, payload: &[u8]) -> bool {
@@ -204,12 +216,8 @@ fn run<W: std::io::Write + std::io::Seek>(
         if stop.load(Ordering::SeqCst) {
             break StopReason::Stopped;
         }
-        let wait = match opts.max_duration {
-            Some(max) => match max.checked_sub(started.elapsed()) {
-                Some(left) if !left.is_zero() => left.min(POLL_INTERVAL),
-                _ => break StopReason::MaxDuration,
-            },
-            None => POLL_INTERVAL,
+        let Some(wait) = next_wait(started, opts.max_duration) else {
+            break StopReason::MaxDuration;
         };
         match subscriber.recv_timeout(wait) {
             Ok(Some(sample)) => {
