@@ -381,6 +381,18 @@ mod tests {
         unpack(data).collect()
     }
 
+    /// Two tiny colliders far away, so the casts take the generic pipeline
+    /// for machines (a scene has it once it holds more than the terrain and
+    /// the ego), then a step to build the query structures.
+    fn with_machines(world: &mut PhysicsWorld) {
+        for x in [150.0, -150.0] {
+            let b = world
+                .insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, 150.0, -50.0)));
+            world.insert_collider(ColliderBuilder::ball(0.1), Some(b));
+        }
+        world.step();
+    }
+
     /// One full sweep from `world_from_ego`, in `chunks` rolling steps with
     /// the ego moved by `step` metres along x between them.
     #[allow(clippy::too_many_arguments)]
@@ -535,14 +547,7 @@ mod tests {
             ColliderBuilder::cuboid(2.0, 2.0, 2.0).user_data(3),
             Some(body),
         );
-        // Two more colliders so the generic pipeline is used (terrain and ego
-        // normally count), far away.
-        for x in [150.0, -150.0] {
-            let b = world
-                .insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, 150.0, -50.0)));
-            world.insert_collider(ColliderBuilder::ball(0.1), Some(b));
-        }
-        world.step();
+        with_machines(&mut world);
         let mut lidar = Lidar::new(spec(64, 1024, 4.0));
         let pts = sweep(
             &world,
@@ -583,12 +588,7 @@ mod tests {
         let body =
             world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(60.5, 0.0, 10.0)));
         world.insert_collider(ColliderBuilder::cuboid(0.5, 80.0, 10.0), Some(body));
-        for x in [150.0, -150.0] {
-            let b = world
-                .insert_body(RigidBodyBuilder::fixed().translation(Vector::new(x, 150.0, -50.0)));
-            world.insert_collider(ColliderBuilder::ball(0.1), Some(b));
-        }
-        world.step();
+        with_machines(&mut world);
         let chunks = 10;
         let v = 20.0f32;
         let step = v * 0.1 / chunks as f32;
