@@ -455,8 +455,7 @@ impl Traffic {
                 // The ego moves well under a metre per physics step.
                 let pr = lane.path.project_within(ego.x, ego.y, *hint, 4, 8);
                 *hint = Some(pr.index);
-                let half = lane.path.points[pr.index].half_width;
-                (pr.lateral.abs() < half + ego.width_m / 2.0).then_some(EgoInLane {
+                overlaps(lane, &pr, ego.width_m).then_some(EgoInLane {
                     s: pr.s,
                     speed: ego.speed,
                 })
@@ -464,9 +463,8 @@ impl Traffic {
             .collect()
     }
 
-    /// Static obstacles on each lane: (s on the lane, length).
+    /// Static obstacles on each lane they overlap: (s on the lane, length).
     fn obstacles_in_lanes(&self, world: &World) -> Vec<Vec<(f64, f64)>> {
-        let road_len = world.road.length();
         world
             .lanes
             .iter()
@@ -476,12 +474,10 @@ impl Traffic {
                     .filter(|a| a.lane.is_none())
                     .filter_map(|a| {
                         let spec = a.spec();
-                        let p = world.road.at(a.s);
-                        let pr = lane.path.project(p.x, p.y, None);
-                        let half = lane.path.points[pr.index].half_width;
+                        let p = a.pose.translation;
+                        let pr = lane.path.project(p.x as f64, p.y as f64, None);
                         // Any overlap with the lane blocks it.
-                        (pr.lateral.abs() < half + spec.width_m / 2.0)
-                            .then_some((lane.s_of_road_s(a.s, road_len), spec.length_m))
+                        overlaps(lane, &pr, spec.width_m).then_some((pr.s, spec.length_m))
                     })
                     .collect()
             })
@@ -659,6 +655,12 @@ fn lane_loaded(lane: &Lane) -> bool {
 /// Headway gap at the speed of the last placed agent.
 fn agent_speed_headway(spec: &MachineSpec, agents: &[Agent]) -> f64 {
     agents.last().map_or(0.0, |a| a.v * spec.headway_s)
+}
+
+/// Whether a machine `width` wide, projected onto `lane` at `pr`, overlaps
+/// the lane.
+fn overlaps(lane: &Lane, pr: &crate::world::Projection, width: f64) -> bool {
+    pr.lateral.abs() < lane.path.points[pr.index].half_width + width / 2.0
 }
 
 /// A machine's IDM parameters on a road with `grip_ratio` of the dry
@@ -959,6 +961,34 @@ mod tests {
             .filter(|a| a.lane == Some(0) && a.activity == Activity::Stopped)
             .count();
         assert!(stopped >= 2, "a queue forms behind it: {stopped}");
+    }
+
+    /// Regression: an obstacle was placed on lanes from its road-centreline
+    /// point, not its own position, so an obstacle in one lane blocked
+    /// both (the centreline overlaps both lanes).
+    #[test]
+    fn an_obstacle_in_one_lane_does_not_block_the_other() {
+        let scn = scenario(
+            TrafficSpec::default(),
+            vec![ObstacleSpec {
+                kind: ObstacleKind::BrokenDownTruck,
+                s_m: 500.0,
+                lateral_m: -7.0,
+            }],
+        );
+        let sim = Simulation::new(scn, 2).expect("world");
+        let blocked = &sim.traffic.lane_obstacles;
+        assert_eq!(blocked[0].len(), 1, "the forward (right) lane is blocked");
+        assert!(
+            blocked[1].is_empty(),
+            "the reverse lane is free: {blocked:?}"
+        );
+        // Where it is along the lane: 500 m of road from the lane's start.
+        let lane_s = sim.world.lanes[0].s_of_road_s(500.0, sim.world.road.length());
+        assert!(
+            (blocked[0][0].0 - lane_s).abs() < 5.0,
+            "{blocked:?} vs {lane_s}"
+        );
     }
 
     #[test]
