@@ -191,7 +191,7 @@ impl Camera {
                         let base = surface_color(surface, z, scene.road);
                         let dist = rel.length();
                         let hit_h = z as f64 - ground;
-                        let c = light.shade(base, n, Vector::new(px, py, z), night);
+                        let c = light.shade(base, n, Vector::new(px, py, z));
                         let c = fog(weather, c, dist, eye_h, hit_h, night);
                         for r in row.max(0)..top.min(h as i64) {
                             let k = r as usize * w + i;
@@ -329,7 +329,7 @@ impl Camera {
                 .collect();
             let centre = b.pose.translation;
             let dist = (centre - eye).length();
-            let shaded = light.shade(b.color, n, centre, night);
+            let shaded = light.shade(b.color, n, centre);
             // Work lights and beacons keep a machine faintly visible at night.
             let emissive = if night { 0.006 } else { 0.0 };
             let shaded = shaded.map(|v| v + emissive);
@@ -404,7 +404,7 @@ impl Light {
         }
     }
 
-    fn shade(&self, base: [f32; 3], n: Vector, p: Vector, _night: bool) -> [f32; 3] {
+    fn shade(&self, base: [f32; 3], n: Vector, p: Vector) -> [f32; 3] {
         let lambert = n.dot(Vector::from_array(SUN)).max(0.0);
         let mut l = self.ambient + self.sun * lambert;
         if let Some((o, axis)) = self.head {
