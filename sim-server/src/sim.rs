@@ -346,7 +346,9 @@ impl Simulation {
             .collect();
         for a in &self.traffic.agents {
             let p = a.pose.translation;
-            let near = (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < 250.0;
+            // Within the physics radius poses are current every physics step.
+            let near =
+                (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < crate::traffic::PHYSICS_RADIUS_M;
             if near && a.kind == crate::traffic::MachineKind::HaulTruck {
                 let f = a.pose.rotation * Vector::X;
                 out.extend(w.plume_behind(
