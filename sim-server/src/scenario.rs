@@ -200,6 +200,25 @@ pub struct RoadSpec {
     /// resistance on the road and off it, and the look of the road.
     #[serde(default)]
     pub condition: RoadCondition,
+    /// Whether the route climbs the ramp or goes down it.
+    #[serde(default)]
+    pub ramp: RampDirection,
+    /// Speed limit on the ramp, where the grade exceeds 3 % (km/h); the
+    /// road's limit when absent. Mines post lower limits on ramps, for
+    /// descending loaded trucks above all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ramp_speed_limit_kmh: Option<f64>,
+}
+
+/// Which way the route takes the ramp.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum RampDirection {
+    /// Uphill: out of the pit, the loaded haul.
+    #[default]
+    Ascent,
+    /// Downhill: into the pit.
+    Descent,
 }
 
 /// Condition of the haul road's surface (and of the ground around it).
@@ -334,6 +353,10 @@ impl Scenario {
             ("road.length_m", self.road.length_m),
             ("road.half_width_m", self.road.half_width_m),
             ("road.speed_limit_kmh", self.road.speed_limit_kmh),
+            (
+                "road.ramp_speed_limit_kmh",
+                self.road.ramp_speed_limit_kmh.unwrap_or(1.0),
+            ),
             ("episode.dt_s", self.episode.dt_s),
             ("episode.time_limit_s", self.episode.time_limit_s),
             ("episode.off_road_limit_s", self.episode.off_road_limit_s),

@@ -288,6 +288,12 @@ pub fn navigation(sim: &Simulation) -> v1::NavigationCommand {
 /// The route message.
 pub fn route_msg(sim: &Simulation) -> v1::Route {
     let r = &sim.world.route();
+    // The route is the forward lane, a quarter of the carriageway to the
+    // traffic side of the road's centreline; the oncoming lane is beyond it.
+    let (left, right) = match sim.scenario.road.traffic_side {
+        crate::scenario::TrafficSide::Right => (3.0, 1.0),
+        crate::scenario::TrafficSide::Left => (1.0, 3.0),
+    };
     v1::Route {
         name: sim.scenario.name.clone(),
         points: r
@@ -298,6 +304,8 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
                 speed_limit: p.speed_limit,
                 half_width: p.half_width,
                 s: p.s,
+                left_width: left * p.half_width,
+                right_width: right * p.half_width,
             })
             .collect(),
         length_m: r.length(),
@@ -577,41 +585,50 @@ pub fn serve(
             tick,
             sim_time_ns: sim.sim_time_ns(),
         };
-        let mut event =
-            |pubs: &mut Publishers, sim: &Simulation, kind: v1::EventKind, detail: String| {
-                let count = event_counts.entry(kind as i32).or_insert(0);
-                *count += 1;
-                // At most one event of a kind per tick; `count` carries the total.
-                if event_tick.insert(kind as i32, tick) == Some(tick) {
-                    return Ok(());
+        let mut event = |pubs: &mut Publishers,
+                         sim: &Simulation,
+                         kind: v1::EventKind,
+                         detail: String,
+                         contact: Option<crate::sim::Contact>| {
+            let count = event_counts.entry(kind as i32).or_insert(0);
+            *count += 1;
+            // At most one event of a kind per tick; `count` carries the total.
+            if event_tick.insert(kind as i32, tick) == Some(tick) {
+                return Ok(());
+            }
+            match kind {
+                v1::EventKind::EpisodeStart
+                | v1::EventKind::EpisodeEnd
+                | v1::EventKind::BackOnRoad => {
+                    tracing::info!(tick, ?kind, "{detail}")
                 }
-                match kind {
-                    v1::EventKind::EpisodeStart
-                    | v1::EventKind::EpisodeEnd
-                    | v1::EventKind::BackOnRoad => {
-                        tracing::info!(tick, ?kind, "{detail}")
-                    }
-                    _ => tracing::warn!(tick, ?kind, "{detail}"),
-                }
-                let p = sim.ego_pose().translation;
-                pubs.put(
-                    &Topic::Events,
-                    &v1::EpisodeEvent {
-                        stamp: Some(stamp(tick, sim.sim_time_ns())),
-                        kind: kind as i32,
-                        detail,
-                        position: Some(point(p.x as f64, p.y as f64, p.z as f64)),
-                        count: *count,
+                _ => tracing::warn!(tick, ?kind, "{detail}"),
+            }
+            let p = sim.ego_pose().translation;
+            pubs.put(
+                &Topic::Events,
+                &v1::EpisodeEvent {
+                    stamp: Some(stamp(tick, sim.sim_time_ns())),
+                    kind: kind as i32,
+                    detail,
+                    position: Some(point(p.x as f64, p.y as f64, p.z as f64)),
+                    count: *count,
+                    subject: contact.map_or(String::new(), |c| c.subject().to_string()),
+                    agent_id: match contact {
+                        Some(crate::sim::Contact::Agent(_, id)) => id,
+                        _ => 0,
                     },
-                    att,
-                )
-            };
+                },
+                att,
+            )
+        };
         if tick == 0 {
             event(
                 &mut pubs,
                 &sim,
                 v1::EventKind::EpisodeStart,
                 format!("scenario {} seed {}", sim.scenario.name, sim.seed),
+                None,
             )?;
         }
         let clock = v1::Clock {
@@ -676,7 +693,7 @@ pub fn serve(
                     match check(&sample) {
                         Checked::Malformed(why) => {
                             stats.rejected += 1;
-                            event(&mut pubs, &sim, v1::EventKind::ControlMalformed, why)?;
+                            event(&mut pubs, &sim, v1::EventKind::ControlMalformed, why, None)?;
                         }
                         Checked::Valid(c, _) if c.tick != tick => {
                             stats.wrong_tick += 1;
@@ -688,6 +705,7 @@ pub fn serve(
                                     "control stamped tick {} while waiting for tick {tick}; ignored",
                                     c.tick
                                 ),
+                                None,
                             )?;
                         }
                         Checked::Valid(c, clamped) => {
@@ -709,6 +727,7 @@ pub fn serve(
                                     "control for tick {tick} out of range (steer {}, throttle {}, brake {}); clamped",
                                     c.steer, c.throttle, c.brake
                                 ),
+                                None,
                             )?;
                         }
                         (Some(c), if clamped { "clamped" } else { "ok" })
@@ -727,6 +746,7 @@ pub fn serve(
                                 "no control for tick {tick} within {} ms; braking",
                                 sim.scenario.episode.control_timeout_ms
                             ),
+                            None,
                         )?;
                         (None, "timeout_brake")
                     }
@@ -737,7 +757,7 @@ pub fn serve(
                     match check(&sample) {
                         Checked::Malformed(why) => {
                             stats.rejected += 1;
-                            event(&mut pubs, &sim, v1::EventKind::ControlMalformed, why)?;
+                            event(&mut pubs, &sim, v1::EventKind::ControlMalformed, why, None)?;
                         }
                         Checked::Valid(c, clamped) => {
                             if clamped {
@@ -747,6 +767,7 @@ pub fn serve(
                                     &sim,
                                     v1::EventKind::ControlClamped,
                                     format!("control for tick {} out of range; clamped", c.tick),
+                                    None,
                                 )?;
                             }
                             latest = Some(c);
@@ -767,6 +788,7 @@ pub fn serve(
                         &sim,
                         v1::EventKind::ControlTimeout,
                         format!("no fresh control at tick {tick}; braking"),
+                        None,
                     )?;
                     (None, "timeout_brake")
                 }
@@ -804,6 +826,7 @@ pub fn serve(
                     "left the road at s = {:.1} m, lateral {:.1} m",
                     sim.projection.s, sim.projection.lateral
                 ),
+                None,
             )?;
         }
         if report.back_on_road {
@@ -812,6 +835,7 @@ pub fn serve(
                 &sim,
                 v1::EventKind::BackOnRoad,
                 format!("back on the road at s = {:.1} m", sim.projection.s),
+                None,
             )?;
         }
         if report.collided {
@@ -819,7 +843,14 @@ pub fn serve(
                 &mut pubs,
                 &sim,
                 v1::EventKind::Collision,
-                "chassis contact with terrain, berm or machine".into(),
+                match report.collided_with {
+                    Some(c @ crate::sim::Contact::Agent(_, id)) => {
+                        format!("chassis contact with {} {id}", c.subject())
+                    }
+                    Some(c) => format!("chassis contact with the terrain ({})", c.subject()),
+                    None => "chassis contact".into(),
+                },
+                report.collided_with,
             )?;
         }
         if let Some(end) = report.ending {
@@ -849,6 +880,7 @@ pub fn serve(
         detail: format!("{:?}", termination),
         position: None,
         count: 1,
+        ..Default::default()
     };
     pubs.put(&Topic::Events, &end_event, att)?;
     pubs.put(

@@ -48,6 +48,34 @@ pub struct TickReport {
     pub back_on_road: bool,
     /// The chassis started touching something during this tick.
     pub collided: bool,
+    /// What it touched first, when `collided`.
+    pub collided_with: Option<Contact>,
+}
+
+/// What the ego's chassis touched.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Contact {
+    /// An agent: its kind and id.
+    Agent(crate::traffic::MachineKind, u32),
+    /// The terrain, with the surface under the chassis where it touched
+    /// (a berm, the road, or rock: a highwall or natural ground).
+    Terrain(world::Surface),
+}
+
+impl Contact {
+    /// The event's `subject`: the agent kind or the surface, kebab case.
+    pub fn subject(self) -> &'static str {
+        use crate::traffic::MachineKind as K;
+        match self {
+            Contact::Agent(K::HaulTruck, _) => "haul-truck",
+            Contact::Agent(K::LightVehicle, _) => "light-vehicle",
+            Contact::Agent(K::Boulder, _) => "boulder",
+            Contact::Agent(K::BrokenDownTruck, _) => "broken-down-truck",
+            Contact::Terrain(world::Surface::Berm) => "berm",
+            Contact::Terrain(world::Surface::Road) => "road",
+            Contact::Terrain(world::Surface::Rock) => "rock",
+        }
+    }
 }
 
 /// A rendered camera frame.
@@ -405,6 +433,30 @@ impl Simulation {
             .collect()
     }
 
+    /// What the chassis touches now, agents first (a truck pushed into a
+    /// berm by a collision hit the truck).
+    fn contact(&self) -> Option<Contact> {
+        let touching = self.truck.touching(&self.physics);
+        if let Some((kind, id)) = touching
+            .iter()
+            .find_map(|&u| crate::traffic::agent_of_user_data(u))
+        {
+            return Some(Contact::Agent(kind, id));
+        }
+        if touching.is_empty() {
+            return None;
+        }
+        let surfaces = self
+            .truck
+            .wheel_positions(&self.physics)
+            .map(|p| self.world.terrain.surface_at(p.x as f64, p.y as f64));
+        let worst = [world::Surface::Berm, world::Surface::Rock]
+            .into_iter()
+            .find(|s| surfaces.contains(s))
+            .unwrap_or(world::Surface::Road);
+        Some(Contact::Terrain(worst))
+    }
+
     /// Casts full sweeps of every LiDAR from the current pose (tick 0 has
     /// no sweep behind it).
     pub fn initial_sweeps(&mut self) -> Vec<Sweep> {
@@ -419,7 +471,7 @@ impl Simulation {
         let substeps = self.scenario.episode.physics_substeps;
         let dt = self.physics.integration_parameters.dt;
         let rngs = self.sweep_rngs();
-        let mut collided_now = false;
+        let mut contact = None;
         for k in 0..substeps {
             let ego = self.ego_on_road();
             self.traffic.step(
@@ -436,7 +488,9 @@ impl Simulation {
                 wheels.map(|p| condition.grip(terrain.surface_at(p.x as f64, p.y as f64))),
             );
             self.truck.step(&mut self.physics, act, dt);
-            collided_now |= self.truck.in_collision(&self.physics);
+            if contact.is_none() {
+                contact = self.contact();
+            }
             let fraction = (k + 1) as f32 / substeps as f32;
             self.cast_lidars(fraction, fraction * self.dt() as f32, &rngs);
         }
@@ -467,7 +521,11 @@ impl Simulation {
             }
             self.off_road_s = 0.0;
         }
+        let collided_now = contact.is_some();
         report.collided = collided_now && !self.in_collision;
+        if report.collided {
+            report.collided_with = contact;
+        }
         self.in_collision = collided_now;
 
         let goal_gap = self.world.route().length() - self.projection.s;
@@ -552,6 +610,44 @@ mod tests {
         );
         assert!(sim.truck.speed(&sim.physics).abs() < 0.05);
         assert!(!sim.truck.in_collision(&sim.physics));
+    }
+
+    #[test]
+    fn a_collision_names_the_agent_it_hit() {
+        // Regression: the collision event said "terrain, berm or machine",
+        // so the benchmark could not tell a rear-end collision from a
+        // scraped berm (CARLA penalises them differently).
+        let mut scn = short();
+        scn.traffic.oncoming_per_km = 0.0;
+        scn.traffic.same_direction_per_km = 0.0;
+        let lane = -scn.road.half_width_m / 2.0;
+        scn.obstacle.push(crate::scenario::ObstacleSpec {
+            kind: crate::scenario::ObstacleKind::Boulder,
+            s_m: 22.0,
+            lateral_m: lane,
+        });
+        let mut sim = Simulation::new(scn, 3).expect("world");
+        let boulder = sim.traffic.agents[0].id;
+        let go = Actuation {
+            throttle: 0.6,
+            ..Default::default()
+        };
+        let mut hit = None;
+        for _ in 0..150 {
+            let (report, _) = sim.step(go);
+            if report.collided {
+                hit = report.collided_with;
+                break;
+            }
+        }
+        assert_eq!(
+            hit,
+            Some(Contact::Agent(
+                crate::traffic::MachineKind::Boulder,
+                boulder
+            ))
+        );
+        assert_eq!(hit.map(Contact::subject), Some("boulder"));
     }
 
     #[test]

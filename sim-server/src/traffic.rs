@@ -233,6 +233,10 @@ struct EgoInLane {
     speed: f64,
 }
 
+/// A machine re-enters its lane only when the ego is farther than this from
+/// the lane's start (m): beyond the LiDARs' 200 m range, with margin.
+pub const ENTRY_SIGHT_M: f64 = 300.0;
+
 /// Every agent of an episode and the behavior engine.
 pub struct Traffic {
     /// The agents, in id order.
@@ -286,7 +290,26 @@ pub fn idm_accel(spec: &MachineSpec, v: f64, v0: f64, leader: Option<(f64, f64)>
     (spec.accel * (free - interaction)).max(-EMERGENCY_DECEL)
 }
 
-fn box_collider(kind: MachineKind) -> ColliderBuilder {
+/// The `user_data` of an agent's collider: its kind's code in the low 32
+/// bits, its id above them (so a contact names the agent it touched).
+pub fn collider_user_data(kind: MachineKind, id: u32) -> u128 {
+    kind.code() | (u128::from(id) << 32)
+}
+
+/// The kind and id of the agent a collider's `user_data` names, or `None`
+/// for terrain (whose `user_data` is 0).
+pub fn agent_of_user_data(user_data: u128) -> Option<(MachineKind, u32)> {
+    let kind = match user_data & 0xffff_ffff {
+        1 => MachineKind::HaulTruck,
+        2 => MachineKind::LightVehicle,
+        3 => MachineKind::Boulder,
+        4 => MachineKind::BrokenDownTruck,
+        _ => return None,
+    };
+    Some((kind, (user_data >> 32) as u32))
+}
+
+fn box_collider(kind: MachineKind, id: u32) -> ColliderBuilder {
     let spec = kind.spec();
     ColliderBuilder::cuboid(
         spec.length_m as f32 / 2.0,
@@ -294,7 +317,7 @@ fn box_collider(kind: MachineKind) -> ColliderBuilder {
         spec.height_m as f32 / 2.0,
     )
     .friction(0.6)
-    .user_data(kind.code())
+    .user_data(collider_user_data(kind, id))
 }
 
 fn lane_body_pose(lane: &Route, s: f64, spec: &MachineSpec) -> Pose {
@@ -396,12 +419,14 @@ impl Traffic {
                 Rotation::from_rotation_z(p.heading as f32),
             );
             let body = physics.bodies.insert(RigidBodyBuilder::fixed().pose(pose));
-            let collider =
-                physics
-                    .colliders
-                    .insert_with_parent(box_collider(kind), body, &mut physics.bodies);
+            let id = agents.len() as u32 + 1;
+            let collider = physics.colliders.insert_with_parent(
+                box_collider(kind, id),
+                body,
+                &mut physics.bodies,
+            );
             agents.push(Agent {
-                id: agents.len() as u32 + 1,
+                id,
                 kind,
                 loaded: false,
                 lane: None,
@@ -533,11 +558,16 @@ impl Traffic {
                     let ego_clear = ego_lanes[lane_ix].is_none_or(|e| {
                         clear(e.s - ego.length_m / 2.0) || e.s + ego.length_m / 2.0 < -margin
                     });
+                    // Machines come from beyond sight: one never appears on
+                    // the road near the ego (in its sensors, in its path).
+                    let entry = lane.path.at(0.0);
+                    let out_of_sight = (entry.x - ego.x).hypot(entry.y - ego.y) > ENTRY_SIGHT_M;
                     if front.is_none_or(|(rear, _)| clear(rear))
                         && blockers
                             .iter()
                             .all(|&(rear, _)| clear(rear) || rear < -margin)
                         && ego_clear
+                        && out_of_sight
                     {
                         let (.., grade) = lane_pose(&lane.path, start);
                         let v0 = desired_speed(
@@ -707,7 +737,7 @@ fn add_agent(
     let collider =
         physics
             .colliders
-            .insert_with_parent(box_collider(kind), body, &mut physics.bodies);
+            .insert_with_parent(box_collider(kind, id), body, &mut physics.bodies);
     Agent {
         id,
         kind,

@@ -314,6 +314,24 @@ impl Truck {
         self.prev_speed = v_new;
     }
 
+    /// The `user_data` of every collider the chassis box touches (0 is the
+    /// terrain; see `traffic::agent_of_user_data`).
+    pub fn touching(&self, world: &PhysicsWorld) -> Vec<u128> {
+        world
+            .narrow_phase
+            .contact_pairs_with(self.collider)
+            .filter(|p| p.has_any_active_contact())
+            .map(|p| {
+                let other = if p.collider1 == self.collider {
+                    p.collider2
+                } else {
+                    p.collider1
+                };
+                world.colliders.get(other).map_or(0, |c| c.user_data)
+            })
+            .collect()
+    }
+
     /// Whether the chassis box touches anything (terrain, berm, machines).
     pub fn in_collision(&self, world: &PhysicsWorld) -> bool {
         world

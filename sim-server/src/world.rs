@@ -418,6 +418,9 @@ impl ValueNoise {
     }
 }
 
+/// Grade above which the road counts as a ramp (its speed limit applies).
+pub const RAMP_GRADE: f64 = 0.03;
+
 /// Generates the world of a scenario; the same scenario and seed always give
 /// the same world.
 pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
@@ -453,13 +456,24 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     for i in 0..n_pts {
         let s = i as f64 * ROUTE_SPACING_M;
         let h = heading(s);
+        let u = (s - r0) / (r1 - r0);
+        let climb = match road.ramp {
+            crate::scenario::RampDirection::Ascent => smoothstep(u),
+            crate::scenario::RampDirection::Descent => 1.0 - smoothstep(u),
+        };
+        // smoothstep's slope is 6u(1-u) over the ramp's length.
+        let grade = rise / (r1 - r0) * 6.0 * u.clamp(0.0, 1.0) * (1.0 - u.clamp(0.0, 1.0));
+        let zone_limit = match road.ramp_speed_limit_kmh {
+            Some(kmh) if grade > RAMP_GRADE => limit.min(kmh / 3.6),
+            _ => limit,
+        };
         pts.push(RoutePoint {
             x,
             y,
-            z: rise * smoothstep((s - r0) / (r1 - r0)),
+            z: rise * climb,
             s,
             heading: h,
-            speed_limit: limit,
+            speed_limit: zone_limit,
             half_width: road.half_width_m,
         });
         // Midpoint heading keeps the integration second-order accurate.
@@ -703,5 +717,38 @@ mod tests {
                 assert!((rev.s_of_road_s(0.0, w.road.length()) - rev.path.length()).abs() < 1e-9);
             }
         }
+    }
+
+    #[test]
+    fn descent_goes_down_and_the_ramp_limit_holds_only_on_the_ramp() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.road.ramp = crate::scenario::RampDirection::Descent;
+        scn.road.ramp_speed_limit_kmh = Some(20.0);
+        let w = generate(&scn, 5).expect("world");
+        let pts = &w.route().points;
+        let (first, last) = (pts[0], pts[pts.len() - 1]);
+        assert!(first.z - last.z > 0.5 * scn.road.max_grade * 0.5 * scn.road.length_m / 1.5);
+        let ramp = 20.0 / 3.6;
+        let road = scn.road.speed_limit_kmh / 3.6;
+        let mut on_ramp = 0;
+        for win in pts.windows(3) {
+            let grade = (win[2].z - win[0].z).abs() / (win[2].s - win[0].s);
+            let p = win[1];
+            if grade > RAMP_GRADE + 0.005 {
+                assert!(
+                    (p.speed_limit - ramp).abs() < 1e-9,
+                    "s {} grade {grade}",
+                    p.s
+                );
+                on_ramp += 1;
+            } else if grade < RAMP_GRADE - 0.005 {
+                assert!(
+                    (p.speed_limit - road).abs() < 1e-9,
+                    "s {} grade {grade}",
+                    p.s
+                );
+            }
+        }
+        assert!(on_ramp > 50, "{on_ramp} route points on the ramp");
     }
 }

@@ -109,9 +109,9 @@ fn three_processes_drive_the_route_and_the_log_is_consistent() {
             .iter()
             .all(|a| a.lane == "reverse" && a.size.is_some())
     );
-    let moved = agent_ticks
-        .last()
-        .expect("last")
+    // A quarter into the episode (by its end, the oncoming machines have
+    // left the road, and none re-enters within sight of the ego).
+    let moved = agent_ticks[agent_ticks.len() / 4]
         .agents
         .iter()
         .filter_map(|a| first.agents.iter().find(|b| b.id == a.id).map(|b| (a, b)))
