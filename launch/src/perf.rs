@@ -305,6 +305,7 @@ fn drive_headless(
                 ..Default::default()
             },
             lidar: vec![],
+            agents: None,
         };
         let c = policy.act(&obs);
         sim.render_cameras(&sim.cameras_due(), true);

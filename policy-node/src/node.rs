@@ -132,6 +132,16 @@ pub fn run_node(
     } else {
         None
     };
+    let gt_agents = if policy.privileged() {
+        Some(
+            session
+                .declare_subscriber(keys.key(&Topic::GtAgents))
+                .wait()
+                .map_err(zerr)?,
+        )
+    } else {
+        None
+    };
     let publisher = session
         .declare_publisher(keys.key(&Topic::Control))
         .congestion_control(CongestionControl::Block)
@@ -180,7 +190,18 @@ pub fn run_node(
         let mut obs = Observation {
             bundle,
             lidar: Vec::new(),
+            agents: None,
         };
+        if let Some(sub) = &gt_agents {
+            // Published before the bundle of the same tick, on the same link.
+            while let Some(s) = sub.try_recv().map_err(zerr)? {
+                match decode::<v1::AgentStates>(&s.payload().to_bytes()) {
+                    Ok(a) if a.stamp.as_ref().map_or(0, |s| s.tick) == tick => obs.agents = Some(a),
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!("gt/agents: {e}"),
+                }
+            }
+        }
         if let Some(sub) = &sensors {
             // Sensor payloads are published before their bundle on the same
             // link, so they are already queued; keep the ones of this tick.

@@ -10,8 +10,6 @@ use crate::{Observation, Policy};
 
 /// Lateral acceleration the follower allows in bends (m/s^2).
 const LATERAL_ACCEL: f64 = 1.0;
-/// Control period assumed before two bundles have been seen (s).
-const DEFAULT_DT: f64 = 0.1;
 /// How far ahead the trajectory reaches (m).
 const HORIZON_M: f64 = 90.0;
 
@@ -79,18 +77,7 @@ impl Policy for RouteFollower {
                 ..Default::default()
             };
         };
-        // The control period is the time between the bundles answered.
-        let now = obs
-            .bundle
-            .stamp
-            .as_ref()
-            .and_then(|s| s.sim_time.as_ref())
-            .map(mineloop_protocol::timestamp_to_nanos);
-        let dt = match (now, self.last_sim_ns) {
-            (Some(n), Some(l)) if n > l => (n - l) as f64 * 1e-9,
-            _ => DEFAULT_DT,
-        };
-        self.last_sim_ns = now;
+        let dt = crate::control_period(obs, &mut self.last_sim_ns);
         let pos = ego
             .pose
             .as_ref()

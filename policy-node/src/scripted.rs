@@ -82,6 +82,9 @@ impl Policy for Scripted {
     fn wants_lidar(&self) -> bool {
         self.then.wants_lidar()
     }
+    fn privileged(&self) -> bool {
+        self.then.privileged()
+    }
 }
 
 #[cfg(test)]
@@ -110,6 +113,7 @@ mod tests {
                 ..Default::default()
             },
             lidar: vec![],
+            agents: None,
         }
     }
 

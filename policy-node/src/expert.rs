@@ -1,0 +1,587 @@
+//! The privileged expert: a rule-based planner that reads the simulator's
+//! ground truth (`gt/agents`) besides the route and the ego state, and
+//! drives like a careful mine operator. It follows the route at the zone's
+//! speed limit, keeps heavy-vehicle following distances behind machines in
+//! its path, stops for static obstacles, and passes them through the
+//! oncoming lane where the carriageway is wide enough and the oncoming lane
+//! is clear for the whole manoeuvre; otherwise it waits behind them.
+//!
+//! It is both the teacher for the dataset and the upper reference of the
+//! benchmark. It is a policy process like any other: only the node's
+//! subscription to `gt/agents` (see `Policy::privileged`) sets it apart.
+
+use mineloop_protocol::v1::{AgentKind, AgentState, AgentStates, Control, Route};
+
+use crate::controller::{ControllerConfig, TrajectoryController, TrajectoryPoint};
+use crate::{Observation, Policy};
+
+/// The ego truck's footprint (the default 240 t class truck of the
+/// simulator): length, width, and where the box centre sits ahead of the
+/// pose origin (the rear axle).
+const EGO_LENGTH_M: f64 = 13.0;
+const EGO_WIDTH_M: f64 = 7.6;
+const EGO_CENTRE_AHEAD_M: f64 = 2.95;
+/// Lateral clearance kept to anything passed (m).
+const PASS_CLEARANCE_M: f64 = 1.5;
+/// Clearance kept to the carriageway's edge (berm toe) while passing (m).
+const EDGE_CLEARANCE_M: f64 = 1.0;
+/// Lateral acceleration allowed in bends (m/s^2).
+const LATERAL_ACCEL: f64 = 1.0;
+/// Comfortable deceleration for following and stopping (m/s^2).
+const DECEL: f64 = 0.8;
+/// Standstill gap to a machine or obstacle ahead, front to rear (m).
+const MIN_GAP_M: f64 = 12.0;
+/// Time headway behind a moving machine (s): at 30 km/h that is 33 m plus
+/// the standstill gap, about the 50 m many mines prescribe between trucks.
+const HEADWAY_S: f64 = 4.0;
+/// Speed while passing an obstacle (m/s).
+const PASS_SPEED: f64 = 5.0;
+/// Length of the lateral shift in and out of a pass (m).
+const SHIFT_M: f64 = 30.0;
+/// Straight stretch kept at full offset before and after the obstacle (m).
+const PASS_MARGIN_M: f64 = 10.0;
+/// How far past a pass's start the expert may still begin it (m).
+const LATE_START_M: f64 = 8.0;
+/// Share of the speed limit the expert cruises at: a careful operator
+/// stays under it, downhill too, where the brakes hold it with a lag.
+const CRUISE_SHARE: f64 = 0.9;
+/// Extra time the oncoming lane must stay clear after the pass (s).
+const ONCOMING_BUFFER_S: f64 = 8.0;
+/// How far ahead the expert looks for oncoming machines before it commits
+/// to a pass (m): farther than one at 40 km/h covers during the longest
+/// pass (about 140 m at 5 m/s plus the buffer, 36 s).
+const ONCOMING_LOOKOUT_M: f64 = 700.0;
+/// Route point spacing assumed to turn distances into point counts (m);
+/// MineLoop's routes are sampled every metre.
+const ROUTE_SPACING_GUESS_M: f64 = 1.0;
+/// Trajectory length handed to the controller (m).
+const TRAJECTORY_M: f64 = 90.0;
+
+#[derive(Clone, Copy, Debug)]
+struct Pt {
+    x: f64,
+    y: f64,
+    s: f64,
+    heading: f64,
+    limit: f64,
+    /// Room from the route to the carriageway's edge, left and right (m).
+    left: f64,
+    right: f64,
+}
+
+/// An agent in route coordinates.
+#[derive(Clone, Copy, Debug)]
+struct Seen {
+    /// Along the route (m) of its box centre, and its half extent along it.
+    s: f64,
+    half_long: f64,
+    /// Left of the route (m) of its centre, and its half extent across it.
+    lateral: f64,
+    half_lat: f64,
+    /// Speed along the route (m/s; negative when oncoming).
+    v_along: f64,
+    is_static: bool,
+}
+
+/// A planned pass around a static obstacle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Pass {
+    /// Where the shift starts and where it is back to the lane (m along).
+    start: f64,
+    end: f64,
+    /// Lateral offset at full shift (m, positive left).
+    offset: f64,
+}
+
+impl Pass {
+    /// Lateral offset of the planned path at `s`.
+    fn offset_at(&self, s: f64) -> f64 {
+        let full_from = self.start + SHIFT_M;
+        let full_to = self.end - SHIFT_M;
+        let t = if s <= self.start || s >= self.end {
+            0.0
+        } else if s < full_from {
+            smoothstep((s - self.start) / SHIFT_M)
+        } else if s > full_to {
+            smoothstep((self.end - s) / SHIFT_M)
+        } else {
+            1.0
+        };
+        self.offset * t
+    }
+}
+
+fn smoothstep(t: f64) -> f64 {
+    let t = t.clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// The privileged rule-based expert.
+#[derive(Default)]
+pub struct Expert {
+    points: Vec<Pt>,
+    length: f64,
+    index: usize,
+    controller: TrajectoryController,
+    last_sim_ns: Option<u64>,
+    /// The pass in progress, once committed (kept until it is behind).
+    pass: Option<Pass>,
+}
+
+impl Expert {
+    fn curvature_speed(&self, i: usize) -> f64 {
+        let n = self.points.len();
+        let (a, b, c) = (i.saturating_sub(6), i, (i + 6).min(n - 1));
+        if a == b || b == c {
+            return f64::INFINITY;
+        }
+        let mut dh = self.points[c].heading - self.points[a].heading;
+        while dh > std::f64::consts::PI {
+            dh -= std::f64::consts::TAU;
+        }
+        while dh < -std::f64::consts::PI {
+            dh += std::f64::consts::TAU;
+        }
+        let ds = (self.points[c].s - self.points[a].s).max(1e-3);
+        let k = dh.abs() / ds;
+        if k < 1e-6 {
+            f64::INFINITY
+        } else {
+            (LATERAL_ACCEL / k).sqrt()
+        }
+    }
+
+    /// Index of the route point nearest `(x, y)` within `lo..hi`.
+    fn nearest(&self, x: f64, y: f64, lo: usize, hi: usize) -> usize {
+        let d2 = |i: usize| (self.points[i].x - x).powi(2) + (self.points[i].y - y).powi(2);
+        (lo..hi.min(self.points.len()))
+            .min_by(|&a, &b| d2(a).total_cmp(&d2(b)))
+            .unwrap_or(lo)
+    }
+
+    /// An agent in route coordinates, when it is near the route ahead.
+    fn see(&self, a: &AgentState) -> Option<Seen> {
+        let pose = a.pose.as_ref()?;
+        let p = pose.position?;
+        let size = a.size?;
+        let lo = self.index.saturating_sub(40);
+        let hi = self.index + (ONCOMING_LOOKOUT_M / ROUTE_SPACING_GUESS_M) as usize;
+        let i = self.nearest(p.x, p.y, lo, hi);
+        let rp = self.points[i];
+        let (c, s) = (rp.heading.cos(), rp.heading.sin());
+        let (dx, dy) = (p.x - rp.x, p.y - rp.y);
+        let along = c * dx + s * dy;
+        let lateral = -s * dx + c * dy;
+        if lateral.abs() > rp.left.max(rp.right) + 20.0 {
+            return None;
+        }
+        let q = pose.orientation.unwrap_or_default();
+        let yaw = (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z));
+        let rel = yaw - rp.heading;
+        let (hl, hw) = (size.x / 2.0, size.y / 2.0);
+        let v = a.velocity_world.unwrap_or_default();
+        let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
+        Some(Seen {
+            s: rp.s + along,
+            half_long: (hl * rel.cos()).abs() + (hw * rel.sin()).abs(),
+            lateral,
+            half_lat: (hl * rel.sin()).abs() + (hw * rel.cos()).abs(),
+            v_along: c * v.x + s * v.y,
+            is_static: matches!(kind, AgentKind::Boulder | AgentKind::BrokenDownTruck),
+        })
+    }
+
+    /// Whether `a` overlaps a path of the ego's width centred `offset` left
+    /// of the route, with `clearance` on each side.
+    fn in_corridor(a: &Seen, offset: f64, clearance: f64) -> bool {
+        (a.lateral - offset).abs() < a.half_lat + EGO_WIDTH_M / 2.0 + clearance
+    }
+
+    /// Plans the pass around the first static obstacle in the lane ahead,
+    /// when it fits on the carriageway and the oncoming lane is clear for
+    /// the whole manoeuvre. `None` means: no obstacle, or wait behind it.
+    fn plan_pass(&self, agents: &[Seen], ego_s: f64, v: f64) -> Option<Pass> {
+        let front = ego_s + EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0;
+        let obstacle = agents
+            .iter()
+            .filter(|a| a.is_static && a.s + a.half_long > front - EGO_LENGTH_M)
+            .filter(|a| Self::in_corridor(a, 0.0, PASS_CLEARANCE_M))
+            .min_by(|a, b| a.s.total_cmp(&b.s))?;
+        let i = self.index_at(obstacle.s);
+        let rp = self.points[i];
+        // Pass on the side with the other lane (the wider side).
+        let (room, sign) = if rp.left >= rp.right {
+            (rp.left, 1.0)
+        } else {
+            (rp.right, -1.0)
+        };
+        let near_edge = sign * obstacle.lateral + obstacle.half_lat;
+        let offset = near_edge + PASS_CLEARANCE_M + EGO_WIDTH_M / 2.0;
+        if offset + EGO_WIDTH_M / 2.0 + EDGE_CLEARANCE_M > room {
+            return None;
+        }
+        let start = obstacle.s
+            - obstacle.half_long
+            - PASS_MARGIN_M
+            - SHIFT_M
+            - (EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0);
+        let end = obstacle.s + obstacle.half_long + PASS_MARGIN_M + SHIFT_M + EGO_LENGTH_M;
+        // Too late to shift smoothly before it (the expert waits at the
+        // shift's start, so this is only an overshoot): no pass.
+        if ego_s > start + LATE_START_M {
+            return None;
+        }
+        let pass = Pass {
+            start,
+            end,
+            offset: sign * offset,
+        };
+        // The oncoming lane must stay clear until the ego is back in its
+        // lane: every agent that could be in the shifted path between now
+        // and then must be out of the passing zone by then.
+        let v_pass = v.clamp(PASS_SPEED * 0.5, PASS_SPEED);
+        let t_done = (end - ego_s).max(0.0) / v_pass + ONCOMING_BUFFER_S;
+        let clear = agents.iter().all(|a| {
+            if a.is_static || !Self::in_corridor(a, pass.offset, PASS_CLEARANCE_M) {
+                return true;
+            }
+            // Where it is (and where it will be) relative to the zone.
+            let s_then = a.s + a.v_along * t_done;
+            let (lo, hi) = (a.s.min(s_then), a.s.max(s_then));
+            hi + a.half_long < ego_s - EGO_LENGTH_M || lo - a.half_long > end + 20.0
+        });
+        clear.then_some(pass)
+    }
+
+    fn index_at(&self, s: f64) -> usize {
+        self.points
+            .partition_point(|p| p.s < s)
+            .min(self.points.len() - 1)
+    }
+}
+
+impl Policy for Expert {
+    fn name(&self) -> &str {
+        "expert"
+    }
+
+    fn privileged(&self) -> bool {
+        true
+    }
+
+    fn reset(&mut self, route: &Route) {
+        let raw: Vec<(f64, f64, f64, f64, f64, f64)> = route
+            .points
+            .iter()
+            .map(|p| {
+                let pos = p.position.unwrap_or_default();
+                let lane = p.half_width;
+                // Older logs without widths: a lane on its own.
+                let (l, r) = if p.left_width > 0.0 || p.right_width > 0.0 {
+                    (p.left_width, p.right_width)
+                } else {
+                    (lane, lane)
+                };
+                (pos.x, pos.y, p.s, p.speed_limit, l, r)
+            })
+            .collect();
+        self.points = raw
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y, s, limit, left, right))| {
+                let (a, b) = (i.saturating_sub(1), (i + 1).min(raw.len() - 1));
+                Pt {
+                    x,
+                    y,
+                    s,
+                    heading: (raw[b].1 - raw[a].1).atan2(raw[b].0 - raw[a].0),
+                    limit,
+                    left,
+                    right,
+                }
+            })
+            .collect();
+        self.length = route.length_m;
+        self.index = 0;
+        self.last_sim_ns = None;
+        self.pass = None;
+        // A tighter dead band than the default: on a 10 % descent gravity
+        // alone gains 0.8 m/s^2, and the band is overspeed before braking.
+        self.controller = TrajectoryController::new(ControllerConfig {
+            brake_band: 0.2,
+            ..ControllerConfig::default()
+        });
+    }
+
+    fn act(&mut self, obs: &Observation) -> Control {
+        let Some(ego) = obs.bundle.ego.as_ref() else {
+            return Control {
+                brake: 1.0,
+                ..Default::default()
+            };
+        };
+        let first = self.last_sim_ns.is_none();
+        let dt = crate::control_period(obs, &mut self.last_sim_ns);
+        if self.points.is_empty() {
+            return self.controller.control(&[], ego.speed, dt);
+        }
+        let pos = ego
+            .pose
+            .as_ref()
+            .and_then(|p| p.position)
+            .unwrap_or_default();
+        // Progress is monotonic: search near the last point, the whole
+        // route at the first tick (a resimulation may start mid-route).
+        let (lo, hi) = if first {
+            (0, self.points.len())
+        } else {
+            (self.index.saturating_sub(10), self.index + 60)
+        };
+        self.index = self.nearest(pos.x, pos.y, lo, hi);
+        let ego_s = self.points[self.index].s;
+        let v = ego.speed;
+
+        let empty = AgentStates::default();
+        let agents: Vec<Seen> = obs
+            .agents
+            .as_ref()
+            .unwrap_or(&empty)
+            .agents
+            .iter()
+            .filter_map(|a| self.see(a))
+            .filter(|a| a.s > ego_s - 60.0 && a.s < ego_s + ONCOMING_LOOKOUT_M)
+            .collect();
+
+        // Keep a committed pass until it is behind; plan one otherwise.
+        if self.pass.is_some_and(|p| ego_s > p.end) {
+            self.pass = None;
+        }
+        if self.pass.is_none()
+            && let Some(p) = self.plan_pass(&agents, ego_s, v)
+        {
+            // Commit once the shift is near: until then, re-plan each tick
+            // (the oncoming lane may fill up again).
+            if ego_s + v * 4.0 + 10.0 >= p.start {
+                self.pass = Some(p);
+            }
+        }
+        let plan = self.pass;
+
+        // Speed caps along the path from everything in it: moving machines
+        // give a following point that moves with them, static ones (and
+        // oncoming ones, which the expert never races) a stop point.
+        let ego_front = EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0;
+        let mut stops: Vec<(f64, f64)> = Vec::new(); // (s of the pose origin, speed there)
+        for a in &agents {
+            let offset = plan.map_or(0.0, |p| p.offset_at(a.s));
+            if !Self::in_corridor(a, offset, 0.5) {
+                continue;
+            }
+            let rear = a.s - a.half_long;
+            if rear < ego_s + ego_front - 1.0 {
+                continue; // beside or behind
+            }
+            let (v_lead, gap) = if a.is_static {
+                // Wait where a pass would start, so that when the other
+                // lane clears the shift has its full length.
+                (0.0, PASS_MARGIN_M + SHIFT_M)
+            } else if a.v_along < 0.5 {
+                (0.0, MIN_GAP_M + (-a.v_along).max(0.0) * HEADWAY_S)
+            } else {
+                (a.v_along, MIN_GAP_M + a.v_along * HEADWAY_S)
+            };
+            stops.push((rear - gap - ego_front, v_lead));
+        }
+        let (cy, sy) = (ego.yaw.cos(), ego.yaw.sin());
+        let mut traj = Vec::new();
+        for i in self.index..self.points.len() {
+            let p = self.points[i];
+            if p.s - ego_s > TRAJECTORY_M {
+                break;
+            }
+            let d = plan.map_or(0.0, |pl| pl.offset_at(p.s));
+            let (x, y) = (p.x - d * p.heading.sin(), p.y + d * p.heading.cos());
+            let mut cap = (CRUISE_SHARE * p.limit).min(self.curvature_speed(i));
+            if plan.is_some_and(|pl| p.s > pl.start && p.s < pl.end) {
+                cap = cap.min(PASS_SPEED);
+            }
+            let to_goal = (self.length - p.s).max(0.0);
+            cap = cap.min((2.0 * 0.6 * to_goal).sqrt() + 0.8);
+            for &(stop_s, v_lead) in &stops {
+                let room = stop_s - p.s;
+                let allowed = if room <= 0.0 {
+                    0.0
+                } else {
+                    (v_lead * v_lead + 2.0 * DECEL * room).sqrt()
+                };
+                cap = cap.min(allowed);
+            }
+            let (dx, dy) = (x - pos.x, y - pos.y);
+            traj.push(TrajectoryPoint {
+                x: cy * dx + sy * dy,
+                y: -sy * dx + cy * dy,
+                v: cap,
+            });
+        }
+        let mut control = self.controller.control(&traj, v, dt);
+        // Hold still when the plan says stop (the controller's dead band
+        // would otherwise let the truck creep).
+        let at_stop = stops
+            .iter()
+            .any(|&(stop_s, v_lead)| v_lead == 0.0 && stop_s - ego_s < 1.0);
+        if at_stop && v < 0.5 {
+            control.throttle = 0.0;
+            control.brake = control.brake.max(0.6);
+        }
+        control
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mineloop_protocol::foxglove as fg;
+    use mineloop_protocol::v1;
+
+    fn straight_route(len: usize) -> Route {
+        Route {
+            name: "straight".into(),
+            points: (0..=len)
+                .map(|i| v1::RoutePoint {
+                    position: Some(fg::Point3 {
+                        x: i as f64,
+                        y: 0.0,
+                        z: 0.0,
+                    }),
+                    speed_limit: 10.0,
+                    half_width: 6.0,
+                    s: i as f64,
+                    left_width: 18.0,
+                    right_width: 6.0,
+                })
+                .collect(),
+            length_m: len as f64,
+            checkpoints: Vec::new(),
+        }
+    }
+
+    fn agent(id: u32, kind: AgentKind, x: f64, y: f64, vx: f64, size: (f64, f64)) -> AgentState {
+        AgentState {
+            id,
+            kind: kind as i32,
+            pose: Some(fg::Pose {
+                position: Some(fg::Vector3 { x, y, z: 0.0 }),
+                orientation: Some(fg::Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                }),
+            }),
+            size: Some(fg::Vector3 {
+                x: size.0,
+                y: size.1,
+                z: 3.0,
+            }),
+            velocity_world: Some(fg::Vector3 {
+                x: vx,
+                y: 0.0,
+                z: 0.0,
+            }),
+            speed: vx.abs(),
+            ..Default::default()
+        }
+    }
+
+    fn obs(x: f64, v: f64, agents: Vec<AgentState>) -> Observation {
+        Observation {
+            bundle: v1::FrameBundle {
+                ego: Some(v1::EgoState {
+                    pose: Some(fg::Pose {
+                        position: Some(fg::Vector3 { x, y: 0.0, z: 0.0 }),
+                        orientation: None,
+                    }),
+                    speed: v,
+                    ..Default::default()
+                }),
+                ..Default::default()
+            },
+            lidar: Vec::new(),
+            agents: Some(AgentStates {
+                stamp: None,
+                agents,
+            }),
+        }
+    }
+
+    #[test]
+    fn passes_a_boulder_through_the_free_oncoming_lane() {
+        let mut e = Expert::default();
+        e.reset(&straight_route(600));
+        let boulder = agent(1, AgentKind::Boulder, 200.0, 0.0, 0.0, (3.0, 3.0));
+        e.act(&obs(130.0, 8.0, vec![boulder.clone()]));
+        let pass = e.pass.expect("a pass is planned and committed");
+        assert!(
+            pass.offset > 0.0,
+            "passes on the left, where the other lane is"
+        );
+        // Clear of the boulder with the clearance, and inside the berm toe.
+        assert!(pass.offset - EGO_WIDTH_M / 2.0 >= 1.5 + PASS_CLEARANCE_M - 1e-9);
+        assert!(pass.offset + EGO_WIDTH_M / 2.0 <= 18.0 - EDGE_CLEARANCE_M);
+        assert!((pass.offset_at(200.0) - pass.offset).abs() < 1e-9);
+        assert_eq!(pass.offset_at(pass.end + 1.0), 0.0);
+    }
+
+    #[test]
+    fn waits_behind_the_boulder_while_a_truck_comes_the_other_way() {
+        let mut e = Expert::default();
+        e.reset(&straight_route(600));
+        let boulder = agent(1, AgentKind::Boulder, 200.0, 0.0, 0.0, (3.0, 3.0));
+        let oncoming = agent(2, AgentKind::HaulTruck, 320.0, 12.0, -8.0, (13.0, 7.6));
+        let c = e.act(&obs(150.0, 8.0, vec![boulder.clone(), oncoming]));
+        assert!(e.pass.is_none(), "no pass while the oncoming lane is busy");
+        assert!(
+            c.brake > 0.0 && c.throttle == 0.0,
+            "slows for the boulder: {c:?}"
+        );
+        // Once the truck has gone by, the pass is planned.
+        let gone = agent(2, AgentKind::HaulTruck, 100.0, 12.0, -8.0, (13.0, 7.6));
+        e.act(&obs(150.0, 0.5, vec![boulder, gone]));
+        assert!(e.pass.is_some());
+    }
+
+    #[test]
+    fn waits_when_the_road_is_too_narrow_to_pass() {
+        let mut route = straight_route(600);
+        for p in &mut route.points {
+            p.left_width = 7.0;
+        }
+        let mut e = Expert::default();
+        e.reset(&route);
+        let truck = agent(1, AgentKind::BrokenDownTruck, 200.0, 0.0, 0.0, (13.0, 7.6));
+        e.act(&obs(150.0, 6.0, vec![truck.clone()]));
+        assert!(e.pass.is_none());
+        // Standing at the stop point: it stays stopped with the gap kept.
+        let stop_at =
+            200.0 - 6.5 - PASS_MARGIN_M - SHIFT_M - (EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0);
+        let c = e.act(&obs(stop_at, 0.0, vec![truck]));
+        assert_eq!(c.throttle, 0.0);
+        assert!(c.brake > 0.5);
+    }
+
+    #[test]
+    fn follows_a_slower_truck_at_the_headway_and_does_not_pass_it() {
+        let mut e = Expert::default();
+        e.reset(&straight_route(800));
+        // 40 m ahead (front to rear) at 4 m/s while the ego does 8: too close.
+        let lead_x = 100.0 + EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0 + 40.0 + 6.5;
+        let lead = agent(1, AgentKind::HaulTruck, lead_x, 0.0, 4.0, (13.0, 7.6));
+        let c = e.act(&obs(100.0, 8.0, vec![lead.clone()]));
+        assert!(e.pass.is_none(), "moving machines are followed, not passed");
+        assert!(c.brake > 0.0, "closes in too fast: brakes {c:?}");
+        // Far behind it, the expert drives on at the limit.
+        let far = agent(1, AgentKind::HaulTruck, 400.0, 0.0, 4.0, (13.0, 7.6));
+        let c = e.act(&obs(100.0, 8.0, vec![far]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "{c:?}");
+    }
+}
