@@ -1,6 +1,7 @@
 //! The `mineloop` command line: launch files, process supervision, the
 //! closed-loop `run`, and the benchmark programs.
 
+pub mod bench;
 pub mod launchfile;
 pub mod openloop;
 pub mod perf;

@@ -54,6 +54,22 @@ enum Cmd {
         #[arg(long, default_value_t = 5.0)]
         tick_timeout: f64,
     },
+    /// Run the closed-loop benchmark: the routes of a split, scored with
+    /// Driving Score and Success Rate, on worker processes; or list them.
+    Bench(Box<BenchArgs>),
+    /// A benchmark worker: asks a coordinator (`mineloop bench`) for routes
+    /// over Zenoh and runs them. `mineloop bench` starts these itself; start
+    /// more on other machines with `--connect` to the coordinator.
+    BenchWorker(Box<BenchWorkerArgs>),
+    /// Score an episode from its log: route completion, infractions,
+    /// Driving Score, success, efficiency, comfort, smallest TTC.
+    Score {
+        /// The log.
+        file: PathBuf,
+        /// Print the score as JSON (the results file's format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Scene tools.
     Scene {
         #[command(subcommand)]
@@ -166,6 +182,75 @@ struct ReplayArgs {
 }
 
 #[derive(clap::Args, Debug)]
+struct BenchArgs {
+    /// Print the ids of the split's routes, one a line, and exit.
+    #[arg(long)]
+    list: bool,
+    /// Policy to benchmark (with `--launch`, the name it is reported as).
+    #[arg(long, default_value = "expert")]
+    policy: String,
+    /// Split: train, val or test.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Only the first N routes of the split.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Local worker processes (one simulator/policy pair each); 0 waits for
+    /// remote workers only.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Output directory: journal, logs, results.json, report.md, plots. An
+    /// interrupted benchmark resumes when run again with the same --out.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// A route set file instead of the built-in one.
+    #[arg(long)]
+    routes: Option<PathBuf>,
+    /// A launch file for every route (your own policy process; see
+    /// launch/launch/closed-loop.toml).
+    #[arg(long)]
+    launch: Option<PathBuf>,
+    /// Endpoint the coordinator listens on for workers (a free loopback
+    /// port when absent).
+    #[arg(short = 'l', long)]
+    listen: Option<String>,
+    /// A Zenoh router (or peer) to connect to as well, so that workers
+    /// reaching the router find the coordinator (repeatable).
+    #[arg(short = 'e', long)]
+    connect: Vec<String>,
+    /// Benchmark id (workers name it); unique when absent.
+    #[arg(long)]
+    bench_id: Option<String>,
+    /// No progress bar.
+    #[arg(long)]
+    no_progress: bool,
+    /// Which episode logs to keep: `failed` (routes not passed, whose
+    /// events you will want to look at) or `all`. A full-sensor log is
+    /// about 100 MB a route.
+    #[arg(long, default_value = "failed", value_parser = ["failed", "all"])]
+    keep_logs: String,
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchWorkerArgs {
+    /// The benchmark id the coordinator printed.
+    #[arg(long)]
+    bench: String,
+    /// This worker's id, unique in the benchmark.
+    #[arg(long, default_value_t = format!("worker-{}", std::process::id()))]
+    worker_id: String,
+    /// The coordinator's endpoint.
+    #[arg(short = 'e', long)]
+    connect: String,
+    /// Where this worker writes scenarios and logs.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seconds to wait for an answering coordinator before giving up.
+    #[arg(long, default_value_t = 60.0)]
+    patience: f64,
+}
+
+#[derive(clap::Args, Debug)]
 struct RunArgs {
     /// Built-in scenario name or scenario TOML file.
     #[arg(long, default_value = mineloop_sim::DEFAULT_SCENARIO)]
@@ -253,6 +338,9 @@ fn main() -> ExitCode {
                     out,
                 },
         } => cmd_sweep(&base, &weather, &density, &obstacle, &out),
+        Cmd::Score { file, json } => cmd_score(&file, json),
+        Cmd::Bench(a) => cmd_bench(*a),
+        Cmd::BenchWorker(a) => cmd_bench_worker(*a),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -279,6 +367,119 @@ fn bin_dir() -> anyhow::Result<PathBuf> {
         .parent()
         .map(PathBuf::from)
         .unwrap_or_default())
+}
+
+fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
+    use mineloop_launch::bench::{report, routes::RouteSet, runner};
+    let set = RouteSet::load(a.routes.as_deref())?;
+    if a.list {
+        let routes = set.split(&a.split);
+        anyhow::ensure!(
+            !routes.is_empty(),
+            "--split {}: no routes (splits: train, val, test)",
+            a.split
+        );
+        for r in routes.iter().take(a.limit.unwrap_or(usize::MAX)) {
+            println!("{}", r.id);
+        }
+        return Ok(());
+    }
+    let Some(out) = a.out else {
+        anyhow::bail!("--out DIR is needed to run the benchmark (or --list to list routes)");
+    };
+    let listen = match a.listen {
+        Some(l) => l,
+        None => format!("tcp/127.0.0.1:{}", runner::free_port()?),
+    };
+    let bench_id = a.bench_id.unwrap_or_else(|| {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis())
+            .unwrap_or(0);
+        format!("b{t:x}{:x}", std::process::id())
+    });
+    let opts = runner::BenchOptions {
+        policy: a.policy.clone(),
+        split: a.split.clone(),
+        limit: a.limit,
+        workers: a.workers,
+        out: out.clone(),
+        routes: a.routes.clone(),
+        launch: a.launch.clone(),
+        listen: listen.clone(),
+        connect: a.connect.clone(),
+        bench_id: bench_id.clone(),
+        bin_dir: bin_dir()?,
+        progress: !a.no_progress,
+        keep_passed_logs: a.keep_logs == "all",
+    };
+    eprintln!("mineloop bench: {bench_id}, coordinator at {listen}");
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let outcome = runner::coordinate(&opts, stop)?;
+    if outcome.interrupted {
+        eprintln!(
+            "mineloop bench: interrupted with {} of the routes scored; run the same command again to resume",
+            outcome.results.len()
+        );
+        return Ok(());
+    }
+    report::write_reports(&out, &set.version, &a.policy, &a.split, &outcome)
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let all: Vec<_> = outcome.results.iter().collect();
+    let t = report::totals(&all);
+    println!(
+        "MineLoop benchmark: {} on {} ({})",
+        a.policy, a.split, set.version
+    );
+    println!("  routes            {}", t.routes);
+    println!("  driving score     {:.1}", t.driving_score);
+    println!("  success rate      {:.1} %", t.success_rate);
+    println!("  route completion  {:.1} %", t.route_completion);
+    println!(
+        "  wall time         {:.0} s ({} reassigned, {} resumed)",
+        outcome.wall_s, outcome.reassigned, outcome.resumed
+    );
+    println!("  results           {}", out.join("results.json").display());
+    println!("  report            {}", out.join("report.md").display());
+    Ok(())
+}
+
+fn cmd_bench_worker(a: BenchWorkerArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.patience.is_finite() && a.patience > 0.0,
+        "--patience must be a positive number of seconds"
+    );
+    let opts = mineloop_launch::bench::runner::WorkerOptions {
+        bench_id: a.bench,
+        worker_id: a.worker_id,
+        connect: a.connect,
+        out: a.out,
+        bin_dir: bin_dir()?,
+        patience: Duration::from_secs_f64(a.patience),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let runs = mineloop_launch::bench::runner::work(&opts, stop)?;
+    eprintln!(
+        "mineloop bench-worker {}: ran {runs} routes",
+        opts.worker_id
+    );
+    Ok(())
+}
+
+fn cmd_score(file: &std::path::Path, json: bool) -> anyhow::Result<()> {
+    let trace = mineloop_launch::bench::trace_of_log(file)?;
+    let s = mineloop_launch::bench::score(&trace);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!("score of {}", file.display());
+        print!("{}", mineloop_launch::bench::describe(&s));
+    }
+    Ok(())
 }
 
 fn cmd_eval_replay(file: &std::path::Path, policy: &str, tick_timeout: f64) -> anyhow::Result<()> {
@@ -339,7 +540,7 @@ fn cmd_render(
         Some(l) => mineloop_launch::render::footprints_in_log(l)?,
         None => mineloop_launch::render::footprints_of(&sim),
     };
-    mineloop_launch::render::render(&sim.world, &agents, log, out)?;
+    mineloop_launch::render::render(&sim.world, &agents, log, &[], out)?;
     println!("wrote {} ({name} seed {seed})", out.display());
     Ok(())
 }

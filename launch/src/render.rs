@@ -148,11 +148,12 @@ pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
 }
 
 /// Renders `world` with `agents` (and the ego trajectory of `log`, if
-/// given) to `out`.
+/// given, and rings at `marks`: where infractions happened) to `out`.
 pub fn render(
     world: &World,
     agents: &[Footprint],
     log: Option<&Path>,
+    marks: &[(f64, f64)],
     out: &Path,
 ) -> Result<(), RenderError> {
     let t = &world.terrain;
@@ -227,6 +228,15 @@ pub fn render(
             .map(|p| (p.x, p.y))
             .collect();
         c.line(&traj, 1.6, [220, 30, 30]);
+    }
+    for &(x, y) in marks {
+        let ring: Vec<(f64, f64)> = (0..=48)
+            .map(|k| {
+                let a = k as f64 / 48.0 * std::f64::consts::TAU;
+                (x + 12.0 * a.cos(), y + 12.0 * a.sin())
+            })
+            .collect();
+        c.line(&ring, 2.0, [230, 0, 200]);
     }
     if let (Some(s), Some(g)) = (world.route().points.first(), world.route().points.last()) {
         c.dot(s.x, s.y, 6.0, [40, 200, 60]);

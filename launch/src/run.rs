@@ -208,7 +208,19 @@ pub fn run(opts: &RunOptions, stop: Arc<AtomicBool>) -> Result<RunReport, RunErr
             // Own process group: a terminal's Ctrl-C reaches only this
             // supervisor, which then stops the nodes in order (simulator
             // first, recorder last) so the log gets the final status.
-            let child = Command::new(&exec)
+            let mut cmd = Command::new(&exec);
+            // SAFETY: prctl(2) is async-signal-safe and touches no memory of
+            // ours; it runs in the child between fork and exec.
+            unsafe {
+                cmd.pre_exec(|| {
+                    // If this supervisor dies without stopping its nodes
+                    // (killed outright), they are stopped as by Ctrl-C, so
+                    // no simulator or recorder outlives it.
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGINT);
+                    Ok(())
+                });
+            }
+            let child = cmd
                 .args(&args)
                 .process_group(0)
                 .stdin(Stdio::null())

@@ -1,0 +1,359 @@
+//! The versioned route set: data files under `launch/routes/`, one route a
+//! table, each a scenario (base scenario, seed, task, traffic, weather,
+//! obstacle, ramp, time limit) in a split. Splits use disjoint seeds, and a
+//! seed is the whole map, so a planner is tested on mines it never saw.
+
+use std::path::Path;
+
+use mineloop_sim::scenario::{
+    ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario, TrafficSide,
+};
+use mineloop_sim::weather::WeatherSpec;
+use serde::{Deserialize, Serialize};
+
+/// The route set shipped with MineLoop.
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v1.toml");
+/// Where the built-in set lives in the repository (for messages).
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v1.toml";
+
+/// A route set file.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RouteSet {
+    /// Version name; results record it, and resuming checks it.
+    pub version: String,
+    /// The routes.
+    pub route: Vec<RouteSpec>,
+}
+
+/// One benchmark route.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RouteSpec {
+    /// Unique id.
+    pub id: String,
+    /// `train`, `val` or `test`.
+    pub split: String,
+    /// What it tests (`haul-road`, `obstacle-boulder`, ...).
+    pub task: String,
+    /// Base scenario (built-in name).
+    pub base: String,
+    /// Map and episode seed.
+    pub seed: u64,
+    /// `clear`, or `KIND:INTENSITY` (dust, fog, rain, night).
+    pub weather: String,
+    /// Route length (m); the base's when absent.
+    #[serde(default)]
+    pub length_m: Option<f64>,
+    /// Machines per km coming the other way.
+    pub oncoming_per_km: f64,
+    /// Machines per km ahead in the ego's lane.
+    pub same_direction_per_km: f64,
+    /// `none`, `boulder` or `broken-down-truck`, in the ego's lane.
+    #[serde(default = "none")]
+    pub obstacle: String,
+    /// Where the obstacle stands, as a fraction of the route.
+    #[serde(default = "default_obstacle_at")]
+    pub obstacle_at: f64,
+    /// `ascent` or `descent`.
+    #[serde(default)]
+    pub ramp: Option<String>,
+    /// Steepest ramp grade; the base's when absent.
+    #[serde(default)]
+    pub max_grade: Option<f64>,
+    /// Speed limit on the ramp (km/h).
+    #[serde(default)]
+    pub ramp_speed_limit_kmh: Option<f64>,
+    /// Payload (kg); the base's when absent.
+    #[serde(default)]
+    pub payload_kg: Option<f64>,
+    /// `dry`, `wet`, `muddy` or `loose-gravel`; the base's when absent.
+    #[serde(default)]
+    pub road_condition: Option<String>,
+    /// Time limit (s).
+    pub time_limit_s: f64,
+}
+
+fn none() -> String {
+    "none".into()
+}
+
+fn default_obstacle_at() -> f64 {
+    0.6
+}
+
+/// A route set that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum RouteError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not a route set.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// The file.
+        origin: String,
+        /// Why (names the field).
+        message: String,
+    },
+    /// A route is not valid.
+    #[error("{origin}: route {id:?}: {message}")]
+    Invalid {
+        /// The file.
+        origin: String,
+        /// The route.
+        id: String,
+        /// Why (names the field).
+        message: String,
+    },
+}
+
+/// The splits a route may be in.
+pub const SPLITS: [&str; 3] = ["train", "val", "test"];
+
+impl RouteSet {
+    /// The built-in route set.
+    pub fn builtin() -> Result<RouteSet, RouteError> {
+        RouteSet::parse(BUILTIN, BUILTIN_PATH)
+    }
+
+    /// Loads a route set file, or the built-in set for `None`.
+    pub fn load(path: Option<&Path>) -> Result<RouteSet, RouteError> {
+        match path {
+            None => RouteSet::builtin(),
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|source| RouteError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })?;
+                RouteSet::parse(&text, &p.display().to_string())
+            }
+        }
+    }
+
+    /// Parses and checks a route set: unique ids, known splits, splits with
+    /// disjoint seeds, and every route a valid scenario.
+    pub fn parse(text: &str, origin: &str) -> Result<RouteSet, RouteError> {
+        let set: RouteSet = toml::from_str(text).map_err(|e| RouteError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let mut ids = std::collections::HashSet::new();
+        let mut seed_split: std::collections::HashMap<u64, &str> = Default::default();
+        for r in &set.route {
+            let bad = |message: String| RouteError::Invalid {
+                origin: origin.to_string(),
+                id: r.id.clone(),
+                message,
+            };
+            if !ids.insert(r.id.as_str()) {
+                return Err(bad("id: used twice".into()));
+            }
+            if r.id.is_empty()
+                || !r
+                    .id
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+            {
+                return Err(bad("id: use [A-Za-z0-9_-]".into()));
+            }
+            if !SPLITS.contains(&r.split.as_str()) {
+                return Err(bad(format!(
+                    "split: {:?} is not one of {}",
+                    r.split,
+                    SPLITS.join(", ")
+                )));
+            }
+            if let Some(other) = seed_split.insert(r.seed, r.split.as_str())
+                && other != r.split
+            {
+                return Err(bad(format!(
+                    "seed: {} is also used in split {other}; splits must not share maps",
+                    r.seed
+                )));
+            }
+            r.scenario().map_err(bad)?;
+        }
+        Ok(set)
+    }
+
+    /// The routes of `split`, in file order.
+    pub fn split(&self, split: &str) -> Vec<&RouteSpec> {
+        self.route.iter().filter(|r| r.split == split).collect()
+    }
+}
+
+impl RouteSpec {
+    /// The scenario this route runs: its base with the route's settings.
+    pub fn scenario(&self) -> Result<Scenario, String> {
+        let mut s = Scenario::load(&self.base).map_err(|e| format!("base: {e}"))?;
+        s.name = self.id.clone();
+        s.seed = self.seed;
+        s.weather = WeatherSpec::parse_cli(&self.weather).map_err(|e| format!("weather: {e}"))?;
+        if let Some(l) = self.length_m {
+            s.road.length_m = l;
+        }
+        s.traffic.oncoming_per_km = self.oncoming_per_km;
+        s.traffic.same_direction_per_km = self.same_direction_per_km;
+        if let Some(r) = &self.ramp {
+            s.road.ramp = match r.as_str() {
+                "ascent" => RampDirection::Ascent,
+                "descent" => RampDirection::Descent,
+                other => return Err(format!("ramp: {other:?} is not ascent or descent")),
+            };
+        }
+        if let Some(g) = self.max_grade {
+            s.road.max_grade = g;
+        }
+        s.road.ramp_speed_limit_kmh = self.ramp_speed_limit_kmh.or(s.road.ramp_speed_limit_kmh);
+        if let Some(p) = self.payload_kg {
+            s.vehicle.payload_kg = p;
+        }
+        if let Some(c) = &self.road_condition {
+            s.road.condition = match c.as_str() {
+                "dry" => RoadCondition::Dry,
+                "wet" => RoadCondition::Wet,
+                "muddy" => RoadCondition::Muddy,
+                "loose-gravel" => RoadCondition::LooseGravel,
+                other => return Err(format!("road_condition: {other:?} is unknown")),
+            };
+        }
+        s.episode.time_limit_s = self.time_limit_s;
+        let kind = match self.obstacle.as_str() {
+            "none" => None,
+            "boulder" => Some(ObstacleKind::Boulder),
+            "broken-down-truck" => Some(ObstacleKind::BrokenDownTruck),
+            other => {
+                return Err(format!(
+                    "obstacle: {other:?} is not none, boulder or broken-down-truck"
+                ));
+            }
+        };
+        if !(0.1..=0.9).contains(&self.obstacle_at) {
+            return Err("obstacle_at: must be between 0.1 and 0.9".into());
+        }
+        if let Some(kind) = kind {
+            // The ego's lane is a quarter of the carriageway to its side.
+            let lane = match s.road.traffic_side {
+                TrafficSide::Right => -s.road.half_width_m / 2.0,
+                TrafficSide::Left => s.road.half_width_m / 2.0,
+            };
+            s.obstacle.push(ObstacleSpec {
+                kind,
+                s_m: self.obstacle_at * s.road.length_m,
+                lateral_m: lane,
+            });
+        }
+        // Round trip through the file format: the same checks as a
+        // scenario file, with field names in the message.
+        Scenario::parse(&s.to_toml(), &format!("route {}", self.id)).map_err(|e| e.to_string())
+    }
+
+    /// The weather's kind, for the report (`clear`, `dust`, ...).
+    pub fn weather_kind(&self) -> &str {
+        self.weather.split(':').next().unwrap_or("clear")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_builtin_set_is_valid_with_disjoint_splits_and_enough_test_routes() {
+        let set = RouteSet::builtin().expect("valid");
+        let test = set.split("test");
+        assert!(test.len() >= 40, "{} test routes", test.len());
+        for split in SPLITS {
+            assert!(!set.split(split).is_empty(), "{split}");
+        }
+        let seeds = |s: &str| -> std::collections::HashSet<u64> {
+            set.split(s).iter().map(|r| r.seed).collect()
+        };
+        assert!(seeds("train").is_disjoint(&seeds("test")));
+        assert!(seeds("val").is_disjoint(&seeds("test")));
+        assert!(seeds("train").is_disjoint(&seeds("val")));
+        // Every task under every weather in the test split.
+        let tasks: std::collections::BTreeSet<&str> =
+            test.iter().map(|r| r.task.as_str()).collect();
+        let weathers: std::collections::BTreeSet<&str> =
+            test.iter().map(|r| r.weather_kind()).collect();
+        assert!(tasks.len() >= 5, "{tasks:?}");
+        assert_eq!(weathers.len(), 5, "{weathers:?}");
+        for t in &tasks {
+            for w in &weathers {
+                assert!(
+                    test.iter().any(|r| r.task == *t && r.weather_kind() == *w),
+                    "no {t} route in {w}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_route_becomes_its_scenario() {
+        let set = RouteSet::builtin().expect("valid");
+        let r = set
+            .route
+            .iter()
+            .find(|r| r.obstacle == "broken-down-truck")
+            .expect("one");
+        let s = r.scenario().expect("scenario");
+        assert_eq!(s.name, r.id);
+        assert_eq!(s.seed, r.seed);
+        assert_eq!(s.obstacle.len(), 1);
+        assert!((s.obstacle[0].s_m - r.obstacle_at * s.road.length_m).abs() < 1e-9);
+        assert_eq!(s.episode.time_limit_s, r.time_limit_s);
+    }
+
+    #[test]
+    fn bad_routes_are_named_with_their_field() {
+        let base = r#"version = "t"
+[[route]]
+id = "a"
+split = "test"
+task = "haul-road"
+base = "haul-road-short"
+seed = 1
+weather = "clear"
+oncoming_per_km = 1.0
+same_direction_per_km = 0.0
+time_limit_s = 100.0
+"#;
+        assert!(RouteSet::parse(base, "t.toml").is_ok());
+        for (from, to, field) in [
+            ("weather = \"clear\"", "weather = \"snow\"", "weather"),
+            ("split = \"test\"", "split = \"dev\"", "split"),
+            ("base = \"haul-road-short\"", "base = \"nowhere\"", "base"),
+            ("time_limit_s = 100.0", "time_limit_s = -1.0", "time_limit"),
+            ("seed = 1", "seed = 1\nobstacle = \"cow\"", "obstacle"),
+            ("seed = 1", "seed = 1\ncolour = 3", "colour"),
+        ] {
+            let err = RouteSet::parse(&base.replace(from, to), "t.toml").expect_err(field);
+            let msg = err.to_string();
+            assert!(msg.contains(field) && msg.contains("t.toml"), "{msg}");
+        }
+        let twice = format!("{base}{}", &base[base.find("[[route]]").unwrap_or(0)..]);
+        assert!(
+            RouteSet::parse(&twice, "t.toml")
+                .expect_err("dup")
+                .to_string()
+                .contains("twice")
+        );
+        let leak = format!(
+            "{base}{}",
+            base[base.find("[[route]]").unwrap_or(0)..]
+                .replace("id = \"a\"", "id = \"b\"")
+                .replace("split = \"test\"", "split = \"train\"")
+        );
+        let msg = RouteSet::parse(&leak, "t.toml")
+            .expect_err("shared seed")
+            .to_string();
+        assert!(msg.contains("seed"), "{msg}");
+    }
+}
