@@ -282,6 +282,10 @@ struct RunArgs {
     /// Run without LiDAR.
     #[arg(long)]
     no_lidar: bool,
+    /// Also compute and record the occupancy ground truth (`gt/occupancy`,
+    /// a Foxglove VoxelGrid on every keyframe).
+    #[arg(long)]
+    occupancy: bool,
     /// Override the scenario's time limit (s).
     #[arg(long)]
     time_limit: Option<f64>,
@@ -718,6 +722,9 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     }
     if a.no_lidar {
         sim_args.push("--no-lidar".into());
+    }
+    if a.occupancy {
+        sim_args.push("--occupancy".into());
     }
     if let Some(w) = &a.weather {
         sim_args.extend(["--weather".to_string(), w.clone()]);

@@ -508,3 +508,142 @@ pub fn raycast_comparison(sweeps: usize) -> anyhow::Result<(f64, f64, usize, f32
     }
     Ok((parry_rate, our_rate, hits, max_diff, mismatched))
 }
+
+/// What one occupancy keyframe costs, median over the keyframes of a drive.
+#[derive(Clone, Copy, Debug)]
+pub struct OccupancyCost {
+    /// Labelling from geometry (terrain and boxes), ms.
+    pub geometry_ms: f64,
+    /// Tracing the frame's LiDAR rays, ms.
+    pub trace_ms: f64,
+    /// Building and encoding the `foxglove.VoxelGrid`, ms.
+    pub encode_ms: f64,
+    /// The naive labelling baseline (terrain height and every box tested
+    /// per voxel), ms.
+    pub naive_ms: f64,
+    /// Voxels per grid.
+    pub voxels: usize,
+    /// Rays traced per keyframe.
+    pub rays: usize,
+    /// Encoded message size (bytes).
+    pub bytes: usize,
+}
+
+/// Drives `scenario` with the route follower for `keyframes` keyframes
+/// (every 5th tick) and times the occupancy ground truth on each, against a
+/// naive per-voxel labelling measured on the same grids.
+pub fn occupancy_cost(
+    scenario: &str,
+    keyframes: usize,
+    threads: usize,
+) -> anyhow::Result<OccupancyCost> {
+    use mineloop_sim::occupancy::{self, Class, OccupancyGrid, SEEN_BY_LIDAR, WorldBox};
+    let mut scn = Scenario::load(scenario)?;
+    scn.camera.clear();
+    scn.occupancy.enabled = true;
+    let spec = scn.occupancy;
+    let mut sim = Simulation::new(scn, 7)?;
+    sim.lidar_threads = threads;
+    let mut policy = RouteFollower::default();
+    policy.reset(&route_msg(&sim));
+    let (mut geo, mut tr, mut enc, mut naive) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut voxels, mut rays_n, mut bytes) = (0, 0, 0);
+    while geo.len() < keyframes {
+        let obs = Observation {
+            bundle: FrameBundle {
+                ego: Some(ego_state(&sim)),
+                navigation: Some(navigation(&sim)),
+                ..Default::default()
+            },
+            lidar: vec![],
+            agents: None,
+        };
+        let c = policy.act(&obs);
+        let (report, sweeps) = sim.step(Actuation {
+            steer: c.steer as f32,
+            throttle: c.throttle as f32,
+            brake: c.brake as f32,
+            reverse: false,
+        });
+        if report.ending.is_some() {
+            break;
+        }
+        if !sim.tick.is_multiple_of(5) {
+            continue;
+        }
+        let rays: Vec<_> = sweeps.iter().flat_map(|s| s.rays.iter().copied()).collect();
+        let t0 = Instant::now();
+        let mut g = occupancy::compute(&sim, &spec, &[]);
+        let t1 = Instant::now();
+        g.trace_all(&rays, SEEN_BY_LIDAR, threads);
+        let t2 = Instant::now();
+        let msg = mineloop_sim::gt::voxel_grid(&g, sim.sim_time_ns());
+        bytes = encode(&msg).len();
+        let t3 = Instant::now();
+        // Naive: every voxel asks the terrain and tests every box.
+        let ego = sim.ego_pose();
+        let fwd = ego.rotation * rapier3d::prelude::Vector::X;
+        let t = ego.translation;
+        let mut n = OccupancyGrid::around(
+            &spec,
+            [t.x as f64, t.y as f64, t.z as f64],
+            (fwd.y as f64).atan2(fwd.x as f64),
+        );
+        let boxes: Vec<WorldBox> = sim
+            .traffic
+            .agents
+            .iter()
+            .map(|a| {
+                let s = a.spec();
+                WorldBox {
+                    pose: a.pose,
+                    half: [s.length_m / 2.0, s.width_m / 2.0, s.height_m / 2.0],
+                    class: occupancy::class_of(a.kind),
+                }
+            })
+            .collect();
+        let (nx, ny, nz) = n.dims;
+        for iz in 0..nz {
+            for iy in 0..ny {
+                for ix in 0..nx {
+                    let p = n.centre(ix, iy, iz);
+                    let mut l = if p[2] < sim.world.terrain.height_at(p[0], p[1]) {
+                        Class::Terrain as u8
+                    } else {
+                        Class::Free as u8
+                    };
+                    for b in &boxes {
+                        let q = b.pose.inverse()
+                            * rapier3d::prelude::Vector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+                        if (q.x.abs() as f64) <= b.half[0]
+                            && (q.y.abs() as f64) <= b.half[1]
+                            && (q.z.abs() as f64) <= b.half[2]
+                        {
+                            l = b.class as u8;
+                        }
+                    }
+                    let i = n.index(ix, iy, iz);
+                    n.label[i] = l;
+                }
+            }
+        }
+        let t4 = Instant::now();
+        std::hint::black_box(&n.label);
+        geo.push((t1 - t0).as_secs_f64() * 1e3);
+        tr.push((t2 - t1).as_secs_f64() * 1e3);
+        enc.push((t3 - t2).as_secs_f64() * 1e3);
+        naive.push((t4 - t3).as_secs_f64() * 1e3);
+        voxels = g.label.len();
+        rays_n = rays.len();
+    }
+    anyhow::ensure!(!geo.is_empty(), "the episode ended before a keyframe");
+    Ok(OccupancyCost {
+        geometry_ms: median_p99(&geo).0,
+        trace_ms: median_p99(&tr).0,
+        encode_ms: median_p99(&enc).0,
+        naive_ms: median_p99(&naive).0,
+        voxels,
+        rays: rays_n,
+        bytes,
+    })
+}

@@ -79,6 +79,9 @@ pub enum Topic {
     /// `gt/agents/scene`: `foxglove.SceneUpdate`, the agents as boxes each
     /// tick (for Foxglove's 3-D view).
     GtAgentsScene,
+    /// `gt/occupancy`: `foxglove.VoxelGrid`, the semantic occupancy with
+    /// its visibility mask, on keyframes when the scenario enables it.
+    GtOccupancy,
 }
 
 impl Topic {
@@ -103,6 +106,7 @@ impl Topic {
             Topic::GtScene => "gt/scene".into(),
             Topic::GtAgents => "gt/agents".into(),
             Topic::GtAgentsScene => "gt/agents/scene".into(),
+            Topic::GtOccupancy => "gt/occupancy".into(),
         }
     }
 
@@ -128,6 +132,7 @@ impl Topic {
             ["gt", "scene"] => Topic::GtScene,
             ["gt", "agents"] => Topic::GtAgents,
             ["gt", "agents", "scene"] => Topic::GtAgentsScene,
+            ["gt", "occupancy"] => Topic::GtOccupancy,
             _ => return None,
         };
         Some(t)
@@ -153,6 +158,7 @@ impl Topic {
             Topic::Control => "mineloop.v1.Control",
             Topic::GtScene | Topic::GtAgentsScene => "foxglove.SceneUpdate",
             Topic::GtAgents => "mineloop.v1.AgentStates",
+            Topic::GtOccupancy => "foxglove.VoxelGrid",
         }
     }
 
@@ -160,7 +166,7 @@ impl Topic {
     pub fn is_privileged(&self) -> bool {
         matches!(
             self,
-            Topic::GtScene | Topic::GtAgents | Topic::GtAgentsScene
+            Topic::GtScene | Topic::GtAgents | Topic::GtAgentsScene | Topic::GtOccupancy
         )
     }
 }
@@ -257,6 +263,7 @@ pub(crate) fn all_topics() -> Vec<Topic> {
         Topic::GtScene,
         Topic::GtAgents,
         Topic::GtAgentsScene,
+        Topic::GtOccupancy,
     ]
 }
 

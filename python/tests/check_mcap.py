@@ -26,6 +26,14 @@ def main(path: str) -> int:
                 assert decoded.transforms[0].parent_frame_id == "world"
             if channel.topic == "/gt/agents":
                 assert decoded.agents and all(a.size.x >= a.size.y > 0 for a in decoded.agents), decoded
+            if channel.topic == "/gt/occupancy":
+                # Depth-major cells of two uint8 fields (label, visibility).
+                assert [fl.name for fl in decoded.fields] == ["label", "visibility"], decoded.fields
+                n = decoded.column_count * decoded.row_count
+                assert decoded.row_stride == 2 * decoded.column_count
+                assert decoded.slice_stride == 2 * n and len(decoded.data) % decoded.slice_stride == 0
+                labels, seen = decoded.data[0::2], decoded.data[1::2]
+                assert max(labels) <= 10 and any(seen), "labels in range, something seen"
             if channel.topic == "/sim/ego":
                 assert decoded.stamp.sim_time.ToNanoseconds() == message.log_time
     for topic in sorted(counts):

@@ -167,3 +167,52 @@ pub fn agents_scene(sim: &Simulation) -> fg::SceneUpdate {
         }],
     }
 }
+
+/// The occupancy grid as a Foxglove `VoxelGrid` in the world frame: two
+/// `uint8` fields per cell, `label` (the `occupancy::Class`, from geometry)
+/// and `visibility` (`occupancy::SEEN_BY_*` bits; 0 is unknown space).
+pub fn voxel_grid(g: &crate::occupancy::OccupancyGrid, sim_time_ns: u64) -> fg::VoxelGrid {
+    let (nx, ny, _nz) = g.dims;
+    let mut data = Vec::with_capacity(g.label.len() * 2);
+    for (l, v) in g.label.iter().zip(&g.visibility) {
+        data.push(*l);
+        data.push(*v);
+    }
+    let half = g.yaw / 2.0;
+    let field = |name: &str, offset: u32| fg::PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: fg::packed_element_field::NumericType::Uint8 as i32,
+    };
+    fg::VoxelGrid {
+        timestamp: Some(mineloop_protocol::duration_to_timestamp(
+            std::time::Duration::from_nanos(sim_time_ns),
+        )),
+        frame_id: "world".into(),
+        pose: Some(fg::Pose {
+            position: Some(fg::Vector3 {
+                x: g.origin[0],
+                y: g.origin[1],
+                z: g.origin[2],
+            }),
+            orientation: Some(fg::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: half.sin(),
+                w: half.cos(),
+            }),
+        }),
+        row_count: ny as u32,
+        column_count: nx as u32,
+        cell_size: Some(fg::Vector3 {
+            x: g.voxel_m,
+            y: g.voxel_m,
+            z: g.voxel_m,
+        }),
+        slice_stride: (nx * ny * 2) as u32,
+        row_stride: (nx * 2) as u32,
+        cell_stride: 2,
+        fields: vec![field("label", 0), field("visibility", 1)],
+        data,
+    }
+}

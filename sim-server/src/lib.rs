@@ -5,6 +5,7 @@
 pub mod camera;
 pub mod gt;
 pub mod lidar;
+pub mod occupancy;
 pub mod raymarch;
 pub mod scenario;
 pub mod server;

@@ -72,6 +72,9 @@ pub struct Lidar {
     next_column: u32,
     points: Vec<u8>,
     count: usize,
+    /// The sensor's world pose for each run of points cast together, with
+    /// the point count at the run's end.
+    segments: Vec<(Pose, usize)>,
 }
 
 fn mount_pose(spec: &LidarSpec) -> Pose {
@@ -102,6 +105,7 @@ impl Lidar {
             next_column: 0,
             points: Vec::new(),
             count: 0,
+            segments: Vec::new(),
         }
     }
 
@@ -170,6 +174,8 @@ impl Lidar {
             self.points.extend_from_slice(&points);
             self.count += count;
         }
+        self.segments
+            .push((*world_from_ego * self.mount, self.count));
         self.next_column = target;
     }
 
@@ -178,8 +184,30 @@ impl Lidar {
     pub fn finish_sweep(&mut self) -> (Vec<u8>, usize) {
         self.next_column = 0;
         self.seq += 1;
+        self.segments.clear();
         let count = std::mem::take(&mut self.count);
         (std::mem::take(&mut self.points), count)
+    }
+
+    /// The world-frame rays of the sweep in progress (call before
+    /// `finish_sweep`): each from the sensor's pose when its column was
+    /// cast to its return.
+    pub fn world_rays(&self) -> Vec<crate::occupancy::WorldRay> {
+        let mut out = Vec::with_capacity(self.count);
+        let mut start = 0;
+        let mut points = unpack(&self.points);
+        for &(pose, end) in &self.segments {
+            let o = pose.translation;
+            for (p, _) in points.by_ref().take(end - start) {
+                let w = pose * Vector::new(p[0], p[1], p[2]);
+                out.push(crate::occupancy::WorldRay {
+                    from: [o.x as f64, o.y as f64, o.z as f64],
+                    to: [w.x as f64, w.y as f64, w.z as f64],
+                });
+            }
+            start = end;
+        }
+        out
     }
 }
 

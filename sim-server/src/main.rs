@@ -44,6 +44,10 @@ struct Args {
     /// Run with no LiDAR at all.
     #[arg(long)]
     no_lidar: bool,
+    /// Compute and publish the occupancy ground truth (`gt/occupancy`) on
+    /// keyframes, whatever the scenario says.
+    #[arg(long)]
+    occupancy: bool,
     /// Threads to cast LiDAR rays with (default: every core). The points do
     /// not depend on it.
     #[arg(long, value_name = "N")]
@@ -85,6 +89,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut scenario = Scenario::load(&args.scenario)?;
     if args.no_lidar {
         scenario.lidar.clear();
+    }
+    if args.occupancy {
+        scenario.occupancy.enabled = true;
     }
     for l in &mut scenario.lidar {
         if let Some(c) = args.lidar_columns {

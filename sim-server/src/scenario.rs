@@ -90,6 +90,9 @@ pub struct Scenario {
     /// Pinhole cameras on the ego truck.
     #[serde(default)]
     pub camera: Vec<CameraSpec>,
+    /// Occupancy ground truth (off unless enabled).
+    #[serde(default)]
+    pub occupancy: crate::occupancy::OccupancySpec,
 }
 
 /// Which side of the haul road the mine drives on.
@@ -347,6 +350,9 @@ impl Scenario {
             field: field.to_string(),
             message: message.to_string(),
         };
+        self.occupancy
+            .validate()
+            .map_err(|(field, message)| bad(field, &message))?;
         let positive = [
             ("terrain.size_m", self.terrain.size_m),
             ("terrain.resolution_m", self.terrain.resolution_m),

@@ -650,6 +650,15 @@ pub fn serve(
             pubs.put(&Topic::GtAgents, &agent_states(&sim), att)?;
             pubs.put(&Topic::GtAgentsScene, &agents_scene(&sim), att)?;
         }
+        if tick.is_multiple_of(5)
+            && let Some(grid) = sim.occupancy(&sweeps)
+        {
+            pubs.put(
+                &Topic::GtOccupancy,
+                &crate::gt::voxel_grid(&grid, att.sim_time_ns),
+                att,
+            )?;
+        }
         let captures = publish_sensors(&mut pubs, &sim, std::mem::take(&mut sweeps), att)?;
         let bundle = v1::FrameBundle {
             stamp: Some(stamp(tick, att.sim_time_ns)),

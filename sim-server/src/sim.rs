@@ -29,6 +29,9 @@ pub enum Ending {
 pub struct Sweep {
     /// Index of the LiDAR in the scenario.
     pub sensor: usize,
+    /// Its rays in the world frame, for the occupancy's visibility (only
+    /// when the scenario computes occupancy).
+    pub rays: Vec<crate::occupancy::WorldRay>,
     /// Packed points (see `lidar::POINT_STRIDE`).
     pub data: Vec<u8>,
     /// Number of points.
@@ -417,14 +420,21 @@ impl Simulation {
 
     /// Ends every LiDAR's sweep.
     fn finish_sweeps(&mut self) -> Vec<Sweep> {
+        let occupancy = self.scenario.occupancy.enabled;
         self.lidars
             .iter_mut()
             .enumerate()
             .map(|(i, l)| {
                 let seq = l.seq;
+                let rays = if occupancy {
+                    l.world_rays()
+                } else {
+                    Vec::new()
+                };
                 let (data, count) = l.finish_sweep();
                 Sweep {
                     sensor: i,
+                    rays,
                     data,
                     count,
                     seq,
@@ -455,6 +465,18 @@ impl Simulation {
             .find(|s| surfaces.contains(s))
             .unwrap_or(world::Surface::Road);
         Some(Contact::Terrain(worst))
+    }
+
+    /// The occupancy ground truth now, its visibility from `sweeps` (the
+    /// sweeps just finished): `None` when the scenario does not compute it.
+    pub fn occupancy(&self, sweeps: &[Sweep]) -> Option<crate::occupancy::OccupancyGrid> {
+        let spec = &self.scenario.occupancy;
+        if !spec.enabled {
+            return None;
+        }
+        let rays: Vec<crate::occupancy::WorldRay> =
+            sweeps.iter().flat_map(|s| s.rays.iter().copied()).collect();
+        Some(crate::occupancy::compute(self, spec, &rays))
     }
 
     /// Casts full sweeps of every LiDAR from the current pose (tick 0 has
@@ -550,6 +572,7 @@ impl Simulation {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::occupancy::Class;
 
     fn short() -> Scenario {
         let mut s = Scenario::load("haul-road-short").expect("builtin");
@@ -610,6 +633,88 @@ mod tests {
         );
         assert!(sim.truck.speed(&sim.physics).abs() < 0.05);
         assert!(!sim.truck.in_collision(&sim.physics));
+    }
+
+    #[test]
+    fn occupancy_agrees_with_the_lidar_returns_of_a_moving_truck() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        for l in &mut scn.lidar {
+            l.beams = 32;
+            l.columns = 256;
+        }
+        scn.occupancy.enabled = true;
+        scn.occupancy.extent_m = 80.0;
+        let lane = -scn.road.half_width_m / 2.0;
+        scn.obstacle.push(crate::scenario::ObstacleSpec {
+            kind: crate::scenario::ObstacleKind::BrokenDownTruck,
+            s_m: 40.0,
+            lateral_m: lane,
+        });
+        let mut sim = Simulation::new(scn, 3).expect("world");
+        let go = Actuation {
+            throttle: 0.5,
+            ..Default::default()
+        };
+        let mut sweeps = Vec::new();
+        for _ in 0..20 {
+            sweeps = sim.step(go).1;
+        }
+        assert!(
+            sim.truck.speed(&sim.physics) > 2.0,
+            "moving: rolling sweeps"
+        );
+        let g = sim.occupancy(&sweeps).expect("enabled");
+        let rays: Vec<_> = sweeps.iter().flat_map(|s| s.rays.iter().copied()).collect();
+        assert!(!rays.is_empty());
+        // Every return lies on something: its voxel, or the one under it
+        // (a ground hit sits at the top of the ground's voxels), is
+        // occupied. A frame or timing error in the rays breaks this.
+        let (mut inside, mut on_something) = (0, 0);
+        for r in &rays {
+            let c = g.to_grid(r.to);
+            if c.iter()
+                .zip([g.dims.0, g.dims.1, g.dims.2])
+                .any(|(&v, n)| v < 0.0 || v >= n as f64)
+            {
+                continue;
+            }
+            inside += 1;
+            let (ix, iy, iz) = (c[0] as i64, c[1] as i64, c[2] as i64);
+            // Within one voxel: the range noise and a surface at a voxel
+            // boundary put a return in the next voxel up.
+            let occupied = (-1..=1).any(|dz| {
+                (-1..=1).any(|dy| {
+                    (-1..=1).any(|dx| {
+                        let (x, y, z) = (ix + dx, iy + dy, iz + dz);
+                        x >= 0
+                            && y >= 0
+                            && z >= 0
+                            && (x as usize) < g.dims.0
+                            && (y as usize) < g.dims.1
+                            && (z as usize) < g.dims.2
+                            && g.label[g.index(x as usize, y as usize, z as usize)]
+                                != Class::Free as u8
+                    })
+                })
+            });
+            on_something += usize::from(occupied);
+        }
+        assert!(inside > 1000, "{inside} returns in the grid");
+        let share = on_something as f64 / inside as f64;
+        assert!(
+            share > 0.995,
+            "{share:.4} of the returns lie on occupied voxels"
+        );
+        // The broken-down truck is seen, and part of it (its far side) is
+        // not: unknown to an unknown-aware label.
+        let truck = Class::StaticObstacle as u8;
+        let seen = (0..g.label.len())
+            .filter(|&i| g.known_label(i) == truck)
+            .count();
+        let hidden = (0..g.label.len())
+            .filter(|&i| g.label[i] == truck && g.known_label(i) == crate::occupancy::UNKNOWN)
+            .count();
+        assert!(seen > 10 && hidden > seen, "seen {seen}, hidden {hidden}");
     }
 
     #[test]

@@ -51,11 +51,15 @@ fn the_gymnasium_env_passes_gymnasiums_checker() {
 
 #[test]
 fn the_official_mcap_reader_decodes_every_message_from_the_schemas_in_the_log() {
-    let mut run = Run::start("mcapcheck", &["--time-limit", "3", "--lidar-columns", "16"]);
+    let mut run = Run::start(
+        "mcapcheck",
+        &["--time-limit", "3", "--lidar-columns", "16", "--occupancy"],
+    );
     run.finish(Duration::from_secs(120));
     let stdout = run_python(
         "python/tests/check_mcap.py",
         &[&run.log.display().to_string()],
     );
-    assert!(stdout.contains("on 15 channels"), "{stdout}");
+    assert!(stdout.contains("on 16 channels"), "{stdout}");
+    assert!(stdout.contains("foxglove.VoxelGrid"), "{stdout}");
 }

@@ -33,6 +33,9 @@ enum Cmd {
     /// on one and two threads, the cameras alone, and what the LiDARs return
     /// in each weather.
     Sensors,
+    /// Only the occupancy ground-truth table (default scenario and the
+    /// full sensor suite).
+    Occupancy,
     /// The answering side of the raw ping-pong (started by the benchmark).
     Pong {
         /// Session id.
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         }) => pong(&session, &connect, size),
         Some(Cmd::World) => world_table(cli.seconds),
         Some(Cmd::Sensors) => lidar_tables(cli.seconds),
+        Some(Cmd::Occupancy) => occupancy_table(),
         None => bench(cli.samples, cli.seconds),
     };
     match r {
@@ -170,6 +174,38 @@ fn bench(samples: usize, seconds: f64) -> anyhow::Result<()> {
     }
     world_table(seconds)?;
     lidar_tables(seconds)
+}
+
+/// The occupancy table: cost per keyframe, median of 20 keyframes.
+fn occupancy_table() -> anyhow::Result<()> {
+    println!(
+        "## Occupancy ground truth per keyframe (0.5 m voxels, 100 x 100 x 20 m; median of 20 keyframes)"
+    );
+    println!();
+    println!(
+        "| scenario | threads | voxels | rays | geometry ms | naive ms | vs naive | trace ms | M rays/s | encode ms | message MB |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    for (scn, threads) in [
+        ("haul-road-short", 1),
+        ("haul-road-full-suite", 1),
+        ("haul-road-full-suite", 2),
+    ] {
+        let c = mineloop_launch::perf::occupancy_cost(scn, 20, threads)?;
+        println!(
+            "| {scn} | {threads} | {} | {} | {:.1} | {:.1} | {:.1}x | {:.1} | {:.2} | {:.1} | {:.2} |",
+            c.voxels,
+            c.rays,
+            c.geometry_ms,
+            c.naive_ms,
+            c.naive_ms / c.geometry_ms.max(1e-9),
+            c.trace_ms,
+            c.rays as f64 / (c.trace_ms.max(1e-9) * 1e3),
+            c.encode_ms,
+            c.bytes as f64 / 1e6
+        );
+    }
+    Ok(())
 }
 
 /// The world-speed table: 0, 20, 50 and 100 agents, median of 3 runs each.
