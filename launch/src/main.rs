@@ -57,6 +57,10 @@ enum Cmd {
     /// Run the closed-loop benchmark: the routes of a split, scored with
     /// Driving Score and Success Rate, on worker processes; or list them.
     Bench(Box<BenchArgs>),
+    /// Collect the planning dataset's logs: the privileged expert drives the
+    /// routes of a split with the occupancy ground truth on, every log kept
+    /// (resumable, several workers at once). `mineloop export` reads them.
+    Collect(Box<CollectArgs>),
     /// A benchmark worker: asks a coordinator (`mineloop bench`) for routes
     /// over Zenoh and runs them. `mineloop bench` starts these itself; start
     /// more on other machines with `--connect` to the coordinator.
@@ -232,6 +236,28 @@ struct BenchArgs {
 }
 
 #[derive(clap::Args, Debug)]
+struct CollectArgs {
+    /// Split whose routes are the scenes: train, val or test.
+    #[arg(long)]
+    split: String,
+    /// Only the first N scenes of the split.
+    #[arg(long)]
+    scenes: Option<usize>,
+    /// Worker processes.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Output directory (resumes when run again with the same one).
+    #[arg(long)]
+    out: PathBuf,
+    /// A route set file instead of the built-in one.
+    #[arg(long)]
+    routes: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+#[derive(clap::Args, Debug)]
 struct BenchWorkerArgs {
     /// The benchmark id the coordinator printed.
     #[arg(long)]
@@ -345,6 +371,7 @@ fn main() -> ExitCode {
         Cmd::Score { file, json } => cmd_score(&file, json),
         Cmd::Bench(a) => cmd_bench(*a),
         Cmd::BenchWorker(a) => cmd_bench_worker(*a),
+        Cmd::Collect(a) => cmd_collect(*a),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -416,19 +443,13 @@ fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
         bin_dir: bin_dir()?,
         progress: !a.no_progress,
         keep_passed_logs: a.keep_logs == "all",
+        sim_args: Vec::new(),
+        purpose: "bench".into(),
     };
     eprintln!("mineloop bench: {bench_id}, coordinator at {listen}");
-    let stop = Arc::new(AtomicBool::new(false));
-    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
-    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
-    let outcome = runner::coordinate(&opts, stop)?;
-    if outcome.interrupted {
-        eprintln!(
-            "mineloop bench: interrupted with {} of the routes scored; run the same command again to resume",
-            outcome.results.len()
-        );
+    let Some(outcome) = coordinate_or_resume_later(&opts, "bench")? else {
         return Ok(());
-    }
+    };
     report::write_reports(&out, &set.version, &a.policy, &a.split, &outcome)
         .map_err(|e| anyhow::anyhow!(e))?;
     let all: Vec<_> = outcome.results.iter().collect();
@@ -447,6 +468,73 @@ fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
     );
     println!("  results           {}", out.join("results.json").display());
     println!("  report            {}", out.join("report.md").display());
+    Ok(())
+}
+
+/// Runs the coordinator until every route has a result; `None` when
+/// Ctrl-C stopped it first (the journal keeps what was done).
+fn coordinate_or_resume_later(
+    opts: &mineloop_launch::bench::runner::BenchOptions,
+    command: &str,
+) -> anyhow::Result<Option<mineloop_launch::bench::runner::BenchOutcome>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let outcome = mineloop_launch::bench::runner::coordinate(opts, stop)?;
+    if outcome.interrupted {
+        eprintln!(
+            "mineloop {command}: interrupted with {} routes done; run the same command again to resume",
+            outcome.results.len()
+        );
+        return Ok(None);
+    }
+    Ok(Some(outcome))
+}
+
+fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
+    use mineloop_launch::bench::{routes::RouteSet, runner};
+    let set = RouteSet::load(a.routes.as_deref())?;
+    let listen = format!("tcp/127.0.0.1:{}", runner::free_port()?);
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0);
+    let opts = runner::BenchOptions {
+        policy: "expert".into(),
+        split: a.split.clone(),
+        limit: a.scenes,
+        workers: a.workers,
+        out: a.out.clone(),
+        routes: a.routes.clone(),
+        launch: None,
+        listen: listen.clone(),
+        connect: Vec::new(),
+        bench_id: format!("c{t:x}{:x}", std::process::id()),
+        bin_dir: bin_dir()?,
+        progress: !a.no_progress,
+        keep_passed_logs: true,
+        sim_args: vec!["--occupancy".into()],
+        purpose: "collect".into(),
+    };
+    let Some(outcome) = coordinate_or_resume_later(&opts, "collect")? else {
+        return Ok(());
+    };
+    let summary = mineloop_launch::bench::collection_summary(&set.version, &a.split, &outcome);
+    let path = a.out.join("collection.json");
+    std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)?;
+    println!("MineLoop collection: {} ({})", a.split, set.version);
+    println!("  scenes            {}", summary.scenes.len());
+    println!("  frames            {}", summary.frames);
+    println!("  keyframes         {}", summary.keyframes);
+    println!(
+        "  expert            DS {:.1}, {} of {} scenes without infraction",
+        summary.mean_driving_score,
+        summary.scenes.iter().filter(|s| s.success).count(),
+        summary.scenes.len()
+    );
+    println!("  bytes on disk     {:.1} MB", summary.bytes as f64 / 1e6);
+    println!("  wall time         {:.0} s", outcome.wall_s);
+    println!("  scenes listed in  {}", path.display());
     Ok(())
 }
 

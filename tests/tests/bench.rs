@@ -66,6 +66,15 @@ time_limit_s = 90.0
     p
 }
 
+/// A unique name, a scratch directory and the light routes file in it.
+fn scratch(what: &str) -> (String, PathBuf, PathBuf) {
+    let name = unique_session(what);
+    let dir = std::env::temp_dir().join(&name);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let routes = routes_file(&dir);
+    (name, dir, routes)
+}
+
 /// Processes whose command line mentions `needle` (besides this test).
 fn processes_with(needle: &str) -> Vec<String> {
     let mut found = Vec::new();
@@ -93,10 +102,7 @@ fn journal_ids(out: &Path) -> Vec<String> {
 
 #[test]
 fn a_worker_killed_mid_route_loses_nothing_and_the_rerun_resumes() {
-    let name = unique_session("bench");
-    let dir = std::env::temp_dir().join(&name);
-    std::fs::create_dir_all(&dir).expect("dir");
-    let routes = routes_file(&dir);
+    let (name, dir, routes) = scratch("bench");
     let out = dir.join("out");
     let bench_id = format!("b{}", &name.replace(['-', '_'], "")[..]);
     let bench_id = &bench_id[..bench_id.len().min(40)];
@@ -300,4 +306,50 @@ fn bench_list_prints_one_route_id_a_line() {
         .expect("bad split");
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--split dev"));
+}
+
+#[test]
+fn collect_records_every_scene_with_occupancy_on_its_keyframes() {
+    let (_, dir, routes) = scratch("collect");
+    let out = dir.join("data");
+    let mineloop = |args: &[&str]| {
+        Command::new(bin("mineloop"))
+            .args(args)
+            .args(["--split", "test", "--no-progress", "--routes"])
+            .arg(&routes)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("mineloop")
+    };
+    let run = mineloop(&["collect", "--scenes", "2"]);
+    assert!(
+        run.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("collection.json")).expect("summary"))
+            .expect("JSON");
+    let scenes = summary["scenes"].as_array().expect("scenes");
+    assert_eq!(scenes.len(), 2);
+    let mut keyframes = 0;
+    for s in scenes {
+        let log = PathBuf::from(s["log"].as_str().expect("log"));
+        let msgs = mineloop_recorder::read_messages(&log).expect("a complete log");
+        let count = |topic: &str| msgs.iter().filter(|m| m.topic == topic).count() as u64;
+        assert_eq!(count("/sim/ego"), s["frames"].as_u64().expect("frames"));
+        assert_eq!(
+            count("/gt/occupancy"),
+            s["keyframes"].as_u64().expect("keyframes")
+        );
+        keyframes += count("/gt/occupancy");
+    }
+    assert_eq!(summary["keyframes"].as_u64(), Some(keyframes));
+    // A benchmark into the same directory is refused.
+    let bench = mineloop(&["bench", "--policy", "expert"]);
+    assert!(!bench.status.success());
+    assert!(String::from_utf8_lossy(&bench.stderr).contains("collection"));
+    let _ = std::fs::remove_dir_all(&dir);
 }

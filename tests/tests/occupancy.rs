@@ -34,7 +34,11 @@ fn occupancy_is_logged_on_keyframes_around_the_ego() {
         assert_eq!(g.data.len(), 200 * 200 * 40 * 2);
         assert_eq!(g.frame_id, "world");
         // The grid is centred on the ego, 6 m below its pose origin.
-        let ego = &egos.iter().find(|(te, _)| te == t).expect("ego at the keyframe").1;
+        let ego = &egos
+            .iter()
+            .find(|(te, _)| te == t)
+            .expect("ego at the keyframe")
+            .1;
         let e = ego.pose.and_then(|p| p.position).expect("ego position");
         let pose = g.pose.expect("pose");
         let o = pose.position.expect("origin");
@@ -44,7 +48,10 @@ fn occupancy_is_logged_on_keyframes_around_the_ego() {
             o.x + 50.0 * yaw.cos() - 50.0 * yaw.sin(),
             o.y + 50.0 * yaw.sin() + 50.0 * yaw.cos(),
         );
-        assert!((centre.0 - e.x).hypot(centre.1 - e.y) < 1e-6, "{centre:?} vs {e:?}");
+        assert!(
+            (centre.0 - e.x).hypot(centre.1 - e.y) < 1e-6,
+            "{centre:?} vs {e:?}"
+        );
         assert!((o.z - (e.z - 6.0)).abs() < 1e-6);
         let seen = g.data.chunks(2).filter(|c| c[1] != 0).count();
         let road = g.data.chunks(2).filter(|c| c[0] == 2).count();

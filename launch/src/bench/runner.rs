@@ -56,6 +56,8 @@ pub enum Assignment {
         policy: String,
         /// A launch file replacing the built-in one (an external policy).
         launch: Option<PathBuf>,
+        /// Extra simulator arguments for every route (`--occupancy`).
+        sim_args: Vec<String>,
         /// Keep the log of a route passed with no infraction (otherwise it
         /// is deleted once scored: the full sensor logs of a split run to
         /// gigabytes, and a passed route has no event to trace).
@@ -168,6 +170,11 @@ pub struct BenchOptions {
     pub progress: bool,
     /// Keep the logs of passed routes too.
     pub keep_passed_logs: bool,
+    /// Extra simulator arguments for every route.
+    pub sim_args: Vec<String>,
+    /// What the directory is for: `bench` or `collect` (recorded in its
+    /// manifest, so a dataset and a benchmark never share one).
+    pub purpose: String,
 }
 
 /// The manifest in the output directory: what benchmark it holds.
@@ -176,6 +183,8 @@ struct Manifest {
     route_set: String,
     policy: String,
     split: String,
+    #[serde(default)]
+    purpose: String,
 }
 
 /// Reads the journal, keeping every complete line; a torn last line (the
@@ -287,6 +296,7 @@ pub fn coordinate(opts: &BenchOptions, stop: Arc<AtomicBool>) -> Result<BenchOut
         route_set: set.version.clone(),
         policy: opts.policy.clone(),
         split: opts.split.clone(),
+        purpose: opts.purpose.clone(),
     };
     let mpath = opts.out.join("bench.json");
     match std::fs::read(&mpath) {
@@ -297,12 +307,22 @@ pub fn coordinate(opts: &BenchOptions, stop: Arc<AtomicBool>) -> Result<BenchOut
             })?;
             if old != manifest {
                 return Err(BenchError::Mismatch(format!(
-                    "{} holds a benchmark of policy {} on split {} (routes {}); \
-                     use another --out to run policy {} on split {}",
+                    "{} holds a {} of policy {} on split {} (routes {}); \
+                     use another --out to {} policy {} on split {}",
                     opts.out.display(),
+                    if old.purpose == "collect" {
+                        "collection"
+                    } else {
+                        "benchmark"
+                    },
                     old.policy,
                     old.split,
                     old.route_set,
+                    if manifest.purpose == "collect" {
+                        "collect with"
+                    } else {
+                        "run"
+                    },
                     manifest.policy,
                     manifest.split
                 )));
@@ -528,6 +548,7 @@ pub fn coordinate(opts: &BenchOptions, stop: Arc<AtomicBool>) -> Result<BenchOut
                         attempt,
                         policy: opts.policy.clone(),
                         launch: opts.launch.clone(),
+                        sim_args: opts.sim_args.clone(),
                         keep_passed_logs: opts.keep_passed_logs,
                     }
                 }
@@ -703,9 +724,10 @@ pub fn work(opts: &WorkerOptions, stop: Arc<AtomicBool>) -> Result<usize, BenchE
                 attempt,
                 policy,
                 launch,
+                sim_args,
                 keep_passed_logs,
             }) => {
-                let mut result = run_route(opts, &route, attempt, &policy, launch, &stop);
+                let mut result = run_route(opts, &route, attempt, &policy, launch, sim_args, &stop);
                 if result.success && !keep_passed_logs && std::fs::remove_file(&result.log).is_ok()
                 {
                     result.log_kept = false;
@@ -769,6 +791,7 @@ fn run_route(
     attempt: u32,
     policy: &str,
     launch: Option<PathBuf>,
+    sim_args: Vec<String>,
     stop: &Arc<AtomicBool>,
 ) -> RouteResult {
     let log = opts
@@ -816,7 +839,7 @@ fn run_route(
             session,
             launch,
             endpoint: format!("tcp/127.0.0.1:{port}"),
-            sim_args: Vec::new(),
+            sim_args,
             policy_args: Vec::new(),
             common_args: Vec::new(),
             // Lockstep runs many times faster than real time; the margin is
