@@ -516,6 +516,10 @@ pub struct OccupancyCost {
     pub geometry_ms: f64,
     /// Tracing the frame's LiDAR rays, ms.
     pub trace_ms: f64,
+    /// Tracing the cameras' rays (the camera mask), ms.
+    pub camera_ms: f64,
+    /// Camera rays per keyframe.
+    pub camera_rays: usize,
     /// Building and encoding the `foxglove.VoxelGrid`, ms.
     pub encode_ms: f64,
     /// The naive labelling baseline (terrain height and every box tested
@@ -539,14 +543,20 @@ pub fn occupancy_cost(
 ) -> anyhow::Result<OccupancyCost> {
     use mineloop_sim::occupancy::{self, Class, OccupancyGrid, SEEN_BY_LIDAR, WorldBox};
     let mut scn = Scenario::load(scenario)?;
-    scn.camera.clear();
     scn.occupancy.enabled = true;
+    let stride = occupancy::CAMERA_RAY_STRIDE_PX;
+    let camera_rays: usize = scn
+        .camera
+        .iter()
+        .map(|c| (c.width.div_ceil(stride) * c.height.div_ceil(stride)) as usize)
+        .sum();
     let spec = scn.occupancy;
     let mut sim = Simulation::new(scn, 7)?;
     sim.lidar_threads = threads;
     let mut policy = RouteFollower::default();
     policy.reset(&route_msg(&sim));
     let (mut geo, mut tr, mut enc, mut naive) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut cam = Vec::new();
     let (mut voxels, mut rays_n, mut bytes) = (0, 0, 0);
     while geo.len() < keyframes {
         let obs = Observation {
@@ -573,10 +583,13 @@ pub fn occupancy_cost(
         }
         let rays: Vec<_> = sweeps.iter().flat_map(|s| s.rays.iter().copied()).collect();
         let t0 = Instant::now();
-        let mut g = occupancy::compute(&sim, &spec, &[]);
+        let mut g = occupancy::labels(&sim, &spec);
         let t1 = Instant::now();
         g.trace_all(&rays, SEEN_BY_LIDAR, threads);
         let t2 = Instant::now();
+        occupancy::trace_cameras(&mut g, &sim, &spec);
+        let t2c = Instant::now();
+        cam.push((t2c - t2).as_secs_f64() * 1e3);
         let msg = mineloop_sim::gt::voxel_grid(&g, sim.sim_time_ns());
         bytes = encode(&msg).len();
         let t3 = Instant::now();
@@ -631,7 +644,7 @@ pub fn occupancy_cost(
         std::hint::black_box(&n.label);
         geo.push((t1 - t0).as_secs_f64() * 1e3);
         tr.push((t2 - t1).as_secs_f64() * 1e3);
-        enc.push((t3 - t2).as_secs_f64() * 1e3);
+        enc.push((t3 - t2c).as_secs_f64() * 1e3);
         naive.push((t4 - t3).as_secs_f64() * 1e3);
         voxels = g.label.len();
         rays_n = rays.len();
@@ -640,6 +653,8 @@ pub fn occupancy_cost(
     Ok(OccupancyCost {
         geometry_ms: median_p99(&geo).0,
         trace_ms: median_p99(&tr).0,
+        camera_ms: median_p99(&cam).0,
+        camera_rays,
         encode_ms: median_p99(&enc).0,
         naive_ms: median_p99(&naive).0,
         voxels,

@@ -84,6 +84,9 @@ impl Class {
 pub const UNKNOWN: u8 = 255;
 /// `visibility` bit: a LiDAR ray crossed or ended in the voxel.
 pub const SEEN_BY_LIDAR: u8 = 1;
+/// `visibility` bit: a camera sees the voxel (it lies on a pixel's ray up
+/// to the first occupied voxel).
+pub const SEEN_BY_CAMERA: u8 = 2;
 
 /// The `[occupancy]` table of a scenario.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
@@ -335,96 +338,64 @@ impl OccupancyGrid {
     /// Marks every voxel `ray` crosses as seen (3-D DDA, Amanatides and
     /// Woo), the part of it inside the grid.
     pub fn trace(&mut self, ray: &WorldRay, bit: u8) {
-        let a = self.to_grid(ray.from);
-        let b = self.to_grid(ray.to);
-        let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let n = [self.dims.0 as f64, self.dims.1 as f64, self.dims.2 as f64];
-        // Clip the segment to the grid box (slabs).
-        let (mut t0, mut t1) = (0.0f64, 1.0f64);
-        for k in 0..3 {
-            if d[k].abs() < 1e-12 {
-                if a[k] < 0.0 || a[k] >= n[k] {
-                    return;
-                }
-            } else {
-                let (mut ta, mut tb) = ((0.0 - a[k]) / d[k], (n[k] - a[k]) / d[k]);
-                if ta > tb {
-                    std::mem::swap(&mut ta, &mut tb);
-                }
-                t0 = t0.max(ta);
-                t1 = t1.min(tb);
-            }
-        }
-        if t0 > t1 {
-            return;
-        }
-        let start: [f64; 3] = std::array::from_fn(|k| a[k] + d[k] * t0);
-        let mut cell: [i64; 3] =
-            std::array::from_fn(|k| (start[k].floor() as i64).clamp(0, n[k] as i64 - 1));
-        let step: [i64; 3] = std::array::from_fn(|k| if d[k] > 0.0 { 1 } else { -1 });
-        let len = t1 - t0;
-        // Parameter (in units of the clipped segment) to the next boundary
-        // along each axis, and between boundaries.
-        let mut next = [f64::INFINITY; 3];
-        let mut delta = [f64::INFINITY; 3];
-        for k in 0..3 {
-            if d[k].abs() > 1e-12 {
-                let boundary = if d[k] > 0.0 {
-                    cell[k] as f64 + 1.0
-                } else {
-                    cell[k] as f64
-                };
-                next[k] = (boundary - start[k]) / d[k];
-                delta[k] = 1.0 / d[k].abs();
-            }
-        }
-        loop {
-            let i = self.index(cell[0] as usize, cell[1] as usize, cell[2] as usize);
-            self.visibility[i] |= bit;
-            let k = if next[0] < next[1] {
-                if next[0] < next[2] { 0 } else { 2 }
-            } else if next[1] < next[2] {
-                1
-            } else {
-                2
-            };
-            if next[k] > len {
-                break;
-            }
-            cell[k] += step[k];
-            if cell[k] < 0 || cell[k] >= n[k] as i64 {
-                break;
-            }
-            next[k] += delta[k];
-        }
+        let (a, b) = (self.to_grid(ray.from), self.to_grid(ray.to));
+        let vis = &mut self.visibility;
+        dda(a, b, self.dims, |i| {
+            vis[i] |= bit;
+            true
+        });
+    }
+
+    /// Marks the voxels a camera ray sees: from `ray.from` towards
+    /// `ray.to`, up to and including the first occupied voxel (the ego's
+    /// own box does not block its cameras).
+    pub fn trace_to_first_hit(&mut self, ray: &WorldRay, bit: u8) {
+        let (a, b) = (self.to_grid(ray.from), self.to_grid(ray.to));
+        let (labels, vis) = (&self.label, &mut self.visibility);
+        dda(a, b, self.dims, |i| {
+            vis[i] |= bit;
+            labels[i] == Class::Free as u8 || labels[i] == Class::Ego as u8
+        });
     }
 
     /// Traces `rays` on up to `threads` threads, each into its own mask,
     /// OR-ed together (the result does not depend on the split).
     pub fn trace_all(&mut self, rays: &[WorldRay], bit: u8, threads: usize) {
+        self.trace_parallel(rays, bit, threads, false);
+    }
+
+    /// Traces `rays` (to their ends, or with `to_first_hit` up to the first
+    /// occupied voxel) on up to `threads` threads, each into its own mask,
+    /// then ORs the masks into the grid's.
+    fn trace_parallel(&mut self, rays: &[WorldRay], bit: u8, threads: usize, to_first_hit: bool) {
         let threads = threads.clamp(1, 16).min(rays.len() / 20_000 + 1);
         if threads <= 1 {
             for r in rays {
-                self.trace(r, bit);
+                if to_first_hit {
+                    self.trace_to_first_hit(r, bit);
+                } else {
+                    self.trace(r, bit);
+                }
             }
             return;
         }
         let per = rays.len().div_ceil(threads);
-        let template = OccupancyGrid {
-            label: Vec::new(),
-            visibility: vec![0; self.visibility.len()],
-            ..self.clone_empty()
-        };
+        let grid = &*self;
         let masks: Vec<Vec<u8>> = std::thread::scope(|scope| {
             let handles: Vec<_> = rays
                 .chunks(per)
                 .map(|chunk| {
-                    let mut g = template.clone();
                     scope.spawn(move || {
+                        let mut vis = vec![0u8; grid.visibility.len()];
                         for r in chunk {
-                            g.trace(r, bit);
+                            let (a, b) = (grid.to_grid(r.from), grid.to_grid(r.to));
+                            dda(a, b, grid.dims, |i| {
+                                vis[i] |= bit;
+                                let l = grid.label[i];
+                                !to_first_hit || l == Class::Free as u8 || l == Class::Ego as u8
+                            });
                         }
-                        g.visibility
+                        vis
                     })
                 })
                 .collect();
@@ -437,18 +408,6 @@ impl OccupancyGrid {
             for (v, w) in self.visibility.iter_mut().zip(m) {
                 *v |= w;
             }
-        }
-    }
-
-    /// The grid's geometry with no labels or mask (for per-thread masks).
-    fn clone_empty(&self) -> OccupancyGrid {
-        OccupancyGrid {
-            voxel_m: self.voxel_m,
-            dims: self.dims,
-            origin: self.origin,
-            yaw: self.yaw,
-            label: Vec::new(),
-            visibility: Vec::new(),
         }
     }
 
@@ -475,6 +434,85 @@ impl OccupancyGrid {
     }
 }
 
+/// Walks the voxels of a grid of `dims` that the segment from `a` to `b`
+/// (grid coordinates, in voxels) crosses, in order, calling `visit` with
+/// each index until it returns `false` (3-D DDA, Amanatides and Woo).
+#[inline(always)]
+fn dda(
+    a: [f64; 3],
+    b: [f64; 3],
+    dims: (usize, usize, usize),
+    mut visit: impl FnMut(usize) -> bool,
+) {
+    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let n = [dims.0 as f64, dims.1 as f64, dims.2 as f64];
+    // Clip the segment to the grid box (slabs).
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for k in 0..3 {
+        if d[k].abs() < 1e-12 {
+            if a[k] < 0.0 || a[k] >= n[k] {
+                return;
+            }
+        } else {
+            let (mut ta, mut tb) = ((0.0 - a[k]) / d[k], (n[k] - a[k]) / d[k]);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            t0 = t0.max(ta);
+            t1 = t1.min(tb);
+        }
+    }
+    if t0 > t1 {
+        return;
+    }
+    let start: [f64; 3] = std::array::from_fn(|k| a[k] + d[k] * t0);
+    let mut cell: [i64; 3] =
+        std::array::from_fn(|k| (start[k].floor() as i64).clamp(0, n[k] as i64 - 1));
+    let step: [i64; 3] = std::array::from_fn(|k| if d[k] > 0.0 { 1 } else { -1 });
+    let len = t1 - t0;
+    // Parameter (in units of the segment) to the next boundary along each
+    // axis, and between boundaries.
+    let mut next = [f64::INFINITY; 3];
+    let mut delta = [f64::INFINITY; 3];
+    for k in 0..3 {
+        if d[k].abs() > 1e-12 {
+            let boundary = if d[k] > 0.0 {
+                cell[k] as f64 + 1.0
+            } else {
+                cell[k] as f64
+            };
+            next[k] = (boundary - start[k]) / d[k];
+            delta[k] = 1.0 / d[k].abs();
+        }
+    }
+    loop {
+        let i = (cell[2] as usize * dims.1 + cell[1] as usize) * dims.0 + cell[0] as usize;
+        if !visit(i) {
+            break;
+        }
+        let k = if next[0] < next[1] {
+            if next[0] < next[2] { 0 } else { 2 }
+        } else if next[1] < next[2] {
+            1
+        } else {
+            2
+        };
+        if next[k] > len {
+            break;
+        }
+        cell[k] += step[k];
+        if cell[k] < 0 || cell[k] >= n[k] as i64 {
+            break;
+        }
+        next[k] += delta[k];
+    }
+}
+
+/// Pixel stride of the camera visibility rays: at 1920 x 1080 and 90
+/// degrees, one ray every 8 pixels is 0.0065 rad, 0.3 m at 50 m, finer
+/// than a voxel at the grid's edge.
+pub const CAMERA_RAY_STRIDE_PX: u32 = 8;
+
 /// The class of an agent kind.
 pub fn class_of(kind: MachineKind) -> Class {
     match kind {
@@ -485,8 +523,16 @@ pub fn class_of(kind: MachineKind) -> Class {
 }
 
 /// The ground-truth grid of the simulation now, with the visibility of
-/// `rays`.
+/// the LiDAR `rays` and of the cameras.
 pub fn compute(sim: &crate::Simulation, spec: &OccupancySpec, rays: &[WorldRay]) -> OccupancyGrid {
+    let mut g = labels(sim, spec);
+    g.trace_all(rays, SEEN_BY_LIDAR, sim.lidar_threads);
+    trace_cameras(&mut g, sim, spec);
+    g
+}
+
+/// The grid labelled from geometry, nothing seen yet.
+pub fn labels(sim: &crate::Simulation, spec: &OccupancySpec) -> OccupancyGrid {
     let ego = sim.ego_pose();
     let fwd = ego.rotation * Vector::X;
     let yaw = (fwd.y as f64).atan2(fwd.x as f64);
@@ -511,8 +557,41 @@ pub fn compute(sim: &crate::Simulation, spec: &OccupancySpec, rays: &[WorldRay])
             class: Class::Ego,
         });
     }
-    g.trace_all(rays, SEEN_BY_LIDAR, sim.lidar_threads);
     g
+}
+
+/// Marks what the simulation's cameras see: one ray every
+/// `CAMERA_RAY_STRIDE_PX` pixels, up to the first occupied voxel, on the
+/// LiDAR threads (each with its own mask, OR-ed: the result does not depend
+/// on the split).
+pub fn trace_cameras(g: &mut OccupancyGrid, sim: &crate::Simulation, spec: &OccupancySpec) {
+    let ego = sim.ego_pose();
+    let reach = spec.extent_m * 1.5 + spec.z_below_m + spec.z_above_m;
+    let stride = CAMERA_RAY_STRIDE_PX as usize;
+    let mut rays = Vec::new();
+    for cam in &sim.cameras {
+        let w = ego * cam.mount;
+        let o = w.translation;
+        let from = [o.x as f64, o.y as f64, o.z as f64];
+        for v in (stride / 2..cam.spec.height as usize).step_by(stride) {
+            for u in (stride / 2..cam.spec.width as usize).step_by(stride) {
+                let d = w.rotation
+                    * Vector::new(
+                        (u as f32 - cam.c[0]) / cam.f,
+                        (v as f32 - cam.c[1]) / cam.f,
+                        1.0,
+                    )
+                    .normalize();
+                let to = [
+                    from[0] + d.x as f64 * reach,
+                    from[1] + d.y as f64 * reach,
+                    from[2] + d.z as f64 * reach,
+                ];
+                rays.push(WorldRay { from, to });
+            }
+        }
+    }
+    g.trace_parallel(&rays, SEEN_BY_CAMERA, sim.lidar_threads, true);
 }
 
 #[cfg(test)]
@@ -527,6 +606,51 @@ mod tests {
             z_below_m: 2.0,
             z_above_m: 8.0,
         }
+    }
+
+    /// A grid with a 1 m static obstacle from x = 4.5 to 5.5 m.
+    fn grid_with_a_box_ahead() -> OccupancyGrid {
+        let mut g = OccupancyGrid::around(&flat_spec(), [0.0, 0.0, 0.0], 0.0);
+        g.fill_box(&WorldBox {
+            pose: Pose::from_translation(Vector::new(5.0, 0.25, 0.75)),
+            half: [0.5, 0.5, 0.5],
+            class: Class::StaticObstacle,
+        });
+        g
+    }
+
+    /// A ray along x at y = 0.25, z = 0.75, from x = -3 to `to_x`.
+    fn along_x(to_x: f64) -> WorldRay {
+        WorldRay {
+            from: [-3.0, 0.25, 0.75],
+            to: [to_x, 0.25, 0.75],
+        }
+    }
+
+    #[test]
+    fn tracing_on_threads_gives_the_masks_of_one_thread() {
+        // 50 000 rays fanning out from a point, some stopped by the box.
+        let rays: Vec<WorldRay> = (0..50_000)
+            .map(|k| {
+                let a = k as f64 * 0.000_125 * std::f64::consts::TAU;
+                let e = ((k % 97) as f64 / 97.0 - 0.5) * 0.6;
+                WorldRay {
+                    from: [0.3, 0.1, 1.2],
+                    to: [0.3 + 30.0 * a.cos(), 0.1 + 30.0 * a.sin(), 1.2 + 30.0 * e],
+                }
+            })
+            .collect();
+        let mut seen = Vec::new();
+        for first_hit in [false, true] {
+            let mut one = grid_with_a_box_ahead();
+            let mut two = one.clone();
+            one.trace_parallel(&rays, SEEN_BY_CAMERA, 1, first_hit);
+            two.trace_parallel(&rays, SEEN_BY_CAMERA, 2, first_hit);
+            assert_eq!(one.visibility, two.visibility, "to_first_hit {first_hit}");
+            seen.push(one.visibility.iter().filter(|&&v| v != 0).count());
+        }
+        // The box hides voxels from rays that stop at it.
+        assert!(seen[0] > 10_000 && seen[1] < seen[0], "{seen:?}");
     }
 
     #[test]
@@ -578,22 +702,10 @@ mod tests {
 
     #[test]
     fn a_ray_sees_up_to_its_return_and_the_voxels_behind_a_box_stay_unknown() {
-        let spec = flat_spec();
-        let mut g = OccupancyGrid::around(&spec, [0.0, 0.0, 0.0], 0.0);
-        g.fill_box(&WorldBox {
-            pose: Pose::from_translation(Vector::new(5.0, 0.25, 0.75)),
-            half: [0.5, 0.5, 0.5],
-            class: Class::StaticObstacle,
-        });
+        let mut g = grid_with_a_box_ahead();
         // A horizontal ray at z = 0.75 along y = 0.25 from x = -3 to the
         // box's near face at x = 4.5.
-        g.trace(
-            &WorldRay {
-                from: [-3.0, 0.25, 0.75],
-                to: [4.5, 0.25, 0.75],
-            },
-            SEEN_BY_LIDAR,
-        );
+        g.trace(&along_x(4.5), SEEN_BY_LIDAR);
         let (iy, iz) = (20, 5);
         for ix in 0..g.dims.0 {
             let i = g.index(ix, iy, iz);
@@ -614,6 +726,25 @@ mod tests {
         assert_eq!(g.label[g.index(30, iy, iz)], Class::StaticObstacle as u8);
         // Voxels off the ray are unseen.
         assert_eq!(g.known_label(g.index(10, 21, 5)), UNKNOWN);
+    }
+
+    #[test]
+    fn a_camera_ray_stops_at_the_first_occupied_voxel() {
+        let mut g = grid_with_a_box_ahead();
+        // The ego's own box around the camera does not block it.
+        g.fill_box(&WorldBox {
+            pose: Pose::from_translation(Vector::new(-3.0, 0.25, 0.75)),
+            half: [1.0, 1.0, 1.0],
+            class: Class::Ego,
+        });
+        g.trace_to_first_hit(&along_x(30.0), SEEN_BY_CAMERA);
+        let (iy, iz) = (20, 5);
+        let seen: Vec<usize> = (0..g.dims.0)
+            .filter(|&ix| g.visibility[g.index(ix, iy, iz)] == SEEN_BY_CAMERA)
+            .collect();
+        // From the camera's voxel (14) through the ego box to the box's
+        // near voxel (29); nothing behind it.
+        assert_eq!(seen, (14..=29).collect::<Vec<_>>());
     }
 
     #[test]

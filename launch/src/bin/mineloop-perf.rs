@@ -183,9 +183,11 @@ fn occupancy_table() -> anyhow::Result<()> {
     );
     println!();
     println!(
-        "| scenario | threads | voxels | rays | geometry ms | naive ms | vs naive | trace ms | M rays/s | encode ms | message MB |"
+        "| scenario | threads | voxels | rays | geometry ms | naive ms | vs naive | trace ms | M rays/s | camera rays | camera ms | encode ms | message MB |"
     );
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!(
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
     for (scn, threads) in [
         ("haul-road-short", 1),
         ("haul-road-full-suite", 1),
@@ -193,7 +195,7 @@ fn occupancy_table() -> anyhow::Result<()> {
     ] {
         let c = mineloop_launch::perf::occupancy_cost(scn, 20, threads)?;
         println!(
-            "| {scn} | {threads} | {} | {} | {:.1} | {:.1} | {:.1}x | {:.1} | {:.2} | {:.1} | {:.2} |",
+            "| {scn} | {threads} | {} | {} | {:.1} | {:.1} | {:.1}x | {:.1} | {:.2} | {} | {:.1} | {:.1} | {:.2} |",
             c.voxels,
             c.rays,
             c.geometry_ms,
@@ -201,6 +203,8 @@ fn occupancy_table() -> anyhow::Result<()> {
             c.naive_ms / c.geometry_ms.max(1e-9),
             c.trace_ms,
             c.rays as f64 / (c.trace_ms.max(1e-9) * 1e3),
+            c.camera_rays,
+            c.camera_ms,
             c.encode_ms,
             c.bytes as f64 / 1e6
         );
