@@ -578,7 +578,7 @@ pub fn occupancy_cost(
         if report.ending.is_some() {
             break;
         }
-        if !sim.tick.is_multiple_of(5) {
+        if !Simulation::is_keyframe(sim.tick) {
             continue;
         }
         let rays: Vec<_> = sweeps.iter().flat_map(|s| s.rays.iter().copied()).collect();

@@ -650,7 +650,7 @@ pub fn serve(
             pubs.put(&Topic::GtAgents, &agent_states(&sim), att)?;
             pubs.put(&Topic::GtAgentsScene, &agents_scene(&sim), att)?;
         }
-        if tick.is_multiple_of(5)
+        if Simulation::is_keyframe(tick)
             && let Some(grid) = sim.occupancy(&sweeps)
         {
             pubs.put(
@@ -665,7 +665,7 @@ pub fn serve(
             ego: Some(ego),
             navigation: Some(nav),
             captures,
-            keyframe: tick.is_multiple_of(5),
+            keyframe: Simulation::is_keyframe(tick),
         };
         let bundle_sent = Instant::now();
         pubs.put(&Topic::Bundle, &bundle, att)?;

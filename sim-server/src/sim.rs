@@ -29,8 +29,8 @@ pub enum Ending {
 pub struct Sweep {
     /// Index of the LiDAR in the scenario.
     pub sensor: usize,
-    /// Its rays in the world frame, for the occupancy's visibility (only
-    /// when the scenario computes occupancy).
+    /// Its rays in the world frame, for the occupancy's visibility: only
+    /// for sweeps published on a keyframe of a scenario with occupancy.
     pub rays: Vec<crate::occupancy::WorldRay>,
     /// Packed points (see `lidar::POINT_STRIDE`).
     pub data: Vec<u8>,
@@ -127,6 +127,11 @@ pub struct Simulation {
     off_road_s: f64,
     in_collision: bool,
 }
+
+/// Every this many ticks is a keyframe (2 Hz at the default 10 Hz): the
+/// bundle says so, the cameras' default rate matches, and the occupancy
+/// ground truth is computed.
+pub const KEYFRAME_EVERY: u64 = 5;
 
 /// Seconds of physics run before tick 0 so the suspension settles.
 const SETTLE_S: f32 = 1.5;
@@ -418,9 +423,16 @@ impl Simulation {
         }
     }
 
-    /// Ends every LiDAR's sweep.
-    fn finish_sweeps(&mut self) -> Vec<Sweep> {
-        let occupancy = self.scenario.occupancy.enabled;
+    /// Whether `tick` is a keyframe.
+    pub fn is_keyframe(tick: u64) -> bool {
+        tick.is_multiple_of(KEYFRAME_EVERY)
+    }
+
+    /// Ends every LiDAR's sweep; the sweeps are published at tick `next`,
+    /// so they carry their world rays when that is a keyframe with
+    /// occupancy (the only use of the rays).
+    fn finish_sweeps(&mut self, next: u64) -> Vec<Sweep> {
+        let occupancy = self.scenario.occupancy.enabled && Simulation::is_keyframe(next);
         self.lidars
             .iter_mut()
             .enumerate()
@@ -484,7 +496,7 @@ impl Simulation {
     pub fn initial_sweeps(&mut self) -> Vec<Sweep> {
         let rngs = self.sweep_rngs();
         self.cast_lidars(1.0, 0.0, &rngs);
-        self.finish_sweeps()
+        self.finish_sweeps(self.tick)
     }
 
     /// Advances one tick with `act`, sweeping the LiDARs column by column over
@@ -516,7 +528,7 @@ impl Simulation {
             let fraction = (k + 1) as f32 / substeps as f32;
             self.cast_lidars(fraction, fraction * self.dt() as f32, &rngs);
         }
-        let sweeps = self.finish_sweeps();
+        let sweeps = self.finish_sweeps(self.tick + 1);
         self.tick += 1;
 
         let mut report = TickReport::default();

@@ -63,7 +63,7 @@ pub fn collection_summary(
         .filter(|r| r.score.is_some())
         .map(|r| {
             let sim = r.score.as_ref().map_or(0.0, |s| s.sim_time_s);
-            // Ticks 0..=T at 10 Hz; keyframes on every 5th.
+            // Ticks 0..=T at 10 Hz; keyframes on every KEYFRAME_EVERY-th.
             let frames = (sim / 0.1).round() as u64 + 1;
             CollectedScene {
                 id: r.id.clone(),
@@ -72,7 +72,7 @@ pub fn collection_summary(
                 seed: r.seed,
                 log: r.log.clone(),
                 frames,
-                keyframes: frames.div_ceil(5),
+                keyframes: frames.div_ceil(mineloop_sim::sim::KEYFRAME_EVERY),
                 success: r.success,
                 driving_score: r.driving_score,
             }
