@@ -126,8 +126,7 @@ pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
                     let pose = a.pose?;
                     let (p, q) = (pose.position?, pose.orientation?);
                     let size = a.size?;
-                    let yaw =
-                        (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z));
+                    let yaw = mineloop_protocol::yaw_of(&q);
                     let kind = match a.kind() {
                         AgentKind::LightVehicle => MachineKind::LightVehicle,
                         AgentKind::Boulder => MachineKind::Boulder,

@@ -175,8 +175,7 @@ impl Expert {
         if lateral.abs() > rp.left.max(rp.right) + 20.0 {
             return None;
         }
-        let q = pose.orientation.unwrap_or_default();
-        let yaw = (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z));
+        let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
         let rel = yaw - rp.heading;
         let (hl, hw) = (size.x / 2.0, size.y / 2.0);
         let v = a.velocity_world.unwrap_or_default();

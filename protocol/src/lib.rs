@@ -18,6 +18,12 @@ pub use keys::{KeyError, Keys, Topic};
 pub use net::{ConfigError, Publishers, WaitError, ZenohArgs, wait_for_roles, zenoh_config};
 pub use time::{duration_to_timestamp, stamp, timestamp_to_nanos};
 
+/// Heading (rotation about z, rad) of a Foxglove quaternion: the yaw of
+/// its ZYX Euler angles.
+pub fn yaw_of(q: &foxglove::Quaternion) -> f64 {
+    (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+}
+
 /// Sets up `tracing` output on stderr from `RUST_LOG`, or from `default`
 /// (an `EnvFilter` directive such as `info,zenoh=warn`) when it is unset.
 /// For binaries only: libraries never install a subscriber.

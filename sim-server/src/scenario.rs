@@ -239,6 +239,17 @@ pub enum RoadCondition {
     LooseGravel,
 }
 
+impl RoadSpec {
+    /// Lateral offset of the ego's lane centre from the road's centreline
+    /// (m, positive left): a quarter of the carriageway to the traffic side.
+    pub fn ego_lane_lateral(&self) -> f64 {
+        match self.traffic_side {
+            TrafficSide::Right => -self.half_width_m / 2.0,
+            TrafficSide::Left => self.half_width_m / 2.0,
+        }
+    }
+}
+
 impl RoadCondition {
     /// Tyre-ground friction coefficient and rolling resistance on a
     /// surface in this condition. Values are typical figures for haul
@@ -523,11 +534,7 @@ pub fn variants(
     } else {
         obstacles
     };
-    // The ego's lane is a quarter of the carriageway to its side.
-    let lane = match base.road.traffic_side {
-        TrafficSide::Right => -base.road.half_width_m / 2.0,
-        TrafficSide::Left => base.road.half_width_m / 2.0,
-    };
+    let lane = base.road.ego_lane_lateral();
     let mut out = Vec::new();
     for w in ws {
         for &d in ds {

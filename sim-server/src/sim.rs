@@ -656,7 +656,7 @@ mod tests {
         }
         scn.occupancy.enabled = true;
         scn.occupancy.extent_m = 80.0;
-        let lane = -scn.road.half_width_m / 2.0;
+        let lane = scn.road.ego_lane_lateral();
         scn.obstacle.push(crate::scenario::ObstacleSpec {
             kind: crate::scenario::ObstacleKind::BrokenDownTruck,
             s_m: 40.0,
@@ -737,7 +737,7 @@ mod tests {
         let mut scn = short();
         scn.traffic.oncoming_per_km = 0.0;
         scn.traffic.same_direction_per_km = 0.0;
-        let lane = -scn.road.half_width_m / 2.0;
+        let lane = scn.road.ego_lane_lateral();
         scn.obstacle.push(crate::scenario::ObstacleSpec {
             kind: crate::scenario::ObstacleKind::Boulder,
             s_m: 22.0,

@@ -5,9 +5,7 @@
 
 use std::path::Path;
 
-use mineloop_sim::scenario::{
-    ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario, TrafficSide,
-};
+use mineloop_sim::scenario::{ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario};
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
@@ -238,15 +236,10 @@ impl RouteSpec {
             return Err("obstacle_at: must be between 0.1 and 0.9".into());
         }
         if let Some(kind) = kind {
-            // The ego's lane is a quarter of the carriageway to its side.
-            let lane = match s.road.traffic_side {
-                TrafficSide::Right => -s.road.half_width_m / 2.0,
-                TrafficSide::Left => s.road.half_width_m / 2.0,
-            };
             s.obstacle.push(ObstacleSpec {
                 kind,
                 s_m: self.obstacle_at * s.road.length_m,
-                lateral_m: lane,
+                lateral_m: s.road.ego_lane_lateral(),
             });
         }
         // Round trip through the file format: the same checks as a

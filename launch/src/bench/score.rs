@@ -520,11 +520,6 @@ pub enum ScoreError {
     },
 }
 
-fn yaw_of(q: Option<mineloop_protocol::foxglove::Quaternion>) -> f64 {
-    let q = q.unwrap_or_default();
-    (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-}
-
 /// Reads the trace of the log at `path`. A log cut short (its recorder
 /// died) is read up to its damage; the episode then has no final status and
 /// counts as not completed.
@@ -597,7 +592,9 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                                 ),
                                 x: p.x,
                                 y: p.y,
-                                yaw: yaw_of(pose.orientation),
+                                yaw: mineloop_protocol::yaw_of(
+                                    &pose.orientation.unwrap_or_default(),
+                                ),
                                 size: (size.x, size.y),
                                 v: (v.x, v.y),
                             })
