@@ -402,8 +402,8 @@ fn bin_dir() -> anyhow::Result<PathBuf> {
 
 fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
     use mineloop_launch::bench::{report, routes::RouteSet, runner};
-    let set = RouteSet::load(a.routes.as_deref())?;
     if a.list {
+        let set = RouteSet::load(a.routes.as_deref())?;
         let routes = set.split(&a.split);
         anyhow::ensure!(
             !routes.is_empty(),
@@ -422,13 +422,7 @@ fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
         Some(l) => l,
         None => format!("tcp/127.0.0.1:{}", runner::free_port()?),
     };
-    let bench_id = a.bench_id.unwrap_or_else(|| {
-        let t = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_millis())
-            .unwrap_or(0);
-        format!("b{t:x}{:x}", std::process::id())
-    });
+    let bench_id = a.bench_id.unwrap_or_else(|| runner::new_bench_id("b"));
     let opts = runner::BenchOptions {
         policy: a.policy.clone(),
         split: a.split.clone(),
@@ -450,13 +444,13 @@ fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
     let Some(outcome) = coordinate_or_resume_later(&opts, "bench")? else {
         return Ok(());
     };
-    report::write_reports(&out, &set.version, &a.policy, &a.split, &outcome)
+    report::write_reports(&out, &outcome.route_set, &a.policy, &a.split, &outcome)
         .map_err(|e| anyhow::anyhow!(e))?;
     let all: Vec<_> = outcome.results.iter().collect();
     let t = report::totals(&all);
     println!(
         "MineLoop benchmark: {} on {} ({})",
-        a.policy, a.split, set.version
+        a.policy, a.split, outcome.route_set
     );
     println!("  routes            {}", t.routes);
     println!("  driving score     {:.1}", t.driving_score);
@@ -492,13 +486,8 @@ fn coordinate_or_resume_later(
 }
 
 fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
-    use mineloop_launch::bench::{routes::RouteSet, runner};
-    let set = RouteSet::load(a.routes.as_deref())?;
+    use mineloop_launch::bench::runner;
     let listen = format!("tcp/127.0.0.1:{}", runner::free_port()?);
-    let t = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis())
-        .unwrap_or(0);
     let opts = runner::BenchOptions {
         policy: "expert".into(),
         split: a.split.clone(),
@@ -509,7 +498,7 @@ fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
         launch: None,
         listen: listen.clone(),
         connect: Vec::new(),
-        bench_id: format!("c{t:x}{:x}", std::process::id()),
+        bench_id: runner::new_bench_id("c"),
         bin_dir: bin_dir()?,
         progress: !a.no_progress,
         keep_passed_logs: true,
@@ -519,10 +508,11 @@ fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
     let Some(outcome) = coordinate_or_resume_later(&opts, "collect")? else {
         return Ok(());
     };
-    let summary = mineloop_launch::bench::collection_summary(&set.version, &a.split, &outcome);
+    let summary =
+        mineloop_launch::bench::collection_summary(&outcome.route_set, &a.split, &outcome);
     let path = a.out.join("collection.json");
     std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)?;
-    println!("MineLoop collection: {} ({})", a.split, set.version);
+    println!("MineLoop collection: {} ({})", a.split, outcome.route_set);
     println!("  scenes            {}", summary.scenes.len());
     println!("  frames            {}", summary.frames);
     println!("  keyframes         {}", summary.keyframes);

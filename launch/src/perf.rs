@@ -298,23 +298,8 @@ fn drive_headless(
     let ticks = (seconds / sim.dt()).round() as usize;
     let start = Instant::now();
     for _ in 0..ticks {
-        let obs = Observation {
-            bundle: FrameBundle {
-                ego: Some(ego_state(&sim)),
-                navigation: Some(navigation(&sim)),
-                ..Default::default()
-            },
-            lidar: vec![],
-            agents: None,
-        };
-        let c = policy.act(&obs);
         sim.render_cameras(&sim.cameras_due(), true);
-        let (report, _) = sim.step(Actuation {
-            steer: c.steer as f32,
-            throttle: c.throttle as f32,
-            brake: c.brake as f32,
-            reverse: false,
-        });
+        let (report, _) = follow_one_tick(&mut sim, &mut policy);
         if report.ending.is_some() {
             break;
         }
@@ -324,6 +309,30 @@ fn drive_headless(
         sim.tick as f64 * sim.dt() / wall,
         rays_per_tick as f64 * sim.tick as f64 / wall,
     ))
+}
+
+/// One tick of the in-process route follower: it sees the ego state and
+/// navigation, and its control steps the simulation.
+fn follow_one_tick(
+    sim: &mut Simulation,
+    policy: &mut RouteFollower,
+) -> (mineloop_sim::sim::TickReport, Vec<mineloop_sim::sim::Sweep>) {
+    let obs = Observation {
+        bundle: FrameBundle {
+            ego: Some(ego_state(sim)),
+            navigation: Some(navigation(sim)),
+            ..Default::default()
+        },
+        lidar: vec![],
+        agents: None,
+    };
+    let c = policy.act(&obs);
+    sim.step(Actuation {
+        steer: c.steer as f32,
+        throttle: c.throttle as f32,
+        brake: c.brake as f32,
+        reverse: false,
+    })
 }
 
 /// Renders the six cameras of `scenario` at its route start `frames`
@@ -559,22 +568,7 @@ pub fn occupancy_cost(
     let mut cam = Vec::new();
     let (mut voxels, mut rays_n, mut bytes) = (0, 0, 0);
     while geo.len() < keyframes {
-        let obs = Observation {
-            bundle: FrameBundle {
-                ego: Some(ego_state(&sim)),
-                navigation: Some(navigation(&sim)),
-                ..Default::default()
-            },
-            lidar: vec![],
-            agents: None,
-        };
-        let c = policy.act(&obs);
-        let (report, sweeps) = sim.step(Actuation {
-            steer: c.steer as f32,
-            throttle: c.throttle as f32,
-            brake: c.brake as f32,
-            reverse: false,
-        });
+        let (report, sweeps) = follow_one_tick(&mut sim, &mut policy);
         if report.ending.is_some() {
             break;
         }

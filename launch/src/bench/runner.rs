@@ -265,6 +265,18 @@ pub struct BenchOutcome {
     pub wall_s: f64,
     /// Whether it stopped before every route had a result (Ctrl-C).
     pub interrupted: bool,
+    /// The route set's version.
+    pub route_set: String,
+}
+
+/// A benchmark id unique to this invocation: `prefix`, the time in
+/// milliseconds and the process id, in hex.
+pub fn new_bench_id(prefix: &str) -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0);
+    format!("{prefix}{t:x}{:x}", std::process::id())
 }
 
 /// Runs the benchmark: starts the local workers, hands out routes until
@@ -634,6 +646,7 @@ pub fn coordinate(opts: &BenchOptions, stop: Arc<AtomicBool>) -> Result<BenchOut
         resumed,
         wall_s: start.elapsed().as_secs_f64(),
         interrupted,
+        route_set: set.version,
     })
 }
 
