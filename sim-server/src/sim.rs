@@ -647,6 +647,16 @@ mod tests {
         assert!(!sim.truck.in_collision(&sim.physics));
     }
 
+    /// Puts a static obstacle in the ego's lane `s_m` along the road.
+    fn obstacle_in_ego_lane(scn: &mut Scenario, kind: crate::scenario::ObstacleKind, s_m: f64) {
+        let lateral_m = scn.road.ego_lane_lateral();
+        scn.obstacle.push(crate::scenario::ObstacleSpec {
+            kind,
+            s_m,
+            lateral_m,
+        });
+    }
+
     #[test]
     fn occupancy_agrees_with_the_lidar_returns_of_a_moving_truck() {
         let mut scn = Scenario::load("haul-road-short").expect("builtin");
@@ -656,12 +666,11 @@ mod tests {
         }
         scn.occupancy.enabled = true;
         scn.occupancy.extent_m = 80.0;
-        let lane = scn.road.ego_lane_lateral();
-        scn.obstacle.push(crate::scenario::ObstacleSpec {
-            kind: crate::scenario::ObstacleKind::BrokenDownTruck,
-            s_m: 40.0,
-            lateral_m: lane,
-        });
+        obstacle_in_ego_lane(
+            &mut scn,
+            crate::scenario::ObstacleKind::BrokenDownTruck,
+            40.0,
+        );
         let mut sim = Simulation::new(scn, 3).expect("world");
         let go = Actuation {
             throttle: 0.5,
@@ -737,12 +746,7 @@ mod tests {
         let mut scn = short();
         scn.traffic.oncoming_per_km = 0.0;
         scn.traffic.same_direction_per_km = 0.0;
-        let lane = scn.road.ego_lane_lateral();
-        scn.obstacle.push(crate::scenario::ObstacleSpec {
-            kind: crate::scenario::ObstacleKind::Boulder,
-            s_m: 22.0,
-            lateral_m: lane,
-        });
+        obstacle_in_ego_lane(&mut scn, crate::scenario::ObstacleKind::Boulder, 22.0);
         let mut sim = Simulation::new(scn, 3).expect("world");
         let boulder = sim.traffic.agents[0].id;
         let go = Actuation {
