@@ -176,15 +176,15 @@ impl Expert {
             return None;
         }
         let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
-        let rel = yaw - rp.heading;
-        let (hl, hw) = (size.x / 2.0, size.y / 2.0);
+        let (half_long, half_lat) =
+            mineloop_protocol::footprint_half_extents(size.x, size.y, yaw - rp.heading);
         let v = a.velocity_world.unwrap_or_default();
         let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
         Some(Seen {
             s: rp.s + along,
-            half_long: (hl * rel.cos()).abs() + (hw * rel.sin()).abs(),
+            half_long,
             lateral,
-            half_lat: (hl * rel.sin()).abs() + (hw * rel.cos()).abs(),
+            half_lat,
             v_along: c * v.x + s * v.y,
             is_static: matches!(kind, AgentKind::Boulder | AgentKind::BrokenDownTruck),
         })
@@ -286,18 +286,15 @@ impl Policy for Expert {
             .collect();
         self.points = raw
             .iter()
-            .enumerate()
-            .map(|(i, &(x, y, s, limit, left, right))| {
-                let (a, b) = (i.saturating_sub(1), (i + 1).min(raw.len() - 1));
-                Pt {
-                    x,
-                    y,
-                    s,
-                    heading: (raw[b].1 - raw[a].1).atan2(raw[b].0 - raw[a].0),
-                    limit,
-                    left,
-                    right,
-                }
+            .zip(mineloop_protocol::route_headings(route))
+            .map(|(&(x, y, s, limit, left, right), heading)| Pt {
+                x,
+                y,
+                s,
+                heading,
+                limit,
+                left,
+                right,
             })
             .collect();
         self.length = route.length_m;

@@ -24,6 +24,30 @@ pub fn yaw_of(q: &foxglove::Quaternion) -> f64 {
     (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 }
 
+/// Heading (rad) of a route at each of its points, from its neighbours
+/// (central differences; one-sided at the ends).
+pub fn route_headings(route: &v1::Route) -> Vec<f64> {
+    let p: Vec<(f64, f64)> = route
+        .points
+        .iter()
+        .map(|p| p.position.map_or((0.0, 0.0), |q| (q.x, q.y)))
+        .collect();
+    (0..p.len())
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(1), (i + 1).min(p.len() - 1));
+            (p[b].1 - p[a].1).atan2(p[b].0 - p[a].0)
+        })
+        .collect()
+}
+
+/// Half extents along and across a direction of a `length` x `width` box
+/// turned `rel_yaw` from it: its footprint's projection on the two axes.
+pub fn footprint_half_extents(length: f64, width: f64, rel_yaw: f64) -> (f64, f64) {
+    let (hl, hw) = (length / 2.0, width / 2.0);
+    let (c, s) = (rel_yaw.cos().abs(), rel_yaw.sin().abs());
+    (hl * c + hw * s, hl * s + hw * c)
+}
+
 /// Sets up `tracing` output on stderr from `RUST_LOG`, or from `default`
 /// (an `EnvFilter` directive such as `info,zenoh=warn`) when it is unset.
 /// For binaries only: libraries never install a subscriber.
@@ -58,3 +82,44 @@ pub use generated::mineloop::v1;
 
 /// Generated protobuf types of Foxglove's well-known schemas (package `foxglove`).
 pub use generated::foxglove;
+
+#[cfg(test)]
+mod geometry_tests {
+    use super::*;
+
+    #[test]
+    fn yaw_headings_and_footprints() {
+        let half = 0.3f64;
+        let q = foxglove::Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: half.sin(),
+            w: half.cos(),
+        };
+        assert!((yaw_of(&q) - 0.6).abs() < 1e-12);
+        // An L-shaped route: east, then north.
+        let pt = |x: f64, y: f64| v1::RoutePoint {
+            position: Some(foxglove::Point3 { x, y, z: 0.0 }),
+            ..Default::default()
+        };
+        let route = v1::Route {
+            points: vec![
+                pt(0.0, 0.0),
+                pt(1.0, 0.0),
+                pt(2.0, 0.0),
+                pt(2.0, 1.0),
+                pt(2.0, 2.0),
+            ],
+            ..Default::default()
+        };
+        let h = route_headings(&route);
+        let q = std::f64::consts::FRAC_PI_4;
+        for (got, want) in h.iter().zip([0.0, 0.0, q, 2.0 * q, 2.0 * q]) {
+            assert!((got - want).abs() < 1e-12, "{h:?}");
+        }
+        let (l, w) = footprint_half_extents(13.0, 7.6, 0.0);
+        assert!((l - 6.5).abs() < 1e-12 && (w - 3.8).abs() < 1e-12);
+        let (l, w) = footprint_half_extents(13.0, 7.6, -std::f64::consts::FRAC_PI_2);
+        assert!((l - 3.8).abs() < 1e-12 && (w - 6.5).abs() < 1e-12);
+    }
+}

@@ -284,10 +284,8 @@ fn ttc(route: &[RoutePt], s: &Sample, a: &AgentBox) -> Option<f64> {
     if d2(rp) > 60.0 * 60.0 {
         return None;
     }
-    let rel = a.yaw - rp.heading;
-    let (hl, hw) = (a.size.0 / 2.0, a.size.1 / 2.0);
-    let half_long = (hl * rel.cos()).abs() + (hw * rel.sin()).abs();
-    let half_lat = (hl * rel.sin()).abs() + (hw * rel.cos()).abs();
+    let (half_long, half_lat) =
+        mineloop_protocol::footprint_half_extents(a.size.0, a.size.1, a.yaw - rp.heading);
     // The ego's front face, where a collision ahead would be: the pose
     // origin is the rear axle, so a truck changing lanes has its front
     // already (or still) farther across than its lateral offset says.
@@ -539,24 +537,17 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
             "/sim/route" => {
                 if let Ok(r) = decode::<v1::Route>(&m.data) {
                     trace.route_length = r.length_m;
-                    let pts: Vec<(f64, f64, f64)> = r
+                    trace.route = r
                         .points
                         .iter()
-                        .map(|p| {
+                        .zip(mineloop_protocol::route_headings(&r))
+                        .map(|(p, heading)| {
                             let q = p.position.unwrap_or_default();
-                            (q.x, q.y, p.s)
-                        })
-                        .collect();
-                    trace.route = pts
-                        .iter()
-                        .enumerate()
-                        .map(|(i, &(x, y, s))| {
-                            let (a, b) = (i.saturating_sub(1), (i + 1).min(pts.len() - 1));
                             RoutePt {
-                                x,
-                                y,
-                                heading: (pts[b].1 - pts[a].1).atan2(pts[b].0 - pts[a].0),
-                                s,
+                                x: q.x,
+                                y: q.y,
+                                heading,
+                                s: p.s,
                             }
                         })
                         .collect();
