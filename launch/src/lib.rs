@@ -2,9 +2,11 @@
 //! closed-loop `run`, and the benchmark programs.
 
 pub mod bench;
+pub mod export;
 pub mod launchfile;
 pub mod openloop;
 pub mod perf;
+pub(crate) mod plot;
 pub mod render;
 pub mod resim;
 pub mod run;

@@ -1,6 +1,6 @@
 //! `mineloop`: the MineLoop command line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -61,6 +61,11 @@ enum Cmd {
     /// routes of a split with the occupancy ground truth on, every log kept
     /// (resumable, several workers at once). `mineloop export` reads them.
     Collect(Box<CollectArgs>),
+    /// Convert collected logs into a dataset: nuScenes tables and files
+    /// that the nuScenes devkit loads, or the planning extras (ego state,
+    /// command, target point, future trajectory, current and future
+    /// occupancy) as memory-mappable NumPy arrays; with a statistics report.
+    Export(Box<ExportArgs>),
     /// A benchmark worker: asks a coordinator (`mineloop bench`) for routes
     /// over Zenoh and runs them. `mineloop bench` starts these itself; start
     /// more on other machines with `--connect` to the coordinator.
@@ -239,10 +244,20 @@ struct BenchArgs {
 struct CollectArgs {
     /// Split whose routes are the scenes: train, val or test.
     #[arg(long)]
-    split: String,
-    /// Only the first N scenes of the split.
+    split: Option<String>,
+    /// Only N scenes of the split, spread evenly over its tasks and
+    /// weathers.
     #[arg(long)]
     scenes: Option<usize>,
+    /// The paper's scale: 89 scenes (63 train, 13 val, 13 test) into
+    /// OUT/train, OUT/val and OUT/test.
+    #[arg(long)]
+    paper_scale: bool,
+    /// Record with the LiDARs and cameras of this scenario instead of each
+    /// route's (a built-in name or a TOML file): `haul-road-full-suite`
+    /// gives four OS2-128 and six 1920 x 1080 cameras.
+    #[arg(long, value_name = "SCENARIO")]
+    sensors: Option<String>,
     /// Worker processes.
     #[arg(long, default_value_t = 2)]
     workers: usize,
@@ -252,6 +267,29 @@ struct CollectArgs {
     /// A route set file instead of the built-in one.
     #[arg(long)]
     routes: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct ExportArgs {
+    /// `nuscenes` (tables and data files) or `planning` (NumPy arrays).
+    #[arg(long, value_parser = ["nuscenes", "planning"])]
+    format: String,
+    /// A collection directory (`mineloop collect --out`), a directory of
+    /// logs, or a log; repeat for several (e.g. train and val).
+    #[arg(long, required = true)]
+    logs: Vec<PathBuf>,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Dataset name: nuScenes tables go to OUT/v1.0-<name>.
+    #[arg(long, default_value = "mineloop")]
+    name: String,
+    /// Future occupancy frames per keyframe (0.5 s apart).
+    #[arg(long, default_value_t = 6)]
+    future_steps: usize,
     /// No progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -372,6 +410,7 @@ fn main() -> ExitCode {
         Cmd::Bench(a) => cmd_bench(*a),
         Cmd::BenchWorker(a) => cmd_bench_worker(*a),
         Cmd::Collect(a) => cmd_collect(*a),
+        Cmd::Export(a) => cmd_export(*a),
         Cmd::Info { file } => mineloop_recorder::info(&file)
             .map(|i| print!("{i}"))
             .map_err(anyhow::Error::from),
@@ -427,6 +466,7 @@ fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
         policy: a.policy.clone(),
         split: a.split.clone(),
         limit: a.limit,
+        spread: false,
         workers: a.workers,
         out: out.clone(),
         routes: a.routes.clone(),
@@ -485,15 +525,114 @@ fn coordinate_or_resume_later(
     Ok(Some(outcome))
 }
 
+fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
+    use mineloop_launch::export::{ExportOptions, Format, export};
+    let opts = ExportOptions {
+        format: if a.format == "nuscenes" {
+            Format::NuScenes
+        } else {
+            Format::Planning
+        },
+        logs: a.logs,
+        out: a.out,
+        name: a.name,
+        future_steps: a.future_steps,
+        progress: !a.no_progress,
+    };
+    let s = export(&opts)?;
+    println!("MineLoop export: {} ({})", s.format, opts.name);
+    println!("  scenes            {}", s.scenes);
+    println!("  frames            {}", s.frames);
+    println!("  keyframes         {}", s.keyframes);
+    match opts.format {
+        Format::NuScenes => {
+            println!("  sample_data       {}", s.records);
+            println!("  annotations       {}", s.annotations);
+        }
+        Format::Planning => println!("  rows              {}", s.records),
+    }
+    println!("  bytes on disk     {:.1} MB", s.bytes as f64 / 1e6);
+    println!("  wall time         {:.1} s", s.wall_s);
+    println!("  dataset           {}", s.root.display());
+    println!("  statistics        {}", s.stats.display());
+    Ok(())
+}
+
+/// The paper's dataset scale: 89 scenes (about 11,000 keyframes at our
+/// scene length), split about 70 / 15 / 15.
+const PAPER_SCALE: [(&str, usize); 3] = [("train", 63), ("val", 13), ("test", 13)];
+
 fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
+    if a.paper_scale {
+        anyhow::ensure!(
+            a.split.is_none() && a.scenes.is_none(),
+            "--paper-scale chooses the splits and scenes itself: drop --split and --scenes"
+        );
+        let start = std::time::Instant::now();
+        let (mut scenes, mut frames, mut keyframes, mut bytes) = (0, 0, 0, 0);
+        for (split, n) in PAPER_SCALE {
+            let Some(s) = collect_split(&a, split, Some(n), &a.out.join(split))? else {
+                return Ok(());
+            };
+            scenes += s.scenes.len();
+            frames += s.frames;
+            keyframes += s.keyframes;
+            bytes += s.bytes;
+        }
+        println!("MineLoop collection at the paper's scale");
+        println!("  scenes            {scenes}");
+        println!("  frames            {frames}");
+        println!("  keyframes         {keyframes}");
+        println!("  bytes on disk     {:.1} GB", bytes as f64 / 1e9);
+        println!("  wall time         {:.0} s", start.elapsed().as_secs_f64());
+        println!(
+            "  export with       mineloop export --logs {0}/train --logs {0}/val --logs {0}/test ...",
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let split = a
+        .split
+        .clone()
+        .ok_or_else(|| anyhow::anyhow!("--split is required (or --paper-scale)"))?;
+    collect_split(&a, &split, a.scenes, &a.out)?;
+    Ok(())
+}
+
+/// The simulator's arguments for a collection: occupancy on, and the
+/// sensors of `--sensors` (checked here, so a bad file fails at once, not
+/// in every worker).
+fn sim_args_of(a: &CollectArgs) -> anyhow::Result<Vec<String>> {
+    let mut args = vec!["--occupancy".to_string()];
+    if let Some(s) = &a.sensors {
+        mineloop_sim::Scenario::load(s).map_err(|e| anyhow::anyhow!("--sensors: {e}"))?;
+        // Workers may run elsewhere: a file is passed by absolute path.
+        let p = Path::new(s);
+        let arg = if p.exists() {
+            std::fs::canonicalize(p)?.display().to_string()
+        } else {
+            s.clone()
+        };
+        args.extend(["--sensors".to_string(), arg]);
+    }
+    Ok(args)
+}
+
+fn collect_split(
+    a: &CollectArgs,
+    split: &str,
+    limit: Option<usize>,
+    out: &Path,
+) -> anyhow::Result<Option<mineloop_launch::bench::CollectionSummary>> {
     use mineloop_launch::bench::runner;
     let listen = format!("tcp/127.0.0.1:{}", runner::free_port()?);
     let opts = runner::BenchOptions {
         policy: "expert".into(),
-        split: a.split.clone(),
-        limit: a.scenes,
+        split: split.to_string(),
+        limit,
+        spread: true,
         workers: a.workers,
-        out: a.out.clone(),
+        out: out.to_path_buf(),
         routes: a.routes.clone(),
         launch: None,
         listen: listen.clone(),
@@ -502,17 +641,16 @@ fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
         bin_dir: bin_dir()?,
         progress: !a.no_progress,
         keep_passed_logs: true,
-        sim_args: vec!["--occupancy".into()],
+        sim_args: sim_args_of(a)?,
         purpose: "collect".into(),
     };
     let Some(outcome) = coordinate_or_resume_later(&opts, "collect")? else {
-        return Ok(());
+        return Ok(None);
     };
-    let summary =
-        mineloop_launch::bench::collection_summary(&outcome.route_set, &a.split, &outcome);
-    let path = a.out.join("collection.json");
+    let summary = mineloop_launch::bench::collection_summary(&outcome.route_set, split, &outcome);
+    let path = out.join("collection.json");
     std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)?;
-    println!("MineLoop collection: {} ({})", a.split, outcome.route_set);
+    println!("MineLoop collection: {split} ({})", outcome.route_set);
     println!("  scenes            {}", summary.scenes.len());
     println!("  frames            {}", summary.frames);
     println!("  keyframes         {}", summary.keyframes);
@@ -525,7 +663,7 @@ fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
     println!("  bytes on disk     {:.1} MB", summary.bytes as f64 / 1e6);
     println!("  wall time         {:.0} s", outcome.wall_s);
     println!("  scenes listed in  {}", path.display());
-    Ok(())
+    Ok(Some(summary))
 }
 
 fn cmd_bench_worker(a: BenchWorkerArgs) -> anyhow::Result<()> {

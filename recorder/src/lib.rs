@@ -23,7 +23,9 @@ pub mod sink;
 
 pub use info::{ChannelInfo, InfoError, LogInfo, info};
 pub use live::{LiveError, LiveOptions, LiveSummary, LiveView, live_view};
-pub use read::{LoggedMessage, last_status, read_messages, read_messages_lenient};
+pub use read::{
+    LoggedMessage, for_each_message, last_status, read_messages, read_messages_lenient,
+};
 pub use record::{RecordError, RecordOptions, RecordSummary, StopReason, record};
 pub use recover::{RecoverError, RecoverSummary, recover};
 pub use replay::{ReplayError, ReplayOptions, ReplaySummary, replay};

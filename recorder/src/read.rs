@@ -34,8 +34,9 @@ pub fn mcap_topic(topic: &Topic) -> String {
 
 /// Calls `f` with every message of the file in order, resolving channels
 /// and schemas as they are defined. Strict: a damaged or cut file is an
-/// error (after the messages before the damage were passed to `f`).
-fn for_each_message(path: &Path, mut f: impl FnMut(LoggedMessage)) -> Result<(), InfoError> {
+/// error (after the messages before the damage were passed to `f`). The
+/// streaming form of [`read_messages`]: nothing is kept once `f` returns.
+pub fn for_each_message(path: &Path, mut f: impl FnMut(LoggedMessage)) -> Result<(), InfoError> {
     let bytes = read_file(path)?;
     check_magic(path, &bytes)?;
     let malformed = |error| InfoError::Malformed {

@@ -216,3 +216,84 @@ pub fn voxel_grid(g: &crate::occupancy::OccupancyGrid, sim_time_ns: u64) -> fg::
         data,
     }
 }
+
+/// The grid of a `gt/occupancy` message, as [`voxel_grid`] wrote it: for
+/// readers of logs (the dataset export). Errors say what does not fit.
+pub fn grid_of_voxel_grid(m: &fg::VoxelGrid) -> Result<crate::occupancy::OccupancyGrid, String> {
+    let names: Vec<&str> = m.fields.iter().map(|f| f.name.as_str()).collect();
+    if names != ["label", "visibility"] || m.cell_stride != 2 {
+        return Err(format!(
+            "fields {names:?} with cell stride {}: expected label and visibility bytes, stride 2",
+            m.cell_stride
+        ));
+    }
+    let (nx, ny) = (m.column_count as usize, m.row_count as usize);
+    if nx == 0
+        || ny == 0
+        || m.row_stride as usize != 2 * nx
+        || m.slice_stride as usize != 2 * nx * ny
+    {
+        return Err(format!(
+            "{nx} x {ny} cells with row stride {} and slice stride {}: not a packed grid",
+            m.row_stride, m.slice_stride
+        ));
+    }
+    if !m.data.len().is_multiple_of(2 * nx * ny) {
+        return Err(format!(
+            "{} bytes of data are not whole {nx} x {ny} slices",
+            m.data.len()
+        ));
+    }
+    let nz = m.data.len() / (2 * nx * ny);
+    let cell = m.cell_size.ok_or("no cell_size")?;
+    let pose = m.pose.ok_or("no pose")?;
+    let (p, q) = (
+        pose.position.ok_or("no pose.position")?,
+        pose.orientation.ok_or("no pose.orientation")?,
+    );
+    Ok(crate::occupancy::OccupancyGrid {
+        voxel_m: cell.x,
+        dims: (nx, ny, nz),
+        origin: [p.x, p.y, p.z],
+        yaw: mineloop_protocol::yaw_of(&q),
+        label: m.data.iter().step_by(2).copied().collect(),
+        visibility: m.data.iter().skip(1).step_by(2).copied().collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::occupancy::{OccupancyGrid, OccupancySpec};
+
+    #[test]
+    fn a_voxel_grid_message_reads_back_as_the_grid_it_was_made_from() {
+        let spec = OccupancySpec {
+            enabled: true,
+            voxel_m: 0.5,
+            extent_m: 10.0,
+            z_below_m: 2.0,
+            z_above_m: 3.0,
+        };
+        let mut g = OccupancyGrid::around(&spec, [100.0, -40.0, 7.0], 0.7);
+        for (i, l) in g.label.iter_mut().enumerate() {
+            *l = (i % 11) as u8;
+        }
+        for (i, v) in g.visibility.iter_mut().enumerate() {
+            *v = (i % 4) as u8;
+        }
+        let back = grid_of_voxel_grid(&voxel_grid(&g, 5)).expect("reads back");
+        assert_eq!(back.dims, g.dims);
+        assert_eq!(back.label, g.label);
+        assert_eq!(back.visibility, g.visibility);
+        assert!((back.yaw - 0.7).abs() < 1e-9 && back.voxel_m == 0.5);
+        assert_eq!(back.origin, g.origin);
+        let mut bad = voxel_grid(&g, 5);
+        bad.data.pop();
+        assert!(
+            grid_of_voxel_grid(&bad)
+                .expect_err("a cut grid")
+                .contains("whole")
+        );
+    }
+}

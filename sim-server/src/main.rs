@@ -41,6 +41,11 @@ struct Args {
     /// Override every LiDAR's beam count.
     #[arg(long)]
     lidar_beams: Option<u32>,
+    /// Take the LiDARs and cameras of another scenario (a built-in name or
+    /// a TOML file), e.g. `haul-road-full-suite` for four OS2-128 and six
+    /// cameras.
+    #[arg(long, value_name = "SCENARIO")]
+    sensors: Option<String>,
     /// Run with no LiDAR at all.
     #[arg(long)]
     no_lidar: bool,
@@ -87,6 +92,11 @@ fn main() -> ExitCode {
 
 fn run(args: Args) -> anyhow::Result<()> {
     let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(from) = &args.sensors {
+        let other = Scenario::load(from).map_err(|e| anyhow::anyhow!("--sensors: {e}"))?;
+        scenario.lidar = other.lidar;
+        scenario.camera = other.camera;
+    }
     if args.no_lidar {
         scenario.lidar.clear();
     }

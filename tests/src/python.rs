@@ -27,17 +27,27 @@ fn run(cmd: &mut Command, what: &str) {
 /// `target/py-venv`, reinstalled when the requirements change; a file lock
 /// serialises tests that race to make it.
 pub fn python() -> PathBuf {
+    venv_python("py-venv", "python/requirements.txt")
+}
+
+/// A `python` with the nuScenes devkit (`python/requirements-nuscenes.txt`),
+/// in its own venv (`target/nuscenes-venv`): the devkit pins its own numpy.
+pub fn nuscenes_python() -> PathBuf {
+    venv_python("nuscenes-venv", "python/requirements-nuscenes.txt")
+}
+
+fn venv_python(name: &str, requirements: &str) -> PathBuf {
     let target = crate::bin_dir()
         .parent()
         .map(PathBuf::from)
         .expect("target dir");
-    let venv = target.join("py-venv");
-    let lock = std::fs::File::create(target.join("py-venv.lock")).expect("lock file");
+    let venv = target.join(name);
+    let lock = std::fs::File::create(target.join(format!("{name}.lock"))).expect("lock file");
     // SAFETY: flock(2) on a file descriptor we own; released when `lock` drops.
     let rc = unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) };
     assert_eq!(rc, 0, "flock py-venv.lock");
-    let req = repo_root().join("python/requirements.txt");
-    let wanted = std::fs::read_to_string(&req).expect("python/requirements.txt");
+    let req = repo_root().join(requirements);
+    let wanted = std::fs::read_to_string(&req).expect(requirements);
     let stamp = venv.join(".mineloop-requirements");
     let py = venv.join("bin/python");
     if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) || !py.exists() {
@@ -58,7 +68,7 @@ pub fn python() -> PathBuf {
                     "-r",
                 ])
                 .arg(&req),
-            "pip install -r python/requirements.txt",
+            &format!("pip install -r {requirements}"),
         );
         std::fs::write(&stamp, &wanted).expect("write stamp");
     }

@@ -12,6 +12,7 @@ use serde::Serialize;
 
 use super::runner::{BenchOutcome, RouteResult, group};
 use super::score::InfractionKind;
+use crate::plot::Image;
 
 /// Aggregates over a group of routes.
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -290,97 +291,6 @@ fn failure_view(r: &RouteResult, png: &Path) -> Result<(), String> {
     crate::render::render(&world, &agents, Some(&r.log), &marks, png).map_err(|e| e.to_string())
 }
 
-/// A 5 x 7 pixel font: enough for the plot's labels.
-fn glyph(c: char) -> [u8; 7] {
-    match c.to_ascii_uppercase() {
-        '0' => [14, 17, 19, 21, 25, 17, 14],
-        '1' => [4, 12, 4, 4, 4, 4, 14],
-        '2' => [14, 17, 1, 2, 4, 8, 31],
-        '3' => [31, 2, 4, 2, 1, 17, 14],
-        '4' => [2, 6, 10, 18, 31, 2, 2],
-        '5' => [31, 16, 30, 1, 1, 17, 14],
-        '6' => [6, 8, 16, 30, 17, 17, 14],
-        '7' => [31, 1, 2, 4, 8, 8, 8],
-        '8' => [14, 17, 17, 14, 17, 17, 14],
-        '9' => [14, 17, 17, 15, 1, 2, 12],
-        'A' => [14, 17, 17, 31, 17, 17, 17],
-        'B' => [30, 17, 17, 30, 17, 17, 30],
-        'C' => [14, 17, 16, 16, 16, 17, 14],
-        'D' => [28, 18, 17, 17, 17, 18, 28],
-        'E' => [31, 16, 16, 30, 16, 16, 31],
-        'F' => [31, 16, 16, 30, 16, 16, 16],
-        'G' => [14, 17, 16, 23, 17, 17, 15],
-        'H' => [17, 17, 17, 31, 17, 17, 17],
-        'I' => [14, 4, 4, 4, 4, 4, 14],
-        'J' => [7, 2, 2, 2, 2, 18, 12],
-        'K' => [17, 18, 20, 24, 20, 18, 17],
-        'L' => [16, 16, 16, 16, 16, 16, 31],
-        'M' => [17, 27, 21, 21, 17, 17, 17],
-        'N' => [17, 17, 25, 21, 19, 17, 17],
-        'O' => [14, 17, 17, 17, 17, 17, 14],
-        'P' => [30, 17, 17, 30, 16, 16, 16],
-        'Q' => [14, 17, 17, 17, 21, 18, 13],
-        'R' => [30, 17, 17, 30, 20, 18, 17],
-        'S' => [15, 16, 16, 14, 1, 1, 30],
-        'T' => [31, 4, 4, 4, 4, 4, 4],
-        'U' => [17, 17, 17, 17, 17, 17, 14],
-        'V' => [17, 17, 17, 17, 17, 10, 4],
-        'W' => [17, 17, 17, 21, 21, 21, 10],
-        'X' => [17, 17, 10, 4, 10, 17, 17],
-        'Y' => [17, 17, 10, 4, 4, 4, 4],
-        'Z' => [31, 1, 2, 4, 8, 16, 31],
-        '-' => [0, 0, 0, 31, 0, 0, 0],
-        '.' => [0, 0, 0, 0, 0, 12, 12],
-        ':' => [0, 12, 12, 0, 12, 12, 0],
-        '%' => [24, 25, 2, 4, 8, 19, 3],
-        _ => [0; 7],
-    }
-}
-
-struct Image {
-    w: usize,
-    h: usize,
-    px: Vec<[u8; 3]>,
-}
-
-impl Image {
-    fn rect(&mut self, x0: usize, y0: usize, w: usize, h: usize, c: [u8; 3]) {
-        for y in y0..(y0 + h).min(self.h) {
-            for x in x0..(x0 + w).min(self.w) {
-                self.px[y * self.w + x] = c;
-            }
-        }
-    }
-
-    fn text(&mut self, x: usize, y: usize, s: &str, scale: usize, c: [u8; 3]) {
-        for (i, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (1 << (4 - col)) != 0 {
-                        self.rect(x + (i * 6 + col) * scale, y + row * scale, scale, scale, c);
-                    }
-                }
-            }
-        }
-    }
-
-    fn save(&self, path: &Path) -> Result<(), String> {
-        let err = |e: String| format!("{}: {e}", path.display());
-        if let Some(p) = path.parent() {
-            std::fs::create_dir_all(p).map_err(|e| err(e.to_string()))?;
-        }
-        let f = std::fs::File::create(path).map_err(|e| err(e.to_string()))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(f), self.w as u32, self.h as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().map_err(|e| err(e.to_string()))?;
-        let data: Vec<u8> = self.px.iter().flatten().copied().collect();
-        w.write_image_data(&data).map_err(|e| err(e.to_string()))?;
-        w.finish().map_err(|e| err(e.to_string()))
-    }
-}
-
 /// Red (0) through yellow (50) to green (100).
 fn score_color(v: f64) -> [u8; 3] {
     let t = (v / 100.0).clamp(0.0, 1.0);
@@ -401,11 +311,7 @@ fn heatmap(
     let (cell_w, cell_h, left, top) = (150, 60, 260, 90);
     let w = left + cell_w * cols.len().max(1) + 20;
     let h = top + cell_h * rows.len().max(1) + 20;
-    let mut img = Image {
-        w,
-        h,
-        px: vec![[255, 255, 255]; w * h],
-    };
+    let mut img = Image::new(w, h);
     img.text(20, 20, "DRIVING SCORE BY TASK AND WEATHER", 3, [20, 20, 20]);
     for (j, c) in cols.iter().enumerate() {
         img.text(left + j * cell_w + 10, top - 30, c, 2, [40, 40, 40]);
@@ -431,6 +337,7 @@ mod tests {
     use super::*;
 
     use crate::bench::runner::sample_result as r;
+    use crate::plot::glyph;
 
     #[test]
     fn totals_average_scores_and_count_successes() {

@@ -140,6 +140,25 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
     }
 }
 
+/// `n` of `routes`: the first `n`, or with `spread` `n` evenly spaced (the
+/// `k`-th of `n` is route `k * len / n`).
+pub fn pick<T>(routes: Vec<T>, n: usize, spread: bool) -> Vec<T> {
+    let len = routes.len();
+    if n >= len {
+        return routes;
+    }
+    if !spread {
+        return routes.into_iter().take(n).collect();
+    }
+    let want: std::collections::HashSet<usize> = (0..n).map(|k| k * len / n).collect();
+    routes
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| want.contains(i))
+        .map(|(_, r)| r)
+        .collect()
+}
+
 /// What `mineloop bench` was asked to do.
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
@@ -147,8 +166,13 @@ pub struct BenchOptions {
     pub policy: String,
     /// Split to run.
     pub split: String,
-    /// Run only the first N routes of the split.
+    /// Run only N routes of the split: the first N, or with `spread` N
+    /// spread evenly over it.
     pub limit: Option<usize>,
+    /// Take the `limit` routes evenly spaced over the split (which lists
+    /// them task by task, weather by weather), so that a few cover every
+    /// task and weather.
+    pub spread: bool,
     /// Local worker processes to start (0: only remote workers).
     pub workers: usize,
     /// Output directory.
@@ -294,7 +318,7 @@ pub fn coordinate(opts: &BenchOptions, stop: Arc<AtomicBool>) -> Result<BenchOut
         )));
     }
     if let Some(n) = opts.limit {
-        selected.truncate(n);
+        selected = pick(selected, n, opts.spread);
     }
     if mineloop_policy::make_policy(&opts.policy).is_none() && opts.launch.is_none() {
         return Err(BenchError::Invalid(format!(
@@ -931,6 +955,15 @@ pub(crate) fn sample_result(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_spread_pick_covers_the_split_evenly() {
+        let v: Vec<usize> = (0..25).collect();
+        assert_eq!(pick(v.clone(), 5, false), vec![0, 1, 2, 3, 4]);
+        assert_eq!(pick(v.clone(), 5, true), vec![0, 5, 10, 15, 20]);
+        assert_eq!(pick(v.clone(), 13, true).len(), 13);
+        assert_eq!(pick(v.clone(), 40, true), v);
+    }
 
     fn result(id: &str) -> RouteResult {
         sample_result(id, "haul-road", "clear", 50.0, false)
