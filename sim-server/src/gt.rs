@@ -245,6 +245,14 @@ pub fn grid_of_voxel_grid(m: &fg::VoxelGrid) -> Result<crate::occupancy::Occupan
         ));
     }
     let nz = m.data.len() / (2 * nx * ny);
+    let (mut label, mut visibility) = (
+        Vec::with_capacity(m.data.len() / 2),
+        Vec::with_capacity(m.data.len() / 2),
+    );
+    for c in m.data.chunks_exact(2) {
+        label.push(c[0]);
+        visibility.push(c[1]);
+    }
     let cell = m.cell_size.ok_or("no cell_size")?;
     let pose = m.pose.ok_or("no pose")?;
     let (p, q) = (
@@ -256,8 +264,8 @@ pub fn grid_of_voxel_grid(m: &fg::VoxelGrid) -> Result<crate::occupancy::Occupan
         dims: (nx, ny, nz),
         origin: [p.x, p.y, p.z],
         yaw: mineloop_protocol::yaw_of(&q),
-        label: m.data.iter().step_by(2).copied().collect(),
-        visibility: m.data.iter().skip(1).step_by(2).copied().collect(),
+        label,
+        visibility,
     })
 }
 

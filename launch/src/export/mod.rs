@@ -259,11 +259,14 @@ fn locate(collection: &Path, log: &Path) -> Option<PathBuf> {
 /// Reads every log (the first pass: a bad log stops the export before
 /// anything is written), fills in what the built-in route set knows about
 /// logs from outside a collection, and refuses two logs of one scene.
-pub fn index_all(sources: Vec<SceneSource>) -> Result<Vec<SceneLog>, ExportError> {
+pub fn index_all(
+    sources: Vec<SceneSource>,
+    bar: &indicatif::ProgressBar,
+) -> Result<Vec<SceneLog>, ExportError> {
     let routes = crate::bench::routes::RouteSet::builtin().ok();
-    let mut logs: Vec<SceneLog> = Vec::with_capacity(sources.len());
-    for s in sources {
-        let mut l = SceneLog::read(s)?;
+    let read = par_map(&sources, bar, |_, s| SceneLog::read(s.clone()))?;
+    let mut logs: Vec<SceneLog> = Vec::with_capacity(read.len());
+    for mut l in read {
         if l.source.split == "unknown"
             && let Some(r) = routes
                 .as_ref()
@@ -314,32 +317,44 @@ fn progress_bar(on: bool, n: usize, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
-/// `f` for every log, on every core (a log a thread at a time), the
-/// results in log order; the first error stops the rest.
+/// `f` for every log, on every core, with a `Stats` of its own for each;
+/// the results in log order.
 pub(crate) fn on_threads<T: Send>(
     logs: &[SceneLog],
     bar: &indicatif::ProgressBar,
     f: impl Fn(usize, &SceneLog, &mut stats::Stats) -> Result<T, ExportError> + Sync,
 ) -> Result<Vec<(T, stats::Stats)>, ExportError> {
+    par_map(logs, bar, |k, l| {
+        let mut st = stats::Stats::default();
+        f(k, l, &mut st).map(|t| (t, st))
+    })
+}
+
+/// `f` for every item, on every core (an item a thread at a time), the
+/// results in item order; the first error stops the rest.
+fn par_map<I: Sync, T: Send>(
+    items: &[I],
+    bar: &indicatif::ProgressBar,
+    f: impl Fn(usize, &I) -> Result<T, ExportError> + Sync,
+) -> Result<Vec<T>, ExportError> {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
-        .min(logs.len())
+        .min(items.len())
         .max(1);
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
-    type Slot<T> = std::sync::Mutex<Option<Result<(T, stats::Stats), ExportError>>>;
-    let slots: Vec<Slot<T>> = logs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    type Slot<T> = std::sync::Mutex<Option<Result<T, ExportError>>>;
+    let slots: Vec<Slot<T>> = items.iter().map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| {
                 loop {
                     let k = next.fetch_add(1, Ordering::Relaxed);
-                    if k >= logs.len() || failed.load(Ordering::Relaxed) {
+                    if k >= items.len() || failed.load(Ordering::Relaxed) {
                         break;
                     }
-                    let mut st = stats::Stats::default();
-                    let r = f(k, &logs[k], &mut st).map(|t| (t, st));
+                    let r = f(k, &items[k]);
                     if r.is_err() {
                         failed.store(true, Ordering::Relaxed);
                     }
@@ -351,16 +366,16 @@ pub(crate) fn on_threads<T: Send>(
             });
         }
     });
-    let mut out = Vec::with_capacity(logs.len());
+    let mut out = Vec::with_capacity(items.len());
     for slot in slots {
         match slot.into_inner().ok().flatten() {
             Some(Ok(x)) => out.push(x),
             Some(Err(e)) => return Err(e),
-            // Not reached: an earlier scene failed; its error comes first.
+            // Not run: a scene failed, and its error comes in its place.
             None => continue,
         }
     }
-    if out.len() != logs.len() {
+    if out.len() != items.len() {
         return Err(ExportError::Input("a worker thread stopped early".into()));
     }
     Ok(out)
@@ -396,7 +411,7 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
     }
     let sources = discover(&opts.logs)?;
     let bar = progress_bar(opts.progress, sources.len(), "indexing");
-    let logs = index_all(sources)?;
+    let logs = index_all(sources, &bar)?;
     bar.finish_and_clear();
     std::fs::create_dir_all(&opts.out).map_err(|source| ExportError::Write {
         path: opts.out.clone(),

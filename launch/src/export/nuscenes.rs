@@ -698,10 +698,10 @@ pub fn scene_tables(
                     points,
                 } => {
                     let path = root.join(file_of(tick, sensor));
-                    let bytes: Vec<u8> = points
-                        .iter()
-                        .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
-                        .collect();
+                    let mut bytes = Vec::with_capacity(points.len() * 20);
+                    for v in points.iter().flatten() {
+                        bytes.extend_from_slice(&v.to_le_bytes());
+                    }
                     std::fs::write(&path, bytes).map_err(io(&path))?;
                     if let Some(bs) = boxes.get(&tick) {
                         let to_world = l.ticks[tick].pose.compose(&l.lidars[sensor].pose);
@@ -874,21 +874,32 @@ const EPOCH_DAYS: i64 = super::EPOCH_US / 86_400_000_000;
 /// The drivable area (the road's running surface) as nuScenes' map mask:
 /// 8-bit grey, 255 drivable, 0.1 m a pixel, the image's lower-left corner
 /// at the global origin (the terrain's lower-left corner).
-fn drivable_png(world: &mineloop_sim::world::World, path: &Path) -> Result<(), ExportError> {
+fn drivable_mask(world: &mineloop_sim::world::World) -> (usize, Vec<u8>) {
     use mineloop_sim::world::Surface;
     let t = &world.terrain;
     let res = 0.1;
     let side = (t.size() / res).round() as usize;
     let mut px = vec![0u8; side * side];
+    // Each pixel takes the surface of its nearest terrain node, as
+    // `Terrain::surface_at` does; node indices per column and row once.
+    let node = |v: f64| ((v / t.res).round().clamp(0.0, (t.n - 1) as f64)) as usize;
+    let cols: Vec<usize> = (0..side)
+        .map(|c| node(c as f64 * res + res / 2.0))
+        .collect();
     for row in 0..side {
-        let y = t.y0 + (side - 1 - row) as f64 * res + res / 2.0;
-        for col in 0..side {
-            let x = t.x0 + col as f64 * res + res / 2.0;
-            if t.surface_at(x, y) == Surface::Road {
-                px[row * side + col] = 255;
+        let iy = node((side - 1 - row) as f64 * res + res / 2.0);
+        let line = &t.surface[iy * t.n..(iy + 1) * t.n];
+        for (p, &ix) in px[row * side..(row + 1) * side].iter_mut().zip(&cols) {
+            if line[ix] == Surface::Road {
+                *p = 255;
             }
         }
     }
+    (side, px)
+}
+
+fn drivable_png(world: &mineloop_sim::world::World, path: &Path) -> Result<(), ExportError> {
+    let (side, px) = drivable_mask(world);
     let f = std::fs::File::create(path).map_err(io(path))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(f), side as u32, side as u32);
     enc.set_color(png::ColorType::Grayscale);
@@ -906,6 +917,29 @@ fn drivable_png(world: &mineloop_sim::world::World, path: &Path) -> Result<(), E
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_map_mask_is_the_road_surface_at_a_tenth_of_a_metre() {
+        use mineloop_sim::world::Surface;
+        let scn = mineloop_sim::Scenario::load(mineloop_sim::DEFAULT_SCENARIO).expect("scenario");
+        let world = mineloop_sim::world::generate(&scn, scn.seed).expect("world");
+        let (side, px) = drivable_mask(&world);
+        let t = &world.terrain;
+        assert_eq!(side, (t.size() / 0.1).round() as usize);
+        let mut road = 0;
+        for row in (0..side).step_by(37) {
+            for col in (0..side).step_by(11) {
+                // Row 0 is the top (north) edge; the global origin is the
+                // lower-left corner.
+                let x = t.x0 + col as f64 * 0.1 + 0.05;
+                let y = t.y0 + (side - 1 - row) as f64 * 0.1 + 0.05;
+                let want = t.surface_at(x, y) == Surface::Road;
+                assert_eq!(px[row * side + col] == 255, want, "pixel ({col}, {row})");
+                road += want as usize;
+            }
+        }
+        assert!(road > 100, "the road is in the mask");
+    }
 
     #[test]
     fn dates_count_days_from_2026() {
