@@ -249,6 +249,12 @@ fn collected_logs_export_to_a_dataset_the_nuscenes_devkit_loads() {
         keyframes - 2,
         "every row but each scene's last has a next frame"
     );
+    let splits = json(&ds.join("splits.json"));
+    assert_eq!(
+        splits["val"].as_array().map(|v| v.len()),
+        Some(2),
+        "{splits}"
+    );
     let stats = std::fs::read_to_string(ds.join("stats.md")).expect("stats");
     assert!(stats.contains("2 scenes"), "{stats}");
     assert!(stats.contains("| obstacle-boulder |"), "{stats}");

@@ -381,6 +381,25 @@ fn par_map<I: Sync, T: Send>(
     Ok(out)
 }
 
+/// `OUT/splits.json`: the scene names of each split, the benchmark's
+/// splits, for training code that picks nuScenes scenes by name (as the
+/// devkit's own `splits.py` does for nuScenes).
+fn write_splits(out: &Path, logs: &[SceneLog]) -> Result<(), ExportError> {
+    let mut splits: std::collections::BTreeMap<&str, Vec<&str>> = Default::default();
+    for l in logs {
+        splits
+            .entry(l.source.split.as_str())
+            .or_default()
+            .push(l.scenario.name.as_str());
+    }
+    let path = out.join("splits.json");
+    let text = serde_json::to_vec_pretty(&splits).map_err(|e| ExportError::Write {
+        path: path.clone(),
+        source: std::io::Error::other(e),
+    })?;
+    std::fs::write(&path, text).map_err(io(&path))
+}
+
 /// Bytes under `dir`.
 pub fn disk_bytes(dir: &Path) -> u64 {
     let Ok(rd) = std::fs::read_dir(dir) else {
@@ -431,6 +450,7 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
                 st.merge(s);
             }
             let (records, annotations) = w.finish()?;
+            write_splits(&opts.out, &logs)?;
             (opts.out.clone(), records, annotations)
         }
         Format::Planning => {
