@@ -211,3 +211,15 @@ impl Drop for Run {
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
+
+/// The stdout of a finished command, after asserting that it succeeded
+/// (the failure message shows both its stdout and stderr).
+pub fn stdout_of_success(out: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}

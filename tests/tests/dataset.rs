@@ -12,7 +12,7 @@ use std::process::Command;
 use mineloop_protocol::decode;
 use mineloop_protocol::foxglove::VoxelGrid;
 use mineloop_protocol::v1::FrameBundle;
-use mineloop_tests::{bin, unique_session};
+use mineloop_tests::{bin, stdout_of_success as ok, unique_session};
 
 const CAMERAS: &str = r#"
 [[camera]]
@@ -88,16 +88,6 @@ fn mineloop(args: &[&str]) -> std::process::Output {
         .env("RUST_LOG", "warn")
         .output()
         .expect("mineloop")
-}
-
-fn ok(out: &std::process::Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
 }
 
 fn json(path: &Path) -> serde_json::Value {

@@ -125,13 +125,7 @@ fn eval_replay(log: &std::path::Path) -> String {
         .args(["eval-replay", &log.display().to_string()])
         .output()
         .expect("run eval-replay");
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
+    mineloop_tests::stdout_of_success(&out)
 }
 
 #[test]

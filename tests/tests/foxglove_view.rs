@@ -134,6 +134,27 @@ fn run_with_view_serves_the_session_to_a_foxglove_client() {
                         ws.send(WsMessage::Text(req.to_string().into()))
                             .expect("subscribe");
                     }
+                    // foxglove 0.30.3 sends a channel's advertisement before
+                    // it registers the channel for subscriptions, so a fast
+                    // client can be told the id is unknown (seen under load).
+                    // Ask again, as a client that checks its status
+                    // messages would.
+                    Some("status") => {
+                        let unknown = v["message"]
+                            .as_str()
+                            .and_then(|m| m.strip_prefix("Unknown channel ID: "))
+                            .and_then(|n| n.trim().parse::<u64>().ok());
+                        if let Some((id, c)) =
+                            unknown.and_then(|id| channels.get(&id).map(|c| (id, c)))
+                        {
+                            std::thread::sleep(Duration::from_millis(20));
+                            subscription_topic.insert(next_sub, c.topic.clone());
+                            let req = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": next_sub, "channelId": id}]});
+                            ws.send(WsMessage::Text(req.to_string().into()))
+                                .expect("subscribe again");
+                            next_sub += 1;
+                        }
+                    }
                     _ => {}
                 }
             }
