@@ -558,8 +558,8 @@ fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The paper's dataset scale: 89 scenes (about 11,000 keyframes at our
-/// scene length), split about 70 / 15 / 15.
+/// The paper's dataset scale: its 89 scenes, split about 70 / 15 / 15
+/// (our scenes are longer: 14,722 keyframes against its 11,054).
 const PAPER_SCALE: [(&str, usize); 3] = [("train", 63), ("val", 13), ("test", 13)];
 
 fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {

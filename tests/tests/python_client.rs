@@ -15,13 +15,7 @@ fn run_python(script: &str, args: &[&str]) -> String {
         .env("RUST_LOG", "warn")
         .output()
         .unwrap_or_else(|e| panic!("run {script}: {e}"));
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{script}: {stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
+    mineloop_tests::stdout_of_success(&out)
 }
 
 #[test]

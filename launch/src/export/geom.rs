@@ -1,6 +1,8 @@
 //! Rigid transforms in f64 with quaternions as nuScenes writes them
 //! (`w, x, y, z`).
 
+use mineloop_protocol::foxglove as fg;
+
 /// A rigid transform: rotate by `q`, then translate by `t`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
@@ -54,13 +56,28 @@ pub fn q_yaw(yaw: f64) -> [f64; 4] {
     [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]
 }
 
-/// The yaw of a quaternion (heading of its x axis in the xy plane).
+/// The yaw of a quaternion (heading of its x axis in the xy plane), by
+/// the protocol's one formula.
 pub fn yaw_of(q: [f64; 4]) -> f64 {
-    let x = rotate(q, [1.0, 0.0, 0.0]);
-    x[1].atan2(x[0])
+    mineloop_protocol::yaw_of(&fg::Quaternion {
+        w: q[0],
+        x: q[1],
+        y: q[2],
+        z: q[3],
+    })
 }
 
 impl Pose {
+    /// The pose of a message's translation and rotation (`None` if either
+    /// is missing): `foxglove.Pose`, `FrameTransform`, an agent's pose.
+    pub fn from_parts(t: Option<fg::Vector3>, q: Option<fg::Quaternion>) -> Option<Pose> {
+        let (t, q) = (t?, q?);
+        Some(Pose {
+            t: [t.x, t.y, t.z],
+            q: [q.w, q.x, q.y, q.z],
+        })
+    }
+
     /// `self * p` for a point.
     pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
         let r = rotate(self.q, p);

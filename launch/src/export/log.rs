@@ -111,15 +111,6 @@ pub struct SceneLog {
     by_time: HashMap<u64, usize>,
 }
 
-fn pose_of(p: &Option<fg::Pose>) -> Option<Pose> {
-    let p = p.as_ref()?;
-    let (t, q) = (p.position?, p.orientation?);
-    Some(Pose {
-        t: [t.x, t.y, t.z],
-        q: [q.w, q.x, q.y, q.z],
-    })
-}
-
 enum Big {
     Lidar,
     Camera(bool),
@@ -200,15 +191,7 @@ impl SceneLog {
                 "/sim/tf" => match decode::<fg::FrameTransforms>(&m.data) {
                     Ok(tf) => {
                         for f in tf.transforms.iter().filter(|f| f.parent_frame_id == "ego") {
-                            let pose = fg::Pose {
-                                position: f.translation.map(|v| fg::Vector3 {
-                                    x: v.x,
-                                    y: v.y,
-                                    z: v.z,
-                                }),
-                                orientation: f.rotation,
-                            };
-                            if let Some(p) = pose_of(&Some(pose)) {
+                            if let Some(p) = Pose::from_parts(f.translation, f.rotation) {
                                 mounts.entry(f.child_frame_id.clone()).or_insert(p);
                             }
                         }
@@ -249,7 +232,9 @@ impl SceneLog {
                 .stamp
                 .and_then(|s| s.sim_time)
                 .map_or(0, |t| timestamp_to_nanos(&t));
-            let pose = pose_of(&ego.pose)
+            let pose = ego
+                .pose
+                .and_then(|p| Pose::from_parts(p.position, p.orientation))
                 .ok_or_else(|| bad(format!("/sim/ego at tick {tick} has no pose")))?;
             by_time.insert(t_ns, ticks.len());
             ticks.push(Tick {

@@ -432,18 +432,14 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
     let bar = progress_bar(opts.progress, sources.len(), "indexing");
     let logs = index_all(sources, &bar)?;
     bar.finish_and_clear();
-    std::fs::create_dir_all(&opts.out).map_err(|source| ExportError::Write {
-        path: opts.out.clone(),
-        source,
-    })?;
+    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
     let mut st = stats::Stats::default();
     let bar = progress_bar(opts.progress, logs.len(), "exporting");
     let (root, records, annotations) = match opts.format {
         Format::NuScenes => {
             let mut w = nuscenes::Writer::new(&opts.out, &opts.name)?;
-            let root = w.root().to_path_buf();
             let scenes = on_threads(&logs, &bar, |k, l, st| {
-                nuscenes::scene_tables(&root, l, k, st)
+                nuscenes::scene_tables(&opts.out, l, k, st)
             })?;
             for (tables, s) in scenes {
                 w.add(tables);

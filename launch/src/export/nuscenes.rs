@@ -229,7 +229,6 @@ pub struct Tables {
 
 /// The tables of an export in progress.
 pub struct Writer {
-    root: PathBuf,
     version: PathBuf,
     t: Tables,
 }
@@ -274,14 +273,10 @@ struct WorldBox {
 
 fn box_of(a: &AgentState) -> Option<WorldBox> {
     let p = a.pose?;
-    let (t, q) = (p.position?, p.orientation?);
     let s = a.size?;
     Some(WorldBox {
         id: a.id,
-        pose: Pose {
-            t: [t.x, t.y, t.z],
-            q: [q.w, q.x, q.y, q.z],
-        },
+        pose: Pose::from_parts(p.position, p.orientation)?,
         half: [s.x / 2.0, s.y / 2.0, s.z / 2.0],
     })
 }
@@ -394,15 +389,9 @@ impl Writer {
             std::fs::create_dir_all(d).map_err(io(d))?;
         }
         Ok(Writer {
-            root: out.to_path_buf(),
             version,
             t: Tables::default(),
         })
-    }
-
-    /// Where the data files go.
-    pub fn root(&self) -> &Path {
-        &self.root
     }
 
     /// Appends a scene's records (scenes in export order): a sensor or a

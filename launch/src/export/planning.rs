@@ -113,6 +113,17 @@ pub fn pack(label: u8, visibility: u8) -> u8 {
         }
 }
 
+/// Writes `dir/file`, an array of `shape`.
+fn save<T: npy::Elem>(
+    dir: &Path,
+    file: &str,
+    shape: &[usize],
+    values: &[T],
+) -> Result<(), ExportError> {
+    let p = dir.join(file);
+    npy::write(&p, shape, values).map_err(io(&p))
+}
+
 /// Writes the arrays for `logs` into `dir`; returns the rows written.
 pub fn write(
     logs: &[SceneLog],
@@ -219,53 +230,26 @@ pub fn write(
         future,
         ..
     } = r;
-    let f = |file: &str| dir.join(file);
-    let w = |file: &str, r: std::io::Result<()>| {
-        r.map_err(|source| ExportError::Write {
-            path: f(file),
-            source,
-        })
-    };
     {
-        let p = f("sample_token.npy");
+        let p = dir.join("sample_token.npy");
         let mut t = NpyWriter::create(&p, "|S32", &[n], 32).map_err(io(&p))?;
         t.write(&tokens).map_err(io(&p))?;
         t.finish().map_err(io(&p))?;
     }
-    w("scene.npy", npy::write(&f("scene.npy"), &[n], &scene_of))?;
-    w(
-        "timestamp_us.npy",
-        npy::write(&f("timestamp_us.npy"), &[n], &stamp),
-    )?;
-    w(
-        "ego_state.npy",
-        npy::write(&f("ego_state.npy"), &[n, 11], &ego),
-    )?;
-    w("command.npy", npy::write(&f("command.npy"), &[n], &command))?;
-    w(
-        "target_point.npy",
-        npy::write(&f("target_point.npy"), &[n, 2], &target),
-    )?;
-    w(
+    save(dir, "scene.npy", &[n], &scene_of)?;
+    save(dir, "timestamp_us.npy", &[n], &stamp)?;
+    save(dir, "ego_state.npy", &[n, EGO_STATE_COLUMNS.len()], &ego)?;
+    save(dir, "command.npy", &[n], &command)?;
+    save(dir, "target_point.npy", &[n, 2], &target)?;
+    save(
+        dir,
         "future_trajectory.npy",
-        npy::write(
-            &f("future_trajectory.npy"),
-            &[n, FUTURE_WAYPOINTS, 3],
-            &traj,
-        ),
+        &[n, FUTURE_WAYPOINTS, 3],
+        &traj,
     )?;
-    w(
-        "future_valid.npy",
-        npy::write(&f("future_valid.npy"), &[n, FUTURE_WAYPOINTS], &valid),
-    )?;
-    w(
-        "occupancy_pose.npy",
-        npy::write(&f("occupancy_pose.npy"), &[n, 4], &occ_pose),
-    )?;
-    w(
-        "future_occupancy.npy",
-        npy::write(&f("future_occupancy.npy"), &[n, future_steps], &future),
-    )?;
+    save(dir, "future_valid.npy", &[n, FUTURE_WAYPOINTS], &valid)?;
+    save(dir, "occupancy_pose.npy", &[n, 4], &occ_pose)?;
+    save(dir, "future_occupancy.npy", &[n, future_steps], &future)?;
     let mut splits: std::collections::BTreeMap<String, Vec<usize>> = Default::default();
     for (i, s) in scenes.iter().enumerate() {
         splits.entry(s.split.clone()).or_default().push(i);
@@ -303,7 +287,7 @@ pub fn write(
         splits,
         global_frame: "the simulator's world frame moved so that the terrain's lower-left corner is the origin, as in the nuScenes export",
     };
-    let p = f("meta.json");
+    let p = dir.join("meta.json");
     let text = serde_json::to_vec_pretty(&meta).map_err(|e| ExportError::Write {
         path: p.clone(),
         source: std::io::Error::other(e),
