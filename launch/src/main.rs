@@ -113,6 +113,20 @@ enum SceneCmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write a scene as a map (docs/MAPS.md): a 16-bit PNG elevation model,
+    /// its regions and road centreline as GeoJSON, a `map.toml` manifest,
+    /// and a `scenario.toml` that drives the same episode on the map.
+    Export {
+        /// Built-in scenario name or scenario TOML file.
+        #[arg(long, default_value = mineloop_sim::DEFAULT_SCENARIO)]
+        scenario: String,
+        /// Seed (defaults to the scenario's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Directory to write the map into.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -388,6 +402,14 @@ fn main() -> ExitCode {
                     out,
                 },
         } => cmd_render(&scenario, seed, log.as_deref(), &out),
+        Cmd::Scene {
+            command:
+                SceneCmd::Export {
+                    scenario,
+                    seed,
+                    out,
+                },
+        } => cmd_scene_export(&scenario, seed, &out),
         Cmd::Scenario {
             command: ScenarioCmd::List,
         } => {
@@ -730,6 +752,19 @@ fn cmd_eval_replay(file: &std::path::Path, policy: &str, tick_timeout: f64) -> a
     );
     println!("  throttle MAE      {:.4}", r.mae_throttle);
     println!("  brake MAE         {:.4}", r.mae_brake);
+    Ok(())
+}
+
+fn cmd_scene_export(scenario: &str, seed: Option<u64>, out: &Path) -> anyhow::Result<()> {
+    let scn = mineloop_sim::Scenario::load(scenario)?;
+    let seed = seed.unwrap_or(scn.seed);
+    let path = mineloop_sim::mapfile::export(&scn, seed, out)?;
+    println!(
+        "wrote the map of {} (seed {seed}) to {}",
+        scn.name,
+        out.display()
+    );
+    println!("drive it with: mineloop run --scenario {}", path.display());
     Ok(())
 }
 

@@ -1,5 +1,5 @@
 //! Bird's-eye PNG of a scene: hill-shaded terrain coloured by height, the
-//! haul road and its lanes, the route, the agents (at the start, or at the
+//! regions (haul road, ramps, berms, work zones, ...) and the lanes, the route, the agents (at the start, or at the
 //! end of a log), and optionally the trajectory driven in a log.
 
 use std::path::Path;
@@ -7,6 +7,7 @@ use std::path::Path;
 use mineloop_protocol::decode;
 use mineloop_protocol::v1::{AgentKind, AgentStates, EgoState};
 use mineloop_sim::Simulation;
+use mineloop_sim::regions::RegionKind;
 use mineloop_sim::traffic::{MachineKind, Traffic};
 use mineloop_sim::world::World;
 
@@ -146,6 +147,19 @@ pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
         .unwrap_or_default())
 }
 
+/// The colour a region is tinted with, and how strongly.
+fn region_tint(kind: RegionKind) -> ([f64; 3], f64) {
+    match kind {
+        RegionKind::HaulRoad | RegionKind::Intersection => ([96.0, 96.0, 100.0], 1.0),
+        RegionKind::Ramp => ([80.0, 88.0, 120.0], 1.0),
+        RegionKind::Loading => ([230.0, 190.0, 40.0], 0.7),
+        RegionKind::Dumping => ([230.0, 120.0, 40.0], 0.7),
+        RegionKind::WorkZone => ([240.0, 60.0, 30.0], 0.8),
+        RegionKind::Berm => ([110.0, 80.0, 55.0], 0.6),
+        RegionKind::NoGo => ([120.0, 20.0, 20.0], 0.5),
+    }
+}
+
 /// Renders `world` with `agents` (and the ego trajectory of `log`, if
 /// given, and rings at `marks`: where infractions happened) to `out`.
 pub fn render(
@@ -188,11 +202,14 @@ pub fn render(
             // Low ground ochre, high ground pale rock.
             let base = [150.0 + 70.0 * k, 110.0 + 80.0 * k, 70.0 + 100.0 * k];
             let l = 0.35 + 0.65 * shade;
-            c.px[py * side + px] = base.map(|v| (v * l).clamp(0.0, 255.0) as u8);
+            let mut rgb = base.map(|v| v * l);
+            if let Some((tint, a)) = world.regions.at(x, y).map(|r| region_tint(r.kind)) {
+                for (v, t) in rgb.iter_mut().zip(tint) {
+                    *v = *v * (1.0 - a) + t * a * (0.6 + 0.4 * shade);
+                }
+            }
+            c.px[py * side + px] = rgb.map(|v| v.clamp(0.0, 255.0) as u8);
         }
-    }
-    for p in &world.road.points {
-        c.dot(p.x, p.y, p.half_width * scale, [96, 96, 100]);
     }
     // Lane divider, dashed.
     let divider: Vec<(f64, f64)> = world.road.points.iter().map(|p| (p.x, p.y)).collect();

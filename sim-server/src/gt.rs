@@ -6,6 +6,7 @@ use std::time::Duration;
 use mineloop_protocol::foxglove as fg;
 use mineloop_protocol::{duration_to_timestamp, stamp, v1};
 
+use crate::regions::RegionKind;
 use crate::server::{point, pose_msg};
 use crate::sim::Simulation;
 use crate::traffic::{Activity, Agent, MachineKind, Traffic};
@@ -27,7 +28,20 @@ fn line(pts: Vec<fg::Point3>, c: fg::Color) -> fg::LinePrimitive {
     }
 }
 
-/// The road once per episode: carriageway edges, the lane divider and the
+/// Outline colour of a region kind in the 3-D scene.
+fn region_color(kind: RegionKind) -> fg::Color {
+    match kind {
+        RegionKind::HaulRoad | RegionKind::Intersection => color(0.75, 0.75, 0.78),
+        RegionKind::Ramp => color(0.45, 0.55, 0.95),
+        RegionKind::Loading => color(0.95, 0.8, 0.2),
+        RegionKind::Dumping => color(0.95, 0.5, 0.15),
+        RegionKind::WorkZone => color(1.0, 0.25, 0.1),
+        RegionKind::Berm => color(0.55, 0.4, 0.28),
+        RegionKind::NoGo => color(0.6, 0.1, 0.1),
+    }
+}
+
+/// The regions' outlines and the road once per episode: carriageway edges, the lane divider and the
 /// ego's route (its lane's centreline).
 pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
     let road = &sim.world.road;
@@ -50,24 +64,53 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
             .map(|p| point(p.x, p.y, p.z + 0.1))
             .collect::<Vec<_>>()
     };
+    // Region outlines a little above the ground, one line loop a ring.
+    let t = &sim.world.terrain;
+    let mut region_lines = Vec::new();
+    for r in sim.world.regions.all() {
+        let c = region_color(r.kind);
+        for ring in &r.rings {
+            let mut pts: Vec<fg::Point3> = ring
+                .iter()
+                .map(|p| point(p[0], p[1], t.height_at(p[0], p[1]) + 0.3))
+                .collect();
+            if let Some(first) = pts.first().cloned() {
+                pts.push(first);
+            }
+            region_lines.push(line(pts, c));
+        }
+    }
     fg::SceneUpdate {
         deletions: vec![],
-        entities: vec![fg::SceneEntity {
-            timestamp: Some(duration_to_timestamp(Duration::ZERO)),
-            frame_id: "world".into(),
-            id: "route".into(),
-            lifetime: None,
-            frame_locked: false,
-            metadata: vec![],
-            cubes: vec![],
-            lines: vec![
-                line(along(sim.world.route()), color(1.0, 0.8, 0.0)),
-                line(along(road), color(0.6, 0.6, 0.6)),
-                line(edge(1.0), color(0.9, 0.9, 0.9)),
-                line(edge(-1.0), color(0.9, 0.9, 0.9)),
-            ],
-            texts: vec![],
-        }],
+        entities: vec![
+            fg::SceneEntity {
+                timestamp: Some(duration_to_timestamp(Duration::ZERO)),
+                frame_id: "world".into(),
+                id: "regions".into(),
+                lifetime: None,
+                frame_locked: false,
+                metadata: vec![],
+                cubes: vec![],
+                lines: region_lines,
+                texts: vec![],
+            },
+            fg::SceneEntity {
+                timestamp: Some(duration_to_timestamp(Duration::ZERO)),
+                frame_id: "world".into(),
+                id: "route".into(),
+                lifetime: None,
+                frame_locked: false,
+                metadata: vec![],
+                cubes: vec![],
+                lines: vec![
+                    line(along(sim.world.route()), color(1.0, 0.8, 0.0)),
+                    line(along(road), color(0.6, 0.6, 0.6)),
+                    line(edge(1.0), color(0.9, 0.9, 0.9)),
+                    line(edge(-1.0), color(0.9, 0.9, 0.9)),
+                ],
+                texts: vec![],
+            },
+        ],
     }
 }
 

@@ -5,8 +5,10 @@
 pub mod camera;
 pub mod gt;
 pub mod lidar;
+pub mod mapfile;
 pub mod occupancy;
 pub mod raymarch;
+pub mod regions;
 pub mod scenario;
 pub mod server;
 pub mod sim;

@@ -66,6 +66,11 @@ pub struct Scenario {
     pub name: String,
     /// Seed of every random choice (overridable with `--seed`).
     pub seed: u64,
+    /// An imported map (DEM and regions, see `docs/MAPS.md`) instead of a
+    /// generated road. With it the map gives the terrain and the road, and
+    /// the file has neither a `[terrain]` nor a `[road]` table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<MapSpec>,
     /// Terrain generation.
     pub terrain: TerrainSpec,
     /// The haul road and route.
@@ -93,6 +98,18 @@ pub struct Scenario {
     /// Occupancy ground truth (off unless enabled).
     #[serde(default)]
     pub occupancy: crate::occupancy::OccupancySpec,
+}
+
+/// `[map]`: the map a scenario is driven on.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MapSpec {
+    /// The map's `map.toml`, relative to the scenario file (absolute once
+    /// loaded, so the scenario logged in `sim/scenario` finds it anywhere).
+    pub file: String,
+    /// Condition of the road surface in this scenario.
+    #[serde(default)]
+    pub condition: RoadCondition,
 }
 
 /// Which side of the haul road the mine drives on.
@@ -339,18 +356,41 @@ impl Scenario {
     }
 
     /// The scenario as TOML that `Scenario::parse` reads back unchanged.
+    /// A scenario on a map writes its `[map]` table (the road's condition
+    /// in it) and no `[terrain]` or `[road]`, which the map gives.
     pub fn to_toml(&self) -> String {
         // Every field is a plain number, string, array or table: serializing
         // cannot fail for this type.
-        toml::to_string(self).unwrap_or_default()
+        let Some(map) = &self.map else {
+            return toml::to_string(self).unwrap_or_default();
+        };
+        let mut s = self.clone();
+        s.map = Some(MapSpec {
+            condition: self.road.condition,
+            ..map.clone()
+        });
+        let Ok(mut table) = toml::Table::try_from(&s) else {
+            return String::new();
+        };
+        table.remove("terrain");
+        table.remove("road");
+        toml::to_string(&table).unwrap_or_default()
     }
 
-    /// Parses scenario TOML; `origin` names it in errors.
+    /// Parses scenario TOML; `origin` names it in errors (and, for a
+    /// scenario on a map, is the file its `map.file` is relative to).
     pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+        let parse_err = |e: &dyn std::fmt::Display| ScenarioError::Parse {
             origin: origin.to_string(),
             message: e.to_string(),
-        })?;
+        };
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| parse_err(&e))?;
+        let s: Scenario = if table.contains_key("map") {
+            fill_from_map(&mut table, origin)?;
+            table.try_into().map_err(|e| parse_err(&e))?
+        } else {
+            toml::from_str(text).map_err(|e| parse_err(&e))?
+        };
         s.validate(origin)?;
         Ok(s)
     }
@@ -384,19 +424,22 @@ impl Scenario {
             }
         }
         let cells = self.terrain.size_m / self.terrain.resolution_m;
-        if !(2.0..=4096.0).contains(&cells) {
+        // The generator's own limits; a map's terrain and road are as
+        // surveyed (and were checked when the map was read).
+        let generated = self.map.is_none();
+        if generated && !(2.0..=4096.0).contains(&cells) {
             return Err(bad(
                 "terrain.resolution_m",
                 "must give between 2 and 4096 cells across terrain.size_m",
             ));
         }
-        if self.road.length_m + 100.0 > self.terrain.size_m * 1.6 {
+        if generated && self.road.length_m + 100.0 > self.terrain.size_m * 1.6 {
             return Err(bad(
                 "road.length_m",
                 "is too long for the terrain; raise terrain.size_m",
             ));
         }
-        if !(0.0..=0.2).contains(&self.road.max_grade) {
+        if generated && !(0.0..=0.2).contains(&self.road.max_grade) {
             return Err(bad("road.max_grade", "must be between 0 and 0.2"));
         }
         if !(0.0..=10.0).contains(&self.road.berm_height_m) {
@@ -500,6 +543,68 @@ impl Scenario {
         }
         Ok(())
     }
+}
+
+/// Replaces a `[map]` scenario's map reference by the map's absolute path
+/// and adds the `[terrain]` and `[road]` tables the map stands for.
+fn fill_from_map(table: &mut toml::Table, origin: &str) -> Result<(), ScenarioError> {
+    let bad = |field: &str, message: String| ScenarioError::Invalid {
+        origin: origin.to_string(),
+        field: field.to_string(),
+        message,
+    };
+    for key in ["terrain", "road"] {
+        if table.contains_key(key) {
+            return Err(bad(
+                key,
+                "comes from the map (map.file): remove this table".to_string(),
+            ));
+        }
+    }
+    let Some(toml::Value::Table(map)) = table.get_mut("map") else {
+        return Err(bad("map", "must be a table".to_string()));
+    };
+    let Some(file) = map.get("file").and_then(toml::Value::as_str) else {
+        return Err(bad("map.file", "must name the map's map.toml".to_string()));
+    };
+    let base = Path::new(origin).parent().unwrap_or(Path::new("."));
+    let path = base.join(file);
+    let path = std::fs::canonicalize(&path).unwrap_or(path);
+    let m = crate::mapfile::read(&path).map_err(|e| bad("map.file", e.to_string()))?;
+    map.insert("file".into(), path.display().to_string().into());
+    let condition = map
+        .get("condition")
+        .cloned()
+        .unwrap_or_else(|| "dry".into());
+    let c = &m.centreline;
+    let grade = c
+        .points
+        .windows(2)
+        .filter_map(|w| {
+            let run = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+            (run > 0.0 && w[0][2].is_finite() && w[1][2].is_finite())
+                .then(|| (w[1][2] - w[0][2]).abs() / run)
+        })
+        .fold(0.0, f64::max);
+    let mut terrain = toml::Table::new();
+    terrain.insert("size_m".into(), m.terrain.size().into());
+    terrain.insert("resolution_m".into(), m.terrain.res.into());
+    terrain.insert("relief_m".into(), 0.0.into());
+    let mut road = toml::Table::new();
+    road.insert("length_m".into(), c.length().into());
+    road.insert("half_width_m".into(), c.half_width_m.into());
+    road.insert("max_grade".into(), grade.into());
+    road.insert("berm_height_m".into(), m.manifest.berm_height_m.into());
+    road.insert("speed_limit_kmh".into(), c.speed_limit_kmh.into());
+    let side = match m.manifest.traffic_side {
+        TrafficSide::Right => "right",
+        TrafficSide::Left => "left",
+    };
+    road.insert("traffic_side".into(), side.into());
+    road.insert("condition".into(), condition);
+    table.insert("terrain".into(), terrain.into());
+    table.insert("road".into(), road.into());
+    Ok(())
 }
 
 /// One axis value of a stress-test sweep: an obstacle placed in the ego's

@@ -831,10 +831,22 @@ pub fn serve(
                 &mut pubs,
                 &sim,
                 v1::EventKind::OffRoad,
-                format!(
-                    "left the road at s = {:.1} m, lateral {:.1} m",
-                    sim.projection.s, sim.projection.lateral
-                ),
+                {
+                    let p = sim.ego_pose().translation;
+                    match sim.world.regions.at(p.x as f64, p.y as f64) {
+                        Some(r) if !r.kind.traversable() => format!(
+                            "entered {} {} (closed) at s = {:.1} m, lateral {:.1} m",
+                            r.kind.name(),
+                            r.id,
+                            sim.projection.s,
+                            sim.projection.lateral
+                        ),
+                        _ => format!(
+                            "left the road at s = {:.1} m, lateral {:.1} m",
+                            sim.projection.s, sim.projection.lateral
+                        ),
+                    }
+                },
                 None,
             )?;
         }

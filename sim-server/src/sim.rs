@@ -543,7 +543,14 @@ impl Simulation {
                 .road
                 .project(p.x as f64, p.y as f64, Some(self.road_projection.index));
         let half_width = self.world.road.points[self.road_projection.index].half_width;
-        let off_road = self.road_projection.lateral.abs() > half_width;
+        // Off the carriageway, or inside a region closed to trucks (a berm,
+        // a work zone, a no-go area) even where that is on the road.
+        let closed = self
+            .world
+            .regions
+            .at(p.x as f64, p.y as f64)
+            .is_some_and(|r| !r.kind.traversable());
+        let off_road = self.road_projection.lateral.abs() > half_width || closed;
         if off_road {
             if self.off_road_s == 0.0 {
                 report.left_road = true;

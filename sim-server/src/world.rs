@@ -2,9 +2,12 @@
 //! cut into it (flat carriageway, berms along both edges, a ramp), and the
 //! route along the road's centreline.
 
+use std::path::Path;
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::regions::{Region, RegionKind, Regions, strip};
 use crate::scenario::{Scenario, TrafficSide};
 
 /// Spacing of route points (m).
@@ -271,6 +274,9 @@ pub struct World {
     pub road: Route,
     /// The road's lanes: `[forward, reverse]`.
     pub lanes: [Lane; 2],
+    /// Semantic regions: the road's carriageway, its ramps and berms (and,
+    /// in an imported map, whatever else the map marks).
+    pub regions: Regions,
 }
 
 impl World {
@@ -283,7 +289,7 @@ impl World {
 
 /// Resamples a polyline to `ROUTE_SPACING_M` steps (the last point kept),
 /// recomputing `s` and the headings.
-fn resample(points: &[RoutePoint]) -> Vec<RoutePoint> {
+pub(crate) fn resample(points: &[RoutePoint]) -> Vec<RoutePoint> {
     let mut cum = Vec::with_capacity(points.len());
     let mut acc = 0.0;
     cum.push(0.0);
@@ -428,6 +434,10 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         scenario: scn.name.clone(),
         message,
     };
+    if let Some(m) = &scn.map {
+        let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
+        return Ok(crate::mapfile::world_of(&map));
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let road = &scn.road;
     let limit = road.speed_limit_kmh / 3.6;
@@ -452,6 +462,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let rise = road.max_grade * (r1 - r0) / 1.5;
     let n_pts = (road.length_m / ROUTE_SPACING_M).round() as usize + 1;
     let mut pts = Vec::with_capacity(n_pts);
+    let mut on_ramp = Vec::with_capacity(n_pts);
     let (mut x, mut y) = (0.0f64, 0.0f64);
     for i in 0..n_pts {
         let s = i as f64 * ROUTE_SPACING_M;
@@ -467,6 +478,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             Some(kmh) if grade > RAMP_GRADE => limit.min(kmh / 3.6),
             _ => limit,
         };
+        on_ramp.push(grade > RAMP_GRADE);
         pts.push(RoutePoint {
             x,
             y,
@@ -574,7 +586,15 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         })
         .collect();
     let lanes = lanes_of(&road_line, road.traffic_side);
+    let regions = Regions::new(road_regions(
+        &road_line,
+        &on_ramp,
+        road.speed_limit_kmh,
+        road.ramp_speed_limit_kmh
+            .map(|k| k.min(road.speed_limit_kmh)),
+    ));
     Ok(World {
+        regions,
         terrain: Terrain {
             n,
             res,
@@ -586,6 +606,81 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         lanes,
         road: road_line,
     })
+}
+
+/// Spacing of region polygon vertices along the road (m): the chord of a
+/// 60 m bend over 2 m strays 8 mm from the arc.
+const REGION_VERTEX_M: usize = 2;
+
+/// The regions of a generated road: its carriageway (`road-carriageway`),
+/// each ramp (`ramp-<k>`, where `on_ramp` holds, capped half a route step
+/// beyond its first and last points so the route's own points are never on
+/// its boundary) and the berms along both edges (`berm-left`, `berm-right`).
+fn road_regions(
+    road: &Route,
+    on_ramp: &[bool],
+    limit_kmh: f64,
+    ramp_limit_kmh: Option<f64>,
+) -> Vec<Region> {
+    let pts = &road.points;
+    let xyh = |p: &RoutePoint| (p.x, p.y, p.heading);
+    let sparse = |range: std::ops::RangeInclusive<usize>| -> Vec<(f64, f64, f64)> {
+        let (a, b) = (*range.start(), *range.end());
+        let mut v: Vec<_> = (a..=b)
+            .step_by(REGION_VERTEX_M)
+            .map(|i| xyh(&pts[i]))
+            .collect();
+        if (b - a) % REGION_VERTEX_M != 0 {
+            v.push(xyh(&pts[b]));
+        }
+        v
+    };
+    let hw = pts.first().map_or(0.0, |p| p.half_width);
+    let last = pts.len().saturating_sub(1);
+    let mut out = vec![Region {
+        id: "road-carriageway".into(),
+        kind: RegionKind::HaulRoad,
+        rings: vec![strip(&sparse(0..=last), hw, -hw)],
+        speed_limit_kmh: Some(limit_kmh),
+    }];
+    let mut i = 0;
+    while i < on_ramp.len() {
+        if !on_ramp[i] {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i + 1 < on_ramp.len() && on_ramp[i + 1] {
+            i += 1;
+        }
+        let cap = |p: &RoutePoint, ds: f64| {
+            (
+                p.x + ds * p.heading.cos(),
+                p.y + ds * p.heading.sin(),
+                p.heading,
+            )
+        };
+        let mut line = vec![cap(&pts[start], -0.5 * ROUTE_SPACING_M)];
+        line.extend(sparse(start..=i));
+        line.push(cap(&pts[i], 0.5 * ROUTE_SPACING_M));
+        out.push(Region {
+            id: format!("ramp-{}", out.len()),
+            kind: RegionKind::Ramp,
+            rings: vec![strip(&line, hw, -hw)],
+            speed_limit_kmh: ramp_limit_kmh,
+        });
+        i += 1;
+    }
+    let (inner, outer) = (hw + SHOULDER_M, hw + SHOULDER_M + 2.0 * BERM_HALF_BASE_M);
+    for (id, sign) in [("berm-left", 1.0), ("berm-right", -1.0)] {
+        out.push(Region {
+            id: id.into(),
+            kind: RegionKind::Berm,
+            rings: vec![strip(&sparse(0..=last), sign * inner, sign * outer)],
+            speed_limit_kmh: None,
+        });
+    }
+    out
 }
 
 #[cfg(test)]
@@ -750,5 +845,51 @@ mod tests {
             }
         }
         assert!(on_ramp > 50, "{on_ramp} route points on the ramp");
+    }
+
+    #[test]
+    fn regions_cover_the_road_its_ramp_and_its_berms_over_many_seeds() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.road.ramp_speed_limit_kmh = Some(25.0);
+        for seed in 0..12 {
+            let w = generate(&scn, seed).expect("world");
+            let pts = &w.road.points;
+            let mut ramp_points = 0;
+            for (i, p) in pts.iter().enumerate() {
+                // The ends of the road are the polygons' edges.
+                if i < 3 || i + 3 >= pts.len() {
+                    continue;
+                }
+                let r = w.regions.at(p.x, p.y).expect("the road is in a region");
+                assert!(r.kind.traversable(), "seed {seed} s={}: {}", p.s, r.id);
+                // The ramp region holds exactly the points with the ramp's limit.
+                let on_ramp = r.kind == RegionKind::Ramp;
+                ramp_points += usize::from(on_ramp);
+                let limit = r.speed_limit_kmh.expect("both set a limit") / 3.6;
+                assert!(
+                    (limit - p.speed_limit).abs() < 1e-9,
+                    "seed {seed} point {i}"
+                );
+                let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+                for side in [1.0, -1.0] {
+                    let off = side * (p.half_width - 0.2);
+                    assert!(w.regions.traversable(p.x + nx * off, p.y + ny * off));
+                    let berm = side * (p.half_width + SHOULDER_M + BERM_HALF_BASE_M);
+                    {
+                        let b = w.regions.at(p.x + nx * berm, p.y + ny * berm);
+                        assert_eq!(
+                            b.map(|r| r.kind),
+                            Some(RegionKind::Berm),
+                            "seed {seed} s={}",
+                            p.s
+                        );
+                    }
+                }
+            }
+            assert!(
+                ramp_points > 50,
+                "seed {seed}: {ramp_points} points on the ramp"
+            );
+        }
     }
 }

@@ -1,0 +1,154 @@
+//! Maps as a user handles them: `mineloop scene export` writes the shipped
+//! example byte for byte, the expert drives the example map closed loop to
+//! the goal, and a work zone drawn into the map's GeoJSON closes the road.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use mineloop_tests::{Run, bin, stdout_of_success, unique_session};
+
+fn shipped() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-server/maps/haul-road-short")
+}
+
+fn mineloop(args: &[&str]) -> String {
+    let out = Command::new(bin("mineloop"))
+        .args(args)
+        .output()
+        .expect("mineloop runs");
+    stdout_of_success(&out)
+}
+
+fn score(log: &Path) -> serde_json::Value {
+    let out = mineloop(&["score", "--json", &log.display().to_string()]);
+    serde_json::from_str(&out).expect("score JSON")
+}
+
+#[test]
+fn the_shipped_map_is_what_export_writes_and_the_expert_drives_it_to_the_goal() {
+    let dir = std::env::temp_dir().join(unique_session("map-export"));
+    let out = mineloop(&[
+        "scene",
+        "export",
+        "--scenario",
+        "haul-road-short",
+        "--out",
+        &dir.display().to_string(),
+    ]);
+    assert!(out.contains("mineloop run --scenario"), "{out}");
+    for f in ["map.toml", "dem.png", "regions.geojson"] {
+        let a = std::fs::read(dir.join(f)).expect("written");
+        let b = std::fs::read(shipped().join(f)).expect("shipped");
+        assert!(
+            a == b,
+            "{f} differs from sim-server/maps/haul-road-short: regenerate it with \
+             `mineloop scene export --scenario haul-road-short --out sim-server/maps/haul-road-short`"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let scenario = shipped().join("scenario.toml");
+    let mut run = Run::start(
+        "map-expert",
+        &[
+            "--scenario",
+            &scenario.display().to_string(),
+            "--policy",
+            "expert",
+            "--lidar-columns",
+            "32",
+        ],
+    );
+    let report = run.finish(Duration::from_secs(300));
+    assert!(report.contains("haul-road-short-map"), "{report}");
+    assert!(
+        report.contains("termination       route_completed"),
+        "{report}"
+    );
+    let s = score(&run.log);
+    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    // The logged scenario names the map by its absolute path, so the log's
+    // scene can be drawn from anywhere.
+    let png = run.scratch("scene.png");
+    let out = Command::new(bin("mineloop"))
+        .current_dir("/")
+        .args([
+            "scene",
+            "render",
+            "--log",
+            &run.log.display().to_string(),
+            "--out",
+            &png.display().to_string(),
+        ])
+        .output()
+        .expect("render");
+    let out = stdout_of_success(&out);
+    assert!(out.contains("haul-road-short-map"), "{out}");
+    assert!(std::fs::metadata(&png).expect("png").len() > 10_000);
+}
+
+#[test]
+fn a_work_zone_drawn_into_the_map_closes_the_road() {
+    let dir = std::env::temp_dir().join(unique_session("map-works"));
+    std::fs::create_dir_all(&dir).expect("dir");
+    for f in ["map.toml", "dem.png", "scenario.toml"] {
+        std::fs::copy(shipped().join(f), dir.join(f)).expect("copy");
+    }
+    // A work zone across the whole road from 120 m to 200 m along it.
+    let text = std::fs::read_to_string(shipped().join("regions.geojson")).expect("geojson");
+    let mut geo: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let features = geo["features"].as_array_mut().expect("features");
+    let line: Vec<[f64; 2]> = features
+        .iter()
+        .find(|f| f["properties"]["kind"] == "road_centreline")
+        .and_then(|f| f["geometry"]["coordinates"].as_array())
+        .expect("centreline")
+        .iter()
+        .map(|p| [p[0].as_f64().expect("x"), p[1].as_f64().expect("y")])
+        .collect();
+    let stretch = &line[120..200];
+    let side = |sign: f64| -> Vec<[f64; 2]> {
+        stretch
+            .windows(2)
+            .map(|w| {
+                let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+                [
+                    w[0][0] - sign * 20.0 * h.sin(),
+                    w[0][1] + sign * 20.0 * h.cos(),
+                ]
+            })
+            .collect()
+    };
+    let mut ring = side(1.0);
+    ring.extend(side(-1.0).into_iter().rev());
+    ring.push(ring[0]);
+    features.push(serde_json::json!({
+        "type": "Feature",
+        "properties": {"id": "works-1", "kind": "work_zone"},
+        "geometry": {"type": "Polygon", "coordinates": [ring]},
+    }));
+    std::fs::write(dir.join("regions.geojson"), geo.to_string()).expect("write");
+
+    let render = dir.join("works.png");
+    let scenario = dir.join("scenario.toml").display().to_string();
+    mineloop(&[
+        "scene",
+        "render",
+        "--scenario",
+        &scenario,
+        "--out",
+        &render.display().to_string(),
+    ]);
+    // The route follower does not look for work zones: it drives in, and
+    // the episode ends off-road inside the zone.
+    let mut run = Run::start("map-works-run", &["--scenario", &scenario, "--no-lidar"]);
+    let report = run.finish(Duration::from_secs(300));
+    assert!(report.contains("termination       off_road"), "{report}");
+    let s = score(&run.log);
+    let rc = s["route_completion"].as_f64().expect("route_completion");
+    assert!((20.0..50.0).contains(&rc), "stopped in the zone: {s}");
+    let detail = s["infractions"][0]["detail"].as_str().unwrap_or_default();
+    assert!(detail.contains("entered work_zone works-1 (closed)"), "{s}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
