@@ -132,6 +132,7 @@ pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
                         AgentKind::LightVehicle => MachineKind::LightVehicle,
                         AgentKind::Boulder => MachineKind::Boulder,
                         AgentKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
+                        AgentKind::Cone => MachineKind::Cone,
                         _ => MachineKind::HaulTruck,
                     };
                     Some(Footprint {

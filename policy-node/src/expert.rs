@@ -67,6 +67,8 @@ struct Pt {
     /// Room from the route to the carriageway's edge, left and right (m).
     left: f64,
     right: f64,
+    /// Half of the lane's width (m).
+    lane_half: f64,
 }
 
 /// An agent in route coordinates.
@@ -186,7 +188,10 @@ impl Expert {
             lateral,
             half_lat,
             v_along: c * v.x + s * v.y,
-            is_static: matches!(kind, AgentKind::Boulder | AgentKind::BrokenDownTruck),
+            is_static: matches!(
+                kind,
+                AgentKind::Boulder | AgentKind::BrokenDownTruck | AgentKind::Cone
+            ),
         })
     }
 
@@ -196,35 +201,58 @@ impl Expert {
         (a.lateral - offset).abs() < a.half_lat + EGO_WIDTH_M / 2.0 + clearance
     }
 
-    /// Plans the pass around the first static obstacle in the lane ahead,
-    /// when it fits on the carriageway and the oncoming lane is clear for
-    /// the whole manoeuvre. `None` means: no obstacle, or wait behind it.
-    fn plan_pass(&self, agents: &[Seen], ego_s: f64, v: f64) -> Option<Pass> {
+    /// The static obstacles to pass as one: the first one in the path
+    /// ahead, and every later one in the lane (a row of cones along a work
+    /// zone, a second boulder) that begins before the ego could be back in
+    /// its lane. Returns the group's span along the route, the room on the
+    /// passing side and the side (+1 left), and the nearest edge of the
+    /// group to that side (m from the route).
+    fn obstacle_group(&self, agents: &[Seen], ego_s: f64) -> Option<(f64, f64, f64, f64, f64)> {
         let front = ego_s + EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0;
-        let obstacle = agents
+        let mut ahead: Vec<&Seen> = agents
             .iter()
             .filter(|a| a.is_static && a.s + a.half_long > front - EGO_LENGTH_M)
-            .filter(|a| Self::in_corridor(a, 0.0, PASS_CLEARANCE_M))
-            .min_by(|a, b| a.s.total_cmp(&b.s))?;
-        let i = self.index_at(obstacle.s);
-        let rp = self.points[i];
+            .collect();
+        ahead.sort_by(|a, b| a.s.total_cmp(&b.s));
+        let first = ahead
+            .iter()
+            .position(|a| Self::in_corridor(a, 0.0, PASS_CLEARANCE_M))?;
+        let rp = self.points[self.index_at(ahead[first].s)];
         // Pass on the side with the other lane (the wider side).
-        let (room, sign) = if rp.left >= rp.right {
-            (rp.left, 1.0)
-        } else {
-            (rp.right, -1.0)
-        };
-        let near_edge = sign * obstacle.lateral + obstacle.half_lat;
+        let sign = if rp.left >= rp.right { 1.0 } else { -1.0 };
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut room = f64::INFINITY;
+        let mut near_edge = f64::NEG_INFINITY;
+        for a in &ahead[first..] {
+            let p = self.points[self.index_at(a.s)];
+            let in_lane = a.lateral.abs() - a.half_lat < p.lane_half;
+            let joins = a.s - a.half_long < hi + 2.0 * (SHIFT_M + PASS_MARGIN_M) + EGO_LENGTH_M;
+            if hi.is_finite() && !(in_lane && joins) {
+                if joins {
+                    continue;
+                }
+                break;
+            }
+            lo = lo.min(a.s - a.half_long);
+            hi = hi.max(a.s + a.half_long);
+            room = room.min(if sign > 0.0 { p.left } else { p.right });
+            near_edge = near_edge.max(sign * a.lateral + a.half_lat);
+        }
+        Some((lo, hi, room, sign, near_edge))
+    }
+
+    /// Plans the pass around the first static obstacle (or group of them)
+    /// in the lane ahead, when it fits on the carriageway and the oncoming
+    /// lane is clear for the whole manoeuvre. `None` means: no obstacle, or
+    /// wait behind it.
+    fn plan_pass(&self, agents: &[Seen], ego_s: f64, v: f64) -> Option<Pass> {
+        let (lo, hi, room, sign, near_edge) = self.obstacle_group(agents, ego_s)?;
         let offset = near_edge + PASS_CLEARANCE_M + EGO_WIDTH_M / 2.0;
         if offset + EGO_WIDTH_M / 2.0 + EDGE_CLEARANCE_M > room {
             return None;
         }
-        let start = obstacle.s
-            - obstacle.half_long
-            - PASS_MARGIN_M
-            - SHIFT_M
-            - (EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0);
-        let end = obstacle.s + obstacle.half_long + PASS_MARGIN_M + SHIFT_M + EGO_LENGTH_M;
+        let start = lo - PASS_MARGIN_M - SHIFT_M - (EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0);
+        let end = hi + PASS_MARGIN_M + SHIFT_M + EGO_LENGTH_M;
         // Too late to shift smoothly before it (the expert waits at the
         // shift's start, so this is only an overshoot): no pass.
         if ego_s > start + LATE_START_M {
@@ -269,7 +297,7 @@ impl Policy for Expert {
     }
 
     fn reset(&mut self, route: &Route) {
-        let raw: Vec<(f64, f64, f64, f64, f64, f64)> = route
+        let raw: Vec<(f64, f64, f64, f64, f64, f64, f64)> = route
             .points
             .iter()
             .map(|p| {
@@ -281,13 +309,13 @@ impl Policy for Expert {
                 } else {
                     (lane, lane)
                 };
-                (pos.x, pos.y, p.s, p.speed_limit, l, r)
+                (pos.x, pos.y, p.s, p.speed_limit, l, r, lane)
             })
             .collect();
         self.points = raw
             .iter()
             .zip(mineloop_protocol::route_headings(route))
-            .map(|(&(x, y, s, limit, left, right), heading)| Pt {
+            .map(|(&(x, y, s, limit, left, right, lane_half), heading)| Pt {
                 x,
                 y,
                 s,
@@ -295,6 +323,7 @@ impl Policy for Expert {
                 limit,
                 left,
                 right,
+                lane_half,
             })
             .collect();
         self.length = route.length_m;
@@ -526,6 +555,45 @@ mod tests {
         assert!(pass.offset + EGO_WIDTH_M / 2.0 <= 18.0 - EDGE_CLEARANCE_M);
         assert!((pass.offset_at(200.0) - pass.offset).abs() < 1e-9);
         assert_eq!(pass.offset_at(pass.end + 1.0), 0.0);
+    }
+
+    #[test]
+    fn passes_a_coned_off_work_zone_as_one_obstacle_and_rejoins_after_its_last_cone() {
+        let mut e = Expert::default();
+        e.reset(&straight_route(600));
+        // A taper across the lane from 170 m to 200 m, a line of cones at
+        // the lane's left edge (5.4 m left of the route, inside its 6 m
+        // half width) to 260 m, and a taper out to 275 m. A cone off to
+        // the right on the berm is not part of it.
+        let mut cones = Vec::new();
+        for i in 0..10 {
+            let t = f64::from(i) / 10.0;
+            cones.push((170.0 + 30.0 * t, -5.0 + 10.4 * t));
+        }
+        for i in 0..12 {
+            cones.push((200.0 + 5.0 * f64::from(i), 5.4));
+        }
+        for i in 0..5 {
+            let t = f64::from(i) / 5.0;
+            cones.push((260.0 + 15.0 * t, 5.4 - 10.4 * t));
+        }
+        cones.push((275.0, -5.0));
+        cones.push((230.0, -9.0));
+        let agents: Vec<AgentState> = cones
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| agent(i as u32 + 1, AgentKind::Cone, x, y, 0.0, (0.5, 0.5)))
+            .collect();
+        e.act(&obs(100.0, 8.0, agents));
+        let pass = e.pass.expect("a pass is planned and committed");
+        // Clear of the line of cones, the whole way from the first taper
+        // cone in the path to the last cone of the exit taper.
+        let full = 5.4 + 0.25 + PASS_CLEARANCE_M + EGO_WIDTH_M / 2.0;
+        assert!((pass.offset - full).abs() < 1e-9, "{pass:?}");
+        for s in [175.0, 200.0, 230.0, 260.0, 275.0] {
+            assert!((pass.offset_at(s) - full).abs() < 1e-9, "at {s}: {pass:?}");
+        }
+        assert!(pass.end > 275.0 + PASS_MARGIN_M + SHIFT_M);
     }
 
     #[test]

@@ -119,6 +119,7 @@ fn kind_msg(k: MachineKind) -> v1::AgentKind {
         MachineKind::HaulTruck => v1::AgentKind::HaulTruck,
         MachineKind::LightVehicle => v1::AgentKind::LightVehicle,
         MachineKind::Boulder => v1::AgentKind::Boulder,
+        MachineKind::Cone => v1::AgentKind::Cone,
         MachineKind::BrokenDownTruck => v1::AgentKind::BrokenDownTruck,
     }
 }

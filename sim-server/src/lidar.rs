@@ -24,12 +24,14 @@ const BERM_REFLECTIVITY: f32 = 0.25;
 /// Reflectivity of natural ground and rock faces.
 const ROCK_REFLECTIVITY: f32 = 0.30;
 /// Reflectivity of a machine or obstacle by its collider's `user_data`
-/// (see `traffic::collider_user_data`): yellow paint, white paint, rock.
+/// (see `traffic::collider_user_data`): yellow paint, white paint, rock,
+/// a cone's retro-reflective collar.
 fn machine_reflectivity(user_data: u128) -> f32 {
     match user_data & 0xffff_ffff {
         1 | 4 => 0.55,
         2 => 0.7,
         3 => 0.3,
+        5 => 0.9,
         _ => 0.5,
     }
 }

@@ -255,7 +255,11 @@ pub fn write(
 /// scenario's traffic, weather, sensors and limits; the road's condition in
 /// its `[map]` table). Returns the scenario file's path.
 pub fn export(scn: &Scenario, seed: u64, dir: &Path) -> Result<PathBuf, MapError> {
-    let world = crate::world::generate(scn, seed).map_err(|e| fail(dir, e.to_string()))?;
+    // The map is the mine without the scenario's work zones: the exported
+    // scenario keeps them, and adds them (cones and regions) on the map.
+    let mut bare = scn.clone();
+    bare.work_zone.clear();
+    let world = crate::world::generate(&bare, seed).map_err(|e| fail(dir, e.to_string()))?;
     let name = format!("{}-map", scn.name);
     write(
         &world,
@@ -631,6 +635,7 @@ pub fn world_of(map: &Map) -> World {
         road,
         lanes,
         regions: map.regions.clone(),
+        cones: Vec::new(),
     }
 }
 

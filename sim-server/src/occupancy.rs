@@ -518,7 +518,9 @@ pub fn class_of(kind: MachineKind) -> Class {
     match kind {
         MachineKind::HaulTruck => Class::HaulTruck,
         MachineKind::LightVehicle => Class::LightVehicle,
-        MachineKind::Boulder | MachineKind::BrokenDownTruck => Class::StaticObstacle,
+        MachineKind::Boulder | MachineKind::BrokenDownTruck | MachineKind::Cone => {
+            Class::StaticObstacle
+        }
     }
 }
 

@@ -89,6 +89,9 @@ pub struct Scenario {
     /// Static obstacles on the road (rocks, a broken-down truck).
     #[serde(default)]
     pub obstacle: Vec<ObstacleSpec>,
+    /// Temporary work zones closing the ego's lane, marked with cones.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub work_zone: Vec<WorkZoneSpec>,
     /// Weather: clear, dust, fog, rain or night, with an intensity.
     #[serde(default)]
     pub weather: WeatherSpec,
@@ -184,6 +187,20 @@ pub struct ObstacleSpec {
     pub s_m: f64,
     /// Offset from the centreline, positive to the left of travel (m).
     pub lateral_m: f64,
+}
+
+/// A temporary work zone: the ego's lane closed over a stretch of road,
+/// marked by a taper of cones across the lane ahead of it, a line of cones
+/// along the road's centreline beside it and a taper back out; traffic in
+/// that direction passes through the oncoming lane.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct WorkZoneSpec {
+    /// Distance along the road centreline from the route start to where
+    /// the lane is fully closed (m); the approach taper lies before it.
+    pub s_m: f64,
+    /// Length of the closure (m).
+    pub length_m: f64,
 }
 
 /// Procedural terrain around the road.
@@ -527,6 +544,24 @@ impl Scenario {
                 "must be a non-negative number",
             ));
         }
+        for (i, z) in self.work_zone.iter().enumerate() {
+            let f = |name: &str| format!("work_zone[{i}].{name}");
+            if !(z.length_m.is_finite() && (10.0..=400.0).contains(&z.length_m)) {
+                return Err(bad(&f("length_m"), "must be between 10 and 400 m"));
+            }
+            let taper = crate::world::WORK_ZONE_TAPER_M;
+            let room = (taper + 20.0)..=(self.road.length_m - z.length_m - taper - 20.0);
+            if !(z.s_m.is_finite() && room.contains(&z.s_m)) {
+                return Err(bad(
+                    &f("s_m"),
+                    &format!(
+                        "must leave the zone and its tapers on the road, 20 m from its ends ({:.0} to {:.0} m)",
+                        room.start(),
+                        room.end()
+                    ),
+                ));
+            }
+        }
         for (i, o) in self.obstacle.iter().enumerate() {
             if !(o.s_m.is_finite() && (0.0..=self.road.length_m).contains(&o.s_m)) {
                 return Err(bad(
@@ -770,6 +805,30 @@ mod tests {
                 s
             );
         }
+    }
+
+    #[test]
+    fn work_zone_errors_name_the_field() {
+        let base = Scenario::load("haul-road-short")
+            .expect("builtin")
+            .to_toml();
+        for (zone, field) in [
+            ("s_m = 10.0\nlength_m = 60.0", "work_zone[0].s_m"),
+            ("s_m = 400.0\nlength_m = 60.0", "work_zone[0].s_m"),
+            ("s_m = 200.0\nlength_m = 5.0", "work_zone[0].length_m"),
+        ] {
+            let text = format!("{base}\n[[work_zone]]\n{zone}\n");
+            let e = Scenario::parse(&text, "t.toml")
+                .expect_err("invalid")
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        let ok = format!("{base}\n[[work_zone]]\ns_m = 200.0\nlength_m = 60.0\n");
+        let s = Scenario::parse(&ok, "t.toml").expect("valid");
+        assert_eq!(
+            Scenario::parse(&s.to_toml(), "again").expect("round trip"),
+            s
+        );
     }
 
     #[test]

@@ -827,28 +827,27 @@ pub fn serve(
         let (report, new_sweeps): (TickReport, _) = sim.step(act);
         sweeps = new_sweeps;
         if report.left_road {
-            event(
-                &mut pubs,
-                &sim,
-                v1::EventKind::OffRoad,
-                {
-                    let p = sim.ego_pose().translation;
-                    match sim.world.regions.at(p.x as f64, p.y as f64) {
-                        Some(r) if !r.kind.traversable() => format!(
-                            "entered {} {} (closed) at s = {:.1} m, lateral {:.1} m",
-                            r.kind.name(),
-                            r.id,
-                            sim.projection.s,
-                            sim.projection.lateral
-                        ),
-                        _ => format!(
-                            "left the road at s = {:.1} m, lateral {:.1} m",
-                            sim.projection.s, sim.projection.lateral
-                        ),
-                    }
-                },
-                None,
-            )?;
+            let p = sim.ego_pose().translation;
+            let (kind, detail) = match sim.world.regions.at(p.x as f64, p.y as f64) {
+                Some(r) if !r.kind.traversable() => (
+                    v1::EventKind::ClosedZone,
+                    format!(
+                        "entered {} {} (closed) at s = {:.1} m, lateral {:.1} m",
+                        r.kind.name(),
+                        r.id,
+                        sim.projection.s,
+                        sim.projection.lateral
+                    ),
+                ),
+                _ => (
+                    v1::EventKind::OffRoad,
+                    format!(
+                        "left the road at s = {:.1} m, lateral {:.1} m",
+                        sim.projection.s, sim.projection.lateral
+                    ),
+                ),
+            };
+            event(&mut pubs, &sim, kind, detail, None)?;
         }
         if report.back_on_road {
             event(

@@ -74,6 +74,7 @@ impl Contact {
             Contact::Agent(K::LightVehicle, _) => "light-vehicle",
             Contact::Agent(K::Boulder, _) => "boulder",
             Contact::Agent(K::BrokenDownTruck, _) => "broken-down-truck",
+            Contact::Agent(K::Cone, _) => "cone",
             Contact::Terrain(world::Surface::Berm) => "berm",
             Contact::Terrain(world::Surface::Road) => "road",
             Contact::Terrain(world::Surface::Rock) => "rock",

@@ -41,6 +41,8 @@ pub enum MachineKind {
     Boulder,
     /// A haul truck stopped on the road.
     BrokenDownTruck,
+    /// A traffic cone marking a work zone.
+    Cone,
 }
 
 /// Dimensions and drive limits of a machine (see the table in
@@ -104,6 +106,20 @@ impl MachineKind {
                 min_gap_m: 8.0,
                 headway_s: 3.0,
             },
+            // A 900 mm mine-site traffic cone (orange, reflective collar).
+            MachineKind::Cone => MachineSpec {
+                length_m: 0.5,
+                width_m: 0.5,
+                height_m: 0.9,
+                empty_mass_kg: 7.0,
+                loaded_mass_kg: 7.0,
+                max_speed: 0.0,
+                power_w: 0.0,
+                accel: 0.0,
+                decel: 0.0,
+                min_gap_m: 0.0,
+                headway_s: 0.0,
+            },
             // A 2 m boulder.
             MachineKind::Boulder => MachineSpec {
                 length_m: 2.0,
@@ -129,12 +145,16 @@ impl MachineKind {
             MachineKind::LightVehicle => 2,
             MachineKind::Boulder => 3,
             MachineKind::BrokenDownTruck => 4,
+            MachineKind::Cone => 5,
         }
     }
 
     /// Whether it moves.
     pub fn is_static(self) -> bool {
-        matches!(self, MachineKind::Boulder | MachineKind::BrokenDownTruck)
+        matches!(
+            self,
+            MachineKind::Boulder | MachineKind::BrokenDownTruck | MachineKind::Cone
+        )
     }
 }
 
@@ -245,6 +265,11 @@ pub struct Traffic {
     ego_hints: Vec<Option<usize>>,
     /// Static obstacles blocking each lane: (s on the lane, length).
     lane_obstacles: Vec<Vec<(f64, f64)>>,
+    /// Per lane, the stretches (s from, s to) where the other lane is
+    /// closed (a work zone): traffic detours through this lane there, so
+    /// this lane's machines wait at the stretch's entry while the ego is
+    /// in it.
+    sections: Vec<Vec<(f64, f64)>>,
     /// Grade of each lane, per lane point (rise over run).
     grades: Vec<Vec<f64>>,
     /// Road friction over the dry value: drivers brake more gently and
@@ -304,6 +329,7 @@ pub fn agent_of_user_data(user_data: u128) -> Option<(MachineKind, u32)> {
         2 => MachineKind::LightVehicle,
         3 => MachineKind::Boulder,
         4 => MachineKind::BrokenDownTruck,
+        5 => MachineKind::Cone,
         _ => return None,
     };
     Some((kind, (user_data >> 32) as u32))
@@ -402,21 +428,29 @@ impl Traffic {
                 s += spec.length_m / 2.0 + safe.max(-draw.ln() * mean_gap);
             }
         }
-        for o in &scn.obstacle {
+        let obstacles = scn.obstacle.iter().map(|o| {
             let kind = match o.kind {
                 ObstacleKind::Boulder => MachineKind::Boulder,
                 ObstacleKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
             };
-            let spec = kind.spec();
             let p = world.road.at(o.s_m);
             let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+            let base = [p.x + o.lateral_m * nx, p.y + o.lateral_m * ny, p.z];
+            (kind, base, p.heading, o.s_m)
+        });
+        let cones = world.cones.iter().map(|&c| {
+            let pr = world.road.project(c[0], c[1], None);
+            (MachineKind::Cone, c, 0.0, pr.s)
+        });
+        for (kind, base, heading, road_s) in obstacles.chain(cones).collect::<Vec<_>>() {
+            let spec = kind.spec();
             let pose = Pose::from_parts(
                 Vector::new(
-                    (p.x + o.lateral_m * nx) as f32,
-                    (p.y + o.lateral_m * ny) as f32,
-                    (p.z + spec.height_m / 2.0) as f32,
+                    base[0] as f32,
+                    base[1] as f32,
+                    (base[2] + spec.height_m / 2.0) as f32,
                 ),
-                Rotation::from_rotation_z(p.heading as f32),
+                Rotation::from_rotation_z(heading as f32),
             );
             let body = physics.bodies.insert(RigidBodyBuilder::fixed().pose(pose));
             let id = agents.len() as u32 + 1;
@@ -430,7 +464,7 @@ impl Traffic {
                 kind,
                 loaded: false,
                 lane: None,
-                s: o.s_m,
+                s: road_s,
                 v: 0.0,
                 a: 0.0,
                 activity: Activity::Static,
@@ -451,6 +485,7 @@ impl Traffic {
             })
             .collect();
         let mut traffic = Traffic {
+            sections: single_lane_sections(world),
             ego_hints: vec![None; world.lanes.len()],
             lane_obstacles: Vec::new(),
             grades,
@@ -543,6 +578,14 @@ impl Traffic {
                 .collect();
             if let Some(e) = ego_lanes[lane_ix] {
                 blockers.push((e.s - ego.length_m / 2.0, e.speed));
+                // Yield at a single-lane stretch the ego is driving through:
+                // a stop line at its entry for whoever has not entered yet.
+                for &(lo, hi) in &self.sections[lane_ix] {
+                    let entry = lo - SECTION_MARGIN_M;
+                    if (entry..=hi + SECTION_MARGIN_M).contains(&e.s) {
+                        blockers.push((entry, 0.0));
+                    }
+                }
             }
             let mut front: Option<(f64, f64)> = None; // rear s and speed of the agent ahead
             for &i in &order {
@@ -670,7 +713,55 @@ pub fn display_color(kind: MachineKind, loaded: bool) -> [f32; 3] {
         (MachineKind::LightVehicle, _) => [0.95, 0.95, 0.95],
         (MachineKind::Boulder, _) => [0.45, 0.4, 0.35],
         (MachineKind::BrokenDownTruck, _) => [0.9, 0.15, 0.1],
+        (MachineKind::Cone, _) => [1.0, 0.35, 0.0],
     }
+}
+
+/// How far before a single-lane stretch its traffic waits, and how far
+/// around it the ego counts as using it (m): a detour leaves its lane a
+/// shift and a margin before the closure and rejoins as far after it.
+const SECTION_MARGIN_M: f64 = 70.0;
+
+/// For each lane, the stretches (s from, s to on that lane) beside a work
+/// zone that closes another lane but not this one.
+fn single_lane_sections(world: &World) -> Vec<Vec<(f64, f64)>> {
+    let closes = |r: &crate::regions::Region, lane: &Lane| {
+        lane.path
+            .points
+            .iter()
+            .step_by(2)
+            .any(|p| r.contains(p.x, p.y))
+    };
+    world
+        .lanes
+        .iter()
+        .enumerate()
+        .map(|(i, lane)| {
+            world
+                .regions
+                .all()
+                .iter()
+                .filter(|r| r.kind == crate::regions::RegionKind::WorkZone)
+                .filter(|r| {
+                    !closes(r, lane)
+                        && world
+                            .lanes
+                            .iter()
+                            .enumerate()
+                            .any(|(j, l)| j != i && closes(r, l))
+                })
+                .map(|r| {
+                    r.rings.iter().flatten().fold(
+                        (f64::INFINITY, f64::NEG_INFINITY),
+                        |(lo, hi), v| {
+                            let s = lane.path.project(v[0], v[1], None).s;
+                            (lo.min(s), hi.max(s))
+                        },
+                    )
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// Traffic up the ramp (the forward lane climbs) is loaded; down, empty.
@@ -991,6 +1082,92 @@ mod tests {
             .filter(|a| a.lane == Some(0) && a.activity == Activity::Stopped)
             .count();
         assert!(stopped >= 2, "a queue forms behind it: {stopped}");
+    }
+
+    #[test]
+    fn a_work_zone_closes_one_lane_and_oncoming_traffic_waits_while_the_ego_detours() {
+        let mut scn = scenario(
+            TrafficSpec {
+                oncoming_per_km: 6.0,
+                light_vehicle_share: 0.0,
+                ..TrafficSpec::default()
+            },
+            vec![],
+        );
+        scn.work_zone.push(crate::scenario::WorkZoneSpec {
+            s_m: 600.0,
+            length_m: 80.0,
+        });
+        let mut sim = Simulation::new(scn, 4).expect("world");
+        let cones = sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| a.kind == MachineKind::Cone)
+            .count();
+        assert_eq!(cones, sim.world.cones.len());
+        assert!(cones > 20, "{cones} cones");
+        // The cones block the closed lane and leave the open one free.
+        assert!(sim.traffic.lane_obstacles[0].len() > 20);
+        assert!(
+            sim.traffic.lane_obstacles[1].is_empty(),
+            "{:?}",
+            sim.traffic.lane_obstacles[1]
+        );
+        // The open (reverse) lane has one single-lane stretch beside it.
+        let sections = sim.traffic.sections.clone();
+        assert!(sections[0].is_empty());
+        assert_eq!(sections[1].len(), 1);
+        let (lo, hi) = sections[1][0];
+        let (len, road) = (sim.world.lanes[1].path.length(), sim.world.road.length());
+        let want_hi = sim.world.lanes[1].s_of_road_s(600.0 - crate::world::WORK_ZONE_TAPER_M, road);
+        assert!(
+            (hi - want_hi).abs() < 3.0 && lo < hi && lo > 0.0 && hi < len,
+            "{lo} {hi}"
+        );
+        // The ego detouring in the open lane, in the middle of the zone:
+        // oncoming machines that have not entered wait at the entry; none
+        // is inside the stretch with it.
+        let mid = sim.world.road.at(640.0);
+        let (nx, ny) = (-mid.heading.sin(), mid.heading.cos());
+        let ego = EgoOnRoad {
+            x: mid.x + 5.0 * nx,
+            y: mid.y + 5.0 * ny,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+        };
+        let entry = lo - SECTION_MARGIN_M;
+        // Start with the stretch empty of traffic, as the expert commits.
+        for a in sim.traffic.agents.iter_mut().filter(|a| a.lane == Some(1)) {
+            if a.s + 10.0 > entry {
+                a.activity = Activity::Waiting;
+            }
+        }
+        for _ in 0..(300.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+        }
+        let lane1: Vec<&Agent> = sim
+            .traffic
+            .agents
+            .iter()
+            .filter(|a| a.lane == Some(1) && a.activity != Activity::Waiting)
+            .collect();
+        assert!(
+            lane1.iter().all(|a| a.s + a.spec().length_m / 2.0 < entry),
+            "one entered"
+        );
+        let first = lane1
+            .iter()
+            .max_by(|a, b| a.s.total_cmp(&b.s))
+            .expect("oncoming traffic");
+        let gap = entry - (first.s + first.spec().length_m / 2.0);
+        assert_eq!(first.activity, Activity::Stopped);
+        assert!(
+            (0.0..20.0).contains(&gap),
+            "waits {gap:.1} m before the entry"
+        );
     }
 
     /// Regression: an obstacle was placed on lanes from its road-centreline

@@ -275,8 +275,12 @@ pub struct World {
     /// The road's lanes: `[forward, reverse]`.
     pub lanes: [Lane; 2],
     /// Semantic regions: the road's carriageway, its ramps and berms (and,
-    /// in an imported map, whatever else the map marks).
+    /// in an imported map, whatever else the map marks), and the
+    /// scenario's work zones.
     pub regions: Regions,
+    /// Traffic cones of the scenario's work zones: `[x, y, z]` of each
+    /// cone's base.
+    pub cones: Vec<[f64; 3]>,
 }
 
 impl World {
@@ -436,7 +440,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     if let Some(m) = &scn.map {
         let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
-        return Ok(crate::mapfile::world_of(&map));
+        let mut world = crate::mapfile::world_of(&map);
+        add_work_zones(&mut world, scn);
+        return Ok(world);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let road = &scn.road;
@@ -593,8 +599,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         road.ramp_speed_limit_kmh
             .map(|k| k.min(road.speed_limit_kmh)),
     ));
-    Ok(World {
+    let mut world = World {
         regions,
+        cones: Vec::new(),
         terrain: Terrain {
             n,
             res,
@@ -605,7 +612,90 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         },
         lanes,
         road: road_line,
-    })
+    };
+    add_work_zones(&mut world, scn);
+    Ok(world)
+}
+
+/// Length of the cone taper that closes the lane ahead of a work zone (m).
+pub const WORK_ZONE_TAPER_M: f64 = 30.0;
+/// Length of the taper that opens it again after the zone (m).
+const WORK_ZONE_EXIT_M: f64 = 15.0;
+/// How far into the closed lane the line of cones stands from the road's
+/// centreline (m): clear of the open lane, so oncoming traffic never stops
+/// for it.
+const CONE_LINE_M: f64 = 0.6;
+/// Cone spacing along tapers and along the line (m).
+const TAPER_CONE_M: f64 = 3.0;
+const LINE_CONE_M: f64 = 5.0;
+
+/// Adds the scenario's work zones: each a `work_zone` region over the
+/// ego's lane (from the chain of cones to the carriageway's edge) and the
+/// cones that mark it.
+fn add_work_zones(world: &mut World, scn: &Scenario) {
+    if scn.work_zone.is_empty() {
+        return;
+    }
+    let side = match scn.road.traffic_side {
+        TrafficSide::Right => -1.0,
+        TrafficSide::Left => 1.0,
+    };
+    let at = |s: f64, lateral: f64| {
+        let p = world.road.at(s);
+        [
+            p.x - lateral * p.heading.sin(),
+            p.y + lateral * p.heading.cos(),
+            p.z,
+        ]
+    };
+    let mut regions = world.regions.all().to_vec();
+    for (k, z) in scn.work_zone.iter().enumerate() {
+        let hw = world.road.at(z.s_m).half_width;
+        let (edge, line) = (side * (hw - 1.0), side * CONE_LINE_M);
+        let (a, b) = (z.s_m, z.s_m + z.length_m);
+        // Cones as (s, lateral): taper in, the line, taper out.
+        let mut chain: Vec<(f64, f64)> = Vec::new();
+        let taper = |from: f64, len: f64, l0: f64, l1: f64, chain: &mut Vec<(f64, f64)>| {
+            let n = (len / TAPER_CONE_M).round().max(1.0) as usize;
+            for i in 0..n {
+                let t = i as f64 / n as f64;
+                chain.push((from + t * len, l0 + t * (l1 - l0)));
+            }
+        };
+        taper(
+            a - WORK_ZONE_TAPER_M,
+            WORK_ZONE_TAPER_M,
+            edge,
+            line,
+            &mut chain,
+        );
+        let n = (z.length_m / LINE_CONE_M).round().max(1.0) as usize;
+        for i in 0..n {
+            chain.push((a + i as f64 * z.length_m / n as f64, line));
+        }
+        taper(b, WORK_ZONE_EXIT_M, line, edge, &mut chain);
+        chain.push((b + WORK_ZONE_EXIT_M, edge));
+        world.cones.extend(chain.iter().map(|&(s, l)| at(s, l)));
+        // The region: along the cones, back along the carriageway's edge.
+        let mut ring: Vec<[f64; 2]> = chain
+            .iter()
+            .map(|&(s, l)| at(s, l))
+            .map(|p| [p[0], p[1]])
+            .collect();
+        let (s0, s1) = (a - WORK_ZONE_TAPER_M, b + WORK_ZONE_EXIT_M);
+        let steps = ((s1 - s0) / REGION_VERTEX_M as f64).ceil() as usize;
+        for i in (0..=steps).rev() {
+            let p = at(s0 + (s1 - s0) * i as f64 / steps as f64, side * hw);
+            ring.push([p[0], p[1]]);
+        }
+        regions.push(Region {
+            id: format!("work-zone-{}", k + 1),
+            kind: RegionKind::WorkZone,
+            rings: vec![ring],
+            speed_limit_kmh: None,
+        });
+    }
+    world.regions = Regions::new(regions);
 }
 
 /// Spacing of region polygon vertices along the road (m): the chord of a
@@ -845,6 +935,64 @@ mod tests {
             }
         }
         assert!(on_ramp > 50, "{on_ramp} route points on the ramp");
+    }
+
+    #[test]
+    fn a_work_zone_closes_the_ego_lane_between_its_cones_for_both_traffic_sides() {
+        for side in [TrafficSide::Right, TrafficSide::Left] {
+            let mut scn = Scenario::load("haul-road-short").expect("builtin");
+            scn.road.traffic_side = side;
+            scn.work_zone.push(crate::scenario::WorkZoneSpec {
+                s_m: 200.0,
+                length_m: 60.0,
+            });
+            let w = generate(&scn, 9).expect("world");
+            let zone: Vec<_> = w
+                .regions
+                .all()
+                .iter()
+                .filter(|r| r.kind == RegionKind::WorkZone)
+                .collect();
+            assert_eq!(zone.len(), 1);
+            assert_eq!(zone[0].id, "work-zone-1");
+            let ego_side = scn.road.ego_lane_lateral().signum();
+            let at = |s: f64, lateral: f64| {
+                let p = w.road.at(s);
+                (
+                    p.x - lateral * p.heading.sin(),
+                    p.y + lateral * p.heading.cos(),
+                )
+            };
+            for s in [205.0, 230.0, 255.0] {
+                let (x, y) = at(s, ego_side * 7.0);
+                assert!(
+                    !w.regions.traversable(x, y),
+                    "{side:?}: ego lane closed at s={s}"
+                );
+                let (x, y) = at(s, -ego_side * 7.0);
+                assert!(
+                    w.regions.traversable(x, y),
+                    "{side:?}: other lane open at s={s}"
+                );
+            }
+            for s in [150.0, 300.0] {
+                let (x, y) = at(s, ego_side * 7.0);
+                assert!(w.regions.traversable(x, y), "{side:?}: open at s={s}");
+            }
+            // Cones: a taper in, a line along the centreline on the closed
+            // side, a taper out; all on the carriageway, none in the open lane.
+            assert!(w.cones.len() > 20, "{} cones", w.cones.len());
+            for c in &w.cones {
+                let pr = w.road.project(c[0], c[1], None);
+                assert!(
+                    pr.lateral * ego_side > 0.5,
+                    "{side:?}: cone at lateral {}",
+                    pr.lateral
+                );
+                assert!(pr.lateral.abs() < w.road.points[pr.index].half_width);
+                assert!((200.0 - WORK_ZONE_TAPER_M - 1.0..=275.0 + 1.0).contains(&pr.s));
+            }
+        }
     }
 
     #[test]

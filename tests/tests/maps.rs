@@ -152,3 +152,67 @@ fn a_work_zone_drawn_into_the_map_closes_the_road() {
     assert!(detail.contains("entered work_zone works-1 (closed)"), "{s}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The default scenario with a 60 m work zone closing the ego's lane.
+fn work_zone_scenario(dir: &Path) -> String {
+    let base =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-server/scenarios/haul-road-short.toml");
+    let text = std::fs::read_to_string(base).expect("scenario");
+    // Light oncoming traffic, as on the benchmark's work-zone routes: the
+    // detour needs a long gap in it.
+    let text = text
+        .replace("name = \"haul-road-short\"", "name = \"works-ahead\"")
+        .replace("oncoming_per_km = 4.0", "oncoming_per_km = 1.5")
+        .replace("time_limit_s = 120.0", "time_limit_s = 300.0")
+        + "\n[[work_zone]]\ns_m = 200.0\nlength_m = 60.0\n";
+    std::fs::create_dir_all(dir).expect("dir");
+    let path = dir.join("works.toml");
+    std::fs::write(&path, text).expect("write");
+    path.display().to_string()
+}
+
+#[test]
+fn the_expert_detours_round_a_work_zone_and_the_route_follower_hits_its_cones() {
+    let dir = std::env::temp_dir().join(unique_session("works"));
+    let scenario = work_zone_scenario(&dir);
+    let mut run = Run::start(
+        "works-expert",
+        &["--scenario", &scenario, "--policy", "expert", "--no-lidar"],
+    );
+    let report = run.finish(Duration::from_secs(300));
+    assert!(
+        report.contains("termination       route_completed"),
+        "{report}"
+    );
+    let s = score(&run.log);
+    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    // The cones are ground truth like any obstacle.
+    let cones = mineloop_recorder::read_messages(&run.log)
+        .expect("log")
+        .iter()
+        .filter(|m| m.topic == "/gt/agents")
+        .take(1)
+        .map(|m| {
+            let a: mineloop_protocol::v1::AgentStates =
+                mineloop_protocol::decode(&m.data).expect("agents");
+            a.agents
+                .iter()
+                .filter(|a| a.kind() == mineloop_protocol::v1::AgentKind::Cone)
+                .count()
+        })
+        .sum::<usize>();
+    assert!(cones > 20, "{cones} cones in gt/agents");
+
+    let mut blind = Run::start("works-blind", &["--scenario", &scenario, "--no-lidar"]);
+    let report = blind.finish(Duration::from_secs(300));
+    assert!(report.contains("termination       collision"), "{report}");
+    let s = score(&blind.log);
+    let kinds: Vec<&str> = s["infractions"]
+        .as_array()
+        .expect("infractions")
+        .iter()
+        .filter_map(|i| i["kind"].as_str())
+        .collect();
+    assert!(kinds.contains(&"collision-static"), "{s}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

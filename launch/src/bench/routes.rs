@@ -5,14 +5,16 @@
 
 use std::path::Path;
 
-use mineloop_sim::scenario::{ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario};
+use mineloop_sim::scenario::{
+    ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario, WorkZoneSpec,
+};
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v1.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v2.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v1.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v2.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -53,6 +55,13 @@ pub struct RouteSpec {
     /// Where the obstacle stands, as a fraction of the route.
     #[serde(default = "default_obstacle_at")]
     pub obstacle_at: f64,
+    /// Where a work zone closes the ego's lane, as a fraction of the
+    /// route (the closure's start; its cone taper lies before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub work_zone_at: Option<f64>,
+    /// Length of that closure (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub work_zone_m: Option<f64>,
     /// `ascent` or `descent`.
     #[serde(default)]
     pub ramp: Option<String>,
@@ -241,6 +250,14 @@ impl RouteSpec {
                 s_m: self.obstacle_at * s.road.length_m,
                 lateral_m: s.road.ego_lane_lateral(),
             });
+        }
+        match (self.work_zone_at, self.work_zone_m) {
+            (Some(at), Some(length_m)) => s.work_zone.push(WorkZoneSpec {
+                s_m: at * s.road.length_m,
+                length_m,
+            }),
+            (None, None) => {}
+            _ => return Err("work_zone_at and work_zone_m: give both or neither".into()),
         }
         // Round trip through the file format: the same checks as a
         // scenario file, with field names in the message.

@@ -48,6 +48,8 @@ pub enum InfractionKind {
     CollisionTerrain,
     /// The truck left the carriageway.
     OffRoad,
+    /// The truck entered a region closed to it: a work zone, a no-go area.
+    ClosedZone,
     /// The truck went farther than `DEVIATION_M` from its route.
     RouteDeviation,
     /// Faster than the zone's limit plus `OVERSPEED_TOLERANCE` for at least
@@ -64,11 +66,12 @@ pub enum InfractionKind {
 
 impl InfractionKind {
     /// Every kind, in table order.
-    pub const ALL: [InfractionKind; 9] = [
+    pub const ALL: [InfractionKind; 10] = [
         InfractionKind::CollisionVehicle,
         InfractionKind::CollisionStatic,
         InfractionKind::CollisionTerrain,
         InfractionKind::OffRoad,
+        InfractionKind::ClosedZone,
         InfractionKind::RouteDeviation,
         InfractionKind::Overspeed,
         InfractionKind::WrongSide,
@@ -84,6 +87,7 @@ impl InfractionKind {
             InfractionKind::CollisionStatic => 0.65,
             InfractionKind::CollisionTerrain => 0.65,
             InfractionKind::OffRoad => 0.70,
+            InfractionKind::ClosedZone => 0.65,
             InfractionKind::RouteDeviation => 0.70,
             InfractionKind::Overspeed => 0.90,
             InfractionKind::WrongSide => 0.80,
@@ -318,10 +322,11 @@ pub fn score(trace: &Trace) -> EpisodeScore {
         let kind = match e.kind {
             v1::EventKind::Collision => match e.subject.as_str() {
                 "haul-truck" | "light-vehicle" => InfractionKind::CollisionVehicle,
-                "boulder" | "broken-down-truck" => InfractionKind::CollisionStatic,
+                "boulder" | "broken-down-truck" | "cone" => InfractionKind::CollisionStatic,
                 _ => InfractionKind::CollisionTerrain,
             },
             v1::EventKind::OffRoad => InfractionKind::OffRoad,
+            v1::EventKind::ClosedZone => InfractionKind::ClosedZone,
             _ => continue,
         };
         infractions.push(Infraction {
@@ -579,7 +584,9 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                                 id: a.id,
                                 is_static: matches!(
                                     a.kind(),
-                                    AgentKind::Boulder | AgentKind::BrokenDownTruck
+                                    AgentKind::Boulder
+                                        | AgentKind::BrokenDownTruck
+                                        | AgentKind::Cone
                                 ),
                                 x: p.x,
                                 y: p.y,

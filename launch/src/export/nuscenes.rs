@@ -31,7 +31,7 @@ pub const ANNOTATION_RANGE_M: f64 = 150.0;
 
 /// The categories: every machine class of the simulator's occupancy
 /// classes, with the agent kinds that map to them.
-const CATEGORIES: [(&str, &str); 6] = [
+const CATEGORIES: [(&str, &str); 7] = [
     (
         "vehicle.haul_truck",
         "Rigid-frame haul truck, 100 to 240 t class.",
@@ -46,6 +46,10 @@ const CATEGORIES: [(&str, &str); 6] = [
     (
         "static_object.broken_down_truck",
         "A haul truck stopped on the road for good.",
+    ),
+    (
+        "movable_object.trafficcone",
+        "A traffic cone marking a work zone (nuScenes' own category).",
     ),
 ];
 
@@ -243,13 +247,14 @@ fn category_of(kind: AgentKind) -> usize {
         AgentKind::LightVehicle => 3,
         AgentKind::Boulder => 4,
         AgentKind::BrokenDownTruck => 5,
+        AgentKind::Cone => 6,
         AgentKind::HaulTruck | AgentKind::Unspecified => 0,
     }
 }
 
 fn attributes_of(a: &AgentState) -> Vec<String> {
     let mut out = Vec::new();
-    let vehicle = a.kind() != AgentKind::Boulder;
+    let vehicle = !matches!(a.kind(), AgentKind::Boulder | AgentKind::Cone);
     if vehicle {
         let name = match a.activity() {
             AgentActivity::Driving | AgentActivity::Following if a.speed > 0.2 => "vehicle.moving",
