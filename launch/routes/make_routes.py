@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Writes mineloop-v2.toml, MineLoop's benchmark route set (v2 added the
-work-zone task to v1's five).
+work-zone, loading-departure and dumping-approach tasks to v1's five).
 
 Every task under every weather, in three splits with disjoint seeds (a seed
 is the whole map): train 4 seeds per task and weather, val 1, test 2. Run it
@@ -25,6 +25,15 @@ TASKS = {
     # cones for good.
     "work-zone": dict(base="haul-road-short", oncoming_per_km=1.5, same_direction_per_km=0.0,
                       work_zone_at=0.45, work_zone_m=60.0, time_limit_s=300.0),
+    # Depart from the loading area: start beside the excavator at the face,
+    # past an empty truck queued for it, out onto the haul road (15 km/h
+    # on the pad).
+    "loading-departure": dict(base="haul-road-short", oncoming_per_km=3.0,
+                              same_direction_per_km=0.0, loading_area=True, time_limit_s=200.0),
+    # Approach the dumping area and stop at the dump point, short of the
+    # dump-edge berm above the crest (15 km/h on the pad).
+    "dumping-approach": dict(base="haul-road-short", oncoming_per_km=3.0,
+                             same_direction_per_km=0.0, dumping_area=True, time_limit_s=200.0),
     # Loaded up a 10 % ramp, 25 km/h on the ramp.
     "ramp-ascent": dict(base="haul-road-short", length_m=600.0, max_grade=0.10, ramp="ascent",
                         ramp_speed_limit_kmh=25.0, payload_kg=226800.0, oncoming_per_km=2.0,
@@ -41,6 +50,8 @@ SPLITS = {"train": (1000, 4), "val": (2000, 1), "test": (3000, 2)}
 
 
 def value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
     if isinstance(v, str):
         return f'"{v}"'
     return repr(v)

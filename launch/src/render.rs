@@ -133,6 +133,7 @@ pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
                         AgentKind::Boulder => MachineKind::Boulder,
                         AgentKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
                         AgentKind::Cone => MachineKind::Cone,
+                        AgentKind::Excavator => MachineKind::Excavator,
                         _ => MachineKind::HaulTruck,
                     };
                     Some(Footprint {

@@ -190,7 +190,10 @@ impl Expert {
             v_along: c * v.x + s * v.y,
             is_static: matches!(
                 kind,
-                AgentKind::Boulder | AgentKind::BrokenDownTruck | AgentKind::Cone
+                AgentKind::Boulder
+                    | AgentKind::BrokenDownTruck
+                    | AgentKind::Cone
+                    | AgentKind::Excavator
             ),
         })
     }

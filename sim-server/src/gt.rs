@@ -120,6 +120,7 @@ fn kind_msg(k: MachineKind) -> v1::AgentKind {
         MachineKind::LightVehicle => v1::AgentKind::LightVehicle,
         MachineKind::Boulder => v1::AgentKind::Boulder,
         MachineKind::Cone => v1::AgentKind::Cone,
+        MachineKind::Excavator => v1::AgentKind::Excavator,
         MachineKind::BrokenDownTruck => v1::AgentKind::BrokenDownTruck,
     }
 }

@@ -32,6 +32,7 @@ fn machine_reflectivity(user_data: u128) -> f32 {
         2 => 0.7,
         3 => 0.3,
         5 => 0.9,
+        6 => 0.55,
         _ => 0.5,
     }
 }

@@ -269,6 +269,10 @@ pub fn export(scn: &Scenario, seed: u64, dir: &Path) -> Result<PathBuf, MapError
         dir,
     )?;
     let mut on_map = scn.clone();
+    // The map holds the pads, the face and the dump edge as terrain and
+    // regions, and the route as its centreline.
+    on_map.loading_area = None;
+    on_map.dumping_area = None;
     on_map.name = name;
     on_map.seed = seed;
     on_map.map = Some(MapSpec {
@@ -635,7 +639,7 @@ pub fn world_of(map: &Map) -> World {
         road,
         lanes,
         regions: map.regions.clone(),
-        cones: Vec::new(),
+        fixtures: Vec::new(),
     }
 }
 

@@ -518,6 +518,7 @@ pub fn class_of(kind: MachineKind) -> Class {
     match kind {
         MachineKind::HaulTruck => Class::HaulTruck,
         MachineKind::LightVehicle => Class::LightVehicle,
+        MachineKind::Excavator => Class::Excavator,
         MachineKind::Boulder | MachineKind::BrokenDownTruck | MachineKind::Cone => {
             Class::StaticObstacle
         }

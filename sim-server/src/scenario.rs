@@ -92,6 +92,14 @@ pub struct Scenario {
     /// Temporary work zones closing the ego's lane, marked with cones.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub work_zone: Vec<WorkZoneSpec>,
+    /// A loading area at the route's start: the ego departs from the face,
+    /// beside the excavator.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loading_area: Option<AreaSpec>,
+    /// A dumping area at the route's end: the ego approaches the dump edge
+    /// and stops at the dump point short of its berm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dumping_area: Option<AreaSpec>,
     /// Weather: clear, dust, fog, rain or night, with an intensity.
     #[serde(default)]
     pub weather: WeatherSpec,
@@ -201,6 +209,44 @@ pub struct WorkZoneSpec {
     pub s_m: f64,
     /// Length of the closure (m).
     pub length_m: f64,
+}
+
+/// A loading or dumping area: a flat pad wider than the road at one of its
+/// ends, with its own speed limit.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AreaSpec {
+    /// Length of the pad along the road (m).
+    #[serde(default = "default_area_length")]
+    pub length_m: f64,
+    /// Half of the pad's width (m).
+    #[serde(default = "default_area_half_width")]
+    pub half_width_m: f64,
+    /// Speed limit on the pad (km/h).
+    #[serde(default = "default_area_limit")]
+    pub speed_limit_kmh: f64,
+}
+
+fn default_area_length() -> f64 {
+    60.0
+}
+
+fn default_area_half_width() -> f64 {
+    30.0
+}
+
+fn default_area_limit() -> f64 {
+    15.0
+}
+
+impl Default for AreaSpec {
+    fn default() -> Self {
+        AreaSpec {
+            length_m: default_area_length(),
+            half_width_m: default_area_half_width(),
+            speed_limit_kmh: default_area_limit(),
+        }
+    }
 }
 
 /// Procedural terrain around the road.
@@ -543,6 +589,39 @@ impl Scenario {
                 "traffic.ego_clearance_m",
                 "must be a non-negative number",
             ));
+        }
+        for (name, area) in [
+            ("loading_area", &self.loading_area),
+            ("dumping_area", &self.dumping_area),
+        ] {
+            let Some(a) = area else { continue };
+            if self.map.is_some() {
+                return Err(bad(
+                    name,
+                    "is for generated roads; draw loading and dumping regions into the map",
+                ));
+            }
+            let f = |field: &str| format!("{name}.{field}");
+            if !(a.length_m.is_finite() && (20.0..=150.0).contains(&a.length_m))
+                || a.length_m > self.road.length_m / 3.0
+            {
+                return Err(bad(
+                    &f("length_m"),
+                    "must be between 20 and 150 m and at most a third of road.length_m",
+                ));
+            }
+            if !(a.half_width_m.is_finite()
+                && a.half_width_m >= self.road.half_width_m
+                && a.half_width_m <= 60.0)
+            {
+                return Err(bad(
+                    &f("half_width_m"),
+                    "must be between road.half_width_m and 60 m",
+                ));
+            }
+            if !(a.speed_limit_kmh.is_finite() && a.speed_limit_kmh > 0.0) {
+                return Err(bad(&f("speed_limit_kmh"), "must be a positive number"));
+            }
         }
         for (i, z) in self.work_zone.iter().enumerate() {
             let f = |name: &str| format!("work_zone[{i}].{name}");

@@ -7,6 +7,7 @@ use rapier3d::prelude::*;
 
 use crate::lidar::{Lidar, sweep_rng};
 use crate::raymarch::TerrainRaycaster;
+use crate::regions::RegionKind;
 use crate::scenario::Scenario;
 use crate::traffic::{EgoOnRoad, Traffic};
 use crate::vehicle::{Actuation, Truck, TruckSpec};
@@ -75,6 +76,7 @@ impl Contact {
             Contact::Agent(K::Boulder, _) => "boulder",
             Contact::Agent(K::BrokenDownTruck, _) => "broken-down-truck",
             Contact::Agent(K::Cone, _) => "cone",
+            Contact::Agent(K::Excavator, _) => "excavator",
             Contact::Terrain(world::Surface::Berm) => "berm",
             Contact::Terrain(world::Surface::Road) => "road",
             Contact::Terrain(world::Surface::Rock) => "rock",
@@ -544,14 +546,20 @@ impl Simulation {
                 .road
                 .project(p.x as f64, p.y as f64, Some(self.road_projection.index));
         let half_width = self.world.road.points[self.road_projection.index].half_width;
-        // Off the carriageway, or inside a region closed to trucks (a berm,
-        // a work zone, a no-go area) even where that is on the road.
-        let closed = self
+        // Off the carriageway (other than on a loading or dumping pad, or in
+        // an intersection), or inside a region closed to trucks (a berm, a
+        // work zone, a no-go area) even where that is on the road.
+        let region = self
             .world
             .regions
             .at(p.x as f64, p.y as f64)
-            .is_some_and(|r| !r.kind.traversable());
-        let off_road = self.road_projection.lateral.abs() > half_width || closed;
+            .map(|r| r.kind);
+        let closed = region.is_some_and(|k| !k.traversable());
+        let on_pad = matches!(
+            region,
+            Some(RegionKind::Loading | RegionKind::Dumping | RegionKind::Intersection)
+        );
+        let off_road = (self.road_projection.lateral.abs() > half_width && !on_pad) || closed;
         if off_road {
             if self.off_road_s == 0.0 {
                 report.left_road = true;

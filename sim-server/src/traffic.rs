@@ -43,6 +43,8 @@ pub enum MachineKind {
     BrokenDownTruck,
     /// A traffic cone marking a work zone.
     Cone,
+    /// An excavator (face shovel) at the loading face.
+    Excavator,
 }
 
 /// Dimensions and drive limits of a machine (see the table in
@@ -106,6 +108,21 @@ impl MachineKind {
                 min_gap_m: 8.0,
                 headway_s: 3.0,
             },
+            // Komatsu PC4000 / Cat 6040 class face shovel (about 400 t):
+            // the tracks and house as one box, the boom not modelled.
+            MachineKind::Excavator => MachineSpec {
+                length_m: 10.0,
+                width_m: 8.2,
+                height_m: 7.5,
+                empty_mass_kg: 392_000.0,
+                loaded_mass_kg: 392_000.0,
+                max_speed: 0.0,
+                power_w: 0.0,
+                accel: 0.0,
+                decel: 0.0,
+                min_gap_m: 0.0,
+                headway_s: 0.0,
+            },
             // A 900 mm mine-site traffic cone (orange, reflective collar).
             MachineKind::Cone => MachineSpec {
                 length_m: 0.5,
@@ -146,6 +163,7 @@ impl MachineKind {
             MachineKind::Boulder => 3,
             MachineKind::BrokenDownTruck => 4,
             MachineKind::Cone => 5,
+            MachineKind::Excavator => 6,
         }
     }
 
@@ -153,7 +171,10 @@ impl MachineKind {
     pub fn is_static(self) -> bool {
         matches!(
             self,
-            MachineKind::Boulder | MachineKind::BrokenDownTruck | MachineKind::Cone
+            MachineKind::Boulder
+                | MachineKind::BrokenDownTruck
+                | MachineKind::Cone
+                | MachineKind::Excavator
         )
     }
 }
@@ -330,6 +351,7 @@ pub fn agent_of_user_data(user_data: u128) -> Option<(MachineKind, u32)> {
         3 => MachineKind::Boulder,
         4 => MachineKind::BrokenDownTruck,
         5 => MachineKind::Cone,
+        6 => MachineKind::Excavator,
         _ => return None,
     };
     Some((kind, (user_data >> 32) as u32))
@@ -438,11 +460,11 @@ impl Traffic {
             let base = [p.x + o.lateral_m * nx, p.y + o.lateral_m * ny, p.z];
             (kind, base, p.heading, o.s_m)
         });
-        let cones = world.cones.iter().map(|&c| {
-            let pr = world.road.project(c[0], c[1], None);
-            (MachineKind::Cone, c, 0.0, pr.s)
+        let fixtures = world.fixtures.iter().map(|f| {
+            let pr = world.road.project(f.base[0], f.base[1], None);
+            (f.kind, f.base, f.heading, pr.s)
         });
-        for (kind, base, heading, road_s) in obstacles.chain(cones).collect::<Vec<_>>() {
+        for (kind, base, heading, road_s) in obstacles.chain(fixtures).collect::<Vec<_>>() {
             let spec = kind.spec();
             let pose = Pose::from_parts(
                 Vector::new(
@@ -467,7 +489,12 @@ impl Traffic {
                 s: road_s,
                 v: 0.0,
                 a: 0.0,
-                activity: Activity::Static,
+                // A truck standing in a queue is a vehicle stopped for now.
+                activity: if kind == MachineKind::HaulTruck {
+                    Activity::Stopped
+                } else {
+                    Activity::Static
+                },
                 pose,
                 body,
                 collider,
@@ -714,6 +741,7 @@ pub fn display_color(kind: MachineKind, loaded: bool) -> [f32; 3] {
         (MachineKind::Boulder, _) => [0.45, 0.4, 0.35],
         (MachineKind::BrokenDownTruck, _) => [0.9, 0.15, 0.1],
         (MachineKind::Cone, _) => [1.0, 0.35, 0.0],
+        (MachineKind::Excavator, _) => [0.95, 0.65, 0.05],
     }
 }
 
@@ -1105,7 +1133,7 @@ mod tests {
             .iter()
             .filter(|a| a.kind == MachineKind::Cone)
             .count();
-        assert_eq!(cones, sim.world.cones.len());
+        assert_eq!(cones, sim.world.fixtures.len());
         assert!(cones > 20, "{cones} cones");
         // The cones block the closed lane and leave the open one free.
         assert!(sim.traffic.lane_obstacles[0].len() > 20);

@@ -278,9 +278,21 @@ pub struct World {
     /// in an imported map, whatever else the map marks), and the
     /// scenario's work zones.
     pub regions: Regions,
-    /// Traffic cones of the scenario's work zones: `[x, y, z]` of each
-    /// cone's base.
-    pub cones: Vec<[f64; 3]>,
+    /// Machines and markers that stand where the scene puts them: the
+    /// cones of work zones, the excavator at the loading face and the truck
+    /// queued for it.
+    pub fixtures: Vec<Fixture>,
+}
+
+/// A machine or marker placed by the scene, not driving.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fixture {
+    /// What it is.
+    pub kind: crate::traffic::MachineKind,
+    /// `[x, y, z]` of the middle of its base (m).
+    pub base: [f64; 3],
+    /// Which way it faces (rad).
+    pub heading: f64,
 }
 
 impl World {
@@ -507,7 +519,13 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         miny = miny.min(p.y);
         maxy = maxy.max(p.y);
     }
-    let margin = road.half_width_m + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + 20.0;
+    let (load, dump) = (scn.loading_area.as_ref(), scn.dumping_area.as_ref());
+    let widest = [load, dump]
+        .into_iter()
+        .flatten()
+        .map(|a| a.half_width_m)
+        .fold(road.half_width_m, f64::max);
+    let margin = widest + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + 20.0;
     let half = scn.terrain.size_m / 2.0;
     if (maxx - minx) / 2.0 + margin > half || (maxy - miny) / 2.0 + margin > half {
         return Err(err(format!(
@@ -540,7 +558,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         }
     }
     // Nearest centreline point within the road's footprint.
-    let reach = road.half_width_m + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + BLEND_M;
+    let reach = widest + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + BLEND_M;
     let mut nearest: Vec<(f64, usize)> = vec![(f64::INFINITY, 0); n * n];
     let r_cells = (reach / res).ceil() as i64;
     for (k, p) in route.points.iter().enumerate() {
@@ -557,51 +575,187 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             }
         }
     }
-    let flat = road.half_width_m + SHOULDER_M;
-    let berm_mid = flat + BERM_HALF_BASE_M;
-    let berm_end = flat + 2.0 * BERM_HALF_BASE_M;
-    let surface = (0..n * n)
-        .map(|c| {
-            let (d, _) = nearest[c];
-            if d <= flat {
-                Surface::Road
-            } else if d <= berm_end {
-                Surface::Berm
-            } else {
-                Surface::Rock
+    // Flat half width (carriageway and shoulder) at each road point: the
+    // loading and dumping pads, with a taper to the road's width.
+    let total = route.length();
+    let widen = |from_end: f64, a: &crate::scenario::AreaSpec| {
+        let u = ((from_end - a.length_m) / AREA_TAPER_M).clamp(0.0, 1.0);
+        a.half_width_m + (road.half_width_m - a.half_width_m) * u
+    };
+    let flat_at: Vec<f64> = route
+        .points
+        .iter()
+        .map(|p| {
+            let mut hw = road.half_width_m;
+            if let Some(a) = load {
+                hw = hw.max(widen(p.s, a));
             }
+            if let Some(a) = dump {
+                hw = hw.max(widen(total - p.s, a));
+            }
+            hw + SHOULDER_M
         })
         .collect();
-    let heights = (0..n * n)
-        .map(|c| {
-            let (d, k) = nearest[c];
-            if !d.is_finite() {
-                return natural[c] as f32;
+    let last = route.points.len() - 1;
+    let dump_berm_h = road.berm_height_m.max(DUMP_BERM_MIN_M);
+    // Height and surface of a cell: the road, its berms and the blend into
+    // the natural ground; past the road's ends, the dump edge (a berm
+    // across the pad, then the crest) or the loading face.
+    let profile = |c: usize| -> (f64, Surface) {
+        let (d, k) = nearest[c];
+        if !d.is_finite() {
+            return (natural[c], Surface::Rock);
+        }
+        let p = route.points[k];
+        let road_z = p.z;
+        let flat = flat_at[k];
+        let (berm_mid, berm_end) = (flat + BERM_HALF_BASE_M, flat + 2.0 * BERM_HALF_BASE_M);
+        let (wx, wy) = (
+            x0 + (c % n) as f64 * res - p.x,
+            y0 + (c / n) as f64 * res - p.y,
+        );
+        let along = wx * p.heading.cos() + wy * p.heading.sin();
+        let across = -wx * p.heading.sin() + wy * p.heading.cos();
+        let blend = |h: f64, beyond: f64| {
+            let t = smoothstep(beyond / BLEND_M);
+            h * (1.0 - t) + natural[c] * t
+        };
+        if k == last && dump.is_some() && along > 0.0 && across.abs() <= berm_end {
+            let top = 2.0 * BERM_HALF_BASE_M;
+            if along <= top {
+                // Flat-topped, so its crest is its full height.
+                let u = 2.0 * (1.0 - ((along - BERM_HALF_BASE_M).abs() / BERM_HALF_BASE_M));
+                return (road_z + dump_berm_h * smoothstep(u), Surface::Berm);
             }
-            let road_z = route.points[k].z;
-            let h = if d <= flat {
-                road_z
-            } else if d <= berm_end {
-                let u = 1.0 - ((d - berm_mid).abs() / BERM_HALF_BASE_M);
-                road_z + road.berm_height_m * smoothstep(u)
-            } else {
-                let t = smoothstep((d - berm_end) / BLEND_M);
-                road_z * (1.0 - t) + natural[c] * t
-            };
-            h as f32
+            let drop = ((along - top) * CREST_SLOPE).min(DUMP_DROP_M);
+            let toe = top + DUMP_DROP_M / CREST_SLOPE;
+            return (blend(road_z - drop, (along - toe).max(0.0)), Surface::Rock);
+        }
+        if k == 0 && load.is_some() && along < 0.0 && across.abs() <= berm_end {
+            let rise = (-along * FACE_SLOPE).min(FACE_HEIGHT_M);
+            let crest = FACE_HEIGHT_M / FACE_SLOPE;
+            return (
+                blend(road_z + rise, (-along - crest).max(0.0)),
+                Surface::Rock,
+            );
+        }
+        if d <= flat {
+            (road_z, Surface::Road)
+        } else if d <= berm_end {
+            let u = 1.0 - ((d - berm_mid).abs() / BERM_HALF_BASE_M);
+            (road_z + road.berm_height_m * smoothstep(u), Surface::Berm)
+        } else {
+            (blend(road_z, d - berm_end), Surface::Rock)
+        }
+    };
+    let (heights, surface): (Vec<f32>, Vec<Surface>) = (0..n * n)
+        .map(|c| {
+            let (h, s) = profile(c);
+            (h as f32, s)
         })
-        .collect();
-    let lanes = lanes_of(&road_line, road.traffic_side);
-    let regions = Regions::new(road_regions(
+        .unzip();
+    let mut regions = road_regions(
         &road_line,
         &on_ramp,
+        &flat_at,
         road.speed_limit_kmh,
         road.ramp_speed_limit_kmh
             .map(|k| k.min(road.speed_limit_kmh)),
-    ));
+    );
+    let mut fixtures = Vec::new();
+    let ego_side = match road.traffic_side {
+        TrafficSide::Right => -1.0,
+        TrafficSide::Left => 1.0,
+    };
+    let place = |s: f64, lateral: f64| {
+        let p = road_line.at(s);
+        [
+            p.x - lateral * p.heading.sin(),
+            p.y + lateral * p.heading.cos(),
+            p.z,
+        ]
+    };
+    let xy = |v: [f64; 3]| [v[0], v[1]];
+    if let Some(a) = load {
+        regions.push(area_region(
+            "loading-area",
+            RegionKind::Loading,
+            &road_line,
+            0.0,
+            a,
+        ));
+        // The excavator at the face, across from the ego's lane, facing the
+        // face; an empty truck queued behind it for the next load, clear of
+        // the oncoming lane.
+        let h = road_line.at(0.0).heading;
+        let beside = -ego_side * (a.half_width_m - 10.0).max(road.half_width_m + 6.0);
+        fixtures.push(Fixture {
+            kind: crate::traffic::MachineKind::Excavator,
+            base: place(8.0, beside),
+            heading: h + std::f64::consts::PI,
+        });
+        fixtures.push(Fixture {
+            kind: crate::traffic::MachineKind::HaulTruck,
+            base: place(32.0, beside),
+            heading: h + std::f64::consts::PI,
+        });
+    }
+    if let Some(a) = dump {
+        regions.push(area_region(
+            "dumping-area",
+            RegionKind::Dumping,
+            &road_line,
+            total - a.length_m,
+            a,
+        ));
+        // The dump-edge berm across the pad's end.
+        let p = route.points[last];
+        let (c, s) = (p.heading.cos(), p.heading.sin());
+        let w = flat_at[last] + 2.0 * BERM_HALF_BASE_M;
+        let corner = |al: f64, ac: f64| [p.x + al * c - ac * s, p.y + al * s + ac * c];
+        let top = 2.0 * BERM_HALF_BASE_M;
+        regions.push(Region {
+            id: "dump-edge-berm".into(),
+            kind: RegionKind::Berm,
+            rings: vec![vec![
+                corner(0.0, -w),
+                corner(top, -w),
+                corner(top, w),
+                corner(0.0, w),
+            ]],
+            speed_limit_kmh: None,
+        });
+    }
+    let _ = xy;
+    let regions = Regions::new(regions);
+    // Route points in an area take its limit.
+    let mut road_line = road_line;
+    for p in &mut road_line.points {
+        if let Some(k) = regions
+            .at(p.x, p.y)
+            .filter(|r| matches!(r.kind, RegionKind::Loading | RegionKind::Dumping))
+            .and_then(|r| r.speed_limit_kmh)
+        {
+            p.speed_limit = p.speed_limit.min(k / 3.6);
+        }
+    }
+    // The route starts a stand-off from the face and ends at the dump point,
+    // a truck's front overhang and a margin short of the dump-edge berm.
+    let cut_start = if load.is_some() { LOAD_STANDOFF_M } else { 0.0 };
+    let cut_end = if dump.is_some() { DUMP_STANDOFF_M } else { 0.0 };
+    if cut_start > 0.0 || cut_end > 0.0 {
+        let (a, b) = (cut_start, total - cut_end);
+        road_line
+            .points
+            .retain(|p| p.s >= a - 1e-9 && p.s <= b + 1e-9);
+        for p in &mut road_line.points {
+            p.s -= a;
+        }
+    }
+    let lanes = lanes_of(&road_line, road.traffic_side);
     let mut world = World {
         regions,
-        cones: Vec::new(),
+        fixtures,
         terrain: Terrain {
             n,
             res,
@@ -615,6 +769,46 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     add_work_zones(&mut world, scn);
     Ok(world)
+}
+
+/// Length over which a loading or dumping pad narrows to the road (m).
+const AREA_TAPER_M: f64 = 20.0;
+/// A dump-edge berm is at least half a haul truck's tyre high (m).
+const DUMP_BERM_MIN_M: f64 = 1.8;
+/// How far the ground drops past the dump edge (m), and how steeply.
+const DUMP_DROP_M: f64 = 12.0;
+const CREST_SLOPE: f64 = 1.5;
+/// Height and steepness of the loading face behind the loading area.
+const FACE_HEIGHT_M: f64 = 12.0;
+const FACE_SLOPE: f64 = 3.0;
+/// The route starts this far from the loading face (m).
+pub const LOAD_STANDOFF_M: f64 = 20.0;
+/// The route's goal (the truck's rear axle) is this far short of the
+/// dump-edge berm's toe (m): the front overhang (9.45 m) and a margin.
+pub const DUMP_STANDOFF_M: f64 = 14.0;
+
+/// The region of a loading or dumping pad: `a.length_m` of road from road
+/// distance `from`, `a.half_width_m` to each side.
+fn area_region(
+    id: &str,
+    kind: RegionKind,
+    road: &Route,
+    from: f64,
+    a: &crate::scenario::AreaSpec,
+) -> Region {
+    let line: Vec<(f64, f64, f64)> = road
+        .points
+        .iter()
+        .filter(|p| p.s >= from - 1e-9 && p.s <= from + a.length_m + 1e-9)
+        .step_by(REGION_VERTEX_M)
+        .map(|p| (p.x, p.y, p.heading))
+        .collect();
+    Region {
+        id: id.into(),
+        kind,
+        rings: vec![strip(&line, a.half_width_m, -a.half_width_m)],
+        speed_limit_kmh: Some(a.speed_limit_kmh),
+    }
 }
 
 /// Length of the cone taper that closes the lane ahead of a work zone (m).
@@ -675,7 +869,11 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
         }
         taper(b, WORK_ZONE_EXIT_M, line, edge, &mut chain);
         chain.push((b + WORK_ZONE_EXIT_M, edge));
-        world.cones.extend(chain.iter().map(|&(s, l)| at(s, l)));
+        world.fixtures.extend(chain.iter().map(|&(s, l)| Fixture {
+            kind: crate::traffic::MachineKind::Cone,
+            base: at(s, l),
+            heading: 0.0,
+        }));
         // The region: along the cones, back along the carriageway's edge.
         let mut ring: Vec<[f64; 2]> = chain
             .iter()
@@ -709,6 +907,7 @@ const REGION_VERTEX_M: usize = 2;
 fn road_regions(
     road: &Route,
     on_ramp: &[bool],
+    flat_at: &[f64],
     limit_kmh: f64,
     ramp_limit_kmh: Option<f64>,
 ) -> Vec<Region> {
@@ -761,12 +960,27 @@ fn road_regions(
         });
         i += 1;
     }
-    let (inner, outer) = (hw + SHOULDER_M, hw + SHOULDER_M + 2.0 * BERM_HALF_BASE_M);
+    // Berms stand beyond the flat width, which widens on pads.
+    let idx: Vec<usize> = (0..=last).step_by(REGION_VERTEX_M).chain([last]).collect();
     for (id, sign) in [("berm-left", 1.0), ("berm-right", -1.0)] {
+        let at = |i: usize, off: f64| {
+            let p = &pts[i];
+            let l = sign * (flat_at[i] + off);
+            [p.x - l * p.heading.sin(), p.y + l * p.heading.cos()]
+        };
+        let mut ring: Vec<[f64; 2]> = idx.iter().map(|&i| at(i, 0.0)).collect();
+        ring.dedup();
+        let mut back: Vec<[f64; 2]> = idx
+            .iter()
+            .rev()
+            .map(|&i| at(i, 2.0 * BERM_HALF_BASE_M))
+            .collect();
+        back.dedup();
+        ring.extend(back);
         out.push(Region {
             id: id.into(),
             kind: RegionKind::Berm,
-            rings: vec![strip(&sparse(0..=last), sign * inner, sign * outer)],
+            rings: vec![ring],
             speed_limit_kmh: None,
         });
     }
@@ -981,8 +1195,8 @@ mod tests {
             }
             // Cones: a taper in, a line along the centreline on the closed
             // side, a taper out; all on the carriageway, none in the open lane.
-            assert!(w.cones.len() > 20, "{} cones", w.cones.len());
-            for c in &w.cones {
+            assert!(w.fixtures.len() > 20, "{} cones", w.fixtures.len());
+            for c in w.fixtures.iter().map(|f| f.base) {
                 let pr = w.road.project(c[0], c[1], None);
                 assert!(
                     pr.lateral * ego_side > 0.5,
@@ -992,6 +1206,95 @@ mod tests {
                 assert!(pr.lateral.abs() < w.road.points[pr.index].half_width);
                 assert!((200.0 - WORK_ZONE_TAPER_M - 1.0..=275.0 + 1.0).contains(&pr.s));
             }
+        }
+    }
+
+    #[test]
+    fn loading_and_dumping_pads_are_flat_wide_regions_with_a_face_and_a_dump_edge() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.loading_area = Some(crate::scenario::AreaSpec::default());
+        scn.dumping_area = Some(crate::scenario::AreaSpec::default());
+        let plain =
+            generate(&Scenario::load("haul-road-short").expect("builtin"), 4).expect("world");
+        let w = generate(&scn, 4).expect("world");
+        // The route is the road less the stand-offs at both ends.
+        let want = plain.road.length() - LOAD_STANDOFF_M - DUMP_STANDOFF_M;
+        assert!(
+            (w.road.length() - want).abs() < 1.5,
+            "{} vs {want}",
+            w.road.length()
+        );
+        let route = &w.route().points;
+        let (start, goal) = (route[0], route[route.len() - 1]);
+        let kind = |x: f64, y: f64| w.regions.at(x, y).map(|r| r.kind);
+        assert_eq!(kind(start.x, start.y), Some(RegionKind::Loading));
+        assert_eq!(kind(goal.x, goal.y), Some(RegionKind::Dumping));
+        assert!((start.speed_limit - 15.0 / 3.6).abs() < 1e-9);
+        assert!((goal.speed_limit - 15.0 / 3.6).abs() < 1e-9);
+        let mid = route[route.len() / 2];
+        assert!(
+            mid.speed_limit > 20.0 / 3.6,
+            "the road's limit between the pads"
+        );
+        // The pads are flat 25 m out from the centreline, where the plain
+        // road has its berm.
+        let road_end = w.road.points[w.road.points.len() - 1];
+        for p in [w.road.points[5], road_end] {
+            let (nx, ny) = (-p.heading.sin(), p.heading.cos());
+            for off in [-25.0, 25.0] {
+                let h = w.terrain.height_at(p.x + off * nx, p.y + off * ny);
+                assert!(
+                    (h - p.z).abs() < 0.05,
+                    "pad at s={} off={off}: {h} vs {}",
+                    p.s,
+                    p.z
+                );
+            }
+        }
+        // Past the goal: the dump-edge berm, then the crest falls away.
+        let (tx, ty) = (road_end.heading.cos(), road_end.heading.sin());
+        let ahead = |d: f64| {
+            w.terrain
+                .height_at(road_end.x + d * tx, road_end.y + d * ty)
+        };
+        let toe = DUMP_STANDOFF_M;
+        let profile: Vec<String> = (0..40)
+            .map(|d| format!("{d}:{:.1}", ahead(d as f64) - road_end.z))
+            .collect();
+        assert!(
+            ahead(toe + BERM_HALF_BASE_M) > road_end.z + 1.75,
+            "the dump-edge berm: {profile:?}"
+        );
+        assert_eq!(
+            kind(
+                road_end.x + (toe + BERM_HALF_BASE_M) * tx,
+                road_end.y + (toe + BERM_HALF_BASE_M) * ty
+            ),
+            Some(RegionKind::Berm)
+        );
+        assert!(ahead(toe + 15.0) < road_end.z - 8.0, "the crest drops away");
+        // Behind the start: the loading face rises.
+        let s0 = w.road.points[0];
+        let behind = w.terrain.height_at(
+            s0.x - (LOAD_STANDOFF_M + 6.0) * s0.heading.cos(),
+            s0.y - (LOAD_STANDOFF_M + 6.0) * s0.heading.sin(),
+        );
+        assert!(behind > s0.z + 10.0, "the face: {behind} vs {}", s0.z);
+        // The excavator at the face and the queued truck stand on the pad,
+        // out of both lanes.
+        let kinds: Vec<_> = w.fixtures.iter().map(|f| f.kind).collect();
+        assert_eq!(
+            kinds,
+            [
+                crate::traffic::MachineKind::Excavator,
+                crate::traffic::MachineKind::HaulTruck
+            ]
+        );
+        for f in &w.fixtures {
+            assert_eq!(kind(f.base[0], f.base[1]), Some(RegionKind::Loading));
+            let pr = w.road.project(f.base[0], f.base[1], None);
+            let spec = f.kind.spec();
+            assert!(pr.lateral.abs() - spec.width_m / 2.0 > w.road.points[0].half_width);
         }
     }
 

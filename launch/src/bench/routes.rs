@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use mineloop_sim::scenario::{
-    ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario, WorkZoneSpec,
+    AreaSpec, ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario, WorkZoneSpec,
 };
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
@@ -62,6 +62,14 @@ pub struct RouteSpec {
     /// Length of that closure (m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub work_zone_m: Option<f64>,
+    /// The route starts in a loading area, beside the excavator at the
+    /// face (the scenario's default pad).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub loading_area: bool,
+    /// The route ends at the dump point of a dumping area, short of the
+    /// dump-edge berm (the scenario's default pad).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub dumping_area: bool,
     /// `ascent` or `descent`.
     #[serde(default)]
     pub ramp: Option<String>,
@@ -250,6 +258,12 @@ impl RouteSpec {
                 s_m: self.obstacle_at * s.road.length_m,
                 lateral_m: s.road.ego_lane_lateral(),
             });
+        }
+        if self.loading_area {
+            s.loading_area = Some(AreaSpec::default());
+        }
+        if self.dumping_area {
+            s.dumping_area = Some(AreaSpec::default());
         }
         match (self.work_zone_at, self.work_zone_m) {
             (Some(at), Some(length_m)) => s.work_zone.push(WorkZoneSpec {

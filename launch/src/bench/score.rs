@@ -321,7 +321,7 @@ pub fn score(trace: &Trace) -> EpisodeScore {
     for e in &trace.events {
         let kind = match e.kind {
             v1::EventKind::Collision => match e.subject.as_str() {
-                "haul-truck" | "light-vehicle" => InfractionKind::CollisionVehicle,
+                "haul-truck" | "light-vehicle" | "excavator" => InfractionKind::CollisionVehicle,
                 "boulder" | "broken-down-truck" | "cone" => InfractionKind::CollisionStatic,
                 _ => InfractionKind::CollisionTerrain,
             },
@@ -587,6 +587,7 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                                     AgentKind::Boulder
                                         | AgentKind::BrokenDownTruck
                                         | AgentKind::Cone
+                                        | AgentKind::Excavator
                                 ),
                                 x: p.x,
                                 y: p.y,

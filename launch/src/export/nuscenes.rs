@@ -248,6 +248,7 @@ fn category_of(kind: AgentKind) -> usize {
         AgentKind::Boulder => 4,
         AgentKind::BrokenDownTruck => 5,
         AgentKind::Cone => 6,
+        AgentKind::Excavator => 1,
         AgentKind::HaulTruck | AgentKind::Unspecified => 0,
     }
 }
