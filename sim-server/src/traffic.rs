@@ -76,6 +76,25 @@ pub struct MachineSpec {
     pub headway_s: f64,
 }
 
+impl MachineSpec {
+    /// The spec of something that never drives: a box of a size and mass.
+    fn fixed(length_m: f64, width_m: f64, height_m: f64, mass_kg: f64) -> MachineSpec {
+        MachineSpec {
+            length_m,
+            width_m,
+            height_m,
+            empty_mass_kg: mass_kg,
+            loaded_mass_kg: mass_kg,
+            max_speed: 0.0,
+            power_w: 0.0,
+            accel: 0.0,
+            decel: 0.0,
+            min_gap_m: 0.0,
+            headway_s: 0.0,
+        }
+    }
+}
+
 impl MachineKind {
     /// The machine's spec.
     pub fn spec(self) -> MachineSpec {
@@ -110,47 +129,11 @@ impl MachineKind {
             },
             // Komatsu PC4000 / Cat 6040 class face shovel (about 400 t):
             // the tracks and house as one box, the boom not modelled.
-            MachineKind::Excavator => MachineSpec {
-                length_m: 10.0,
-                width_m: 8.2,
-                height_m: 7.5,
-                empty_mass_kg: 392_000.0,
-                loaded_mass_kg: 392_000.0,
-                max_speed: 0.0,
-                power_w: 0.0,
-                accel: 0.0,
-                decel: 0.0,
-                min_gap_m: 0.0,
-                headway_s: 0.0,
-            },
+            MachineKind::Excavator => MachineSpec::fixed(10.0, 8.2, 7.5, 392_000.0),
             // A 900 mm mine-site traffic cone (orange, reflective collar).
-            MachineKind::Cone => MachineSpec {
-                length_m: 0.5,
-                width_m: 0.5,
-                height_m: 0.9,
-                empty_mass_kg: 7.0,
-                loaded_mass_kg: 7.0,
-                max_speed: 0.0,
-                power_w: 0.0,
-                accel: 0.0,
-                decel: 0.0,
-                min_gap_m: 0.0,
-                headway_s: 0.0,
-            },
+            MachineKind::Cone => MachineSpec::fixed(0.5, 0.5, 0.9, 7.0),
             // A 2 m boulder.
-            MachineKind::Boulder => MachineSpec {
-                length_m: 2.0,
-                width_m: 2.0,
-                height_m: 1.6,
-                empty_mass_kg: 8_500.0,
-                loaded_mass_kg: 8_500.0,
-                max_speed: 0.0,
-                power_w: 0.0,
-                accel: 0.0,
-                decel: 0.0,
-                min_gap_m: 0.0,
-                headway_s: 0.0,
-            },
+            MachineKind::Boulder => MachineSpec::fixed(2.0, 2.0, 1.6, 8_500.0),
         }
     }
 
