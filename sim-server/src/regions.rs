@@ -71,7 +71,7 @@ impl RegionKind {
 
     /// Where regions overlap, the one of highest priority decides: a work
     /// zone on a road closes it, a ramp on a road sets its limit.
-    fn priority(self) -> u8 {
+    pub fn priority(self) -> u8 {
         match self {
             RegionKind::HaulRoad => 1,
             RegionKind::Ramp => 2,

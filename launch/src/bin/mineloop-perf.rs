@@ -36,6 +36,10 @@ enum Cmd {
     /// Only the occupancy ground-truth table (default scenario and the
     /// full sensor suite).
     Occupancy,
+    /// Only the maps table: region lookups (banded index against testing
+    /// every polygon) and reading a map (against generating the same world
+    /// and a raw read of its files).
+    Maps,
     /// The answering side of the raw ping-pong (started by the benchmark).
     Pong {
         /// Session id.
@@ -61,6 +65,7 @@ fn main() -> ExitCode {
         Some(Cmd::World) => world_table(cli.seconds),
         Some(Cmd::Sensors) => lidar_tables(cli.seconds),
         Some(Cmd::Occupancy) => occupancy_table(),
+        Some(Cmd::Maps) => maps_table(),
         None => bench(cli.samples, cli.seconds),
     };
     match r {
@@ -237,6 +242,133 @@ fn world_table(seconds: f64) -> anyhow::Result<()> {
             speed / b
         );
     }
+    Ok(())
+}
+
+/// Median of `runs` timings of `f`, in seconds.
+fn median_secs(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let start = std::time::Instant::now();
+            f();
+            start.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+/// Region lookups and map reading, on the default scenario with a work
+/// zone (median of 5).
+fn maps_table() -> anyhow::Result<()> {
+    use mineloop_sim::scenario::WorkZoneSpec;
+    let mut scn = mineloop_sim::Scenario::load(mineloop_sim::DEFAULT_SCENARIO)?;
+    scn.work_zone.push(WorkZoneSpec {
+        s_m: 200.0,
+        length_m: 60.0,
+    });
+    let world = mineloop_sim::world::generate(&scn, scn.seed)?;
+    let regions = &world.regions;
+    let t = &world.terrain;
+    // Points over the terrain, on a fixed low-discrepancy sequence.
+    let n = 1_000_000usize;
+    let pts: Vec<(f64, f64)> = (0..n)
+        .map(|i| {
+            let (u, v) = ((i as f64 * 0.618_034) % 1.0, (i as f64 * 0.754_878) % 1.0);
+            (t.x0 + u * t.size(), t.y0 + v * t.size())
+        })
+        .collect();
+    let mut hits = 0usize;
+    let banded = median_secs(5, || {
+        hits = pts
+            .iter()
+            .filter(|&&(x, y)| regions.at(x, y).is_some())
+            .count();
+    });
+    let mut naive_hits = 0usize;
+    let naive = median_secs(5, || {
+        naive_hits = pts
+            .iter()
+            .filter(|&&(x, y)| {
+                regions
+                    .all()
+                    .iter()
+                    .filter(|r| r.contains(x, y))
+                    .max_by_key(|r| r.kind.priority())
+                    .is_some()
+            })
+            .count();
+    });
+    anyhow::ensure!(
+        hits == naive_hits,
+        "the two lookups disagree: {hits} vs {naive_hits}"
+    );
+    let vertices: usize = regions
+        .all()
+        .iter()
+        .map(|r| r.rings.iter().map(Vec::len).sum::<usize>())
+        .sum();
+    println!();
+    println!(
+        "## Maps (default scenario with a work zone: {} regions, {vertices} vertices; median of 5)",
+        regions.all().len()
+    );
+    println!();
+    println!("| step | time | per item | vs baseline |");
+    println!("| --- | ---: | ---: | ---: |");
+    println!(
+        "| region lookup, banded index ({n} points, {hits} in a region) | {:.1} ms | {:.0} ns | {:.0}x faster |",
+        banded * 1e3,
+        banded / n as f64 * 1e9,
+        naive / banded
+    );
+    println!(
+        "| baseline: test every polygon | {:.1} ms | {:.0} ns | 1 |",
+        naive * 1e3,
+        naive / n as f64 * 1e9
+    );
+    let dir = std::env::temp_dir().join(format!("mineloop-perf-map-{}", std::process::id()));
+    let scenario = mineloop_sim::mapfile::export(&scn, scn.seed, &dir)?;
+    let on_map = mineloop_sim::Scenario::from_file(&scenario)?;
+    let files = ["map.toml", "dem.png", "regions.geojson"];
+    let bytes: u64 = files
+        .iter()
+        .map(|f| std::fs::metadata(dir.join(f)).map_or(0, |m| m.len()))
+        .sum();
+    let raw = median_secs(5, || {
+        for f in files {
+            let _ = std::hint::black_box(std::fs::read(dir.join(f)));
+        }
+    });
+    let read = median_secs(5, || {
+        let _ = std::hint::black_box(mineloop_sim::world::generate(&on_map, on_map.seed));
+    });
+    let generate = median_secs(5, || {
+        let _ = std::hint::black_box(mineloop_sim::world::generate(&scn, scn.seed));
+    });
+    let write = median_secs(5, || {
+        let _ = std::hint::black_box(mineloop_sim::mapfile::export(&scn, scn.seed, &dir));
+    });
+    println!(
+        "| read the map and build its world ({} nodes, {:.0} KB of files) | {:.0} ms | | {:.2} of generating it |",
+        t.n * t.n,
+        bytes as f64 / 1e3,
+        read * 1e3,
+        read / generate
+    );
+    println!(
+        "| baseline: generate the same world | {:.0} ms | | 1 |",
+        generate * 1e3
+    );
+    println!(
+        "| baseline: raw read of the map's files | {:.2} ms | | |",
+        raw * 1e3
+    );
+    println!(
+        "| export (generate, then write the map and scenario) | {:.0} ms | | |",
+        write * 1e3
+    );
+    let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }
 
