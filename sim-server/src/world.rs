@@ -1299,6 +1299,59 @@ mod tests {
     }
 
     #[test]
+    fn every_route_is_drivable_by_the_trucks_turning_radius_and_grade_over_many_seeds() {
+        let truck = crate::vehicle::TruckSpec::default();
+        let turning = f64::from(truck.wheelbase_m) / f64::from(truck.max_steer_rad).tan();
+        for name in ["haul-road-short", "haul-road-long"] {
+            let mut scn = Scenario::load(name).expect("builtin");
+            scn.loading_area = Some(crate::scenario::AreaSpec::default());
+            scn.dumping_area = Some(crate::scenario::AreaSpec::default());
+            for seed in 0..20 {
+                let w = generate(&scn, seed).expect("world");
+                for lane in &w.lanes {
+                    let pts = &lane.path.points;
+                    let mut tightest = f64::INFINITY;
+                    for win in pts.windows(11) {
+                        let (a, b) = (win[0], win[10]);
+                        let mut dh = (b.heading - a.heading).rem_euclid(std::f64::consts::TAU);
+                        if dh > std::f64::consts::PI {
+                            dh = std::f64::consts::TAU - dh;
+                        }
+                        if dh > 1e-9 {
+                            tightest = tightest.min((b.s - a.s) / dh);
+                        }
+                    }
+                    // The generator's bends are 60 m or wider at the road's
+                    // centre, so a lane's inner edge stays far above the
+                    // truck's 13 m turning radius.
+                    assert!(
+                        tightest > 45.0 && tightest > 3.0 * turning,
+                        "{name} seed {seed} {}: tightest bend {tightest:.1} m (turning {turning:.1} m)",
+                        lane.id
+                    );
+                    let steepest = pts
+                        .windows(2)
+                        .map(|p| (p[1].z - p[0].z).abs() / (p[1].s - p[0].s))
+                        .fold(0.0, f64::max);
+                    // The grade is the centreline's; the inside lane of a
+                    // bend on the ramp is shorter for the same rise, so up
+                    // to R / (R - 7 m) steeper: 13 % on a 60 m bend.
+                    assert!(
+                        steepest <= scn.road.max_grade * 1.15,
+                        "{name} seed {seed}: grade {steepest}"
+                    );
+                }
+                // The two lanes join end to end: a machine at the end of one
+                // re-enters at the start of the other side of the road.
+                let (f, r) = (&w.lanes[0].path.points, &w.lanes[1].path.points);
+                let gap = |a: &RoutePoint, b: &RoutePoint| (a.x - b.x).hypot(a.y - b.y);
+                assert!(gap(&f[f.len() - 1], &r[0]) < 2.0 * w.road.points[0].half_width);
+                assert!(gap(&r[r.len() - 1], &f[0]) < 2.0 * w.road.points[0].half_width);
+            }
+        }
+    }
+
+    #[test]
     fn regions_cover_the_road_its_ramp_and_its_berms_over_many_seeds() {
         let mut scn = Scenario::load("haul-road-short").expect("builtin");
         scn.road.ramp_speed_limit_kmh = Some(25.0);
