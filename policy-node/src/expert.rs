@@ -85,6 +85,20 @@ struct Seen {
     is_static: bool,
 }
 
+/// Static obstacles passed as one.
+#[derive(Clone, Copy, Debug)]
+struct Group {
+    /// Their span along the route (m).
+    lo: f64,
+    hi: f64,
+    /// Room from the route to the carriageway's edge on the passing side (m).
+    room: f64,
+    /// The passing side: +1 left, -1 right.
+    sign: f64,
+    /// The group's edge nearest that side (m from the route, towards it).
+    near_edge: f64,
+}
+
 /// A planned pass around a static obstacle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Pass {
@@ -207,10 +221,8 @@ impl Expert {
     /// The static obstacles to pass as one: the first one in the path
     /// ahead, and every later one in the lane (a row of cones along a work
     /// zone, a second boulder) that begins before the ego could be back in
-    /// its lane. Returns the group's span along the route, the room on the
-    /// passing side and the side (+1 left), and the nearest edge of the
-    /// group to that side (m from the route).
-    fn obstacle_group(&self, agents: &[Seen], ego_s: f64) -> Option<(f64, f64, f64, f64, f64)> {
+    /// its lane.
+    fn obstacle_group(&self, agents: &[Seen], ego_s: f64) -> Option<Group> {
         let front = ego_s + EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0;
         let mut ahead: Vec<&Seen> = agents
             .iter()
@@ -241,7 +253,13 @@ impl Expert {
             room = room.min(if sign > 0.0 { p.left } else { p.right });
             near_edge = near_edge.max(sign * a.lateral + a.half_lat);
         }
-        Some((lo, hi, room, sign, near_edge))
+        Some(Group {
+            lo,
+            hi,
+            room,
+            sign,
+            near_edge,
+        })
     }
 
     /// Plans the pass around the first static obstacle (or group of them)
@@ -249,7 +267,13 @@ impl Expert {
     /// lane is clear for the whole manoeuvre. `None` means: no obstacle, or
     /// wait behind it.
     fn plan_pass(&self, agents: &[Seen], ego_s: f64, v: f64) -> Option<Pass> {
-        let (lo, hi, room, sign, near_edge) = self.obstacle_group(agents, ego_s)?;
+        let Group {
+            lo,
+            hi,
+            room,
+            sign,
+            near_edge,
+        } = self.obstacle_group(agents, ego_s)?;
         let offset = near_edge + PASS_CLEARANCE_M + EGO_WIDTH_M / 2.0;
         if offset + EGO_WIDTH_M / 2.0 + EDGE_CLEARANCE_M > room {
             return None;

@@ -49,12 +49,8 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
         road.points
             .iter()
             .map(|p| {
-                let (nx, ny) = (-p.heading.sin(), p.heading.cos());
-                point(
-                    p.x + side * p.half_width * nx,
-                    p.y + side * p.half_width * ny,
-                    p.z + 0.1,
-                )
+                let [x, y] = p.beside(side * p.half_width);
+                point(x, y, p.z + 0.1)
             })
             .collect::<Vec<_>>()
     };

@@ -439,8 +439,8 @@ impl Traffic {
                 ObstacleKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
             };
             let p = world.road.at(o.s_m);
-            let (nx, ny) = (-p.heading.sin(), p.heading.cos());
-            let base = [p.x + o.lateral_m * nx, p.y + o.lateral_m * ny, p.z];
+            let [x, y] = p.beside(o.lateral_m);
+            let base = [x, y, p.z];
             (kind, base, p.heading, o.s_m)
         });
         let fixtures = world.fixtures.iter().map(|f| {

@@ -48,6 +48,17 @@ pub struct RoutePoint {
     pub half_width: f64,
 }
 
+impl RoutePoint {
+    /// The world `[x, y]` at `lateral` metres to the left of this point
+    /// (negative: to the right), square to its heading.
+    pub fn beside(&self, lateral: f64) -> [f64; 2] {
+        [
+            self.x - lateral * self.heading.sin(),
+            self.y + lateral * self.heading.cos(),
+        ]
+    }
+}
+
 /// Where a position lies relative to the route.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Projection {
@@ -349,11 +360,14 @@ pub(crate) fn resample(points: &[RoutePoint]) -> Vec<RoutePoint> {
 /// The two lanes of a two-lane road: centrelines offset by a quarter of the
 /// carriageway to each side, the forward one on `side`.
 pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
-    let offset = |p: &RoutePoint, lateral: f64| RoutePoint {
-        x: p.x - lateral * p.heading.sin(),
-        y: p.y + lateral * p.heading.cos(),
-        half_width: p.half_width / 2.0,
-        ..*p
+    let offset = |p: &RoutePoint, lateral: f64| {
+        let [x, y] = p.beside(lateral);
+        RoutePoint {
+            x,
+            y,
+            half_width: p.half_width / 2.0,
+            ..*p
+        }
     };
     // Lateral is positive to the left of the road's direction.
     let forward_lateral = match side {
@@ -669,13 +683,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     let place = |s: f64, lateral: f64| {
         let p = road_line.at(s);
-        [
-            p.x - lateral * p.heading.sin(),
-            p.y + lateral * p.heading.cos(),
-            p.z,
-        ]
+        let [x, y] = p.beside(lateral);
+        [x, y, p.z]
     };
-    let xy = |v: [f64; 3]| [v[0], v[1]];
     if let Some(a) = load {
         regions.push(area_region(
             "loading-area",
@@ -726,7 +736,6 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             speed_limit_kmh: None,
         });
     }
-    let _ = xy;
     let regions = Regions::new(regions);
     // Route points in an area take its limit.
     let mut road_line = road_line;
@@ -836,11 +845,8 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
     };
     let at = |s: f64, lateral: f64| {
         let p = world.road.at(s);
-        [
-            p.x - lateral * p.heading.sin(),
-            p.y + lateral * p.heading.cos(),
-            p.z,
-        ]
+        let [x, y] = p.beside(lateral);
+        [x, y, p.z]
     };
     let mut regions = world.regions.all().to_vec();
     for (k, z) in scn.work_zone.iter().enumerate() {
@@ -877,14 +883,13 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
         // The region: along the cones, back along the carriageway's edge.
         let mut ring: Vec<[f64; 2]> = chain
             .iter()
-            .map(|&(s, l)| at(s, l))
-            .map(|p| [p[0], p[1]])
+            .map(|&(s, l)| world.road.at(s).beside(l))
             .collect();
         let (s0, s1) = (a - WORK_ZONE_TAPER_M, b + WORK_ZONE_EXIT_M);
         let steps = ((s1 - s0) / REGION_VERTEX_M as f64).ceil() as usize;
         for i in (0..=steps).rev() {
-            let p = at(s0 + (s1 - s0) * i as f64 / steps as f64, side * hw);
-            ring.push([p[0], p[1]]);
+            let s = s0 + (s1 - s0) * i as f64 / steps as f64;
+            ring.push(world.road.at(s).beside(side * hw));
         }
         regions.push(Region {
             id: format!("work-zone-{}", k + 1),
@@ -963,11 +968,7 @@ fn road_regions(
     // Berms stand beyond the flat width, which widens on pads.
     let idx: Vec<usize> = (0..=last).step_by(REGION_VERTEX_M).chain([last]).collect();
     for (id, sign) in [("berm-left", 1.0), ("berm-right", -1.0)] {
-        let at = |i: usize, off: f64| {
-            let p = &pts[i];
-            let l = sign * (flat_at[i] + off);
-            [p.x - l * p.heading.sin(), p.y + l * p.heading.cos()]
-        };
+        let at = |i: usize, off: f64| pts[i].beside(sign * (flat_at[i] + off));
         let mut ring: Vec<[f64; 2]> = idx.iter().map(|&i| at(i, 0.0)).collect();
         ring.dedup();
         let mut back: Vec<[f64; 2]> = idx
