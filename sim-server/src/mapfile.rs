@@ -180,13 +180,7 @@ pub fn write(
             data.extend_from_slice(&v.to_be_bytes());
         }
     }
-    let f = std::fs::File::create(&dem_path).map_err(|e| fail(&dem_path, e.to_string()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), t.n as u32, t.n as u32);
-    enc.set_color(png::ColorType::Grayscale);
-    enc.set_depth(png::BitDepth::Sixteen);
-    enc.write_header()
-        .and_then(|mut w| w.write_image_data(&data).and_then(|()| w.finish()))
-        .map_err(|e| fail(&dem_path, e.to_string()))?;
+    write_gray_png(&dem_path, (t.n, t.n), png::BitDepth::Sixteen, &data)?;
 
     let mut features: Vec<Value> = world
         .regions
@@ -289,6 +283,23 @@ pub fn export(scn: &Scenario, seed: u64, dir: &Path) -> Result<PathBuf, MapError
     Ok(path)
 }
 
+/// Writes a grayscale PNG of `size` pixels from `data` (big-endian samples
+/// at 16 bits).
+fn write_gray_png(
+    path: &Path,
+    size: (usize, usize),
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<(), MapError> {
+    let f = std::fs::File::create(path).map_err(|e| fail(path, e.to_string()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), size.0 as u32, size.1 as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(depth);
+    enc.write_header()
+        .and_then(|mut w| w.write_image_data(data).and_then(|()| w.finish()))
+        .map_err(|e| fail(path, e.to_string()))
+}
+
 /// Reads the manifest alone.
 pub fn read_manifest(path: &Path) -> Result<Manifest, MapError> {
     let text =
@@ -328,17 +339,54 @@ fn beside(manifest: &Path, file: &str) -> PathBuf {
     manifest.parent().unwrap_or(Path::new(".")).join(file)
 }
 
-/// Reads a whole map from its manifest.
-pub fn read(path: &Path) -> Result<Map, MapError> {
+/// A map without its heights: what a scenario needs to know of it (the
+/// terrain's placement and size, the road) and the regions, all checked,
+/// with the DEM's header read but its pixels not decoded.
+#[derive(Clone, Debug)]
+pub struct Outline {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// The DEM's width and height (pixels).
+    pub dem_pixels: (usize, usize),
+    /// The regions, in file order.
+    pub regions: Vec<Region>,
+    /// The road the route follows.
+    pub centreline: Centreline,
+}
+
+impl Outline {
+    /// Nodes a side of the square terrain (a rectangular DEM is padded).
+    pub fn terrain_nodes(&self) -> usize {
+        self.dem_pixels.0.max(self.dem_pixels.1)
+    }
+
+    /// Side of the square terrain (m).
+    pub fn terrain_size_m(&self) -> f64 {
+        self.manifest.dem.resolution_m * (self.terrain_nodes() - 1) as f64
+    }
+}
+
+/// Reads a map's manifest, its DEM's header and its regions, and checks
+/// that the centreline lies on the DEM.
+pub fn outline(path: &Path) -> Result<Outline, MapError> {
     let manifest = read_manifest(path)?;
     let dem_path = beside(path, &manifest.dem.file);
-    let terrain = read_dem(&dem_path, &manifest.dem)?;
+    let (_, dem_pixels) = open_dem(&dem_path)?;
     let geo_path = beside(path, &manifest.regions.file);
     let (regions, centreline) = read_regions(&geo_path)?;
-    let size = terrain.size();
-    for (i, p) in centreline.points.iter().enumerate() {
-        let inside = (terrain.x0..=terrain.x0 + size).contains(&p[0])
-            && (terrain.y0..=terrain.y0 + size).contains(&p[1]);
+    let o = Outline {
+        manifest,
+        dem_pixels,
+        regions,
+        centreline,
+    };
+    let (x0, y0, size) = (
+        o.manifest.dem.west_m,
+        o.manifest.dem.south_m,
+        o.terrain_size_m(),
+    );
+    for (i, p) in o.centreline.points.iter().enumerate() {
+        let inside = (x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1]);
         if !inside {
             return Err(fail(
                 &geo_path,
@@ -349,28 +397,34 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
             ));
         }
     }
+    Ok(o)
+}
+
+/// Reads a whole map from its manifest.
+pub fn read(path: &Path) -> Result<Map, MapError> {
+    let o = outline(path)?;
+    let terrain = read_dem(&beside(path, &o.manifest.dem.file), &o.manifest.dem)?;
     Ok(Map {
-        manifest,
+        manifest: o.manifest,
         terrain,
-        regions: Regions::new(regions),
-        centreline,
+        regions: Regions::new(o.regions),
+        centreline: o.centreline,
     })
 }
 
-fn read_dem(path: &Path, spec: &DemSpec) -> Result<Terrain, MapError> {
+/// A DEM opened, its header read.
+type DemReader = png::Reader<std::io::BufReader<std::fs::File>>;
+
+/// Opens a DEM and checks its header: a 16-bit grayscale PNG of 2 to 4097
+/// pixels a side. Returns the reader, ready for the pixels, and the size.
+fn open_dem(path: &Path) -> Result<(DemReader, (usize, usize)), MapError> {
     let f = std::fs::File::open(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(f));
     dec.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = dec
+    let reader = dec
         .read_info()
         .map_err(|e| fail(path, format!("not a PNG: {e}")))?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| fail(path, "the image is too large"))?;
-    let mut buf = vec![0u8; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| fail(path, format!("cannot decode: {e}")))?;
+    let info = reader.info();
     if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Sixteen {
         return Err(fail(
             path,
@@ -387,6 +441,18 @@ fn read_dem(path: &Path, spec: &DemSpec) -> Result<Terrain, MapError> {
             format!("is {w} x {h}; a DEM is 2 to 4097 pixels a side"),
         ));
     }
+    Ok((reader, (w, h)))
+}
+
+fn read_dem(path: &Path, spec: &DemSpec) -> Result<Terrain, MapError> {
+    let (mut reader, (w, h)) = open_dem(path)?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| fail(path, "the image is too large"))?;
+    let mut buf = vec![0u8; size];
+    reader
+        .next_frame(&mut buf)
+        .map_err(|e| fail(path, format!("cannot decode: {e}")))?;
     let n = w.max(h);
     let mut heights = vec![0f32; n * n];
     for iy in 0..n {
@@ -779,14 +845,7 @@ mod tests {
         std::fs::write(&geo_path, &geo).expect("restore");
         read(&manifest).expect("restored map reads");
         // An 8-bit image is not a DEM.
-        let dem = dir.join("dem.png");
-        let f = std::fs::File::create(&dem).expect("png");
-        let mut enc = png::Encoder::new(f, 4, 4);
-        enc.set_color(png::ColorType::Grayscale);
-        enc.set_depth(png::BitDepth::Eight);
-        enc.write_header()
-            .and_then(|mut w| w.write_image_data(&[0; 16]))
-            .expect("png");
+        write_gray_png(&dir.join("dem.png"), (4, 4), png::BitDepth::Eight, &[0; 16]).expect("png");
         expect_err("dem.png: is Grayscale at Eight bits; a DEM is a 16-bit grayscale PNG");
         std::fs::write(&manifest, "format = \"mineloop-map/9\"").expect("edit");
         expect_err("missing field");
@@ -798,17 +857,10 @@ mod tests {
         let dir = tmp("rect");
         std::fs::create_dir_all(&dir).expect("dir");
         let path = dir.join("dem.png");
-        let (w, h) = (3u32, 2u32);
         // Row 0 (north) is 10, 20, 30; row 1 (south) is 1, 2, 3.
         let vals: [u16; 6] = [10, 20, 30, 1, 2, 3];
         let bytes: Vec<u8> = vals.iter().flat_map(|v| v.to_be_bytes()).collect();
-        let f = std::fs::File::create(&path).expect("png");
-        let mut enc = png::Encoder::new(f, w, h);
-        enc.set_color(png::ColorType::Grayscale);
-        enc.set_depth(png::BitDepth::Sixteen);
-        enc.write_header()
-            .and_then(|mut wr| wr.write_image_data(&bytes))
-            .expect("png");
+        write_gray_png(&path, (3, 2), png::BitDepth::Sixteen, &bytes).expect("png");
         let spec = DemSpec {
             file: "dem.png".into(),
             west_m: 100.0,

@@ -684,7 +684,8 @@ fn fill_from_map(table: &mut toml::Table, origin: &str) -> Result<(), ScenarioEr
     let base = Path::new(origin).parent().unwrap_or(Path::new("."));
     let path = base.join(file);
     let path = std::fs::canonicalize(&path).unwrap_or(path);
-    let m = crate::mapfile::read(&path).map_err(|e| bad("map.file", e.to_string()))?;
+    // The outline only: the heights are decoded when the world is built.
+    let m = crate::mapfile::outline(&path).map_err(|e| bad("map.file", e.to_string()))?;
     map.insert("file".into(), path.display().to_string().into());
     let condition = map
         .get("condition")
@@ -701,8 +702,8 @@ fn fill_from_map(table: &mut toml::Table, origin: &str) -> Result<(), ScenarioEr
         })
         .fold(0.0, f64::max);
     let mut terrain = toml::Table::new();
-    terrain.insert("size_m".into(), m.terrain.size().into());
-    terrain.insert("resolution_m".into(), m.terrain.res.into());
+    terrain.insert("size_m".into(), m.terrain_size_m().into());
+    terrain.insert("resolution_m".into(), m.manifest.dem.resolution_m.into());
     terrain.insert("relief_m".into(), 0.0.into());
     let mut road = toml::Table::new();
     road.insert("length_m".into(), c.length().into());

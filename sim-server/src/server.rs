@@ -827,19 +827,17 @@ pub fn serve(
         let (report, new_sweeps): (TickReport, _) = sim.step(act);
         sweeps = new_sweeps;
         if report.left_road {
-            let p = sim.ego_pose().translation;
-            let (kind, detail) = match sim.world.regions.at(p.x as f64, p.y as f64) {
-                Some(r) if !r.kind.traversable() => (
+            let (kind, detail) = match &report.entered_closed {
+                Some((region, id)) => (
                     v1::EventKind::ClosedZone,
                     format!(
-                        "entered {} {} (closed) at s = {:.1} m, lateral {:.1} m",
-                        r.kind.name(),
-                        r.id,
+                        "entered {} {id} (closed) at s = {:.1} m, lateral {:.1} m",
+                        region.name(),
                         sim.projection.s,
                         sim.projection.lateral
                     ),
                 ),
-                _ => (
+                None => (
                     v1::EventKind::OffRoad,
                     format!(
                         "left the road at s = {:.1} m, lateral {:.1} m",

@@ -48,6 +48,9 @@ pub struct TickReport {
     pub ending: Option<Ending>,
     /// The truck left the road during this tick.
     pub left_road: bool,
+    /// When it left the road into a region closed to it: that region's
+    /// kind and id.
+    pub entered_closed: Option<(RegionKind, String)>,
     /// The truck came back onto the road during this tick.
     pub back_on_road: bool,
     /// The chassis started touching something during this tick.
@@ -549,20 +552,20 @@ impl Simulation {
         // Off the carriageway (other than on a loading or dumping pad, or in
         // an intersection), or inside a region closed to trucks (a berm, a
         // work zone, a no-go area) even where that is on the road.
-        let region = self
-            .world
-            .regions
-            .at(p.x as f64, p.y as f64)
-            .map(|r| r.kind);
-        let closed = region.is_some_and(|k| !k.traversable());
-        let on_pad = matches!(
-            region,
-            Some(RegionKind::Loading | RegionKind::Dumping | RegionKind::Intersection)
-        );
-        let off_road = (self.road_projection.lateral.abs() > half_width && !on_pad) || closed;
+        let region = self.world.regions.at(p.x as f64, p.y as f64);
+        let closed = region.filter(|r| !r.kind.traversable());
+        let on_pad = region.is_some_and(|r| {
+            matches!(
+                r.kind,
+                RegionKind::Loading | RegionKind::Dumping | RegionKind::Intersection
+            )
+        });
+        let off_road =
+            (self.road_projection.lateral.abs() > half_width && !on_pad) || closed.is_some();
         if off_road {
             if self.off_road_s == 0.0 {
                 report.left_road = true;
+                report.entered_closed = closed.map(|r| (r.kind, r.id.clone()));
             }
             self.off_road_s += self.dt();
         } else {
