@@ -214,10 +214,12 @@ pub fn render(
         }
     }
     // Lane divider, dashed.
-    let divider: Vec<(f64, f64)> = world.road.points.iter().map(|p| (p.x, p.y)).collect();
-    for (i, seg) in divider.chunks(6).enumerate() {
-        if i % 2 == 0 {
-            c.line(seg, 0.6, [225, 225, 225]);
+    for road in std::iter::once(&world.road).chain(world.junctions.iter().map(|j| &j.crossing)) {
+        let divider: Vec<(f64, f64)> = road.points.iter().map(|p| (p.x, p.y)).collect();
+        for (i, seg) in divider.chunks(6).enumerate() {
+            if i % 2 == 0 {
+                c.line(seg, 0.6, [225, 225, 225]);
+            }
         }
     }
     let route: Vec<(f64, f64)> = world.route().points.iter().map(|p| (p.x, p.y)).collect();

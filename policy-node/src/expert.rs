@@ -4,13 +4,17 @@
 //! speed limit, keeps heavy-vehicle following distances behind machines in
 //! its path, stops for static obstacles, and passes them through the
 //! oncoming lane where the carriageway is wide enough and the oncoming lane
-//! is clear for the whole manoeuvre; otherwise it waits behind them.
+//! is clear for the whole manoeuvre; otherwise it waits behind them. At a
+//! junction where its road gives way it waits at the line until the
+//! crossing traffic leaves a gap it can clear the box in with a margin;
+//! where it has the right of way it still waits for a machine in the box or
+//! committed to it.
 //!
 //! It is both the teacher for the dataset and the upper reference of the
 //! benchmark. It is a policy process like any other: only the node's
 //! subscription to `gt/agents` (see `Policy::privileged`) sets it apart.
 
-use mineloop_protocol::v1::{AgentKind, AgentState, AgentStates, Control, Route};
+use mineloop_protocol::v1::{AgentKind, AgentState, AgentStates, Control, Route, RouteJunction};
 
 use crate::controller::{ControllerConfig, TrajectoryController, TrajectoryPoint};
 use crate::{Observation, Policy};
@@ -56,6 +60,40 @@ const ONCOMING_LOOKOUT_M: f64 = 700.0;
 const ROUTE_SPACING_GUESS_M: f64 = 1.0;
 /// Trajectory length handed to the controller (m).
 const TRAJECTORY_M: f64 = 90.0;
+
+/// Where the expert waits for crossing traffic: its front this far short
+/// of the junction box (m).
+const JUNCTION_STOP_M: f64 = 4.0;
+/// How fast it takes itself to pull away across a junction (m/s^2), per
+/// kilogram of its mass: 0.59 m/s^2 empty (170 t), 0.25 loaded (397 t).
+/// The empty truck pulls away at about 2 m/s^2, so the gap it waits for is
+/// never short.
+const JUNCTION_ACCEL_KG: f64 = 1.0e5;
+/// Seconds between clearing a junction box and the arrival of the next
+/// crossing machine.
+const JUNCTION_MARGIN_S: f64 = 4.0;
+/// Crossing machines are taken to speed up at this rate (m/s^2) to this
+/// speed (m/s) at most: a machine standing at its line may go.
+const CROSSING_ACCEL: f64 = 0.6;
+const CROSSING_TOP_SPEED: f64 = 10.0;
+/// A crossing machine is committed to the box (will not stop short of it)
+/// within its braking distance at this deceleration plus a margin.
+const CROSSING_DECEL: f64 = 1.0;
+
+/// Time to cover `d` from speed `v`, accelerating at `accel` up to `v_max`
+/// then cruising (s).
+fn time_to_cover(d: f64, v: f64, v_max: f64, accel: f64) -> f64 {
+    if d <= 0.0 {
+        return 0.0;
+    }
+    let v_max = v_max.max(v).max(0.1);
+    let d_acc = (v_max * v_max - v * v) / (2.0 * accel);
+    if d <= d_acc {
+        ((v * v + 2.0 * accel * d).sqrt() - v) / accel
+    } else {
+        (v_max - v) / accel + (d - d_acc) / v_max
+    }
+}
 
 #[derive(Clone, Copy, Debug)]
 struct Pt {
@@ -142,6 +180,8 @@ pub struct Expert {
     last_sim_ns: Option<u64>,
     /// The pass in progress, once committed (kept until it is behind).
     pass: Option<Pass>,
+    /// The junctions on the route.
+    junctions: Vec<RouteJunction>,
 }
 
 impl Expert {
@@ -307,6 +347,56 @@ impl Expert {
         clear.then_some(pass)
     }
 
+    /// Whether to wait short of junction `j`, the ego's front `dist` from
+    /// its box at speed `v`: a crossing machine is in the box or committed
+    /// to it, or (where the ego gives way) would arrive before the ego had
+    /// cleared the box with the margin.
+    fn wait_at(
+        &self,
+        j: &RouteJunction,
+        dist: f64,
+        v: f64,
+        mass_kg: f64,
+        agents: &[AgentState],
+    ) -> bool {
+        let centre = j.centre.unwrap_or_default();
+        let limit = self.points[self.index_at(j.s_entry)].limit;
+        let box_len = j.s_exit - j.s_entry;
+        let accel = (JUNCTION_ACCEL_KG / mass_kg.max(1.0)).clamp(0.2, 0.8);
+        let t_clear = time_to_cover(dist + box_len + EGO_LENGTH_M, v, limit, accel);
+        let (cx, sx) = (j.crossing_heading.cos(), j.crossing_heading.sin());
+        agents.iter().any(|a| {
+            let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
+            if !matches!(kind, AgentKind::HaulTruck | AgentKind::LightVehicle) {
+                return false;
+            }
+            let (Some(pose), Some(size)) = (a.pose.as_ref(), a.size) else {
+                return false;
+            };
+            let p = pose.position.unwrap_or_default();
+            let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
+            // On the crossing road: heading along it, close to its line.
+            let (dx, dy) = (centre.x - p.x, centre.y - p.y);
+            if (yaw - j.crossing_heading).cos().abs() < 0.9 || (-sx * dx + cx * dy).abs() > 20.0 {
+                return false;
+            }
+            let to_centre = dx * yaw.cos() + dy * yaw.sin();
+            let half = size.x / 2.0;
+            let d_in = to_centre - j.crossing_half_length - half;
+            if to_centre + j.crossing_half_length + half <= 0.0 {
+                return false; // through
+            }
+            let speed = a.speed.max(0.0);
+            let committed = d_in <= speed * speed / (2.0 * CROSSING_DECEL) + 5.0 && speed > 0.5;
+            if d_in <= 0.0 || committed {
+                return true;
+            }
+            j.give_way
+                && time_to_cover(d_in, speed, CROSSING_TOP_SPEED.max(speed), CROSSING_ACCEL)
+                    < t_clear + JUNCTION_MARGIN_S
+        })
+    }
+
     fn index_at(&self, s: f64) -> usize {
         self.points
             .partition_point(|p| p.s < s)
@@ -354,6 +444,7 @@ impl Policy for Expert {
             })
             .collect();
         self.length = route.length_m;
+        self.junctions = route.junctions.clone();
         self.index = 0;
         self.last_sim_ns = None;
         self.pass = None;
@@ -394,11 +485,8 @@ impl Policy for Expert {
         let v = ego.speed;
 
         let empty = AgentStates::default();
-        let agents: Vec<Seen> = obs
-            .agents
-            .as_ref()
-            .unwrap_or(&empty)
-            .agents
+        let all_agents = &obs.agents.as_ref().unwrap_or(&empty).agents;
+        let agents: Vec<Seen> = all_agents
             .iter()
             .filter_map(|a| self.see(a))
             .filter(|a| a.s > ego_s - 60.0 && a.s < ego_s + ONCOMING_LOOKOUT_M)
@@ -443,6 +531,17 @@ impl Policy for Expert {
                 (a.v_along, MIN_GAP_M + a.v_along * HEADWAY_S)
             };
             stops.push((rear - gap - ego_front, v_lead));
+        }
+        // Junctions ahead: a stop at the line while it must wait; none once
+        // its front is at the box (it then clears it).
+        for j in &self.junctions {
+            let dist = j.s_entry - (ego_s + ego_front);
+            if !(JUNCTION_STOP_M - 1.0..=TRAJECTORY_M + 60.0).contains(&dist) {
+                continue;
+            }
+            if self.wait_at(j, dist, v, ego.mass_kg, all_agents) {
+                stops.push((j.s_entry - JUNCTION_STOP_M - ego_front, 0.0));
+            }
         }
         let (cy, sy) = (ego.yaw.cos(), ego.yaw.sin());
         let mut traj = Vec::new();
@@ -514,6 +613,7 @@ mod tests {
                 .collect(),
             length_m: len as f64,
             checkpoints: Vec::new(),
+            junctions: Vec::new(),
         }
     }
 
@@ -621,6 +721,77 @@ mod tests {
             assert!((pass.offset_at(s) - full).abs() < 1e-9, "at {s}: {pass:?}");
         }
         assert!(pass.end > 275.0 + PASS_MARGIN_M + SHIFT_M);
+    }
+
+    /// A straight route crossed at right angles at 200 to 228 m, and a
+    /// haul truck on the crossing road `to_centre` from the box's centre,
+    /// coming at 9 m/s.
+    fn junction_case(give_way: bool, to_centre: f64) -> (Expert, AgentState) {
+        let mut route = straight_route(600);
+        route.junctions.push(v1::RouteJunction {
+            id: "junction-1".into(),
+            s_entry: 200.0,
+            s_exit: 228.0,
+            give_way,
+            centre: Some(fg::Point3 {
+                x: 214.0,
+                y: 0.0,
+                z: 0.0,
+            }),
+            crossing_heading: std::f64::consts::FRAC_PI_2,
+            crossing_half_length: 14.0,
+        });
+        let mut e = Expert::default();
+        e.reset(&route);
+        let mut truck = agent(9, AgentKind::HaulTruck, 217.0, to_centre, 0.0, (13.0, 7.6));
+        // Heading down the crossing road (-y), towards the box.
+        let yaw = -std::f64::consts::FRAC_PI_2;
+        if let Some(p) = truck.pose.as_mut() {
+            p.orientation = Some(fg::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: (yaw / 2.0).sin(),
+                w: (yaw / 2.0).cos(),
+            });
+        }
+        truck.velocity_world = Some(fg::Vector3 {
+            x: 0.0,
+            y: -9.0,
+            z: 0.0,
+        });
+        truck.speed = 9.0;
+        (e, truck)
+    }
+
+    #[test]
+    fn gives_way_at_a_junction_until_the_crossing_traffic_leaves_a_gap() {
+        // 10 m short of the box at 3 m/s, a truck with the right of way
+        // 100 m from the centre: it would arrive before the ego had cleared
+        // the box. The ego stops at its line.
+        let (mut e, truck) = junction_case(true, 100.0);
+        let c = e.act(&obs(180.0, 3.0, vec![truck]));
+        assert!(c.brake > 0.0 && c.throttle == 0.0, "gives way: {c:?}");
+        // The same truck 400 m away leaves a gap: it goes.
+        let (mut e, far) = junction_case(true, 400.0);
+        let c = e.act(&obs(180.0, 3.0, vec![far]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
+        // Gone through the box (past it, moving away): it goes.
+        let (mut e, mut gone) = junction_case(true, -40.0);
+        gone.speed = 9.0;
+        let c = e.act(&obs(180.0, 3.0, vec![gone]));
+        assert!(c.throttle > 0.0, "goes once it is through: {c:?}");
+    }
+
+    #[test]
+    fn with_the_right_of_way_it_waits_only_for_a_machine_committed_to_the_box() {
+        // Its road has priority: the truck 100 m out will stop for it.
+        let (mut e, truck) = junction_case(false, 100.0);
+        let c = e.act(&obs(180.0, 3.0, vec![truck]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "keeps going: {c:?}");
+        // One 30 m out at 9 m/s cannot stop short of the box: wait.
+        let (mut e, close) = junction_case(false, 40.0);
+        let c = e.act(&obs(180.0, 3.0, vec![close]));
+        assert!(c.brake > 0.0 && c.throttle == 0.0, "waits for it: {c:?}");
     }
 
     #[test]

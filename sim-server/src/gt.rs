@@ -45,7 +45,7 @@ fn region_color(kind: RegionKind) -> fg::Color {
 /// ego's route (its lane's centreline).
 pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
     let road = &sim.world.road;
-    let edge = |side: f64| {
+    let edge = |road: &crate::world::Route, side: f64| {
         road.points
             .iter()
             .map(|p| {
@@ -98,12 +98,19 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
                 frame_locked: false,
                 metadata: vec![],
                 cubes: vec![],
-                lines: vec![
-                    line(along(sim.world.route()), color(1.0, 0.8, 0.0)),
-                    line(along(road), color(0.6, 0.6, 0.6)),
-                    line(edge(1.0), color(0.9, 0.9, 0.9)),
-                    line(edge(-1.0), color(0.9, 0.9, 0.9)),
-                ],
+                lines: std::iter::once(line(along(sim.world.route()), color(1.0, 0.8, 0.0)))
+                    .chain(
+                        std::iter::once(road)
+                            .chain(sim.world.junctions.iter().map(|j| &j.crossing))
+                            .flat_map(|r| {
+                                [
+                                    line(along(r), color(0.6, 0.6, 0.6)),
+                                    line(edge(r, 1.0), color(0.9, 0.9, 0.9)),
+                                    line(edge(r, -1.0), color(0.9, 0.9, 0.9)),
+                                ]
+                            }),
+                    )
+                    .collect(),
                 texts: vec![],
             },
         ],

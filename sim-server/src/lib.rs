@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod gt;
+pub mod junction;
 pub mod lidar;
 pub mod mapfile;
 pub mod occupancy;

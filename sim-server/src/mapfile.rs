@@ -251,6 +251,12 @@ pub fn write(
 pub fn export(scn: &Scenario, seed: u64, dir: &Path) -> Result<PathBuf, MapError> {
     // The map is the mine without the scenario's work zones: the exported
     // scenario keeps them, and adds them (cones and regions) on the map.
+    if scn.junction.is_some() {
+        return Err(fail(
+            dir,
+            "the scenario has a [junction]: the map format has one road centreline and no lane graph yet, so a crossing road cannot be exported",
+        ));
+    }
     let mut bare = scn.clone();
     bare.work_zone.clear();
     let world = crate::world::generate(&bare, seed).map_err(|e| fail(dir, e.to_string()))?;
@@ -699,11 +705,12 @@ pub fn world_of(map: &Map) -> World {
         p.speed_limit = kmh / 3.6;
     }
     let road = Route { points };
-    let lanes: [Lane; 2] = lanes_of(&road, map.manifest.traffic_side);
+    let lanes: Vec<Lane> = lanes_of(&road, map.manifest.traffic_side).to_vec();
     World {
         terrain,
         road,
         lanes,
+        junctions: Vec::new(),
         regions: map.regions.clone(),
         fixtures: Vec::new(),
     }
@@ -815,6 +822,15 @@ mod tests {
         assert!(features(&dir) == features(&again), "the regions differ");
         let _ = std::fs::remove_dir_all(&dir);
         let _ = std::fs::remove_dir_all(&again);
+    }
+
+    #[test]
+    fn a_scene_with_a_junction_is_not_exported_and_nothing_is_written() {
+        let scn = Scenario::load("haul-road-junction").expect("builtin");
+        let dir = tmp("junction");
+        let e = export(&scn, scn.seed, &dir).expect_err("no lane graph in maps");
+        assert!(e.to_string().contains("[junction]"), "{e}");
+        assert!(!dir.exists(), "nothing written");
     }
 
     #[test]

@@ -22,6 +22,10 @@ const BUILTIN: &[(&str, &str)] = &[
         "haul-road-full-suite",
         include_str!("../scenarios/haul-road-full-suite.toml"),
     ),
+    (
+        "haul-road-junction",
+        include_str!("../scenarios/haul-road-junction.toml"),
+    ),
 ];
 
 /// The scenario `mineloop run` uses when none is given.
@@ -100,6 +104,10 @@ pub struct Scenario {
     /// and stops at the dump point short of its berm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dumping_area: Option<AreaSpec>,
+    /// A crossroads: a straight haul road crossing the route, with its own
+    /// traffic (`traffic.crossing_per_km`) and a right-of-way rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub junction: Option<JunctionSpec>,
     /// Weather: clear, dust, fog, rain or night, with an intensity.
     #[serde(default)]
     pub weather: WeatherSpec,
@@ -154,6 +162,13 @@ pub struct TrafficSpec {
     /// Free road kept ahead of the ego at the start (m).
     #[serde(default = "default_clearance")]
     pub ego_clearance_m: f64,
+    /// Machines per km in each lane of a junction's crossing road.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub crossing_per_km: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn default_light_share() -> f64 {
@@ -171,6 +186,7 @@ impl Default for TrafficSpec {
             oncoming_per_km: 0.0,
             light_vehicle_share: default_light_share(),
             ego_clearance_m: default_clearance(),
+            crossing_per_km: 0.0,
         }
     }
 }
@@ -247,6 +263,70 @@ impl Default for AreaSpec {
             speed_limit_kmh: default_area_limit(),
         }
     }
+}
+
+/// Which road of a junction has the right of way.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum JunctionPriority {
+    /// The route's haul road: crossing traffic gives way to it.
+    #[default]
+    HaulRoad,
+    /// The crossing road: the ego gives way (a give-way sign on its
+    /// approach).
+    Crossing,
+}
+
+/// `[junction]`: a crossroads on a generated road. A straight two-lane haul
+/// road as wide as the route's crosses it on the level, with berms along
+/// both; its traffic drives straight through. Who gives way: the road
+/// without priority to the one with it, then light vehicles to haul trucks,
+/// then empty trucks to loaded ones, then the later arrival.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct JunctionSpec {
+    /// Road distance of the crossing from the route start (m); the road
+    /// must be level there (off the ramp).
+    pub s_m: f64,
+    /// Angle between the roads (degrees, 60 to 120).
+    #[serde(default = "default_junction_angle")]
+    pub angle_deg: f64,
+    /// Length of each arm of the crossing road (m); an arm stops short of
+    /// the terrain's edge or of the route's road where it would meet it
+    /// again.
+    #[serde(default = "default_junction_arm")]
+    pub arm_m: f64,
+    /// The road with the right of way.
+    #[serde(default)]
+    pub priority: JunctionPriority,
+    /// Speed limit in the junction box (km/h).
+    #[serde(default = "default_junction_limit")]
+    pub speed_limit_kmh: f64,
+}
+
+impl JunctionSpec {
+    /// A right-angled crossroads at road distance `s_m` with the defaults.
+    pub fn new(s_m: f64) -> JunctionSpec {
+        JunctionSpec {
+            s_m,
+            angle_deg: default_junction_angle(),
+            arm_m: default_junction_arm(),
+            priority: JunctionPriority::default(),
+            speed_limit_kmh: default_junction_limit(),
+        }
+    }
+}
+
+fn default_junction_angle() -> f64 {
+    90.0
+}
+
+fn default_junction_arm() -> f64 {
+    450.0
+}
+
+fn default_junction_limit() -> f64 {
+    30.0
 }
 
 /// Procedural terrain around the road.
@@ -623,6 +703,48 @@ impl Scenario {
                 return Err(bad(&f("speed_limit_kmh"), "must be a positive number"));
             }
         }
+        if !(0.0..=40.0).contains(&t.crossing_per_km) {
+            return Err(bad(
+                "traffic.crossing_per_km",
+                "must be between 0 and 40 machines per km",
+            ));
+        }
+        if let Some(j) = &self.junction {
+            if self.map.is_some() {
+                return Err(bad(
+                    "junction",
+                    "is for generated roads; maps have no junctions yet",
+                ));
+            }
+            let room = 80.0..=(self.road.length_m - 80.0);
+            if !(j.s_m.is_finite() && room.contains(&j.s_m)) {
+                return Err(bad(
+                    "junction.s_m",
+                    &format!(
+                        "must be 80 m from the road's ends ({:.0} to {:.0} m)",
+                        room.start(),
+                        room.end()
+                    ),
+                ));
+            }
+            if !(j.angle_deg.is_finite() && (60.0..=120.0).contains(&j.angle_deg)) {
+                return Err(bad(
+                    "junction.angle_deg",
+                    "must be between 60 and 120 degrees",
+                ));
+            }
+            if !(j.arm_m.is_finite() && (100.0..=1000.0).contains(&j.arm_m)) {
+                return Err(bad("junction.arm_m", "must be between 100 and 1000 m"));
+            }
+            if !(j.speed_limit_kmh.is_finite() && j.speed_limit_kmh > 0.0) {
+                return Err(bad("junction.speed_limit_kmh", "must be a positive number"));
+            }
+        } else if t.crossing_per_km > 0.0 {
+            return Err(bad(
+                "traffic.crossing_per_km",
+                "needs a [junction] (there is no crossing road)",
+            ));
+        }
         for (i, z) in self.work_zone.iter().enumerate() {
             let f = |name: &str| format!("work_zone[{i}].{name}");
             if !(z.length_m.is_finite() && (10.0..=400.0).contains(&z.length_m)) {
@@ -905,6 +1027,40 @@ mod tests {
         }
         let ok = format!("{base}\n[[work_zone]]\ns_m = 200.0\nlength_m = 60.0\n");
         let s = Scenario::parse(&ok, "t.toml").expect("valid");
+        assert_eq!(
+            Scenario::parse(&s.to_toml(), "again").expect("round trip"),
+            s
+        );
+    }
+
+    #[test]
+    fn junction_errors_name_the_field() {
+        let base = Scenario::load("haul-road-junction")
+            .expect("builtin")
+            .to_toml();
+        let (head, _) = base.split_once("[junction]").expect("has a junction");
+        for (junction, field) in [
+            ("s_m = 30.0", "junction.s_m"),
+            ("s_m = 250.0\nangle_deg = 30.0", "junction.angle_deg"),
+            ("s_m = 250.0\narm_m = 20.0", "junction.arm_m"),
+            (
+                "s_m = 250.0\nspeed_limit_kmh = 0.0",
+                "junction.speed_limit_kmh",
+            ),
+            ("s_m = 250.0\npriority = \"left\"", "priority"),
+        ] {
+            let text = format!("{head}\n[junction]\n{junction}\n");
+            let e = Scenario::parse(&text, "t.toml")
+                .expect_err("invalid")
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        // Crossing traffic needs a crossing road.
+        let e = Scenario::parse(head, "t.toml")
+            .expect_err("no junction")
+            .to_string();
+        assert!(e.contains("traffic.crossing_per_km"), "{e}");
+        let s = Scenario::parse(&base, "t.toml").expect("valid");
         assert_eq!(
             Scenario::parse(&s.to_toml(), "again").expect("round trip"),
             s

@@ -314,6 +314,23 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
             .iter()
             .map(|c| point(c.x, c.y, c.z))
             .collect(),
+        junctions: sim
+            .world
+            .junctions
+            .iter()
+            .filter_map(|j| {
+                let c = j.crossings.iter().find(|c| c.lane == 0)?;
+                Some(v1::RouteJunction {
+                    id: j.id.clone(),
+                    s_entry: c.entry_s,
+                    s_exit: c.exit_s,
+                    give_way: j.priority_road != 0,
+                    centre: Some(point(j.centre[0], j.centre[1], j.centre[2])),
+                    crossing_heading: j.crossing_heading,
+                    crossing_half_length: j.half_along_crossing,
+                })
+            })
+            .collect(),
     }
 }
 
@@ -846,6 +863,20 @@ pub fn serve(
                 ),
             };
             event(&mut pubs, &sim, kind, detail, None)?;
+        }
+        if let Some((junction, kind, id)) = &report.failed_to_yield {
+            let machine = crate::sim::Contact::Agent(*kind, *id);
+            event(
+                &mut pubs,
+                &sim,
+                v1::EventKind::FailedToYield,
+                format!(
+                    "entered {junction} at s = {:.1} m ahead of {} {id}, which had the right of way",
+                    sim.projection.s,
+                    machine.subject()
+                ),
+                Some(machine),
+            )?;
         }
         if report.back_on_road {
             event(

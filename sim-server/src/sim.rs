@@ -57,6 +57,9 @@ pub struct TickReport {
     pub collided: bool,
     /// What it touched first, when `collided`.
     pub collided_with: Option<Contact>,
+    /// It entered a junction's box ahead of a machine with the right of
+    /// way: the junction's id and that machine's kind and id.
+    pub failed_to_yield: Option<(String, crate::traffic::MachineKind, u32)>,
 }
 
 /// What the ego's chassis touched.
@@ -132,6 +135,8 @@ pub struct Simulation {
     pub road_projection: Projection,
     off_road_s: f64,
     in_collision: bool,
+    /// Per junction, whether the ego's front has entered its box.
+    entered_junctions: Vec<bool>,
 }
 
 /// Every this many ticks is a keyframe (2 Hz at the default 10 Hz): the
@@ -203,12 +208,19 @@ impl Simulation {
                 speed: 0.0,
                 length_m: truck.spec.length_m as f64,
                 width_m: truck.spec.width_m as f64,
+                route_s: world
+                    .route()
+                    .project(ego_centre.x as f64, ego_centre.y as f64, None)
+                    .s,
+                loaded: scenario.vehicle.payload_kg > 0.0,
             },
         );
         let projection = world.route().project(start.x, start.y, None);
         let road_projection = world.road.project(start.x, start.y, None);
         let terrain_caster = TerrainRaycaster::new(&world.terrain);
+        let entered_junctions = vec![false; world.junctions.len()];
         let mut sim = Simulation {
+            entered_junctions,
             terrain_caster,
             terrain_collider,
             scenario,
@@ -263,7 +275,40 @@ impl Simulation {
             speed: self.truck.speed(&self.physics) as f64,
             length_m: self.truck.spec.length_m as f64,
             width_m: self.truck.spec.width_m as f64,
+            route_s: self
+                .world
+                .route()
+                .project_within(p.x as f64, p.y as f64, Some(self.projection.index), 4, 8)
+                .s,
+            loaded: self.scenario.vehicle.payload_kg > 0.0,
         }
+    }
+
+    /// When the ego's front enters a junction box, whether it failed to
+    /// yield there (`junction::failed_to_yield`).
+    fn check_right_of_way(&mut self) -> Option<(String, crate::traffic::MachineKind, u32)> {
+        if self.world.junctions.is_empty() {
+            return None;
+        }
+        let ego = self.ego_on_road();
+        let approaches = self.traffic.approaches(&self.world, &ego);
+        let mut out = None;
+        for (j, aps) in approaches.iter().enumerate() {
+            let Some(me) = aps.iter().find(|a| a.id == 0) else {
+                continue;
+            };
+            if me.dist > 0.0 || self.entered_junctions[j] {
+                continue;
+            }
+            self.entered_junctions[j] = true;
+            let others: Vec<_> = aps.iter().filter(|a| a.id != 0).copied().collect();
+            if let Some(id) = crate::junction::failed_to_yield(me, &others)
+                && let Some(a) = self.traffic.agents.iter().find(|a| a.id == id)
+            {
+                out = Some((self.world.junctions[j].id.clone(), a.kind, id));
+            }
+        }
+        out
     }
 
     /// Route completion in [0, 1].
@@ -574,6 +619,7 @@ impl Simulation {
             }
             self.off_road_s = 0.0;
         }
+        report.failed_to_yield = self.check_right_of_way();
         let collided_now = contact.is_some();
         report.collided = collided_now && !self.in_collision;
         if report.collided {

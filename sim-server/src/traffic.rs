@@ -27,6 +27,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
+use crate::junction::{Approach, EGO_CLAIM_DECEL, Rank, STOP_LINE_M, must_wait};
 use crate::scenario::{ObstacleKind, Scenario};
 use crate::world::{Lane, Route, World};
 
@@ -216,6 +217,9 @@ pub struct Agent {
     pub body: RigidBodyHandle,
     /// Its box collider.
     pub collider: ColliderHandle,
+    /// The junction (index in `World::junctions`) whose box it has
+    /// claimed: it is committed to cross, and crossing traffic waits.
+    pub claim: Option<usize>,
 }
 
 impl Agent {
@@ -248,7 +252,18 @@ pub struct EgoOnRoad {
     pub length_m: f64,
     /// Width (m).
     pub width_m: f64,
+    /// Route distance of its box's centre (m).
+    pub route_s: f64,
+    /// Carrying a payload (a junction's right of way).
+    pub loaded: bool,
 }
+
+/// No machine starts closer to a junction box than this (m): it could not
+/// stop for one that crosses first.
+const SPAWN_CLEAR_M: f64 = 60.0;
+
+/// How fast the ego is taken to pull away at a junction (m/s^2).
+const EGO_JUNCTION_ACCEL: f64 = 0.5;
 
 /// Where the ego is on a lane, for the agents in it.
 #[derive(Clone, Copy, Debug)]
@@ -392,19 +407,24 @@ impl Traffic {
         let t = &scn.traffic;
         let ego_len = crate::vehicle::TruckSpec::default().length_m as f64;
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
-            let per_km = if lane_ix == 0 {
-                t.same_direction_per_km
-            } else {
-                t.oncoming_per_km
+            let per_km = match (lane.road, lane_ix) {
+                (0, 0) => t.same_direction_per_km,
+                (0, _) => t.oncoming_per_km,
+                _ => t.crossing_per_km,
             };
             if per_km <= 0.0 {
                 continue;
             }
             let len = lane.path.length();
             let mean_gap = 1000.0 / per_km;
-            // Same-direction traffic starts ahead of the ego.
+            // Same-direction traffic starts ahead of the ego. On a crossing
+            // road, the first machine of one lane is timed to reach the
+            // junction when the ego would at its limit: the ego meets the
+            // right of way whatever the draw.
             let mut s = if lane_ix == 0 {
                 ego_len / 2.0 + t.ego_clearance_m
+            } else if let Some(s) = timed_start(world, lane_ix, ego) {
+                s
             } else {
                 rng.random_range(0.0..mean_gap.min(len))
             };
@@ -416,6 +436,18 @@ impl Traffic {
                 };
                 let spec = kind.spec();
                 s += spec.length_m / 2.0;
+                // Nobody starts in a junction box or about to enter one.
+                for c in world
+                    .junctions
+                    .iter()
+                    .flat_map(|j| &j.crossings)
+                    .filter(|c| c.lane == lane_ix)
+                {
+                    let (lo, hi) = (c.entry_s - SPAWN_CLEAR_M, c.exit_s + 5.0);
+                    if s + spec.length_m / 2.0 > lo && s - spec.length_m / 2.0 < hi {
+                        s = hi + spec.length_m / 2.0;
+                    }
+                }
                 if s + spec.length_m / 2.0 > len {
                     break;
                 }
@@ -481,6 +513,7 @@ impl Traffic {
                 pose,
                 body,
                 collider,
+                claim: None,
             });
         }
         let grades = world
@@ -568,6 +601,7 @@ impl Traffic {
     ) {
         let ego_lanes = self.ego_in_lanes(world, ego);
         let obstacles = std::mem::take(&mut self.lane_obstacles);
+        let approaches = self.approaches(world, ego);
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             // Agents of this lane, front first.
             let mut order: Vec<usize> = (0..self.agents.len())
@@ -639,10 +673,13 @@ impl Traffic {
                     }
                     continue;
                 }
+                let stop_line = self.junction_stop(world, &approaches, i, lane_ix, &spec);
+                let agent = &self.agents[i];
                 let front_s = agent.s + spec.length_m / 2.0;
                 let leader = blockers
                     .iter()
                     .copied()
+                    .chain(stop_line)
                     .chain(front)
                     .filter(|&(rear, _)| rear > front_s - 0.5 && rear - front_s < LOOKAHEAD_M)
                     .min_by(|a, b| a.0.total_cmp(&b.0))
@@ -672,6 +709,7 @@ impl Traffic {
                 if a.s + spec.length_m / 2.0 >= len {
                     // Leave the road; re-enter at the start when clear.
                     a.activity = Activity::Waiting;
+                    a.claim = None;
                     a.v = 0.0;
                     a.a = 0.0;
                     sync_body(physics, a, ego, false);
@@ -688,6 +726,129 @@ impl Traffic {
             }
         }
         self.lane_obstacles = obstacles;
+    }
+
+    /// Every machine at each junction, as its right-of-way rules see them:
+    /// per junction, the agents on lanes through it that have not left
+    /// its box, and the ego where the route crosses it.
+    pub fn approaches(&self, world: &World, ego: &EgoOnRoad) -> Vec<Vec<Approach>> {
+        world
+            .junctions
+            .iter()
+            .enumerate()
+            .map(|(j, junction)| {
+                let mut out: Vec<Approach> = self
+                    .agents
+                    .iter()
+                    .filter(|a| a.activity != Activity::Waiting)
+                    .filter_map(|a| {
+                        let l = a.lane?;
+                        let c = junction.crossings.iter().find(|c| c.lane == l)?;
+                        let spec = a.spec();
+                        let ap = Approach {
+                            id: a.id,
+                            road: c.road,
+                            rank: Rank {
+                                priority_road: c.road == junction.priority_road,
+                                heavy: a.kind == MachineKind::HaulTruck,
+                                loaded: a.loaded,
+                            },
+                            dist: c.entry_s - (a.s + spec.length_m / 2.0),
+                            box_len: c.exit_s - c.entry_s,
+                            length: spec.length_m,
+                            v: a.v,
+                            v_max: world.lanes[l]
+                                .path
+                                .at(c.entry_s)
+                                .speed_limit
+                                .min(spec.max_speed),
+                            accel: spec.accel,
+                            claimed: a.claim == Some(j),
+                        };
+                        (!ap.past()).then_some(ap)
+                    })
+                    .collect();
+                if let Some(c) = junction.crossings.iter().find(|c| c.lane == 0) {
+                    let mut ap = Approach {
+                        id: 0,
+                        road: 0,
+                        rank: Rank {
+                            priority_road: junction.priority_road == 0,
+                            heavy: true,
+                            loaded: ego.loaded,
+                        },
+                        dist: c.entry_s - (ego.route_s + ego.length_m / 2.0),
+                        box_len: c.exit_s - c.entry_s,
+                        length: ego.length_m,
+                        v: ego.speed,
+                        v_max: world.route().at(c.entry_s).speed_limit,
+                        accel: EGO_JUNCTION_ACCEL,
+                        claimed: false,
+                    };
+                    ap.claimed =
+                        ap.in_box() || ap.dist <= ap.v * ap.v / (2.0 * EGO_CLAIM_DECEL) + 1.0;
+                    if !ap.past() {
+                        out.push(ap);
+                    }
+                }
+                out
+            })
+            .collect()
+    }
+
+    /// The stop line (rear s, speed 0) agent `i` on lane `lane_ix` must
+    /// keep short of a junction box, if any; claims the box for it once it
+    /// is committed to cross, and releases the claim once it is through.
+    fn junction_stop(
+        &mut self,
+        world: &World,
+        approaches: &[Vec<Approach>],
+        i: usize,
+        lane_ix: usize,
+        spec: &MachineSpec,
+    ) -> Option<(f64, f64)> {
+        let agent = &self.agents[i];
+        let front_s = agent.s + spec.length_m / 2.0;
+        let (j, c) = world
+            .junctions
+            .iter()
+            .enumerate()
+            .find_map(|(j, junction)| {
+                let c = junction
+                    .crossings
+                    .iter()
+                    .find(|c| c.lane == lane_ix && c.exit_s + spec.length_m > front_s)?;
+                Some((j, *c))
+            })?;
+        let me = approaches[j].iter().find(|a| a.id == agent.id)?;
+        if agent.claim == Some(j) {
+            if me.past() {
+                self.agents[i].claim = None;
+            }
+            return None;
+        }
+        if me.dist <= 0.0 {
+            // Already in the box (it entered before it saw the conflict):
+            // clear it.
+            self.agents[i].claim = Some(j);
+            return None;
+        }
+        let others: Vec<Approach> = approaches[j]
+            .iter()
+            .filter(|a| a.id != agent.id)
+            .copied()
+            .collect();
+        if must_wait(me, &others).is_some() {
+            // A standing leader whose rear is the standstill gap beyond the
+            // line: IDM stops the machine's front at the line.
+            return Some((c.entry_s - STOP_LINE_M + spec.min_gap_m, 0.0));
+        }
+        // Committed once it could no longer stop comfortably at the line.
+        let braking = agent.v * agent.v / (2.0 * spec.decel.max(0.1));
+        if me.dist <= braking + STOP_LINE_M + 2.0 {
+            self.agents[i].claim = Some(j);
+        }
+        None
     }
 
     /// Whether the agent is on the road (not waiting off it).
@@ -775,8 +936,39 @@ fn single_lane_sections(world: &World) -> Vec<Vec<(f64, f64)>> {
         .collect()
 }
 
+/// Where the first machine of crossing lane `lane_ix` starts (its rear, m
+/// along the lane) so that it reaches the junction box just before the ego
+/// would, driving at its limit from where it stands; `None` for lanes that
+/// are not timed (all but `crossing-a`) and where the lane is too short.
+fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad) -> Option<f64> {
+    let lane = &world.lanes[lane_ix];
+    if lane.id != "crossing-a" {
+        return None;
+    }
+    let j = world
+        .junctions
+        .iter()
+        .find(|j| j.crossings.iter().any(|c| c.lane == lane_ix))?;
+    let mine = j.crossings.iter().find(|c| c.lane == lane_ix)?;
+    let route = j.crossings.iter().find(|c| c.lane == 0)?;
+    let ego_dist = route.entry_s - (ego.route_s + ego.length_m / 2.0);
+    // The limit on the approach, not the junction's own.
+    let limit = world.route().at(route.entry_s - 60.0).speed_limit;
+    // The ego pulls away from rest: about two seconds more than at its
+    // limit; the machine arrives a second before.
+    let t = ego_dist.max(0.0) / limit + 1.0;
+    let v = lane.path.at(mine.entry_s - 60.0).speed_limit;
+    let front = mine.entry_s - v * t;
+    (front > 13.0).then_some(front - 13.0)
+}
+
 /// Traffic up the ramp (the forward lane climbs) is loaded; down, empty.
+/// On a level crossing road, one direction hauls (loaded), the other
+/// returns.
 fn lane_loaded(lane: &Lane) -> bool {
+    if lane.road != 0 {
+        return lane.id == "crossing-a";
+    }
     let pts = &lane.path.points;
     match (pts.first(), pts.last()) {
         (Some(a), Some(b)) => b.z > a.z,
@@ -852,6 +1044,7 @@ fn add_agent(
         pose: Pose::identity(),
         body,
         collider,
+        claim: None,
     }
 }
 
@@ -886,13 +1079,15 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            route_s: -1e6,
+            loaded: false,
         }
     }
 
     /// Bumper-to-bumper gaps between consecutive agents of each lane.
     fn lane_gaps(t: &Traffic) -> Vec<f64> {
         let mut gaps = Vec::new();
-        for lane in 0..2 {
+        for lane in 0..t.grades.len() {
             let mut on: Vec<&Agent> = t
                 .agents
                 .iter()
@@ -989,6 +1184,8 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            route_s: 600.0,
+            loaded: false,
         };
         let behind: Vec<u32> = sim
             .traffic
@@ -1053,6 +1250,139 @@ mod tests {
             }
         }
         assert!(reentries >= n / 2, "{reentries} re-entries of {n} agents");
+    }
+
+    fn junction_scenario(priority: crate::scenario::JunctionPriority) -> Scenario {
+        let mut scn = Scenario::load("haul-road-junction").expect("builtin");
+        scn.lidar.clear();
+        scn.traffic = TrafficSpec {
+            same_direction_per_km: 2.0,
+            oncoming_per_km: 2.0,
+            crossing_per_km: 3.0,
+            light_vehicle_share: 0.3,
+            ..TrafficSpec::default()
+        };
+        if let Some(j) = scn.junction.as_mut() {
+            j.priority = priority;
+        }
+        scn
+    }
+
+    /// Per road, the agents in the junction box now (the ego left out).
+    fn in_box(sim: &Simulation, ego: &EgoOnRoad) -> [Vec<u32>; 2] {
+        let mut out = [Vec::new(), Vec::new()];
+        for a in &sim.traffic.approaches(&sim.world, ego)[0] {
+            if a.id != 0 && a.in_box() {
+                out[a.road].push(a.id);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn dense_junction_traffic_takes_turns_and_never_meets_in_the_box() {
+        use crate::scenario::JunctionPriority;
+        for priority in [JunctionPriority::HaulRoad, JunctionPriority::Crossing] {
+            let mut sim = Simulation::new(junction_scenario(priority), 3).expect("world");
+            let n = sim.traffic.agents.len();
+            assert!(n >= 8, "{n} agents");
+            let ego = far_ego();
+            // Box entries per road.
+            let mut entries = [0usize; 2];
+            let mut inside: std::collections::HashSet<u32> = Default::default();
+            for step in 0..(600.0 / 0.02) as usize {
+                sim.traffic
+                    .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+                if step % 5 == 0 {
+                    let now = in_box(&sim, &ego);
+                    assert!(
+                        now[0].is_empty() || now[1].is_empty(),
+                        "{priority:?} step {step}: both roads in the box: {now:?}"
+                    );
+                    for (road, ids) in now.iter().enumerate() {
+                        for id in ids {
+                            if !inside.contains(id) {
+                                entries[road] += 1;
+                            }
+                        }
+                    }
+                    inside = now.into_iter().flatten().collect();
+                }
+                if step % 25 == 0 {
+                    for g in lane_gaps(&sim.traffic) {
+                        assert!(
+                            g > 1.0,
+                            "{priority:?}: agents too close: {g:.2} m at step {step}"
+                        );
+                    }
+                }
+            }
+            // Both roads keep moving: no deadlock, and the road without
+            // priority still gets its turns.
+            assert!(
+                entries[0] >= 5 && entries[1] >= 5,
+                "{priority:?}: box entries per road {entries:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn crossing_traffic_stops_at_its_line_for_the_ego_in_the_box() {
+        let scn = junction_scenario(crate::scenario::JunctionPriority::Crossing);
+        let mut sim = Simulation::new(scn, 4).expect("world");
+        let j = sim.world.junctions[0].clone();
+        let rc = j
+            .crossings
+            .iter()
+            .find(|c| c.lane == 0)
+            .copied()
+            .expect("route");
+        // The ego's front in the box (even though it should have given
+        // way), clear of the crossing lanes: crossing machines wait at
+        // their lines rather than enter.
+        let s = rc.entry_s + 2.0 - 6.5;
+        let p = sim.world.route().at(s);
+        let ego = EgoOnRoad {
+            x: p.x,
+            y: p.y,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+            route_s: s,
+            loaded: false,
+        };
+        for step in 0..(240.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+            if step % 10 == 0 {
+                let now = in_box(&sim, &ego);
+                assert!(
+                    now[1].is_empty(),
+                    "step {step}: crossing agents {:?} in the box",
+                    now[1]
+                );
+            }
+        }
+        // Queued at their stop lines: each crossing lane's first machine
+        // stands with its front a few metres short of the box.
+        for c in j.crossings.iter().filter(|c| c.road == 1) {
+            let first = sim
+                .traffic
+                .agents
+                .iter()
+                .filter(|a| a.lane == Some(c.lane) && a.activity != Activity::Waiting)
+                .map(|a| a.s + a.spec().length_m / 2.0)
+                .filter(|&front| front < c.entry_s)
+                .fold(f64::NEG_INFINITY, f64::max);
+            let short = c.entry_s - first;
+            // (IDM brakes a little past its target when it must brake
+            // hard, as the first one here did when the ego appeared.)
+            assert!(
+                (0.5..STOP_LINE_M + 5.0).contains(&short),
+                "lane {}: the first machine's front is {short:.1} m short of the box",
+                c.lane
+            );
+        }
     }
 
     #[test]
@@ -1147,6 +1477,8 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            route_s: 640.0,
+            loaded: false,
         };
         let entry = lo - SECTION_MARGIN_M;
         // Start with the stretch empty of traffic, as the expert commits.

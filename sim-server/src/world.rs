@@ -250,14 +250,18 @@ pub enum LaneDirection {
     Reverse,
 }
 
-/// One lane of the haul road: its centreline (uniformly resampled, `s` from
+/// One lane of a haul road: its centreline (uniformly resampled, `s` from
 /// the lane's own start), width and direction. A lane is a node of the lane
-/// graph; this road has two, and no junctions yet.
+/// graph: every road has two, and lanes of different roads meet in the
+/// junctions' boxes (traffic goes straight through them).
 #[derive(Clone, Debug)]
 pub struct Lane {
-    /// `forward` or `reverse`.
+    /// `forward` or `reverse` on the route's road; `crossing-a` or
+    /// `crossing-b` on a junction's crossing road.
     pub id: &'static str,
-    /// Direction relative to the road.
+    /// The road it is on: 0 the route's, 1 a junction's crossing road.
+    pub road: usize,
+    /// Direction relative to its road.
     pub direction: LaneDirection,
     /// Lane centreline; `half_width` is half the lane width.
     pub path: Route,
@@ -283,8 +287,11 @@ pub struct World {
     /// The haul road's centreline; `half_width` is half the carriageway.
     /// Off-road is measured from it.
     pub road: Route,
-    /// The road's lanes: `[forward, reverse]`.
-    pub lanes: [Lane; 2],
+    /// The lanes: `forward` and `reverse` of the route's road first, then
+    /// those of a junction's crossing road.
+    pub lanes: Vec<Lane>,
+    /// Crossroads on the route, with the lanes through them.
+    pub junctions: Vec<crate::junction::Junction>,
     /// Semantic regions: the road's carriageway, its ramps and berms (and,
     /// in an imported map, whatever else the map marks), and the
     /// scenario's work zones.
@@ -388,6 +395,7 @@ pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
     [
         Lane {
             id: "forward",
+            road: 0,
             direction: LaneDirection::Forward,
             path: Route {
                 points: resample(&fwd),
@@ -395,6 +403,7 @@ pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
         },
         Lane {
             id: "reverse",
+            road: 0,
             direction: LaneDirection::Reverse,
             path: Route {
                 points: resample(&rev),
@@ -556,6 +565,13 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     }
     let road_line = Route { points: pts };
     let route = &road_line;
+    let bounds = [-half + margin, -half + margin, half - margin, half - margin];
+    let crossing = scn
+        .junction
+        .as_ref()
+        .map(|j| crossing_of(route, j, bounds))
+        .transpose()
+        .map_err(err)?;
 
     // Terrain: natural relief, then the road cut in.
     let res = scn.terrain.resolution_m;
@@ -662,20 +678,106 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             (blend(road_z, d - berm_end), Surface::Rock)
         }
     };
+    // A crossing road cuts through level at the junction's height: its
+    // carriageway wins over the route's berms, the route's carriageway over
+    // its berms, and the nearer road shapes the ground beyond both.
+    let with_crossing = |c: usize| -> (f64, Surface) {
+        let main = profile(c);
+        let Some(x) = &crossing else { return main };
+        let (wx, wy) = (x0 + (c % n) as f64 * res, y0 + (c / n) as f64 * res);
+        let (a, b) = (x.points[0], x.points[x.points.len() - 1]);
+        let len = x.length().max(1e-9);
+        let (ux, uy) = ((b.x - a.x) / len, (b.y - a.y) / len);
+        let t = ((wx - a.x) * ux + (wy - a.y) * uy).clamp(0.0, len);
+        let d2 = (wx - a.x - t * ux).hypot(wy - a.y - t * uy);
+        let (z, flat) = (a.z, a.half_width + SHOULDER_M);
+        let (berm_mid, berm_end) = (flat + BERM_HALF_BASE_M, flat + 2.0 * BERM_HALF_BASE_M);
+        if d2 <= flat {
+            return (z, Surface::Road);
+        }
+        if main.1 == Surface::Road {
+            return main;
+        }
+        if d2 <= berm_end {
+            let u = 1.0 - ((d2 - berm_mid).abs() / BERM_HALF_BASE_M);
+            let h = z + road.berm_height_m * smoothstep(u);
+            return if main.1 == Surface::Berm && main.0 > h {
+                main
+            } else {
+                (h, Surface::Berm)
+            };
+        }
+        if main.1 == Surface::Berm {
+            return main;
+        }
+        let (d, k) = nearest[c];
+        let main_beyond = if d.is_finite() {
+            d - (flat_at[k] + 2.0 * BERM_HALF_BASE_M)
+        } else {
+            f64::INFINITY
+        };
+        let beyond = d2 - berm_end;
+        if beyond < main_beyond {
+            let t = smoothstep(beyond / BLEND_M);
+            (z * (1.0 - t) + natural[c] * t, Surface::Rock)
+        } else {
+            main
+        }
+    };
     let (heights, surface): (Vec<f32>, Vec<Surface>) = (0..n * n)
         .map(|c| {
-            let (h, s) = profile(c);
+            let (h, s) = with_crossing(c);
             (h as f32, s)
         })
         .unzip();
+    // The route's berms stop where the crossing road passes.
+    let berm_gaps: Vec<(f64, f64)> = crossing
+        .iter()
+        .map(|x| {
+            let j = route.at(scn.junction.as_ref().map_or(0.0, |j| j.s_m));
+            let sin = (x.points[0].heading - j.heading).sin().abs().max(0.2);
+            let cot = (1.0 - sin * sin).sqrt() / sin;
+            let g = (x.points[0].half_width + SHOULDER_M) / sin
+                + cot * (road.half_width_m + SHOULDER_M + 2.0 * BERM_HALF_BASE_M);
+            (j.s - g, j.s + g)
+        })
+        .collect();
     let mut regions = road_regions(
         &road_line,
         &on_ramp,
         &flat_at,
+        &berm_gaps,
         road.speed_limit_kmh,
         road.ramp_speed_limit_kmh
             .map(|k| k.min(road.speed_limit_kmh)),
     );
+    let junction_box = match (&crossing, &scn.junction) {
+        (Some(x), Some(j)) => {
+            let at = route.at(j.s_m);
+            let (ring, half) = crate::junction::junction_box(
+                [at.x, at.y],
+                at.heading,
+                road.half_width_m,
+                x.points[0].heading,
+                x.points[0].half_width,
+            );
+            regions.extend(crossing_regions(
+                x,
+                &at,
+                road.half_width_m,
+                road.speed_limit_kmh,
+                road.berm_height_m > 0.0,
+            ));
+            regions.push(Region {
+                id: "junction-1".into(),
+                kind: RegionKind::Intersection,
+                rings: vec![ring.clone()],
+                speed_limit_kmh: Some(j.speed_limit_kmh.min(road.speed_limit_kmh)),
+            });
+            Some((ring, half, at))
+        }
+        _ => None,
+    };
     let mut fixtures = Vec::new();
     let ego_side = match road.traffic_side {
         TrafficSide::Right => -1.0,
@@ -737,16 +839,26 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         });
     }
     let regions = Regions::new(regions);
-    // Route points in an area take its limit.
+    // Route points in an area or a junction take its limit.
     let mut road_line = road_line;
-    for p in &mut road_line.points {
+    let mut crossing = crossing;
+    let area_limit = |p: &mut RoutePoint| {
         if let Some(k) = regions
             .at(p.x, p.y)
-            .filter(|r| matches!(r.kind, RegionKind::Loading | RegionKind::Dumping))
+            .filter(|r| {
+                matches!(
+                    r.kind,
+                    RegionKind::Loading | RegionKind::Dumping | RegionKind::Intersection
+                )
+            })
             .and_then(|r| r.speed_limit_kmh)
         {
             p.speed_limit = p.speed_limit.min(k / 3.6);
         }
+    };
+    road_line.points.iter_mut().for_each(&area_limit);
+    if let Some(x) = &mut crossing {
+        x.points.iter_mut().for_each(&area_limit);
     }
     // The route starts a stand-off from the face and ends at the dump point,
     // a truck's front overhang and a margin short of the dump-edge berm.
@@ -761,10 +873,44 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             p.s -= a;
         }
     }
-    let lanes = lanes_of(&road_line, road.traffic_side);
+    let mut lanes = lanes_of(&road_line, road.traffic_side).to_vec();
+    let mut junctions = Vec::new();
+    if let (Some(x), Some((ring, half, at)), Some(j)) = (crossing, junction_box, &scn.junction) {
+        let [mut a, mut b] = lanes_of(&x, road.traffic_side);
+        (a.id, a.road, b.id, b.road) = ("crossing-a", 1, "crossing-b", 1);
+        lanes.extend([a, b]);
+        let mut junction = crate::junction::Junction {
+            id: "junction-1".into(),
+            centre: [at.x, at.y, at.z],
+            crossing_heading: x.points[0].heading,
+            half_along_crossing: half,
+            priority_road: match j.priority {
+                crate::scenario::JunctionPriority::HaulRoad => 0,
+                crate::scenario::JunctionPriority::Crossing => 1,
+            },
+            crossing: x,
+            ring,
+            crossings: Vec::new(),
+        };
+        junction.crossings = lanes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, l)| {
+                let (entry_s, exit_s) = junction.crossing_of(&l.path)?;
+                Some(crate::junction::LaneCrossing {
+                    lane: i,
+                    road: l.road,
+                    entry_s,
+                    exit_s,
+                })
+            })
+            .collect();
+        junctions.push(junction);
+    }
     let mut world = World {
         regions,
         fixtures,
+        junctions,
         terrain: Terrain {
             n,
             res,
@@ -913,6 +1059,7 @@ fn road_regions(
     road: &Route,
     on_ramp: &[bool],
     flat_at: &[f64],
+    berm_gaps: &[(f64, f64)],
     limit_kmh: f64,
     ramp_limit_kmh: Option<f64>,
 ) -> Vec<Region> {
@@ -965,23 +1112,119 @@ fn road_regions(
         });
         i += 1;
     }
-    // Berms stand beyond the flat width, which widens on pads.
+    // Berms stand beyond the flat width, which widens on pads, and stop
+    // where a crossing road passes (one ring per stretch between gaps).
     let idx: Vec<usize> = (0..=last).step_by(REGION_VERTEX_M).chain([last]).collect();
+    let gap = |i: usize| berm_gaps.iter().any(|&(a, b)| (a..=b).contains(&pts[i].s));
+    let mut runs: Vec<Vec<usize>> = vec![Vec::new()];
+    for &i in &idx {
+        if gap(i) {
+            if runs.last().is_some_and(|r| !r.is_empty()) {
+                runs.push(Vec::new());
+            }
+        } else if let Some(r) = runs.last_mut() {
+            r.push(i);
+        }
+    }
+    runs.retain(|r| r.len() >= 2);
     for (id, sign) in [("berm-left", 1.0), ("berm-right", -1.0)] {
         let at = |i: usize, off: f64| pts[i].beside(sign * (flat_at[i] + off));
-        let mut ring: Vec<[f64; 2]> = idx.iter().map(|&i| at(i, 0.0)).collect();
-        ring.dedup();
-        let mut back: Vec<[f64; 2]> = idx
+        let rings = runs
             .iter()
-            .rev()
-            .map(|&i| at(i, 2.0 * BERM_HALF_BASE_M))
+            .map(|run| {
+                let mut ring: Vec<[f64; 2]> = run.iter().map(|&i| at(i, 0.0)).collect();
+                ring.dedup();
+                let mut back: Vec<[f64; 2]> = run
+                    .iter()
+                    .rev()
+                    .map(|&i| at(i, 2.0 * BERM_HALF_BASE_M))
+                    .collect();
+                back.dedup();
+                ring.extend(back);
+                ring
+            })
             .collect();
-        back.dedup();
-        ring.extend(back);
         out.push(Region {
             id: id.into(),
             kind: RegionKind::Berm,
-            rings: vec![ring],
+            rings,
+            speed_limit_kmh: None,
+        });
+    }
+    out
+}
+
+/// The crossing road of a junction at road point `j`: straight and level,
+/// as wide as the route's road, its arms stopped short of the terrain's
+/// edge (`bounds`) and of the route's road.
+fn crossing_of(
+    road: &Route,
+    spec: &crate::scenario::JunctionSpec,
+    bounds: [f64; 4],
+) -> Result<Route, String> {
+    let at = road.at(spec.s_m);
+    let probe = |s: f64| road.at(s).z;
+    let box_reach = 2.0 * at.half_width + 30.0;
+    let rise = (probe(spec.s_m + box_reach) - probe(spec.s_m - box_reach)).abs();
+    if rise > 0.02 * 2.0 * box_reach {
+        return Err(format!(
+            "junction.s_m = {} is on the ramp (the road rises {rise:.1} m within {box_reach:.0} m of it): put it before 25 % or after 75 % of road.length_m, or set road.max_grade = 0",
+            spec.s_m
+        ));
+    }
+    let clearance = at.half_width + 2.0 * (SHOULDER_M + 2.0 * BERM_HALF_BASE_M) + 20.0;
+    crate::junction::crossing_road(
+        road,
+        &at,
+        spec.angle_deg.to_radians(),
+        spec.arm_m,
+        bounds,
+        clearance,
+    )
+}
+
+/// The regions of a junction's crossing road: its carriageway
+/// (`crossing-carriageway`) and its berms on both sides of the route's
+/// road (`crossing-berm-left`, `crossing-berm-right`), which stop at the
+/// route's road's berms.
+fn crossing_regions(
+    x: &Route,
+    at: &RoutePoint,
+    road_half: f64,
+    limit_kmh: f64,
+    berms: bool,
+) -> Vec<Region> {
+    let pts: Vec<(f64, f64, f64)> = x.points.iter().map(|p| (p.x, p.y, p.heading)).collect();
+    let hw = x.points[0].half_width;
+    let mut out = vec![Region {
+        id: "crossing-carriageway".into(),
+        kind: RegionKind::HaulRoad,
+        rings: vec![strip(&[pts[0], pts[pts.len() - 1]], hw, -hw)],
+        speed_limit_kmh: Some(limit_kmh),
+    }];
+    if !berms {
+        return out;
+    }
+    // Where the crossing's centreline meets the route's road (its s).
+    let centre = x.project(at.x, at.y, None).s;
+    let sin = (x.points[0].heading - at.heading).sin().abs().max(0.2);
+    let cot = (1.0 - sin * sin).sqrt() / sin;
+    let flat = hw + SHOULDER_M;
+    let g = (road_half + SHOULDER_M) / sin + cot * (flat + 2.0 * BERM_HALF_BASE_M);
+    let arms = [(0.0, centre - g), (centre + g, x.length())];
+    for (id, sign) in [("crossing-berm-left", 1.0), ("crossing-berm-right", -1.0)] {
+        let rings = arms
+            .iter()
+            .filter(|(a, b)| b - a > 1.0)
+            .map(|&(a, b)| {
+                let line = [x.at(a), x.at(b)].map(|p| (p.x, p.y, p.heading));
+                strip(&line, sign * flat, sign * (flat + 2.0 * BERM_HALF_BASE_M))
+            })
+            .collect();
+        out.push(Region {
+            id: id.into(),
+            kind: RegionKind::Berm,
+            rings,
             speed_limit_kmh: None,
         });
     }
@@ -1058,7 +1301,9 @@ mod tests {
             scn.road.traffic_side = side;
             for seed in 0..8 {
                 let w = generate(&scn, seed).expect("fits");
-                let [fwd, rev] = &w.lanes;
+                let [fwd, rev] = &w.lanes[..] else {
+                    panic!("{} lanes", w.lanes.len())
+                };
                 assert_eq!(
                     w.route().points,
                     fwd.path.points,
@@ -1396,5 +1641,92 @@ mod tests {
                 "seed {seed}: {ramp_points} points on the ramp"
             );
         }
+    }
+
+    #[test]
+    fn a_junction_crosses_level_with_the_berms_open_and_every_lane_through_its_box() {
+        let mut scn = Scenario::load("haul-road-junction").expect("builtin");
+        for side in [TrafficSide::Right, TrafficSide::Left] {
+            scn.road.traffic_side = side;
+            for seed in 0..8 {
+                let w = generate(&scn, seed).expect("world");
+                let ctx = format!("{side:?} seed {seed}");
+                assert_eq!(w.junctions.len(), 1, "{ctx}");
+                let j = &w.junctions[0];
+                let ids: Vec<&str> = w.lanes.iter().map(|l| l.id).collect();
+                assert_eq!(ids, ["forward", "reverse", "crossing-a", "crossing-b"]);
+                // Every lane passes through the box once, over about the
+                // other road's width (28 m at right angles).
+                assert_eq!(j.crossings.len(), 4, "{ctx}");
+                for c in &j.crossings {
+                    let len = c.exit_s - c.entry_s;
+                    assert!((25.0..40.0).contains(&len), "{ctx} lane {}: {len}", c.lane);
+                    assert_eq!(c.road, w.lanes[c.lane].road);
+                }
+                // Both arms long enough, and the crossing road never meets
+                // the route's road away from the junction.
+                let x = &j.crossing;
+                let centre_s = x.project(j.centre[0], j.centre[1], None).s;
+                assert!(centre_s >= 100.0 && x.length() - centre_s >= 100.0, "{ctx}");
+                let reach = 2.0 * (SHOULDER_M + 2.0 * BERM_HALF_BASE_M) + 20.0;
+                for p in &x.points {
+                    let z = w.terrain.height_at(p.x, p.y);
+                    // Level and paved on its whole length, the junction too.
+                    assert_eq!(
+                        w.terrain.surface_at(p.x, p.y),
+                        Surface::Road,
+                        "{ctx} s={}",
+                        p.s
+                    );
+                    assert!((z - j.centre[2]).abs() < 0.01, "{ctx} s={}: {z}", p.s);
+                    if (p.s - centre_s).abs() > 80.0 {
+                        let pr = w.road.project(p.x, p.y, None);
+                        assert!(pr.lateral.abs() > 2.0 * 14.0 + reach, "{ctx} s={}", p.s);
+                    }
+                }
+                // Regions: the box, the crossing carriageway, its berms;
+                // no berm of the route's road across the crossing.
+                assert_eq!(
+                    w.regions
+                        .at(j.centre[0], j.centre[1])
+                        .map(|r| r.id.as_str()),
+                    Some("junction-1")
+                );
+                let (c, sn) = (j.crossing_heading.cos(), j.crossing_heading.sin());
+                for d in [-60.0, 60.0] {
+                    let (px, py) = (j.centre[0] + d * c, j.centre[1] + d * sn);
+                    let r = w.regions.at(px, py).expect("on the crossing");
+                    assert_eq!(r.id, "crossing-carriageway", "{ctx} d={d}");
+                    let off = 14.0 + SHOULDER_M + BERM_HALF_BASE_M;
+                    let b = w.regions.at(px - off * sn, py + off * c).expect("berm");
+                    assert_eq!(b.kind, RegionKind::Berm, "{ctx} d={d}");
+                }
+                for d in [
+                    -(14.0 + SHOULDER_M + BERM_HALF_BASE_M),
+                    14.0 + SHOULDER_M + BERM_HALF_BASE_M,
+                ] {
+                    let (px, py) = (j.centre[0] + d * c, j.centre[1] + d * sn);
+                    let kind = w.regions.at(px, py).map(|r| r.kind);
+                    assert!(
+                        kind.is_some_and(|k| k.traversable()),
+                        "{ctx} d={d}: {kind:?}"
+                    );
+                }
+                // The route slows to the junction's limit in the box only.
+                let route = w.route();
+                let at = |s: f64| route.at(s).speed_limit * 3.6;
+                let rc = j.crossings.iter().find(|c| c.lane == 0).expect("route");
+                assert!(
+                    (at((rc.entry_s + rc.exit_s) / 2.0) - 30.0).abs() < 1e-9,
+                    "{ctx}"
+                );
+                assert!((at(rc.entry_s - 20.0) - 35.0).abs() < 1e-9, "{ctx}");
+            }
+        }
+        // On the ramp it is refused, naming the field.
+        let mut ramp = Scenario::load("haul-road-junction").expect("builtin");
+        ramp.road.max_grade = 0.08;
+        let e = generate(&ramp, 1).expect_err("on the ramp");
+        assert!(e.to_string().contains("junction.s_m"), "{e}");
     }
 }

@@ -4,7 +4,7 @@
 
 pub mod python;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
@@ -222,4 +222,25 @@ pub fn stdout_of_success(out: &std::process::Output) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     stdout
+}
+
+/// `mineloop score --json LOG`, parsed.
+pub fn score_log(log: &Path) -> serde_json::Value {
+    let out = Command::new(bin("mineloop"))
+        .args(["score", "--json", &log.display().to_string()])
+        .output()
+        .expect("mineloop runs");
+    serde_json::from_str(&stdout_of_success(&out)).expect("score JSON")
+}
+
+/// The kinds of a score's infractions (`collision-static`, ...), in order.
+pub fn infraction_kinds(score: &serde_json::Value) -> Vec<String> {
+    score["infractions"]
+        .as_array()
+        .map(|v| {
+            v.iter()
+                .filter_map(|i| i["kind"].as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default()
 }

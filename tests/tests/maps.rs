@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use mineloop_tests::{Run, bin, stdout_of_success, unique_session};
+use mineloop_tests::{Run, bin, infraction_kinds, score_log, stdout_of_success, unique_session};
 
 fn shipped() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-server/maps/haul-road-short")
@@ -18,11 +18,6 @@ fn mineloop(args: &[&str]) -> String {
         .output()
         .expect("mineloop runs");
     stdout_of_success(&out)
-}
-
-fn score(log: &Path) -> serde_json::Value {
-    let out = mineloop(&["score", "--json", &log.display().to_string()]);
-    serde_json::from_str(&out).expect("score JSON")
 }
 
 #[test]
@@ -66,7 +61,7 @@ fn the_shipped_map_is_what_export_writes_and_the_expert_drives_it_to_the_goal() 
         report.contains("termination       route_completed"),
         "{report}"
     );
-    let s = score(&run.log);
+    let s = score_log(&run.log);
     assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
     // The logged scenario names the map by its absolute path, so the log's
     // scene can be drawn from anywhere.
@@ -145,7 +140,7 @@ fn a_work_zone_drawn_into_the_map_closes_the_road() {
     let mut run = Run::start("map-works-run", &["--scenario", &scenario, "--no-lidar"]);
     let report = run.finish(Duration::from_secs(300));
     assert!(report.contains("termination       off_road"), "{report}");
-    let s = score(&run.log);
+    let s = score_log(&run.log);
     let rc = s["route_completion"].as_f64().expect("route_completion");
     assert!((20.0..50.0).contains(&rc), "stopped in the zone: {s}");
     let detail = s["infractions"][0]["detail"].as_str().unwrap_or_default();
@@ -184,7 +179,7 @@ fn the_expert_detours_round_a_work_zone_and_the_route_follower_hits_its_cones() 
         report.contains("termination       route_completed"),
         "{report}"
     );
-    let s = score(&run.log);
+    let s = score_log(&run.log);
     assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
     // The cones are ground truth like any obstacle.
     let cones = mineloop_recorder::read_messages(&run.log)
@@ -206,13 +201,10 @@ fn the_expert_detours_round_a_work_zone_and_the_route_follower_hits_its_cones() 
     let mut blind = Run::start("works-blind", &["--scenario", &scenario, "--no-lidar"]);
     let report = blind.finish(Duration::from_secs(300));
     assert!(report.contains("termination       collision"), "{report}");
-    let s = score(&blind.log);
-    let kinds: Vec<&str> = s["infractions"]
-        .as_array()
-        .expect("infractions")
-        .iter()
-        .filter_map(|i| i["kind"].as_str())
-        .collect();
-    assert!(kinds.contains(&"collision-static"), "{s}");
+    let s = score_log(&blind.log);
+    assert!(
+        infraction_kinds(&s).contains(&"collision-static".into()),
+        "{s}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

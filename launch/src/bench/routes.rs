@@ -6,15 +6,16 @@
 use std::path::Path;
 
 use mineloop_sim::scenario::{
-    AreaSpec, ObstacleKind, ObstacleSpec, RampDirection, RoadCondition, Scenario, WorkZoneSpec,
+    AreaSpec, JunctionPriority, JunctionSpec, ObstacleKind, ObstacleSpec, RampDirection,
+    RoadCondition, Scenario, WorkZoneSpec,
 };
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v2.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v3.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v2.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v3.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -70,6 +71,16 @@ pub struct RouteSpec {
     /// dump-edge berm (the scenario's default pad).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub dumping_area: bool,
+    /// Where a crossroads crosses the route, as a fraction of it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub junction_at: Option<f64>,
+    /// Who has the right of way there: `haul-road` (the ego's road) or
+    /// `crossing`; the scenario's default when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub junction_priority: Option<String>,
+    /// Machines per km in each lane of the crossing road.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub crossing_per_km: f64,
     /// `ascent` or `descent`.
     #[serde(default)]
     pub ramp: Option<String>,
@@ -91,6 +102,10 @@ pub struct RouteSpec {
 
 fn none() -> String {
     "none".into()
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn default_obstacle_at() -> f64 {
@@ -264,6 +279,25 @@ impl RouteSpec {
         }
         if self.dumping_area {
             s.dumping_area = Some(AreaSpec::default());
+        }
+        s.traffic.crossing_per_km = self.crossing_per_km;
+        if let Some(at) = self.junction_at {
+            let priority = match self.junction_priority.as_deref() {
+                None | Some("haul-road") => JunctionPriority::HaulRoad,
+                Some("crossing") => JunctionPriority::Crossing,
+                Some(other) => {
+                    return Err(format!(
+                        "junction_priority: {other:?} is not haul-road or crossing"
+                    ));
+                }
+            };
+            s.junction = Some(JunctionSpec {
+                s_m: at * s.road.length_m,
+                priority,
+                ..JunctionSpec::new(0.0)
+            });
+        } else if self.junction_priority.is_some() {
+            return Err("junction_priority: needs junction_at".into());
         }
         match (self.work_zone_at, self.work_zone_m) {
             (Some(at), Some(length_m)) => s.work_zone.push(WorkZoneSpec {

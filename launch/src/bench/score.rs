@@ -50,6 +50,9 @@ pub enum InfractionKind {
     OffRoad,
     /// The truck entered a region closed to it: a work zone, a no-go area.
     ClosedZone,
+    /// The truck entered a junction ahead of a machine with the right of
+    /// way over it (the simulator's `FAILED_TO_YIELD` event).
+    FailedToYield,
     /// The truck went farther than `DEVIATION_M` from its route.
     RouteDeviation,
     /// Faster than the zone's limit plus `OVERSPEED_TOLERANCE` for at least
@@ -66,12 +69,13 @@ pub enum InfractionKind {
 
 impl InfractionKind {
     /// Every kind, in table order.
-    pub const ALL: [InfractionKind; 10] = [
+    pub const ALL: [InfractionKind; 11] = [
         InfractionKind::CollisionVehicle,
         InfractionKind::CollisionStatic,
         InfractionKind::CollisionTerrain,
         InfractionKind::OffRoad,
         InfractionKind::ClosedZone,
+        InfractionKind::FailedToYield,
         InfractionKind::RouteDeviation,
         InfractionKind::Overspeed,
         InfractionKind::WrongSide,
@@ -88,6 +92,7 @@ impl InfractionKind {
             InfractionKind::CollisionTerrain => 0.65,
             InfractionKind::OffRoad => 0.70,
             InfractionKind::ClosedZone => 0.65,
+            InfractionKind::FailedToYield => 0.70,
             InfractionKind::RouteDeviation => 0.70,
             InfractionKind::Overspeed => 0.90,
             InfractionKind::WrongSide => 0.80,
@@ -327,6 +332,7 @@ pub fn score(trace: &Trace) -> EpisodeScore {
             },
             v1::EventKind::OffRoad => InfractionKind::OffRoad,
             v1::EventKind::ClosedZone => InfractionKind::ClosedZone,
+            v1::EventKind::FailedToYield => InfractionKind::FailedToYield,
             _ => continue,
         };
         infractions.push(Infraction {
@@ -759,6 +765,26 @@ mod tests {
         assert_eq!(s.infractions[0].kind, InfractionKind::CollisionVehicle);
         assert_eq!(s.infractions[0].tick, 100);
         assert!(close(s.driving_score, 40.0 * 0.60), "{}", s.driving_score);
+        assert!(!s.success);
+    }
+
+    #[test]
+    fn failing_to_yield_at_a_junction_costs_its_penalty_and_the_success() {
+        let mut t = drive(200.0, 8.0, 10.0);
+        t.events.push(SimEvent {
+            kind: v1::EventKind::FailedToYield,
+            tick: 120,
+            t: 12.0,
+            x: 96.0,
+            y: 0.0,
+            subject: "haul-truck".into(),
+            detail: "entered junction-1 at s = 96.0 m ahead of haul-truck 4".into(),
+        });
+        let s = score(&t);
+        assert_eq!(s.infractions.len(), 1);
+        assert_eq!(s.infractions[0].kind, InfractionKind::FailedToYield);
+        assert_eq!(s.infractions[0].tick, 120);
+        assert!(close(s.driving_score, 100.0 * 0.70), "{}", s.driving_score);
         assert!(!s.success);
     }
 

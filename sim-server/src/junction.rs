@@ -1,0 +1,467 @@
+//! Junctions: a straight crossing road over the route's haul road, the box
+//! where the two carriageways overlap, where every lane enters and leaves
+//! it, and the right-of-way rules of the machines crossing it.
+//!
+//! Right of way, in order: the road without priority gives way to the one
+//! with it; then a light vehicle to a haul truck; then an empty truck to a
+//! loaded one; then the later arrival to the earlier one. Lanes of the same
+//! road never conflict (traffic goes straight through). A machine that
+//! gives way waits at a stop line short of the box until every machine it
+//! gives way to would reach the box only after it has cleared it, with a
+//! margin; and nobody enters a box that a crossing machine has claimed
+//! (is in, or is committed to: too close to stop comfortably).
+
+use crate::world::{Route, RoutePoint};
+
+/// Seconds a machine that gives way keeps between clearing the box and the
+/// arrival of the machine it gives way to.
+pub const YIELD_MARGIN_S: f64 = 3.0;
+/// Where a machine waiting to enter stops: its front this far short of the
+/// box (m).
+pub const STOP_LINE_M: f64 = 3.0;
+/// The ego claims a box once it could no longer stop short of it braking
+/// at this deceleration (m/s^2), or is within a metre of it.
+pub const EGO_CLAIM_DECEL: f64 = 1.0;
+
+/// A lane through a junction box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LaneCrossing {
+    /// Index of the lane in `World::lanes`.
+    pub lane: usize,
+    /// Which road the lane belongs to: 0 the route's, 1 the crossing road.
+    pub road: usize,
+    /// Lane distance where the lane enters the box and leaves it (m).
+    pub entry_s: f64,
+    /// Lane distance where it leaves the box (m).
+    pub exit_s: f64,
+}
+
+/// A crossroads.
+#[derive(Clone, Debug)]
+pub struct Junction {
+    /// Its id (`junction-1`), also its region's.
+    pub id: String,
+    /// Centre of the box, where the centrelines cross.
+    pub centre: [f64; 3],
+    /// Heading of the crossing road (rad).
+    pub crossing_heading: f64,
+    /// Half the box's extent along the crossing road (m).
+    pub half_along_crossing: f64,
+    /// The road with the right of way (0 the route's, 1 the crossing).
+    pub priority_road: usize,
+    /// The crossing road's centreline; `half_width` is half its
+    /// carriageway.
+    pub crossing: Route,
+    /// The box's corners.
+    pub ring: Vec<[f64; 2]>,
+    /// Every lane through the box.
+    pub crossings: Vec<LaneCrossing>,
+}
+
+impl Junction {
+    /// Whether `(x, y)` is in the box.
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        crate::regions::Region {
+            id: String::new(),
+            kind: crate::regions::RegionKind::Intersection,
+            rings: vec![self.ring.clone()],
+            speed_limit_kmh: None,
+        }
+        .contains(x, y)
+    }
+
+    /// Where lane `lane` (its centreline `path`) crosses the box, if it
+    /// does: the first and last lane distance inside it.
+    pub fn crossing_of(&self, path: &Route) -> Option<(f64, f64)> {
+        let inside: Vec<f64> = path
+            .points
+            .iter()
+            .filter(|p| self.contains(p.x, p.y))
+            .map(|p| p.s)
+            .collect();
+        Some((*inside.first()?, *inside.last()?))
+    }
+}
+
+/// The crossing road of a junction at road point `at`: a straight level
+/// line at `angle` (rad, counter-clockwise from the road's heading) through
+/// it, as wide as the road there and with its speed limit, `arm_m` to each
+/// side, each arm stopped where it would leave `bounds` (min x, min y, max
+/// x, max y) or come within `clearance` of `road` again away from the
+/// crossing. Points every metre, `s` from the end on the right of the
+/// road.
+pub fn crossing_road(
+    road: &Route,
+    at: &RoutePoint,
+    angle: f64,
+    arm_m: f64,
+    bounds: [f64; 4],
+    clearance: f64,
+) -> Result<Route, String> {
+    let heading = at.heading + angle;
+    let (c, s) = (heading.cos(), heading.sin());
+    // Near the crossing the road is, by construction, close: skip it.
+    let near = (road.points[0].half_width + clearance) / angle.sin().abs() + 40.0;
+    let arm = |sign: f64| -> f64 {
+        let mut len = 0.0;
+        let mut hint = None;
+        let mut d = 1.0;
+        while d <= arm_m {
+            let (x, y) = (at.x + sign * d * c, at.y + sign * d * s);
+            if x < bounds[0] || y < bounds[1] || x > bounds[2] || y > bounds[3] {
+                break;
+            }
+            if d > near {
+                let pr = road.project_within(x, y, hint, 50, 200);
+                hint = Some(pr.index);
+                let p = road.points[pr.index];
+                if (p.x - x).hypot(p.y - y) < p.half_width + clearance {
+                    break;
+                }
+            }
+            len = d;
+            d += 1.0;
+        }
+        len
+    };
+    let (back, ahead) = (arm(-1.0), arm(1.0));
+    let shortest = back.min(ahead);
+    if shortest < 100.0 {
+        return Err(format!(
+            "the crossing road at s = {:.0} m has an arm of only {shortest:.0} m before the terrain's edge or the road itself (at least 100 m): move junction.s_m or change junction.angle_deg",
+            at.s
+        ));
+    }
+    let n = (back + ahead).round() as usize;
+    let points = (0..=n)
+        .map(|i| {
+            let d = i as f64 - back;
+            RoutePoint {
+                x: at.x + d * c,
+                y: at.y + d * s,
+                z: at.z,
+                s: i as f64,
+                heading,
+                speed_limit: at.speed_limit,
+                half_width: at.half_width,
+            }
+        })
+        .collect();
+    Ok(Route { points })
+}
+
+/// The box where two carriageways overlap: centre `at`, the road's
+/// direction `road_heading` with half width `road_half`, the crossing's
+/// `crossing_heading` with half width `crossing_half`. Returns the corners
+/// and the box's half extent along the crossing road.
+pub fn junction_box(
+    at: [f64; 2],
+    road_heading: f64,
+    road_half: f64,
+    crossing_heading: f64,
+    crossing_half: f64,
+) -> (Vec<[f64; 2]>, f64) {
+    let sin = (crossing_heading - road_heading).sin().abs().max(0.2);
+    let (a, b) = (crossing_half / sin, road_half / sin);
+    let (u, d) = (
+        [road_heading.cos(), road_heading.sin()],
+        [crossing_heading.cos(), crossing_heading.sin()],
+    );
+    let corner = |i: f64, j: f64| {
+        [
+            at[0] + i * a * u[0] + j * b * d[0],
+            at[1] + i * a * u[1] + j * b * d[1],
+        ]
+    };
+    (
+        vec![
+            corner(-1.0, -1.0),
+            corner(1.0, -1.0),
+            corner(1.0, 1.0),
+            corner(-1.0, 1.0),
+        ],
+        b,
+    )
+}
+
+/// How a machine ranks at a junction; a higher rank has the right of way.
+/// Compared field by field in this order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Rank {
+    /// On the road with priority.
+    pub priority_road: bool,
+    /// A haul truck (heavy), not a light vehicle.
+    pub heavy: bool,
+    /// Carrying a payload.
+    pub loaded: bool,
+}
+
+/// A machine approaching (or in) a junction box, along its lane.
+#[derive(Clone, Copy, Debug)]
+pub struct Approach {
+    /// Agent id (0 for the ego).
+    pub id: u32,
+    /// Its road (0 the route's, 1 the crossing).
+    pub road: usize,
+    /// Its rank.
+    pub rank: Rank,
+    /// From its front to the box (m); negative once its front is in.
+    pub dist: f64,
+    /// Length of the box along its lane (m).
+    pub box_len: f64,
+    /// Its length (m).
+    pub length: f64,
+    /// Speed (m/s).
+    pub v: f64,
+    /// Speed it drives at where free (m/s).
+    pub v_max: f64,
+    /// Acceleration it starts with (m/s^2).
+    pub accel: f64,
+    /// It has claimed the box: it is committed to cross.
+    pub claimed: bool,
+}
+
+/// Time to cover `d` from speed `v`, accelerating at `accel` up to
+/// `v_max`, then cruising (s).
+pub fn time_to_cover(d: f64, v: f64, v_max: f64, accel: f64) -> f64 {
+    if d <= 0.0 {
+        return 0.0;
+    }
+    let v_max = v_max.max(v).max(0.1);
+    let accel = accel.max(1e-3);
+    let d_acc = (v_max * v_max - v * v) / (2.0 * accel);
+    if d <= d_acc {
+        ((v * v + 2.0 * accel * d).sqrt() - v) / accel
+    } else {
+        (v_max - v) / accel + (d - d_acc) / v_max
+    }
+}
+
+impl Approach {
+    /// Its front is in the box and its rear not yet out.
+    pub fn in_box(&self) -> bool {
+        self.dist <= 0.0 && !self.past()
+    }
+
+    /// Its rear has left the box.
+    pub fn past(&self) -> bool {
+        self.dist <= -(self.box_len + self.length)
+    }
+
+    /// Time until its front reaches the box (s).
+    pub fn eta(&self) -> f64 {
+        time_to_cover(self.dist, self.v, self.v_max, self.accel)
+    }
+
+    /// Time until its rear leaves the box (s).
+    pub fn clear_time(&self) -> f64 {
+        time_to_cover(
+            self.dist + self.box_len + self.length,
+            self.v,
+            self.v_max,
+            self.accel,
+        )
+    }
+
+    /// Whether it gives way to `other` (the rules in the module's doc).
+    pub fn gives_way_to(&self, other: &Approach) -> bool {
+        if self.road == other.road {
+            return false;
+        }
+        other.rank > self.rank
+            || (other.rank == self.rank && (other.eta(), other.id) < (self.eta(), self.id))
+    }
+}
+
+/// Whether `me`, not yet committed, must wait short of the box: the id of
+/// a crossing machine that has claimed the box or is in it, or one it gives
+/// way to that would arrive before `me` had cleared the box with the
+/// margin.
+pub fn must_wait(me: &Approach, others: &[Approach]) -> Option<u32> {
+    others
+        .iter()
+        .filter(|o| o.road != me.road && !o.past())
+        .find(|o| {
+            o.claimed
+                || o.in_box()
+                || (me.gives_way_to(o) && o.eta() < me.clear_time() + YIELD_MARGIN_S)
+        })
+        .map(|o| o.id)
+}
+
+/// Whether `ego`, its front entering the box now, fails to yield: the id
+/// of a crossing machine with the right of way over it that is in the box,
+/// or that would reach the box before the ego had cleared it.
+pub fn failed_to_yield(ego: &Approach, others: &[Approach]) -> Option<u32> {
+    others
+        .iter()
+        .filter(|o| o.road != ego.road && !o.past() && o.rank > ego.rank)
+        .find(|o| o.in_box() || o.eta() < ego.clear_time())
+        .map(|o| o.id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TRUCK: Rank = Rank {
+        priority_road: false,
+        heavy: true,
+        loaded: false,
+    };
+
+    fn approach(id: u32, road: usize, rank: Rank, dist: f64, v: f64) -> Approach {
+        Approach {
+            id,
+            road,
+            rank,
+            dist,
+            box_len: 28.0,
+            length: 13.0,
+            v,
+            v_max: 10.0,
+            accel: 0.5,
+            claimed: false,
+        }
+    }
+
+    #[test]
+    fn time_to_cover_accelerates_then_cruises() {
+        // 0.5 a t^2 = 25 at 0.5 m/s^2: 10 s, reaching 5 m/s.
+        assert!((time_to_cover(25.0, 0.0, 10.0, 0.5) - 10.0).abs() < 1e-9);
+        // At top speed already: distance over speed.
+        assert!((time_to_cover(100.0, 10.0, 10.0, 0.5) - 10.0).abs() < 1e-9);
+        // 100 m from rest, top 5 m/s: 10 s to reach it over 25 m, 15 s for
+        // the other 75 m.
+        assert!((time_to_cover(100.0, 0.0, 5.0, 0.5) - 25.0).abs() < 1e-9);
+        assert_eq!(time_to_cover(-3.0, 2.0, 5.0, 0.5), 0.0);
+    }
+
+    #[test]
+    fn the_rules_rank_priority_road_then_weight_then_load_then_arrival() {
+        let light_priority = Rank {
+            priority_road: true,
+            heavy: false,
+            loaded: false,
+        };
+        let loaded = Rank {
+            loaded: true,
+            ..TRUCK
+        };
+        let light = Rank {
+            heavy: false,
+            ..TRUCK
+        };
+        assert!(light_priority > loaded, "the priority road comes first");
+        assert!(TRUCK > light, "a haul truck over a light vehicle");
+        assert!(loaded > TRUCK, "loaded over empty");
+        let a = approach(1, 0, TRUCK, 50.0, 8.0);
+        let b = approach(2, 1, TRUCK, 80.0, 8.0);
+        assert!(
+            b.gives_way_to(&a),
+            "equal ranks: the later arrival gives way"
+        );
+        assert!(!a.gives_way_to(&b));
+        let same_road = approach(3, 0, loaded, 10.0, 8.0);
+        assert!(
+            !a.gives_way_to(&same_road),
+            "lanes of one road never conflict"
+        );
+    }
+
+    #[test]
+    fn waits_for_a_machine_with_priority_until_the_gap_lets_it_clear_the_box() {
+        let me = approach(1, 0, TRUCK, 3.0, 0.0);
+        let priority = Rank {
+            priority_road: true,
+            ..TRUCK
+        };
+        // 28 m box + 13 m truck + 3 m from rest at 0.5 m/s^2: 13.3 s, plus
+        // the 3 s margin.
+        let need = me.clear_time() + YIELD_MARGIN_S;
+        assert!((me.clear_time() - (2.0 * 44.0 / 0.5f64).sqrt()).abs() < 1e-9);
+        let close = approach(7, 1, priority, 10.0 * (need - 1.0), 10.0);
+        assert_eq!(must_wait(&me, &[close]), Some(7));
+        let far = approach(7, 1, priority, 10.0 * (need + 1.0), 10.0);
+        assert_eq!(must_wait(&me, &[far]), None);
+        // A lower-ranked machine close by does not hold it, unless it has
+        // claimed the box or is in it.
+        let low = approach(
+            8,
+            1,
+            Rank {
+                heavy: false,
+                ..TRUCK
+            },
+            20.0,
+            10.0,
+        );
+        assert_eq!(must_wait(&me, &[low]), None);
+        assert_eq!(
+            must_wait(
+                &me,
+                &[Approach {
+                    claimed: true,
+                    ..low
+                }]
+            ),
+            Some(8)
+        );
+        assert_eq!(must_wait(&me, &[Approach { dist: -5.0, ..low }]), Some(8));
+        // Gone through: no longer in the way.
+        assert_eq!(
+            must_wait(
+                &me,
+                &[Approach {
+                    dist: -45.0,
+                    ..close
+                }]
+            ),
+            None
+        );
+    }
+
+    #[test]
+    fn entering_in_front_of_a_priority_machine_fails_to_yield() {
+        let ego = approach(0, 0, TRUCK, 0.0, 5.0);
+        let priority = Rank {
+            priority_road: true,
+            ..TRUCK
+        };
+        // The ego needs 41 m at 5 m/s and up: under 8.2 s.
+        let t = ego.clear_time();
+        assert!(t < 8.2 && t > 5.0, "{t}");
+        let coming = approach(4, 1, priority, 10.0 * (t - 1.0), 10.0);
+        assert_eq!(failed_to_yield(&ego, &[coming]), Some(4));
+        let later = approach(4, 1, priority, 10.0 * (t + 1.0), 10.0);
+        assert_eq!(failed_to_yield(&ego, &[later]), None);
+        // A lower-ranked machine close by is its to give way.
+        let low = approach(
+            5,
+            1,
+            Rank {
+                heavy: false,
+                ..TRUCK
+            },
+            5.0,
+            10.0,
+        );
+        assert_eq!(failed_to_yield(&ego, &[low]), None);
+    }
+
+    #[test]
+    fn the_box_is_where_the_carriageways_overlap() {
+        let (ring, half) = junction_box([0.0, 0.0], 0.0, 14.0, std::f64::consts::FRAC_PI_2, 12.0);
+        assert!((half - 14.0).abs() < 1e-9);
+        let xs: Vec<f64> = ring.iter().map(|p| p[0]).collect();
+        let ys: Vec<f64> = ring.iter().map(|p| p[1]).collect();
+        let span = |v: &[f64]| {
+            v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        assert!(
+            (span(&xs) - 24.0).abs() < 1e-9,
+            "along the road: the crossing's width"
+        );
+        assert!((span(&ys) - 28.0).abs() < 1e-9, "across: the road's width");
+    }
+}

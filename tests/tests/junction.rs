@@ -1,0 +1,107 @@
+//! A crossroads as a user meets it (`haul-road-junction`: the crossing
+//! road has the right of way, and one of its machines is timed to arrive
+//! with the ego): the expert gives way and scores 100, the route follower,
+//! which does not look, runs into the junction ahead of that machine and
+//! is charged for failing to yield. The log carries the junction in the
+//! route and the crossing road's machines in the ground truth.
+
+use std::path::Path;
+use std::time::Duration;
+
+use mineloop_protocol::v1;
+use mineloop_tests::{Run, infraction_kinds, score_log};
+
+fn events(log: &Path) -> Vec<v1::EpisodeEvent> {
+    mineloop_recorder::read_messages(log)
+        .expect("log")
+        .iter()
+        .filter(|m| m.topic == "/sim/events")
+        .map(|m| mineloop_protocol::decode(&m.data).expect("event"))
+        .collect()
+}
+
+#[test]
+fn the_expert_gives_way_at_the_junction_and_the_route_follower_fails_to_yield() {
+    let mut run = Run::start(
+        "junction-expert",
+        &[
+            "--scenario",
+            "haul-road-junction",
+            "--policy",
+            "expert",
+            "--no-lidar",
+        ],
+    );
+    let report = run.finish(Duration::from_secs(300));
+    assert!(
+        report.contains("termination       route_completed"),
+        "{report}"
+    );
+    let s = score_log(&run.log);
+    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    assert!(
+        events(&run.log)
+            .iter()
+            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+    );
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    // The route names the junction and who gives way there.
+    let route: v1::Route = messages
+        .iter()
+        .find(|m| m.topic == "/sim/route")
+        .map(|m| mineloop_protocol::decode(&m.data).expect("route"))
+        .expect("a route");
+    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
+    let j = &route.junctions[0];
+    assert!(j.give_way && j.id == "junction-1", "{j:?}");
+    assert!(j.s_entry > 200.0 && j.s_exit - j.s_entry > 25.0, "{j:?}");
+    // The crossing road's machines are in the ground truth, and the ego
+    // stood at the line while one went through the box: its speed fell to
+    // a stop short of the box, with a crossing machine then in the box.
+    let crossing_seen = messages
+        .iter()
+        .filter(|m| m.topic == "/gt/agents")
+        .any(|m| {
+            let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
+            a.agents.iter().any(|a| a.lane.starts_with("crossing-"))
+        });
+    assert!(crossing_seen, "no crossing-road machine in gt/agents");
+    let stopped_short = messages
+        .iter()
+        .filter(|m| m.topic == "/sim/navigation")
+        .zip(messages.iter().filter(|m| m.topic == "/sim/ego"))
+        .any(|(n, e)| {
+            let n: v1::NavigationCommand = mineloop_protocol::decode(&n.data).expect("nav");
+            let e: v1::EgoState = mineloop_protocol::decode(&e.data).expect("ego");
+            e.speed < 0.3 && n.progress_m > j.s_entry - 40.0 && n.progress_m < j.s_entry
+        });
+    assert!(
+        stopped_short,
+        "the expert never stood at the junction's line"
+    );
+
+    // The route follower drives through at its cruise speed.
+    let mut run = Run::start(
+        "junction-follower",
+        &["--scenario", "haul-road-junction", "--no-lidar"],
+    );
+    run.finish(Duration::from_secs(300));
+    let failed: Vec<v1::EpisodeEvent> = events(&run.log)
+        .into_iter()
+        .filter(|e| e.kind() == v1::EventKind::FailedToYield)
+        .collect();
+    assert_eq!(failed.len(), 1, "{failed:?}");
+    let e = &failed[0];
+    assert!(e.agent_id > 0, "{e:?}");
+    assert!(
+        e.subject == "haul-truck" || e.subject == "light-vehicle",
+        "{e:?}"
+    );
+    assert!(e.detail.contains("junction-1"), "{e:?}");
+    let s = score_log(&run.log);
+    assert!(
+        infraction_kinds(&s).contains(&"failed-to-yield".into()),
+        "{s}"
+    );
+    assert!(s["driving_score"].as_f64().expect("ds") <= 70.0, "{s}");
+}
