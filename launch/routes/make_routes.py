@@ -45,14 +45,15 @@ TASKS = {
                          same_direction_per_km=0.0, time_limit_s=260.0),
     # Cross a junction on a level road: a crossing haul road with traffic
     # both ways (one machine timed to arrive with the ego). Who has the
-    # right of way alternates route by route (see PRIORITIES).
+    # right of way changes route by route (see PRIORITIES).
     "intersection": dict(base="haul-road-junction", oncoming_per_km=1.5,
                          same_direction_per_km=0.0, crossing_per_km=2.0, junction_at=0.5,
                          time_limit_s=240.0),
 }
-# Per route of a task, by its number within the task and weather (k = 0,
-# 1, ...): the give-way junction (the crossing road has priority) first.
-PRIORITIES = {"intersection": ["crossing", "haul-road"]}
+# Who has the right of way at a task's junction, by route seed: the
+# crossing road (the ego gives way), the ego's road, or neither (the
+# machines' ranks decide), in turn.
+PRIORITIES = {"intersection": ["crossing", "haul-road", "none"]}
 # Rain also wets the road (lower tyre friction).
 WEATHERS = {"clear": {}, "dust:0.6": {}, "fog:0.5": {}, "rain:0.6": {"road_condition": "wet"},
             "night:1.0": {}}
@@ -81,7 +82,7 @@ def main():
                                   base=spec["base"], seed=seed, weather=weather)
                     fields.update({k2: v for k2, v in spec.items() if k2 != "base"})
                     if task in PRIORITIES:
-                        fields["junction_priority"] = PRIORITIES[task][k % len(PRIORITIES[task])]
+                        fields["junction_priority"] = PRIORITIES[task][seed % len(PRIORITIES[task])]
                     fields.update(extra)
                     out.append("[[route]]")
                     out += [f"{k2} = {value(v)}" for k2, v in fields.items()]

@@ -14,7 +14,9 @@
 //! benchmark. It is a policy process like any other: only the node's
 //! subscription to `gt/agents` (see `Policy::privileged`) sets it apart.
 
-use mineloop_protocol::v1::{AgentKind, AgentState, AgentStates, Control, Route, RouteJunction};
+use mineloop_protocol::v1::{
+    AgentKind, AgentState, AgentStates, Control, EgoState, Route, RouteJunction,
+};
 
 use crate::controller::{ControllerConfig, TrajectoryController, TrajectoryPoint};
 use crate::{Observation, Policy};
@@ -76,9 +78,64 @@ const JUNCTION_MARGIN_S: f64 = 4.0;
 /// speed (m/s) at most: a machine standing at its line may go.
 const CROSSING_ACCEL: f64 = 0.6;
 const CROSSING_TOP_SPEED: f64 = 10.0;
-/// A crossing machine is committed to the box (will not stop short of it)
-/// within its braking distance at this deceleration plus a margin.
-const CROSSING_DECEL: f64 = 1.0;
+/// A crossing haul truck is committed to the box (will not stop short of
+/// it) within its braking distance at this deceleration (the simulator's
+/// comfortable value).
+const CROSSING_DECEL: f64 = 1.5;
+
+/// Light vehicles speed up and brake harder than haul trucks (the
+/// simulator's IDM values, m/s^2).
+const LIGHT_VEHICLE_ACCEL: f64 = 1.5;
+const LIGHT_VEHICLE_DECEL: f64 = 2.5;
+
+/// The distances along the line from `p` at heading `yaw` where it enters
+/// and leaves junction `j`'s box (negative behind `p`), or `None` where the
+/// line misses it: the box's corners `ring` clipped as a convex polygon, or
+/// (a route without them) the box's centre and half length along the
+/// crossing road.
+fn box_span(ring: &[(f64, f64)], j: &RouteJunction, p: (f64, f64), yaw: f64) -> Option<(f64, f64)> {
+    let u = (yaw.cos(), yaw.sin());
+    if ring.len() < 3 {
+        let c = j.centre.unwrap_or_default();
+        let along = (c.x - p.0) * u.0 + (c.y - p.1) * u.1;
+        let lateral = (-(c.x - p.0) * u.1 + (c.y - p.1) * u.0).abs();
+        return (lateral < 20.0).then_some((
+            along - j.crossing_half_length,
+            along + j.crossing_half_length,
+        ));
+    }
+    let n = ring.len();
+    let area: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (ring[i], ring[(i + 1) % n]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum();
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for i in 0..n {
+        let (a, b) = (ring[i], ring[(i + 1) % n]);
+        // Outward normal of the edge.
+        let (mut nx, mut ny) = (b.1 - a.1, a.0 - b.0);
+        if area < 0.0 {
+            (nx, ny) = (-nx, -ny);
+        }
+        let outside = nx * (p.0 - a.0) + ny * (p.1 - a.1);
+        let rate = nx * u.0 + ny * u.1;
+        if rate.abs() < 1e-12 {
+            if outside > 0.0 {
+                return None;
+            }
+            continue;
+        }
+        let t = -outside / rate;
+        if rate < 0.0 {
+            t0 = t0.max(t);
+        } else {
+            t1 = t1.min(t);
+        }
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
 
 /// Time to cover `d` from speed `v`, accelerating at `accel` up to `v_max`
 /// then cruising (s).
@@ -349,51 +406,59 @@ impl Expert {
 
     /// Whether to wait short of junction `j`, the ego's front `dist` from
     /// its box at speed `v`: a crossing machine is in the box or committed
-    /// to it, or (where the ego gives way) would arrive before the ego had
-    /// cleared the box with the margin.
-    fn wait_at(
-        &self,
-        j: &RouteJunction,
-        dist: f64,
-        v: f64,
-        mass_kg: f64,
-        agents: &[AgentState],
-    ) -> bool {
-        let centre = j.centre.unwrap_or_default();
+    /// to it (it could not stop short of it braking comfortably), or one
+    /// with the right of way over the ego (all of them where the ego's road
+    /// gives way; at an uncontrolled junction, those that outrank it or
+    /// arrive first at equal rank) would arrive before the ego had cleared
+    /// the box with the margin.
+    fn wait_at(&self, j: &RouteJunction, dist: f64, ego: &EgoState, agents: &[AgentState]) -> bool {
+        let v = ego.speed.max(0.0);
         let limit = self.points[self.index_at(j.s_entry)].limit;
         let box_len = j.s_exit - j.s_entry;
-        let accel = (JUNCTION_ACCEL_KG / mass_kg.max(1.0)).clamp(0.2, 0.8);
+        let accel = (JUNCTION_ACCEL_KG / ego.mass_kg.max(1.0)).clamp(0.2, 0.8);
         let t_clear = time_to_cover(dist + box_len + EGO_LENGTH_M, v, limit, accel);
-        let (cx, sx) = (j.crossing_heading.cos(), j.crossing_heading.sin());
+        let t_arrive = time_to_cover(dist, v, limit, accel);
+        // (heavy, loaded): the ego is a haul truck.
+        let ego_rank = (true, ego.payload_kg > 0.0);
+        let ring: Vec<(f64, f64)> = j.corners.iter().map(|c| (c.x, c.y)).collect();
         agents.iter().any(|a| {
             let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
-            if !matches!(kind, AgentKind::HaulTruck | AgentKind::LightVehicle) {
-                return false;
-            }
+            let (accel, decel) = match kind {
+                AgentKind::HaulTruck => (CROSSING_ACCEL, CROSSING_DECEL),
+                AgentKind::LightVehicle => (LIGHT_VEHICLE_ACCEL, LIGHT_VEHICLE_DECEL),
+                _ => return false,
+            };
             let (Some(pose), Some(size)) = (a.pose.as_ref(), a.size) else {
                 return false;
             };
             let p = pose.position.unwrap_or_default();
             let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
-            // On the crossing road: heading along it, close to its line.
-            let (dx, dy) = (centre.x - p.x, centre.y - p.y);
-            if (yaw - j.crossing_heading).cos().abs() < 0.9 || (-sx * dx + cx * dy).abs() > 20.0 {
+            // On the crossing road: heading along it.
+            if (yaw - j.crossing_heading).cos().abs() < 0.9 {
                 return false;
             }
-            let to_centre = dx * yaw.cos() + dy * yaw.sin();
+            // Where its path along its heading enters and leaves the box.
+            let Some((t_in, t_out)) = box_span(&ring, j, (p.x, p.y), yaw) else {
+                return false;
+            };
             let half = size.x / 2.0;
-            let d_in = to_centre - j.crossing_half_length - half;
-            if to_centre + j.crossing_half_length + half <= 0.0 {
+            let d_in = t_in - half;
+            if t_out + half <= 0.0 {
                 return false; // through
             }
             let speed = a.speed.max(0.0);
-            let committed = d_in <= speed * speed / (2.0 * CROSSING_DECEL) + 5.0 && speed > 0.5;
+            let committed = speed > 0.5 && d_in <= speed * speed / (2.0 * decel);
             if d_in <= 0.0 || committed {
                 return true;
             }
-            j.give_way
-                && time_to_cover(d_in, speed, CROSSING_TOP_SPEED.max(speed), CROSSING_ACCEL)
-                    < t_clear + JUNCTION_MARGIN_S
+            let eta = time_to_cover(d_in, speed, CROSSING_TOP_SPEED.max(speed), accel);
+            let has_way = if j.uncontrolled {
+                let rank = (kind == AgentKind::HaulTruck, a.loaded);
+                rank > ego_rank || (rank == ego_rank && eta < t_arrive)
+            } else {
+                j.give_way
+            };
+            has_way && eta < t_clear + JUNCTION_MARGIN_S
         })
     }
 
@@ -532,14 +597,14 @@ impl Policy for Expert {
             };
             stops.push((rear - gap - ego_front, v_lead));
         }
-        // Junctions ahead: a stop at the line while it must wait; none once
-        // its front is at the box (it then clears it).
+        // Junctions ahead: a stop at the line while it must wait, checked
+        // until its front is in the box (it then clears it).
         for j in &self.junctions {
             let dist = j.s_entry - (ego_s + ego_front);
-            if !(JUNCTION_STOP_M - 1.0..=TRAJECTORY_M + 60.0).contains(&dist) {
+            if dist <= 0.0 || dist > TRAJECTORY_M + 60.0 {
                 continue;
             }
-            if self.wait_at(j, dist, v, ego.mass_kg, all_agents) {
+            if self.wait_at(j, dist, ego, all_agents) {
                 stops.push((j.s_entry - JUNCTION_STOP_M - ego_front, 0.0));
             }
         }
@@ -740,6 +805,10 @@ mod tests {
             }),
             crossing_heading: std::f64::consts::FRAC_PI_2,
             crossing_half_length: 14.0,
+            corners: [(200.0, -14.0), (228.0, -14.0), (228.0, 14.0), (200.0, 14.0)]
+                .map(|(x, y)| fg::Point3 { x, y, z: 0.0 })
+                .to_vec(),
+            uncontrolled: false,
         });
         let mut e = Expert::default();
         e.reset(&route);
@@ -792,6 +861,76 @@ mod tests {
         let (mut e, close) = junction_case(false, 40.0);
         let c = e.act(&obs(180.0, 3.0, vec![close]));
         assert!(c.brake > 0.0 && c.throttle == 0.0, "waits for it: {c:?}");
+    }
+
+    #[test]
+    fn at_an_uncontrolled_junction_it_gives_way_to_a_loaded_truck_not_to_a_light_vehicle() {
+        let uncontrolled = |e: &mut Expert| {
+            for j in &mut e.junctions {
+                j.uncontrolled = true;
+            }
+        };
+        // The empty ego gives way to a loaded haul truck.
+        let (mut e, mut loaded) = junction_case(false, 100.0);
+        uncontrolled(&mut e);
+        loaded.loaded = true;
+        let c = e.act(&obs(180.0, 3.0, vec![loaded]));
+        assert!(c.brake > 0.0 && c.throttle == 0.0, "gives way: {c:?}");
+        // A light vehicle gives way to it.
+        let (mut e, mut light) = junction_case(false, 100.0);
+        uncontrolled(&mut e);
+        light.kind = AgentKind::LightVehicle as i32;
+        light.size = Some(fg::Vector3 {
+            x: 5.5,
+            y: 2.2,
+            z: 2.0,
+        });
+        let c = e.act(&obs(180.0, 3.0, vec![light]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "keeps going: {c:?}");
+        // An empty truck, as the ego: the first to arrive goes. The ego is
+        // 10 m out, the truck 80 m: the ego first.
+        let (mut e, empty) = junction_case(false, 100.0);
+        uncontrolled(&mut e);
+        let c = e.act(&obs(180.0, 3.0, vec![empty]));
+        assert!(c.throttle > 0.0, "arrives first: {c:?}");
+    }
+
+    #[test]
+    fn the_box_is_clipped_along_a_machines_own_line_at_an_angled_junction() {
+        // A box at 60 degrees: a lane 7 m off the crossing's centreline
+        // meets it 7 cot(60) = 4.0 m earlier or later than the centreline.
+        let theta = std::f64::consts::FRAC_PI_3;
+        let (ring, _) = {
+            let (a, b) = (14.0 / theta.sin(), 14.0 / theta.sin());
+            let (u, d) = ((1.0, 0.0), (theta.cos(), theta.sin()));
+            let c = |i: f64, k: f64| (i * a * u.0 + k * b * d.0, i * a * u.1 + k * b * d.1);
+            (
+                vec![c(-1.0, -1.0), c(1.0, -1.0), c(1.0, 1.0), c(-1.0, 1.0)],
+                (),
+            )
+        };
+        let j = RouteJunction {
+            crossing_heading: theta,
+            ..Default::default()
+        };
+        // Down the crossing road (heading theta + pi), 7 m to its side.
+        let yaw = theta + std::f64::consts::PI;
+        let (d, n) = ((theta.cos(), theta.sin()), (-theta.sin(), theta.cos()));
+        let on_line = |off: f64| (100.0 * d.0 + off * n.0, 100.0 * d.1 + off * n.1);
+        let centre = box_span(&ring, &j, on_line(0.0), yaw).expect("through");
+        let side = box_span(&ring, &j, on_line(7.0), yaw).expect("through");
+        assert!(
+            (centre.0 - (100.0 - 14.0 / theta.sin())).abs() < 1e-9,
+            "{centre:?}"
+        );
+        let shift = 7.0 * theta.cos() / theta.sin();
+        assert!(
+            ((side.0 - centre.0).abs() - shift).abs() < 1e-9,
+            "{side:?} {centre:?}"
+        );
+        assert!(((side.1 - side.0) - (centre.1 - centre.0)).abs() < 1e-9);
+        // A line beside the box misses it.
+        assert!(box_span(&ring, &j, on_line(60.0), yaw).is_none());
     }
 
     #[test]

@@ -2,10 +2,11 @@
 //! where the two carriageways overlap, where every lane enters and leaves
 //! it, and the right-of-way rules of the machines crossing it.
 //!
-//! Right of way, in order: the road without priority gives way to the one
-//! with it; then a light vehicle to a haul truck; then an empty truck to a
-//! loaded one; then the later arrival to the earlier one. Lanes of the same
-//! road never conflict (traffic goes straight through). A machine that
+//! Right of way: the road without priority gives way to the one with it.
+//! Where neither road has priority, a light vehicle gives way to a haul
+//! truck, then an empty truck to a loaded one, then the later arrival to
+//! the earlier one. Lanes of the same road never conflict (traffic goes
+//! straight through). A machine that
 //! gives way waits at a stop line short of the box until every machine it
 //! gives way to would reach the box only after it has cleared it, with a
 //! margin; and nobody enters a box that a crossing machine has claimed
@@ -47,8 +48,9 @@ pub struct Junction {
     pub crossing_heading: f64,
     /// Half the box's extent along the crossing road (m).
     pub half_along_crossing: f64,
-    /// The road with the right of way (0 the route's, 1 the crossing).
-    pub priority_road: usize,
+    /// The road with the right of way (0 the route's, 1 the crossing);
+    /// `None` where neither has it.
+    pub priority_road: Option<usize>,
     /// The crossing road's centreline; `half_width` is half its
     /// carriageway.
     pub crossing: Route,

@@ -93,6 +93,10 @@ pub struct Scenario {
     /// Static obstacles on the road (rocks, a broken-down truck).
     #[serde(default)]
     pub obstacle: Vec<ObstacleSpec>,
+    /// Stockpiles of broken rock beside the road: they hide what is behind
+    /// them from the LiDARs and cameras.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub stockpile: Vec<StockpileSpec>,
     /// Temporary work zones closing the ego's lane, marked with cones.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub work_zone: Vec<WorkZoneSpec>,
@@ -213,6 +217,37 @@ pub struct ObstacleSpec {
     pub lateral_m: f64,
 }
 
+/// A stockpile: a cone of broken rock at its angle of repose (37 degrees),
+/// flat-topped, standing on the ground beside the road. Trucks keep out of
+/// it (a no-go region), and it hides what is behind it.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct StockpileSpec {
+    /// Road distance of its centre from the route start (m).
+    pub s_m: f64,
+    /// Offset of its centre from the road's centreline, positive to the
+    /// left of travel (m); its foot must clear the road's berm.
+    pub lateral_m: f64,
+    /// Radius of its foot (m).
+    #[serde(default = "default_stockpile_radius")]
+    pub radius_m: f64,
+    /// Height above the ground at its centre (m).
+    #[serde(default = "default_stockpile_height")]
+    pub height_m: f64,
+}
+
+fn default_stockpile_radius() -> f64 {
+    16.0
+}
+
+fn default_stockpile_height() -> f64 {
+    9.0
+}
+
+/// The slope of a stockpile's flanks: broken rock's angle of repose, about
+/// 37 degrees.
+pub const REPOSE_SLOPE: f64 = 0.7536;
+
 /// A temporary work zone: the ego's lane closed over a stretch of road,
 /// marked by a taper of cones across the lane ahead of it, a line of cones
 /// along the road's centreline beside it and a taper back out; traffic in
@@ -275,13 +310,18 @@ pub enum JunctionPriority {
     /// The crossing road: the ego gives way (a give-way sign on its
     /// approach).
     Crossing,
+    /// Neither: the machines' own ranks decide (a light vehicle gives way
+    /// to a haul truck, an empty truck to a loaded one, then the later
+    /// arrival).
+    None,
 }
 
 /// `[junction]`: a crossroads on a generated road. A straight two-lane haul
 /// road as wide as the route's crosses it on the level, with berms along
 /// both; its traffic drives straight through. Who gives way: the road
-/// without priority to the one with it, then light vehicles to haul trucks,
-/// then empty trucks to loaded ones, then the later arrival.
+/// without priority to the one with it; at a junction without priority
+/// (`priority = "none"`), light vehicles to haul trucks, then empty trucks
+/// to loaded ones, then the later arrival.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct JunctionSpec {
@@ -759,6 +799,43 @@ impl Scenario {
                         "must leave the zone and its tapers on the road, 20 m from its ends ({:.0} to {:.0} m)",
                         room.start(),
                         room.end()
+                    ),
+                ));
+            }
+        }
+        for (i, p) in self.stockpile.iter().enumerate() {
+            let f = |name: &str| format!("stockpile[{i}].{name}");
+            if self.map.is_some() {
+                return Err(bad(
+                    "stockpile",
+                    "is for generated roads; shape stockpiles into the map's DEM",
+                ));
+            }
+            if !(p.s_m.is_finite() && (0.0..=self.road.length_m).contains(&p.s_m)) {
+                return Err(bad(
+                    &f("s_m"),
+                    "must lie along the road (0 to road.length_m)",
+                ));
+            }
+            if !(p.radius_m.is_finite() && (4.0..=60.0).contains(&p.radius_m)) {
+                return Err(bad(&f("radius_m"), "must be between 4 and 60 m"));
+            }
+            let tallest = 0.95 * p.radius_m * REPOSE_SLOPE;
+            if !(p.height_m.is_finite() && p.height_m >= 1.0 && p.height_m <= tallest) {
+                return Err(bad(
+                    &f("height_m"),
+                    &format!(
+                        "must be between 1 m and {tallest:.1} m (a {:.0} m foot at the angle of repose)",
+                        p.radius_m
+                    ),
+                ));
+            }
+            let clear = crate::world::road_reach(self.road.half_width_m) + p.radius_m;
+            if !(p.lateral_m.is_finite() && p.lateral_m.abs() >= clear) {
+                return Err(bad(
+                    &f("lateral_m"),
+                    &format!(
+                        "must put its foot clear of the road and its berm (|lateral_m| >= {clear:.1} m)"
                     ),
                 ));
             }

@@ -324,10 +324,16 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
                     id: j.id.clone(),
                     s_entry: c.entry_s,
                     s_exit: c.exit_s,
-                    give_way: j.priority_road != 0,
+                    give_way: j.priority_road == Some(1),
                     centre: Some(point(j.centre[0], j.centre[1], j.centre[2])),
                     crossing_heading: j.crossing_heading,
                     crossing_half_length: j.half_along_crossing,
+                    corners: j
+                        .ring
+                        .iter()
+                        .map(|c| point(c[0], c[1], j.centre[2]))
+                        .collect(),
+                    uncontrolled: j.priority_road.is_none(),
                 })
             })
             .collect(),

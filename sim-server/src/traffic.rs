@@ -294,6 +294,18 @@ pub struct Traffic {
     /// Road friction over the dry value: drivers brake more gently and
     /// keep longer gaps on a slippery road.
     grip_ratio: f64,
+    /// Engine time (s).
+    clock: f64,
+    /// Per agent id, when a machine that left a crossing road's lane may
+    /// come back (engine time): a seeded exponential wait, so that the
+    /// crossing traffic's gaps are random rather than the same cycle
+    /// repeated (its machines recirculate).
+    hold_until: std::collections::HashMap<u32, f64>,
+    /// Mean of that wait (s): the mean gap between machines at the lane's
+    /// limit.
+    crossing_gap_s: f64,
+    /// Draws the waits.
+    rng: ChaCha8Rng,
 }
 
 /// The lane pose at distance `s`: position, heading, grade.
@@ -537,6 +549,15 @@ impl Traffic {
                     .grip(crate::world::Surface::Road)
                     .0 as f64,
             agents,
+            clock: 0.0,
+            hold_until: Default::default(),
+            crossing_gap_s: if t.crossing_per_km > 0.0 {
+                1000.0 / t.crossing_per_km / (scn.road.speed_limit_kmh / 3.6)
+            } else {
+                0.0
+            },
+            // A stream of its own: the spawn's draws are unchanged.
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6372_6f73_7369_6e67),
         };
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
         for a in &traffic.agents {
@@ -558,7 +579,13 @@ impl Traffic {
                 // The ego moves well under a metre per physics step.
                 let pr = lane.path.project_within(ego.x, ego.y, *hint, 4, 8);
                 *hint = Some(pr.index);
-                overlaps(lane, &pr, ego.width_m).then_some(EgoInLane {
+                // Across a crossing road's lane, the ego spans its length.
+                let across = if lane.road == 0 {
+                    ego.width_m
+                } else {
+                    ego.length_m
+                };
+                overlaps(lane, &pr, across).then_some(EgoInLane {
                     s: pr.s,
                     speed: ego.speed,
                 })
@@ -649,7 +676,12 @@ impl Traffic {
                     // the road near the ego (in its sensors, in its path).
                     let entry = lane.path.at(0.0);
                     let out_of_sight = (entry.x - ego.x).hypot(entry.y - ego.y) > ENTRY_SIGHT_M;
-                    if front.is_none_or(|(rear, _)| clear(rear))
+                    let held = self
+                        .hold_until
+                        .get(&agent.id)
+                        .is_some_and(|&t| self.clock < t);
+                    if !held
+                        && front.is_none_or(|(rear, _)| clear(rear))
                         && blockers
                             .iter()
                             .all(|&(rear, _)| clear(rear) || rear < -margin)
@@ -710,6 +742,11 @@ impl Traffic {
                     // Leave the road; re-enter at the start when clear.
                     a.activity = Activity::Waiting;
                     a.claim = None;
+                    if lane.road != 0 {
+                        let draw: f64 = self.rng.random_range(1e-6..1.0);
+                        self.hold_until
+                            .insert(a.id, self.clock - draw.ln() * self.crossing_gap_s);
+                    }
                     a.v = 0.0;
                     a.a = 0.0;
                     sync_body(physics, a, ego, false);
@@ -726,6 +763,7 @@ impl Traffic {
             }
         }
         self.lane_obstacles = obstacles;
+        self.clock += dt;
     }
 
     /// Every machine at each junction, as its right-of-way rules see them:
@@ -749,7 +787,7 @@ impl Traffic {
                             id: a.id,
                             road: c.road,
                             rank: Rank {
-                                priority_road: c.road == junction.priority_road,
+                                priority_road: junction.priority_road == Some(c.road),
                                 heavy: a.kind == MachineKind::HaulTruck,
                                 loaded: a.loaded,
                             },
@@ -773,7 +811,7 @@ impl Traffic {
                         id: 0,
                         road: 0,
                         rank: Rank {
-                            priority_road: junction.priority_road == 0,
+                            priority_road: junction.priority_road == Some(0),
                             heavy: true,
                             loaded: ego.loaded,
                         },
@@ -809,7 +847,7 @@ impl Traffic {
     ) -> Option<(f64, f64)> {
         let agent = &self.agents[i];
         let front_s = agent.s + spec.length_m / 2.0;
-        let (j, c) = world
+        let ahead = world
             .junctions
             .iter()
             .enumerate()
@@ -819,12 +857,14 @@ impl Traffic {
                     .iter()
                     .find(|c| c.lane == lane_ix && c.exit_s + spec.length_m > front_s)?;
                 Some((j, *c))
-            })?;
+            });
+        let Some((j, c)) = ahead else {
+            // Through every junction of its lane: nothing claimed.
+            self.agents[i].claim = None;
+            return None;
+        };
         let me = approaches[j].iter().find(|a| a.id == agent.id)?;
         if agent.claim == Some(j) {
-            if me.past() {
-                self.agents[i].claim = None;
-            }
             return None;
         }
         if me.dist <= 0.0 {
@@ -1282,7 +1322,11 @@ mod tests {
     #[test]
     fn dense_junction_traffic_takes_turns_and_never_meets_in_the_box() {
         use crate::scenario::JunctionPriority;
-        for priority in [JunctionPriority::HaulRoad, JunctionPriority::Crossing] {
+        for priority in [
+            JunctionPriority::HaulRoad,
+            JunctionPriority::Crossing,
+            JunctionPriority::None,
+        ] {
             let mut sim = Simulation::new(junction_scenario(priority), 3).expect("world");
             let n = sim.traffic.agents.len();
             assert!(n >= 8, "{n} agents");

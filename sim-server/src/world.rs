@@ -463,6 +463,90 @@ impl ValueNoise {
     }
 }
 
+/// How far from the centreline a road of half width `half_width` reaches:
+/// its carriageway, shoulder and berm (m).
+pub fn road_reach(half_width: f64) -> f64 {
+    half_width + SHOULDER_M + 2.0 * BERM_HALF_BASE_M
+}
+
+/// Heaps the scenario's stockpiles onto the terrain (`Surface::Berm`, loose
+/// rock) and returns their no-go regions (`stockpile-1`, ...). Each stands
+/// on the lowest ground under its foot. One whose foot reaches a junction's
+/// crossing road (`crossing`) is an error.
+fn add_stockpiles(
+    heights: &mut [f32],
+    surface: &mut [Surface],
+    grid: (usize, f64, f64, f64),
+    road: &Route,
+    crossing: Option<&Route>,
+    scn: &Scenario,
+) -> Result<Vec<Region>, String> {
+    let (n, res, x0, y0) = grid;
+    let mut out = Vec::new();
+    for (k, p) in scn.stockpile.iter().enumerate() {
+        let at = road.at(p.s_m);
+        let [cx, cy] = at.beside(p.lateral_m);
+        let r = p.radius_m;
+        if let Some(x) = crossing {
+            let pr = x.project(cx, cy, None);
+            let q = x.points[pr.index];
+            if (q.x - cx).hypot(q.y - cy) < road_reach(q.half_width) + r {
+                return Err(format!(
+                    "stockpile[{k}] at s_m = {}, lateral_m = {} stands on the junction's crossing road",
+                    p.s_m, p.lateral_m
+                ));
+            }
+        }
+        let cells = |c: f64, o: f64| {
+            let lo = (((c - r - o) / res).floor().max(0.0)) as usize;
+            let hi = ((((c + r - o) / res).ceil()) as usize).min(n - 1);
+            lo..=hi
+        };
+        let (xs, ys) = (cells(cx, x0), cells(cy, y0));
+        let mut base = f64::INFINITY;
+        for iy in ys.clone() {
+            for ix in xs.clone() {
+                let (wx, wy) = (x0 + ix as f64 * res, y0 + iy as f64 * res);
+                if (wx - cx).hypot(wy - cy) <= r {
+                    base = base.min(f64::from(heights[iy * n + ix]));
+                }
+            }
+        }
+        if !base.is_finite() {
+            continue;
+        }
+        for iy in ys {
+            for ix in xs.clone() {
+                let (wx, wy) = (x0 + ix as f64 * res, y0 + iy as f64 * res);
+                let d = (wx - cx).hypot(wy - cy);
+                if d > r {
+                    continue;
+                }
+                let h = base + p.height_m.min((r - d) * crate::scenario::REPOSE_SLOPE);
+                let c = iy * n + ix;
+                if h > f64::from(heights[c]) {
+                    heights[c] = h as f32;
+                    surface[c] = Surface::Berm;
+                }
+            }
+        }
+        out.push(Region {
+            id: format!("stockpile-{}", k + 1),
+            kind: RegionKind::NoGo,
+            rings: vec![
+                (0..32)
+                    .map(|i| {
+                        let a = std::f64::consts::TAU * f64::from(i) / 32.0;
+                        [cx + r * a.cos(), cy + r * a.sin()]
+                    })
+                    .collect(),
+            ],
+            speed_limit_kmh: None,
+        });
+    }
+    Ok(out)
+}
+
 /// Grade above which the road counts as a ramp (its speed limit applies).
 pub const RAMP_GRADE: f64 = 0.03;
 
@@ -724,24 +808,37 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             main
         }
     };
-    let (heights, surface): (Vec<f32>, Vec<Surface>) = (0..n * n)
+    let (mut heights, mut surface): (Vec<f32>, Vec<Surface>) = (0..n * n)
         .map(|c| {
             let (h, s) = with_crossing(c);
             (h as f32, s)
         })
         .unzip();
-    // The route's berms stop where the crossing road passes.
-    let berm_gaps: Vec<(f64, f64)> = crossing
-        .iter()
-        .map(|x| {
-            let j = route.at(scn.junction.as_ref().map_or(0.0, |j| j.s_m));
-            let sin = (x.points[0].heading - j.heading).sin().abs().max(0.2);
-            let cot = (1.0 - sin * sin).sqrt() / sin;
-            let g = (x.points[0].half_width + SHOULDER_M) / sin
-                + cot * (road.half_width_m + SHOULDER_M + 2.0 * BERM_HALF_BASE_M);
-            (j.s - g, j.s + g)
-        })
-        .collect();
+    let stockpiles = add_stockpiles(
+        &mut heights,
+        &mut surface,
+        (n, res, x0, y0),
+        route,
+        crossing.as_ref(),
+        scn,
+    )
+    .map_err(err)?;
+    // The route's berms stop where the crossing road's flat passes, on
+    // each side (at an angle, the two sides' gaps are shifted along).
+    let mut berm_gaps: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
+    if let (Some(x), Some(j)) = (&crossing, &scn.junction) {
+        let at = route.at(j.s_m);
+        let theta = x.points[0].heading - at.heading;
+        let (sin, cos) = (theta.sin(), theta.cos());
+        let half = (x.points[0].half_width + SHOULDER_M) / sin.abs().max(0.2);
+        let flat = road.half_width_m + SHOULDER_M;
+        for (side, sign) in [(0, 1.0), (1, -1.0)] {
+            // Along-road shift of the crossing at lateral l: l cot(theta).
+            let shifts = [flat, flat + 2.0 * BERM_HALF_BASE_M].map(|l| sign * l * cos / sin);
+            let (lo, hi) = (shifts[0].min(shifts[1]), shifts[0].max(shifts[1]));
+            berm_gaps[side].push((at.s + lo - half, at.s + hi + half));
+        }
+    }
     let mut regions = road_regions(
         &road_line,
         &on_ramp,
@@ -751,6 +848,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         road.ramp_speed_limit_kmh
             .map(|k| k.min(road.speed_limit_kmh)),
     );
+    regions.extend(stockpiles);
     let junction_box = match (&crossing, &scn.junction) {
         (Some(x), Some(j)) => {
             let at = route.at(j.s_m);
@@ -885,8 +983,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             crossing_heading: x.points[0].heading,
             half_along_crossing: half,
             priority_road: match j.priority {
-                crate::scenario::JunctionPriority::HaulRoad => 0,
-                crate::scenario::JunctionPriority::Crossing => 1,
+                crate::scenario::JunctionPriority::HaulRoad => Some(0),
+                crate::scenario::JunctionPriority::Crossing => Some(1),
+                crate::scenario::JunctionPriority::None => None,
             },
             crossing: x,
             ring,
@@ -1059,7 +1158,7 @@ fn road_regions(
     road: &Route,
     on_ramp: &[bool],
     flat_at: &[f64],
-    berm_gaps: &[(f64, f64)],
+    berm_gaps: &[Vec<(f64, f64)>; 2],
     limit_kmh: f64,
     ramp_limit_kmh: Option<f64>,
 ) -> Vec<Region> {
@@ -1115,19 +1214,26 @@ fn road_regions(
     // Berms stand beyond the flat width, which widens on pads, and stop
     // where a crossing road passes (one ring per stretch between gaps).
     let idx: Vec<usize> = (0..=last).step_by(REGION_VERTEX_M).chain([last]).collect();
-    let gap = |i: usize| berm_gaps.iter().any(|&(a, b)| (a..=b).contains(&pts[i].s));
-    let mut runs: Vec<Vec<usize>> = vec![Vec::new()];
-    for &i in &idx {
-        if gap(i) {
-            if runs.last().is_some_and(|r| !r.is_empty()) {
-                runs.push(Vec::new());
+    for (side, (id, sign)) in [("berm-left", 1.0), ("berm-right", -1.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let gap = |i: usize| {
+            berm_gaps[side]
+                .iter()
+                .any(|&(a, b)| (a..=b).contains(&pts[i].s))
+        };
+        let mut runs: Vec<Vec<usize>> = vec![Vec::new()];
+        for &i in &idx {
+            if gap(i) {
+                if runs.last().is_some_and(|r| !r.is_empty()) {
+                    runs.push(Vec::new());
+                }
+            } else if let Some(r) = runs.last_mut() {
+                r.push(i);
             }
-        } else if let Some(r) = runs.last_mut() {
-            r.push(i);
         }
-    }
-    runs.retain(|r| r.len() >= 2);
-    for (id, sign) in [("berm-left", 1.0), ("berm-right", -1.0)] {
+        runs.retain(|r| r.len() >= 2);
         let at = |i: usize, off: f64| pts[i].beside(sign * (flat_at[i] + off));
         let rings = runs
             .iter()
@@ -1164,9 +1270,16 @@ fn crossing_of(
 ) -> Result<Route, String> {
     let at = road.at(spec.s_m);
     let probe = |s: f64| road.at(s).z;
+    // Level over the box and a truck's length and more each side: the
+    // crossing road is cut in flat at the junction's height.
     let box_reach = 2.0 * at.half_width + 30.0;
-    let rise = (probe(spec.s_m + box_reach) - probe(spec.s_m - box_reach)).abs();
-    if rise > 0.02 * 2.0 * box_reach {
+    let (lo, hi) = (-10..=10)
+        .map(|k| probe(spec.s_m + box_reach * f64::from(k) / 10.0))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), z| {
+            (lo.min(z), hi.max(z))
+        });
+    let rise = hi - lo;
+    if rise > 0.05 {
         return Err(format!(
             "junction.s_m = {} is on the ramp (the road rises {rise:.1} m within {box_reach:.0} m of it): put it before 25 % or after 75 % of road.length_m, or set road.max_grade = 0",
             spec.s_m
@@ -1207,12 +1320,16 @@ fn crossing_regions(
     }
     // Where the crossing's centreline meets the route's road (its s).
     let centre = x.project(at.x, at.y, None).s;
-    let sin = (x.points[0].heading - at.heading).sin().abs().max(0.2);
-    let cot = (1.0 - sin * sin).sqrt() / sin;
+    let theta = x.points[0].heading - at.heading;
+    let (sin, cos) = (theta.sin(), theta.cos());
     let flat = hw + SHOULDER_M;
-    let g = (road_half + SHOULDER_M) / sin + cot * (flat + 2.0 * BERM_HALF_BASE_M);
-    let arms = [(0.0, centre - g), (centre + g, x.length())];
+    let half = (road_half + SHOULDER_M) / sin.abs().max(0.2);
     for (id, sign) in [("crossing-berm-left", 1.0), ("crossing-berm-right", -1.0)] {
+        // Along-crossing shift of the route's road at lateral l' (left of
+        // the crossing): -l' cot(theta).
+        let shifts = [flat, flat + 2.0 * BERM_HALF_BASE_M].map(|l| -sign * l * cos / sin);
+        let (lo, hi) = (shifts[0].min(shifts[1]), shifts[0].max(shifts[1]));
+        let arms = [(0.0, centre + lo - half), (centre + hi + half, x.length())];
         let rings = arms
             .iter()
             .filter(|(a, b)| b - a > 1.0)
@@ -1728,5 +1845,63 @@ mod tests {
         ramp.road.max_grade = 0.08;
         let e = generate(&ramp, 1).expect_err("on the ramp");
         assert!(e.to_string().contains("junction.s_m"), "{e}");
+    }
+
+    #[test]
+    fn a_stockpile_stands_beside_the_road_hides_what_is_behind_it_and_is_no_go() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        let bare = generate(&scn, 3).expect("world");
+        let reach = road_reach(scn.road.half_width_m);
+        let spec = crate::scenario::StockpileSpec {
+            s_m: 200.0,
+            lateral_m: -(reach + 16.0 + 4.0),
+            radius_m: 16.0,
+            height_m: 9.0,
+        };
+        scn.stockpile.push(spec.clone());
+        let w = generate(&scn, 3).expect("world");
+        let [cx, cy] = w.road.at(200.0).beside(spec.lateral_m);
+        // Its top stands its height above the lowest ground under its foot.
+        let foot = (0..64)
+            .map(|i| {
+                let a = std::f64::consts::TAU * f64::from(i) / 64.0;
+                bare.terrain
+                    .height_at(cx + 15.0 * a.cos(), cy + 15.0 * a.sin())
+            })
+            .fold(bare.terrain.height_at(cx, cy), f64::min);
+        let top = w.terrain.height_at(cx, cy);
+        assert!(
+            top - foot > 8.0 && top - foot <= 9.0 + 0.05,
+            "{top} over {foot}"
+        );
+        assert_eq!(w.terrain.surface_at(cx, cy), Surface::Berm);
+        let r = w.regions.at(cx, cy).expect("region");
+        assert_eq!((r.id.as_str(), r.kind), ("stockpile-1", RegionKind::NoGo));
+        // The road itself is untouched.
+        assert_eq!(w.route().points, bare.route().points);
+        for p in w.road.points.iter().step_by(5) {
+            assert_eq!(
+                w.terrain.height_at(p.x, p.y),
+                bare.terrain.height_at(p.x, p.y)
+            );
+        }
+        // A sight line at a truck's LiDAR height from the road across it to
+        // the ground behind it: open without the stockpile, blocked with it.
+        let p = w.road.at(200.0);
+        let [bx, by] = p.beside(spec.lateral_m * 2.0);
+        let from = [p.x, p.y, p.z + 6.9];
+        let to = [bx, by, bare.terrain.height_at(bx, by) + 2.0];
+        let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let dir = d.map(|v| (v / len) as f32);
+        let o = from.map(|v| v as f32);
+        let open = crate::raymarch::TerrainRaycaster::new(&bare.terrain).cast(o, dir, len as f32);
+        let hidden = crate::raymarch::TerrainRaycaster::new(&w.terrain).cast(o, dir, len as f32);
+        assert!(open.is_none(), "{open:?}");
+        assert!(hidden.is_some(), "the stockpile hides the ground behind it");
+        // Placed on the berm, it is refused, naming the field.
+        scn.stockpile[0].lateral_m = -reach;
+        let e = Scenario::parse(&scn.to_toml(), "t.toml").expect_err("on the berm");
+        assert!(e.to_string().contains("stockpile[0].lateral_m"), "{e}");
     }
 }

@@ -74,8 +74,9 @@ pub struct RouteSpec {
     /// Where a crossroads crosses the route, as a fraction of it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub junction_at: Option<f64>,
-    /// Who has the right of way there: `haul-road` (the ego's road) or
-    /// `crossing`; the scenario's default when absent.
+    /// Who has the right of way there: `haul-road` (the ego's road),
+    /// `crossing`, or `none` (the machines' ranks decide); the base
+    /// scenario's when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub junction_priority: Option<String>,
     /// Machines per km in each lane of the crossing road.
@@ -282,19 +283,22 @@ impl RouteSpec {
         }
         s.traffic.crossing_per_km = self.crossing_per_km;
         if let Some(at) = self.junction_at {
+            let base = s.junction.clone().unwrap_or_else(|| JunctionSpec::new(0.0));
             let priority = match self.junction_priority.as_deref() {
-                None | Some("haul-road") => JunctionPriority::HaulRoad,
+                None => base.priority,
+                Some("haul-road") => JunctionPriority::HaulRoad,
                 Some("crossing") => JunctionPriority::Crossing,
+                Some("none") => JunctionPriority::None,
                 Some(other) => {
                     return Err(format!(
-                        "junction_priority: {other:?} is not haul-road or crossing"
+                        "junction_priority: {other:?} is not haul-road, crossing or none"
                     ));
                 }
             };
             s.junction = Some(JunctionSpec {
                 s_m: at * s.road.length_m,
                 priority,
-                ..JunctionSpec::new(0.0)
+                ..base
             });
         } else if self.junction_priority.is_some() {
             return Err("junction_priority: needs junction_at".into());

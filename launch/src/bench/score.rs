@@ -274,7 +274,8 @@ pub struct RoutePt {
 /// the ego's, wherever the ego drives, its own lane or the other while
 /// passing) and ahead, and they must be closing in. Measured along the
 /// route, so machines in the other lane on a bend do not count, as a
-/// straight-line prediction would have them.
+/// straight-line prediction would have them; nor do machines moving across
+/// the route (more across it than along it).
 fn ttc(route: &[RoutePt], s: &Sample, a: &AgentBox) -> Option<f64> {
     let (len, width, centre) = EGO_BOX;
     if route.len() < 2 {
@@ -308,7 +309,13 @@ fn ttc(route: &[RoutePt], s: &Sample, a: &AgentBox) -> Option<f64> {
         return None;
     }
     let gap = along - half_long - (s.progress + centre + len / 2.0);
-    let closing = s.speed - (c * a.v.0 + sn * a.v.1);
+    // A machine moving across the route (a junction's crossing traffic) is
+    // not on a course along it: the junction's right of way judges it.
+    let (v_along, v_across) = (c * a.v.0 + sn * a.v.1, -sn * a.v.0 + c * a.v.1);
+    if v_across.abs() > v_along.abs() {
+        return None;
+    }
+    let closing = s.speed - v_along;
     (gap > 0.0 && closing > 0.1).then(|| gap / closing)
 }
 
@@ -924,6 +931,17 @@ mod tests {
         for s in &mut t.samples {
             for a in &mut s.agents {
                 a.y = 12.0;
+            }
+        }
+        assert!(score(&t).min_ttc_s.is_none());
+        // In the path but crossing it at 62 degrees towards the ego's side
+        // (a junction's traffic): not along-route TTC.
+        let heading = (180.0f64 + 62.0).to_radians();
+        for s in &mut t.samples {
+            for a in &mut s.agents {
+                a.y = 0.0;
+                a.yaw = heading;
+                a.v = (9.7 * heading.cos(), 9.7 * heading.sin());
             }
         }
         assert!(score(&t).min_ttc_s.is_none());
