@@ -275,11 +275,15 @@ impl Simulation {
             speed: self.truck.speed(&self.physics) as f64,
             length_m: self.truck.spec.length_m as f64,
             width_m: self.truck.spec.width_m as f64,
-            route_s: self
-                .world
-                .route()
-                .project_within(p.x as f64, p.y as f64, Some(self.projection.index), 4, 8)
-                .s,
+            // Only junctions need it: no projection on roads without one.
+            route_s: if self.world.junctions.is_empty() {
+                0.0
+            } else {
+                self.world
+                    .route()
+                    .project_within(p.x as f64, p.y as f64, Some(self.projection.index), 4, 8)
+                    .s
+            },
             loaded: self.scenario.vehicle.payload_kg > 0.0,
         }
     }

@@ -252,7 +252,8 @@ pub struct EgoOnRoad {
     pub length_m: f64,
     /// Width (m).
     pub width_m: f64,
-    /// Route distance of its box's centre (m).
+    /// Route distance of its box's centre (m); only read at junctions (0
+    /// where the world has none).
     pub route_s: f64,
     /// Carrying a payload (a junction's right of way).
     pub loaded: bool,
