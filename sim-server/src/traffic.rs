@@ -307,7 +307,15 @@ pub struct Traffic {
     crossing_gap_s: f64,
     /// Draws the waits.
     rng: ChaCha8Rng,
+    /// Face shovels: index in `agents` and the heading they swing about.
+    swings: Vec<(usize, f64)>,
 }
+
+/// A face shovel's load cycle (s): it swings from the face to a truck
+/// beside it and back, 90 degrees in all.
+pub const SWING_PERIOD_S: f64 = 30.0;
+/// Half of that swing (rad), either side of facing the face.
+pub const SWING_HALF_RAD: f64 = std::f64::consts::FRAC_PI_4;
 
 /// The lane pose at distance `s`: position, heading, grade.
 fn lane_pose(lane: &Route, s: f64) -> (f64, f64, f64, f64, f64) {
@@ -492,6 +500,7 @@ impl Traffic {
             let pr = world.road.project(f.base[0], f.base[1], None);
             (f.kind, f.base, f.heading, pr.s)
         });
+        let mut swings = Vec::new();
         for (kind, base, heading, road_s) in obstacles.chain(fixtures).collect::<Vec<_>>() {
             let spec = kind.spec();
             let pose = Pose::from_parts(
@@ -502,7 +511,14 @@ impl Traffic {
                 ),
                 Rotation::from_rotation_z(heading as f32),
             );
-            let body = physics.bodies.insert(RigidBodyBuilder::fixed().pose(pose));
+            // A face shovel swings (a kinematic body); the rest stand.
+            let builder = if kind == MachineKind::Excavator {
+                swings.push((agents.len(), heading));
+                RigidBodyBuilder::kinematic_position_based()
+            } else {
+                RigidBodyBuilder::fixed()
+            };
+            let body = physics.bodies.insert(builder.pose(pose));
             let id = agents.len() as u32 + 1;
             let collider = physics.colliders.insert_with_parent(
                 box_collider(kind, id),
@@ -559,7 +575,9 @@ impl Traffic {
             },
             // A stream of its own: the spawn's draws are unchanged.
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6372_6f73_7369_6e67),
+            swings: Vec::new(),
         };
+        traffic.swings = swings;
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
         for a in &traffic.agents {
             if a.lane.is_some() {
@@ -765,6 +783,13 @@ impl Traffic {
         }
         self.lane_obstacles = obstacles;
         self.clock += dt;
+        let phase = std::f64::consts::TAU * self.clock / SWING_PERIOD_S;
+        for &(i, base) in &self.swings {
+            let a = &mut self.agents[i];
+            let yaw = base + SWING_HALF_RAD * phase.sin();
+            a.pose = Pose::from_parts(a.pose.translation, Rotation::from_rotation_z(yaw as f32));
+            physics.bodies[a.body].set_next_kinematic_position(a.pose);
+        }
     }
 
     /// Every machine at each junction, as its right-of-way rules see them:
@@ -1428,6 +1453,59 @@ mod tests {
                 c.lane
             );
         }
+    }
+
+    #[test]
+    fn the_face_shovel_swings_between_the_face_and_the_truck_side() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.lidar.clear();
+        scn.loading_area = Some(crate::scenario::AreaSpec::default());
+        let mut sim = Simulation::new(scn, 7).expect("world");
+        let i = sim
+            .traffic
+            .agents
+            .iter()
+            .position(|a| a.kind == MachineKind::Excavator)
+            .expect("a shovel at the face");
+        let base = sim.world.fixtures[0].heading;
+        let yaw_of = |sim: &Simulation| {
+            let a = &sim.traffic.agents[i];
+            let body = sim.physics.bodies[a.body].position().rotation;
+            let d = |q: Rotation| {
+                let v = q * Vector::X;
+                let mut d = f64::from(v.y.atan2(v.x)) - base;
+                while d > std::f64::consts::PI {
+                    d -= std::f64::consts::TAU;
+                }
+                while d < -std::f64::consts::PI {
+                    d += std::f64::consts::TAU;
+                }
+                d
+            };
+            (d(a.pose.rotation), d(body))
+        };
+        let hold = Actuation {
+            brake: 1.0,
+            ..Default::default()
+        };
+        // The engine's clock started with the settling steps: read where
+        // the cycle is, then check a quarter and a half period on.
+        let t0 = sim.traffic.clock;
+        let expect = |t: f64| SWING_HALF_RAD * (std::f64::consts::TAU * t / SWING_PERIOD_S).sin();
+        for ticks in [75, 75, 75] {
+            for _ in 0..ticks {
+                sim.step(hold);
+            }
+            let (pose, body) = yaw_of(&sim);
+            let want = expect(sim.traffic.clock);
+            assert!((pose - want).abs() < 1e-3, "pose {pose} want {want}");
+            // The collider follows (one physics step behind at most).
+            assert!((body - want).abs() < 0.02, "body {body} want {want}");
+        }
+        assert!(sim.traffic.clock > t0 + 22.0);
+        // Within its swing, never more.
+        let (pose, _) = yaw_of(&sim);
+        assert!(pose.abs() <= SWING_HALF_RAD + 1e-5);
     }
 
     #[test]

@@ -469,8 +469,9 @@ pub fn road_reach(half_width: f64) -> f64 {
     half_width + SHOULDER_M + 2.0 * BERM_HALF_BASE_M
 }
 
-/// Heaps the scenario's stockpiles onto the terrain (`Surface::Berm`, loose
-/// rock) and returns their no-go regions (`stockpile-1`, ...). Each stands
+/// Heaps the scenario's stockpiles onto the terrain (`Surface::Rock`: their
+/// 37 degree flanks are the occupancy's `stockpile-highwall`) and returns
+/// their no-go regions (`stockpile-1`, ...). Each stands
 /// on the lowest ground under its foot. One whose foot reaches a junction's
 /// crossing road (`crossing`) is an error.
 fn add_stockpiles(
@@ -526,7 +527,7 @@ fn add_stockpiles(
                 let c = iy * n + ix;
                 if h > f64::from(heights[c]) {
                     heights[c] = h as f32;
-                    surface[c] = Surface::Berm;
+                    surface[c] = Surface::Rock;
                 }
             }
         }
@@ -1874,7 +1875,7 @@ mod tests {
             top - foot > 8.0 && top - foot <= 9.0 + 0.05,
             "{top} over {foot}"
         );
-        assert_eq!(w.terrain.surface_at(cx, cy), Surface::Berm);
+        assert_eq!(w.terrain.surface_at(cx, cy), Surface::Rock);
         let r = w.regions.at(cx, cy).expect("region");
         assert_eq!((r.id.as_str(), r.kind), ("stockpile-1", RegionKind::NoGo));
         // The road itself is untouched.
