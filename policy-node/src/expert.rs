@@ -18,6 +18,8 @@ use mineloop_protocol::v1::{
     AgentKind, AgentState, AgentStates, Control, EgoState, Route, RouteJunction,
 };
 
+use mineloop_protocol::time_to_cover;
+
 use crate::controller::{ControllerConfig, TrajectoryController, TrajectoryPoint};
 use crate::{Observation, Policy};
 
@@ -135,21 +137,6 @@ fn box_span(ring: &[(f64, f64)], j: &RouteJunction, p: (f64, f64), yaw: f64) -> 
         }
     }
     (t0 <= t1).then_some((t0, t1))
-}
-
-/// Time to cover `d` from speed `v`, accelerating at `accel` up to `v_max`
-/// then cruising (s).
-fn time_to_cover(d: f64, v: f64, v_max: f64, accel: f64) -> f64 {
-    if d <= 0.0 {
-        return 0.0;
-    }
-    let v_max = v_max.max(v).max(0.1);
-    let d_acc = (v_max * v_max - v * v) / (2.0 * accel);
-    if d <= d_acc {
-        ((v * v + 2.0 * accel * d).sqrt() - v) / accel
-    } else {
-        (v_max - v) / accel + (d - d_acc) / v_max
-    }
 }
 
 #[derive(Clone, Copy, Debug)]

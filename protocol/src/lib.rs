@@ -48,6 +48,23 @@ pub fn footprint_half_extents(length: f64, width: f64, rel_yaw: f64) -> (f64, f6
     (hl * c + hw * s, hl * s + hw * c)
 }
 
+/// Time to cover `d` (m) from speed `v`, accelerating at `accel` up to
+/// `v_max`, then cruising (s): how long a machine needs to reach or clear
+/// a junction box (the simulator's right of way and the expert use it).
+pub fn time_to_cover(d: f64, v: f64, v_max: f64, accel: f64) -> f64 {
+    if d <= 0.0 {
+        return 0.0;
+    }
+    let v_max = v_max.max(v).max(0.1);
+    let accel = accel.max(1e-3);
+    let d_acc = (v_max * v_max - v * v) / (2.0 * accel);
+    if d <= d_acc {
+        ((v * v + 2.0 * accel * d).sqrt() - v) / accel
+    } else {
+        (v_max - v) / accel + (d - d_acc) / v_max
+    }
+}
+
 /// Sets up `tracing` output on stderr from `RUST_LOG`, or from `default`
 /// (an `EnvFilter` directive such as `info,zenoh=warn`) when it is unset.
 /// For binaries only: libraries never install a subscriber.

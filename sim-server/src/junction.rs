@@ -63,13 +63,7 @@ pub struct Junction {
 impl Junction {
     /// Whether `(x, y)` is in the box.
     pub fn contains(&self, x: f64, y: f64) -> bool {
-        crate::regions::Region {
-            id: String::new(),
-            kind: crate::regions::RegionKind::Intersection,
-            rings: vec![self.ring.clone()],
-            speed_limit_kmh: None,
-        }
-        .contains(x, y)
+        crate::regions::ring_contains(&self.ring, x, y)
     }
 
     /// Where lane `lane` (its centreline `path`) crosses the box, if it
@@ -223,21 +217,7 @@ pub struct Approach {
     pub claimed: bool,
 }
 
-/// Time to cover `d` from speed `v`, accelerating at `accel` up to
-/// `v_max`, then cruising (s).
-pub fn time_to_cover(d: f64, v: f64, v_max: f64, accel: f64) -> f64 {
-    if d <= 0.0 {
-        return 0.0;
-    }
-    let v_max = v_max.max(v).max(0.1);
-    let accel = accel.max(1e-3);
-    let d_acc = (v_max * v_max - v * v) / (2.0 * accel);
-    if d <= d_acc {
-        ((v * v + 2.0 * accel * d).sqrt() - v) / accel
-    } else {
-        (v_max - v) / accel + (d - d_acc) / v_max
-    }
-}
+pub use mineloop_protocol::time_to_cover;
 
 impl Approach {
     /// Its front is in the box and its rear not yet out.
@@ -278,7 +258,8 @@ impl Approach {
 /// Whether `me`, not yet committed, must wait short of the box: the id of
 /// a crossing machine that has claimed the box or is in it, or one it gives
 /// way to that would arrive before `me` had cleared the box with the
-/// margin.
+/// margin. `others` may hold `me` and its road's machines: only the other
+/// road's count.
 pub fn must_wait(me: &Approach, others: &[Approach]) -> Option<u32> {
     others
         .iter()
@@ -293,7 +274,8 @@ pub fn must_wait(me: &Approach, others: &[Approach]) -> Option<u32> {
 
 /// Whether `ego`, its front entering the box now, fails to yield: the id
 /// of a crossing machine with the right of way over it that is in the box,
-/// or that would reach the box before the ego had cleared it.
+/// or that would reach the box before the ego had cleared it. `others` may
+/// hold the ego itself: only the other road's machines count.
 pub fn failed_to_yield(ego: &Approach, others: &[Approach]) -> Option<u32> {
     others
         .iter()

@@ -101,17 +101,22 @@ pub struct Region {
 impl Region {
     /// Whether `(x, y)` is inside (even-odd over all rings, so holes work).
     pub fn contains(&self, x: f64, y: f64) -> bool {
-        let mut inside = false;
-        for ring in &self.rings {
-            for (i, a) in ring.iter().enumerate() {
-                let b = ring[(i + 1) % ring.len()];
-                if crosses(*a, b, x, y) {
-                    inside = !inside;
-                }
-            }
-        }
-        inside
+        self.rings
+            .iter()
+            .fold(false, |inside, ring| inside != ring_contains(ring, x, y))
     }
+}
+
+/// Whether `(x, y)` is inside one ring (even-odd).
+pub fn ring_contains(ring: &[[f64; 2]], x: f64, y: f64) -> bool {
+    let mut inside = false;
+    for (i, a) in ring.iter().enumerate() {
+        let b = ring[(i + 1) % ring.len()];
+        if crosses(*a, b, x, y) {
+            inside = !inside;
+        }
+    }
+    inside
 }
 
 /// Whether edge `a`-`b` crosses the ray from `(x, y)` towards +x.

@@ -305,8 +305,7 @@ impl Simulation {
                 continue;
             }
             self.entered_junctions[j] = true;
-            let others: Vec<_> = aps.iter().filter(|a| a.id != 0).copied().collect();
-            if let Some(id) = crate::junction::failed_to_yield(me, &others)
+            if let Some(id) = crate::junction::failed_to_yield(me, aps)
                 && let Some(a) = self.traffic.agents.iter().find(|a| a.id == id)
             {
                 out = Some((self.world.junctions[j].id.clone(), a.kind, id));

@@ -899,12 +899,7 @@ impl Traffic {
             self.agents[i].claim = Some(j);
             return None;
         }
-        let others: Vec<Approach> = approaches[j]
-            .iter()
-            .filter(|a| a.id != agent.id)
-            .copied()
-            .collect();
-        if must_wait(me, &others).is_some() {
+        if must_wait(me, &approaches[j]).is_some() {
             // A standing leader whose rear is the standstill gap beyond the
             // line: IDM stops the machine's front at the line.
             return Some((c.entry_s - STOP_LINE_M + spec.min_gap_m, 0.0));
@@ -1011,11 +1006,10 @@ fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad) -> Option<f64> {
     if lane.id != "crossing-a" {
         return None;
     }
-    let j = world
+    let (j, mine) = world
         .junctions
         .iter()
-        .find(|j| j.crossings.iter().any(|c| c.lane == lane_ix))?;
-    let mine = j.crossings.iter().find(|c| c.lane == lane_ix)?;
+        .find_map(|j| Some((j, j.crossings.iter().find(|c| c.lane == lane_ix)?)))?;
     let route = j.crossings.iter().find(|c| c.lane == 0)?;
     let ego_dist = route.entry_s - (ego.route_s + ego.length_m / 2.0);
     // The limit on the approach, not the junction's own.

@@ -766,13 +766,18 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     // A crossing road cuts through level at the junction's height: its
     // carriageway wins over the route's berms, the route's carriageway over
     // its berms, and the nearer road shapes the ground beyond both.
-    let with_crossing = |c: usize| -> (f64, Surface) {
-        let main = profile(c);
-        let Some(x) = &crossing else { return main };
-        let (wx, wy) = (x0 + (c % n) as f64 * res, y0 + (c / n) as f64 * res);
+    // The crossing's straight centreline: its start, direction and length.
+    let segment = crossing.as_ref().map(|x| {
         let (a, b) = (x.points[0], x.points[x.points.len() - 1]);
         let len = x.length().max(1e-9);
-        let (ux, uy) = ((b.x - a.x) / len, (b.y - a.y) / len);
+        (a, (b.x - a.x) / len, (b.y - a.y) / len, len)
+    });
+    let with_crossing = |c: usize| -> (f64, Surface) {
+        let main = profile(c);
+        let Some((a, ux, uy, len)) = segment else {
+            return main;
+        };
+        let (wx, wy) = (x0 + (c % n) as f64 * res, y0 + (c / n) as f64 * res);
         let t = ((wx - a.x) * ux + (wy - a.y) * uy).clamp(0.0, len);
         let d2 = (wx - a.x - t * ux).hypot(wy - a.y - t * uy);
         let (z, flat) = (a.z, a.half_width + SHOULDER_M);
@@ -826,18 +831,18 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     .map_err(err)?;
     // The route's berms stop where the crossing road's flat passes, on
     // each side (at an angle, the two sides' gaps are shifted along).
+    let junction_at = scn.junction.as_ref().map(|j| route.at(j.s_m));
     let mut berm_gaps: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
-    if let (Some(x), Some(j)) = (&crossing, &scn.junction) {
-        let at = route.at(j.s_m);
+    if let (Some(x), Some(at)) = (&crossing, &junction_at) {
         let theta = x.points[0].heading - at.heading;
-        let (sin, cos) = (theta.sin(), theta.cos());
-        let half = (x.points[0].half_width + SHOULDER_M) / sin.abs().max(0.2);
-        let flat = road.half_width_m + SHOULDER_M;
         for (side, sign) in [(0, 1.0), (1, -1.0)] {
-            // Along-road shift of the crossing at lateral l: l cot(theta).
-            let shifts = [flat, flat + 2.0 * BERM_HALF_BASE_M].map(|l| sign * l * cos / sin);
-            let (lo, hi) = (shifts[0].min(shifts[1]), shifts[0].max(shifts[1]));
-            berm_gaps[side].push((at.s + lo - half, at.s + hi + half));
+            let (lo, hi) = berm_gap(
+                sign,
+                road.half_width_m + SHOULDER_M,
+                x.points[0].half_width + SHOULDER_M,
+                theta,
+            );
+            berm_gaps[side].push((at.s + lo, at.s + hi));
         }
     }
     let mut regions = road_regions(
@@ -850,9 +855,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             .map(|k| k.min(road.speed_limit_kmh)),
     );
     regions.extend(stockpiles);
-    let junction_box = match (&crossing, &scn.junction) {
-        (Some(x), Some(j)) => {
-            let at = route.at(j.s_m);
+    let junction_box = match (&crossing, &scn.junction, junction_at) {
+        (Some(x), Some(j), Some(at)) => {
             let (ring, half) = crate::junction::junction_box(
                 [at.x, at.y],
                 at.heading,
@@ -1297,6 +1301,20 @@ fn crossing_of(
     )
 }
 
+/// Where a road's berm on side `sign` (+1 left, -1 right; it stands from
+/// `flat` to `flat` plus a berm's base from the centreline) must open for
+/// another road whose flat half width is `other_flat`, crossing it at
+/// `theta` (rad, from this road's heading to the other's): the stretch
+/// along this road, relative to the crossing point (m). At an angle the
+/// other road meets the berm at lateral `l` shifted `l cot(theta)` along.
+fn berm_gap(sign: f64, flat: f64, other_flat: f64, theta: f64) -> (f64, f64) {
+    let (sin, cos) = (theta.sin(), theta.cos());
+    let half = other_flat / sin.abs().max(0.2);
+    let shifts = [flat, flat + 2.0 * BERM_HALF_BASE_M].map(|l| sign * l * cos / sin);
+    let (lo, hi) = (shifts[0].min(shifts[1]), shifts[0].max(shifts[1]));
+    (lo - half, hi + half)
+}
+
 /// The regions of a junction's crossing road: its carriageway
 /// (`crossing-carriageway`) and its berms on both sides of the route's
 /// road (`crossing-berm-left`, `crossing-berm-right`), which stop at the
@@ -1321,16 +1339,12 @@ fn crossing_regions(
     }
     // Where the crossing's centreline meets the route's road (its s).
     let centre = x.project(at.x, at.y, None).s;
-    let theta = x.points[0].heading - at.heading;
-    let (sin, cos) = (theta.sin(), theta.cos());
+    // Seen from the crossing, the route's road is turned the other way.
+    let theta = at.heading - x.points[0].heading;
     let flat = hw + SHOULDER_M;
-    let half = (road_half + SHOULDER_M) / sin.abs().max(0.2);
     for (id, sign) in [("crossing-berm-left", 1.0), ("crossing-berm-right", -1.0)] {
-        // Along-crossing shift of the route's road at lateral l' (left of
-        // the crossing): -l' cot(theta).
-        let shifts = [flat, flat + 2.0 * BERM_HALF_BASE_M].map(|l| -sign * l * cos / sin);
-        let (lo, hi) = (shifts[0].min(shifts[1]), shifts[0].max(shifts[1]));
-        let arms = [(0.0, centre + lo - half), (centre + hi + half, x.length())];
+        let (lo, hi) = berm_gap(sign, flat, road_half + SHOULDER_M, theta);
+        let arms = [(0.0, centre + lo), (centre + hi, x.length())];
         let rings = arms
             .iter()
             .filter(|(a, b)| b - a > 1.0)
