@@ -87,8 +87,16 @@ pub struct Frame {
     pub height: u32,
     /// RGB8, row-major.
     pub rgb: Vec<u8>,
-    /// Optical-frame depth per pixel (m).
-    pub depth: Vec<f32>,
+    /// Optical-frame depth per pixel (m), column-major as drawn.
+    depth: Vec<f32>,
+}
+
+impl Frame {
+    /// Optical-frame depth (m) of pixel column `i`, row `r`; infinite for
+    /// the sky.
+    pub fn depth(&self, i: u32, r: u32) -> f32 {
+        self.depth[(i * self.height + r) as usize]
+    }
 }
 
 /// A pinhole camera on the ego truck.
@@ -153,6 +161,9 @@ impl Camera {
     pub fn render(&self, scene: &Scene<'_>) -> Frame {
         let (w, h) = (self.spec.width as usize, self.spec.height as usize);
         let world_from_cam = scene.world_from_ego * self.mount;
+        // Column-major while drawing (pixel (i, r) at `i * h + r`): the
+        // terrain is drawn a column at a time, and a row-major buffer
+        // took a cache miss per pixel.
         let mut rgb = vec![[0f32; 3]; w * h];
         let mut depth = vec![f32::INFINITY; w * h];
         let eye = world_from_cam.translation;
@@ -171,6 +182,11 @@ impl Camera {
         let far = 800.0f32
             .min(weather.visibility_m().min(1e9) as f32 * 2.0)
             .max(60.0);
+        let ground_grid = Ground::new(t);
+        // The sky's colour depends on the row only.
+        let sky_rows: Vec<[f32; 3]> = (0..h)
+            .map(|r| sky(weather, -(r as f32 - self.c[1]) / self.f, night))
+            .collect();
         for i in 0..w {
             let a = (i as f32 - self.c[0]) / self.f;
             let dir = (fh + rh * a).normalize_or_zero();
@@ -179,35 +195,38 @@ impl Camera {
             while d < far && top > 0 {
                 let px = eye.x + dir.x * d;
                 let py = eye.y + dir.y * d;
-                let z = t.height_at(px as f64, py as f64) as f32;
+                let g = ground_grid.at(px, py);
+                let z = g.height;
                 let rel = Vector::new(px - eye.x, py - eye.y, z - eye.z);
                 let zc = rel.dot(fwd);
                 if zc > 0.1 {
                     let v = self.f * rel.dot(down) / zc + self.c[1];
-                    let row = v.ceil().max(0.0) as i64;
+                    // Positive: truncation is floor, and one more is ceil
+                    // unless `v` is whole.
+                    let row = if v <= 0.0 {
+                        0
+                    } else {
+                        let f = v as i64;
+                        f + i64::from(v > f as f32)
+                    };
                     if row < top {
-                        let n = normal_at(t, px as f64, py as f64);
-                        let surface = t.surface_at(px as f64, py as f64);
-                        let base = surface_color(surface, z, scene.road);
+                        let n = ground_grid.normal(&g);
+                        let base = surface_color(ground_grid.surface(&g), z, scene.road);
                         let dist = rel.length();
                         let hit_h = z as f64 - ground;
                         let c = light.shade(base, n, Vector::new(px, py, z));
                         let c = fog(weather, c, dist, eye_h, hit_h, night);
-                        for r in row.max(0)..top.min(h as i64) {
-                            let k = r as usize * w + i;
-                            rgb[k] = c;
-                            depth[k] = zc;
-                        }
+                        let span = i * h + row.max(0) as usize..i * h + top.min(h as i64) as usize;
+                        rgb[span.clone()].fill(c);
+                        depth[span].fill(zc);
                         top = row;
                     }
                 }
                 d += (0.004 * d).max(0.25);
             }
             // Sky above the horizon line reached.
-            for r in 0..top.clamp(0, h as i64) as usize {
-                let up = -(r as f32 - self.c[1]) / self.f;
-                rgb[r * w + i] = sky(weather, up, night);
-            }
+            let top = top.clamp(0, h as i64) as usize;
+            rgb[i * h..i * h + top].copy_from_slice(&sky_rows[..top]);
         }
         for b in scene.boxes {
             self.draw_box(b, &world_from_cam, &mut rgb, &mut depth, &light, scene);
@@ -217,15 +236,39 @@ impl Camera {
         }
         // Sensor noise, in display values: grows as the light fades (the
         // gain goes up at night).
-        let sigma = if night { 5.0 } else { 1.5 };
-        let mut rng = ChaCha8Rng::seed_from_u64(scene.noise_seed);
-        let out = rgb
-            .iter()
-            .flat_map(|c| {
-                let n: f32 = rng.random_range(-1.0..1.0) * sigma * 1.7;
-                c.map(|v| (v.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0 + n).clamp(0.0, 255.0) as u8)
-            })
-            .collect();
+        let sigma = if night { 5.0 } else { 1.5 } * 1.7;
+        let lut = gamma_table();
+        let steps = (lut.len() - 1) as f32;
+        // Display values, still column-major (one pass in memory order),
+        // then moved to row-major in tiles so that both sides stay in
+        // cache.
+        let mut display = vec![[0u8; 3]; w * h];
+        for i in 0..w {
+            let column = &rgb[i * h..(i + 1) * h];
+            for (r, (o, c)) in display[i * h..(i + 1) * h]
+                .iter_mut()
+                .zip(column)
+                .enumerate()
+            {
+                let n = pixel_noise(scene.noise_seed, r * w + i) * sigma;
+                *o = c.map(|v| {
+                    let d = lut[(v.clamp(0.0, 1.0) * steps + 0.5) as usize];
+                    (d + n).clamp(0.0, 255.0) as u8
+                });
+            }
+        }
+        let mut out = vec![0u8; w * h * 3];
+        const TILE: usize = 32;
+        for r0 in (0..h).step_by(TILE) {
+            for i0 in (0..w).step_by(TILE) {
+                for r in r0..(r0 + TILE).min(h) {
+                    let row = &mut out[3 * (r * w + i0)..3 * (r * w + (i0 + TILE).min(w))];
+                    for (k, o) in row.chunks_exact_mut(3).enumerate() {
+                        o.copy_from_slice(&display[(i0 + k) * h + r]);
+                    }
+                }
+            }
+        }
         Frame {
             width: w as u32,
             height: h as u32,
@@ -349,8 +392,8 @@ impl Camera {
                 if area.abs() < 1e-9 {
                     continue;
                 }
-                for y in (y0.ceil().max(0.0) as i64)..=(y1.floor() as i64).min(h - 1) {
-                    for x in (x0.ceil().max(0.0) as i64)..=(x1.floor() as i64).min(w - 1) {
+                for x in (x0.ceil().max(0.0) as i64)..=(x1.floor() as i64).min(w - 1) {
+                    for y in (y0.ceil().max(0.0) as i64)..=(y1.floor() as i64).min(h - 1) {
                         let (fx, fy) = (x as f32, y as f32);
                         let w0 = ((bb[0] - fx) * (cc[1] - fy) - (bb[1] - fy) * (cc[0] - fx)) / area;
                         let w1 = ((cc[0] - fx) * (a[1] - fy) - (cc[1] - fy) * (a[0] - fx)) / area;
@@ -360,7 +403,8 @@ impl Camera {
                         }
                         let inv_z = w0 * a[2] + w1 * bb[2] + w2 * cc[2];
                         let z = 1.0 / inv_z;
-                        let k = y as usize * w as usize + x as usize;
+                        // Column-major, as in `render`.
+                        let k = x as usize * h as usize + y as usize;
                         if z < depth[k] {
                             depth[k] = z;
                             rgb[k] = c;
@@ -421,11 +465,98 @@ impl Light {
     }
 }
 
-fn normal_at(t: &Terrain, x: f64, y: f64) -> Vector {
-    let e = t.res;
-    let dzdx = (t.height_at(x + e, y) - t.height_at(x - e, y)) / (2.0 * e);
-    let dzdy = (t.height_at(x, y + e) - t.height_at(x, y - e)) / (2.0 * e);
-    Vector::new(-dzdx as f32, -dzdy as f32, 1.0).normalize()
+/// Display values (0 to 255) of linear intensities 0..=1 in `GAMMA_STEPS`
+/// even steps, gamma 2.2: a look-up (16 KB, in the first-level cache) in
+/// place of three `powf` a pixel. A step is under 1.2 display levels above
+/// linear 0.002 (far less than the sensor noise), 5.8 at the very bottom.
+fn gamma_table() -> &'static [f32] {
+    const GAMMA_STEPS: usize = 4095;
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=GAMMA_STEPS)
+            .map(|i| (i as f32 / GAMMA_STEPS as f32).powf(1.0 / 2.2) * 255.0)
+            .collect()
+    })
+}
+
+/// Uniform noise in [-1, 1) for pixel `k` of a frame: a SplitMix64 hash of
+/// the frame's seed and the pixel, so it needs no generator state and any
+/// pixel's value can be computed alone.
+fn pixel_noise(seed: u64, k: usize) -> f32 {
+    let mut z = seed.wrapping_add((k as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+}
+
+/// The terrain's bilinear surface as the column renderer samples it, in
+/// `f32` and without divisions or rounding calls in the inner loop (the
+/// same heights as [`Terrain::height_at`]).
+struct Ground<'a> {
+    t: &'a Terrain,
+    x0: f32,
+    y0: f32,
+    inv_res: f32,
+    last: f32,
+}
+
+/// A terrain sample: its height, cell and place in the cell.
+struct GroundSample {
+    height: f32,
+    cell: usize,
+    tx: f32,
+    ty: f32,
+}
+
+impl<'a> Ground<'a> {
+    fn new(t: &'a Terrain) -> Ground<'a> {
+        Ground {
+            t,
+            x0: t.x0 as f32,
+            y0: t.y0 as f32,
+            inv_res: 1.0 / t.res as f32,
+            last: (t.n - 1) as f32,
+        }
+    }
+
+    fn corners(&self, cell: usize) -> [f32; 4] {
+        let (h, n) = (&self.t.heights, self.t.n);
+        [h[cell], h[cell + 1], h[cell + n], h[cell + n + 1]]
+    }
+
+    /// Bilinear height at a world position (clamped to the grid).
+    fn at(&self, x: f32, y: f32) -> GroundSample {
+        let fx = ((x - self.x0) * self.inv_res).clamp(0.0, self.last);
+        let fy = ((y - self.y0) * self.inv_res).clamp(0.0, self.last);
+        // Non-negative: truncation is floor. The last node is the far
+        // corner of the last cell.
+        let n = self.t.n;
+        let (ix, iy) = ((fx as usize).min(n - 2), (fy as usize).min(n - 2));
+        let (tx, ty) = (fx - ix as f32, fy - iy as f32);
+        let cell = iy * n + ix;
+        let [h00, h10, h01, h11] = self.corners(cell);
+        GroundSample {
+            height: (h00 * (1.0 - tx) + h10 * tx) * (1.0 - ty) + (h01 * (1.0 - tx) + h11 * tx) * ty,
+            cell,
+            tx,
+            ty,
+        }
+    }
+
+    /// Unit normal of the bilinear surface at a sample.
+    fn normal(&self, g: &GroundSample) -> Vector {
+        let [h00, h10, h01, h11] = self.corners(g.cell);
+        let dzdx = ((h10 - h00) * (1.0 - g.ty) + (h11 - h01) * g.ty) * self.inv_res;
+        let dzdy = ((h01 - h00) * (1.0 - g.tx) + (h11 - h10) * g.tx) * self.inv_res;
+        Vector::new(-dzdx, -dzdy, 1.0).normalize()
+    }
+
+    /// The surface at the grid node nearest a sample.
+    fn surface(&self, g: &GroundSample) -> Surface {
+        let k = g.cell + usize::from(g.tx >= 0.5) + self.t.n * usize::from(g.ty >= 0.5);
+        self.t.surface[k]
+    }
 }
 
 /// Base colour (linear) of a surface: the road grey-brown (darker and
@@ -493,7 +624,8 @@ fn rain_streaks(rgb: &mut [[f32; 3]], w: usize, h: usize, intensity: f64, seed: 
         for k in 0..len {
             let (px, py) = (x + k / 4, y + k);
             if px < w && py < h {
-                let c = &mut rgb[py * w + px];
+                // Column-major, as in `render`.
+                let c = &mut rgb[px * h + py];
                 *c = c.map(|v| v * 0.6 + 0.35);
             }
         }
@@ -502,15 +634,19 @@ fn rain_streaks(rgb: &mut [[f32; 3]], w: usize, h: usize, intensity: f64, seed: 
 
 /// Encodes a frame as JPEG (quality 85).
 pub fn jpeg(frame: &Frame) -> Result<Vec<u8>, String> {
+    jpeg_rgb(&frame.rgb, frame.width, frame.height)
+}
+
+/// Encodes packed row-major RGB8 pixels as JPEG (quality 85).
+pub fn jpeg_rgb(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
+    let (w, h) = (
+        u16::try_from(width).map_err(|_| format!("image width {width} is over 65535"))?,
+        u16::try_from(height).map_err(|_| format!("image height {height} is over 65535"))?,
+    );
     let mut out = Vec::new();
     let enc = jpeg_encoder::Encoder::new(&mut out, 85);
-    enc.encode(
-        &frame.rgb,
-        frame.width as u16,
-        frame.height as u16,
-        jpeg_encoder::ColorType::Rgb,
-    )
-    .map_err(|e| e.to_string())?;
+    enc.encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| e.to_string())?;
     Ok(out)
 }
 
@@ -596,7 +732,7 @@ mod tests {
         let spec = truck.spec();
         let ego = sim.ego_pose();
         let world_from_lidar = ego * sim.lidars[0].mount;
-        let (mut on, mut red) = (0, 0);
+        let (mut on, mut red, mut deep) = (0, 0, 0);
         for (p, _) in crate::lidar::unpack(&sweeps[0].data) {
             let w = world_from_lidar * Vector::new(p[0], p[1], p[2]);
             let l = truck.pose.inverse() * w;
@@ -614,6 +750,11 @@ mod tests {
                 continue;
             }
             on += 1;
+            // The frame's depth there is the point's optical depth.
+            let q = (ego * sim.cameras[0].mount).inverse() * w;
+            if (frame.depth(i as u32, j as u32) - q.z).abs() < 0.5 {
+                deep += 1;
+            }
             let k = (j as usize * 640 + i as usize) * 3;
             let (r, g, b) = (
                 frame.rgb[k] as f32,
@@ -629,6 +770,43 @@ mod tests {
             red as f32 >= 0.95 * on as f32,
             "{red} of {on} on red pixels"
         );
+        assert!(
+            deep as f32 >= 0.95 * on as f32,
+            "{deep} of {on} at their depth"
+        );
+    }
+
+    #[test]
+    fn the_gamma_table_is_within_a_display_level_of_powf() {
+        let lut = gamma_table();
+        let steps = (lut.len() - 1) as f32;
+        for k in 0..=100_000 {
+            let v = k as f32 / 100_000.0;
+            let exact = v.powf(1.0 / 2.2) * 255.0;
+            let table = lut[(v * steps + 0.5) as usize];
+            let bound = if v >= 0.002 { 0.6 } else { 6.0 };
+            assert!((table - exact).abs() <= bound, "{v}: {table} vs {exact}");
+        }
+    }
+
+    #[test]
+    fn pixel_noise_is_uniform_on_minus_one_to_one_and_follows_the_seed() {
+        let n = 200_000;
+        let xs: Vec<f32> = (0..n).map(|k| pixel_noise(42, k)).collect();
+        assert!(xs.iter().all(|x| (-1.0..1.0).contains(x)));
+        let mean = xs.iter().sum::<f32>() / n as f32;
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        // Ten equal bins get 10 % each within 0.5 %.
+        let mut bins = [0usize; 10];
+        for x in &xs {
+            bins[((x + 1.0) * 5.0) as usize] += 1;
+        }
+        for b in bins {
+            assert!((b as f32 / n as f32 - 0.1).abs() < 0.005, "{bins:?}");
+        }
+        assert_eq!(pixel_noise(42, 7), pixel_noise(42, 7));
+        assert_ne!(pixel_noise(42, 7), pixel_noise(43, 7));
+        assert_ne!(pixel_noise(42, 7), pixel_noise(42, 8));
     }
 
     fn stats(f: &Frame) -> (f32, f32) {

@@ -4,7 +4,8 @@
 //! their own capture time (no motion compensation, like the raw Ouster
 //! output). Rays are cast against the terrain with the dedicated pyramid
 //! caster (`raymarch`), and against every other collider but the ego
-//! truck's with rapier's query pipeline; the nearer hit wins.
+//! truck's (culled per column by their bounding spheres, then each shape's
+//! exact ray cast); the nearer hit wins.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -15,6 +16,8 @@ use crate::scenario::LidarSpec;
 use crate::weather::{Plume, WeatherSpec};
 use crate::world::{Surface, Terrain};
 
+/// Columns a casting thread takes at a time.
+const COLUMN_BLOCK: u32 = 8;
 /// Bytes per point: x, y, z, intensity, t as f32, ring as u16, 2 pad bytes.
 pub const POINT_STRIDE: usize = 24;
 /// Reflectivity of the compacted, dusty haul-road surface.
@@ -156,21 +159,36 @@ impl Lidar {
         let chunks: Vec<(Vec<u8>, usize)> = if threads <= 1 {
             vec![caster.cast(first..target)]
         } else {
-            let per = (target - first).div_ceil(threads as u32);
-            let caster = &caster;
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..threads as u32)
-                    .map(|k| {
-                        let lo = first + k * per;
-                        let hi = (lo + per).min(target);
-                        scope.spawn(move || caster.cast(lo..hi))
+            // Threads take blocks of columns from a shared counter until
+            // none are left: columns cost very different amounts (sky,
+            // road, a machine), and fixed halves left one thread idle
+            // while the other finished.
+            let blocks = (target - first).div_ceil(COLUMN_BLOCK);
+            let next = std::sync::atomic::AtomicU32::new(0);
+            let (caster, next) = (&caster, &next);
+            let mut done: Vec<(u32, (Vec<u8>, usize))> = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..threads)
+                    .map(|_| {
+                        scope.spawn(move || {
+                            let mut mine = Vec::new();
+                            loop {
+                                let b = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                if b >= blocks {
+                                    return mine;
+                                }
+                                let lo = first + b * COLUMN_BLOCK;
+                                mine.push((b, caster.cast(lo..(lo + COLUMN_BLOCK).min(target))));
+                            }
+                        })
                     })
                     .collect();
                 handles
                     .into_iter()
-                    .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                    .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
                     .collect()
-            })
+            });
+            done.sort_unstable_by_key(|(b, _)| *b);
+            done.into_iter().map(|(_, c)| c).collect()
         };
         // Column order, whatever the split.
         for (points, count) in chunks {
@@ -228,20 +246,98 @@ struct ColumnCaster<'a> {
     medium: &'a SweepMedium<'a>,
 }
 
+/// A collider other than the terrain and the ego that a sweep chunk may
+/// hit, with its bounding sphere.
+struct Target<'a> {
+    collider: &'a Collider,
+    centre: Vector,
+    radius: f32,
+}
+
+/// The nearest hit within `max` of the ray from `origin` along `dir` (unit)
+/// on `targets`: a bounding-sphere test first, then the collider's shape.
+fn nearest_machine<'a>(
+    targets: &[&'a Target<'a>],
+    origin: Vector,
+    dir: Vector,
+    max: f32,
+) -> Option<(&'a Target<'a>, RayIntersection)> {
+    let ray = Ray::new(origin, dir);
+    let mut best: Option<(&Target, RayIntersection)> = None;
+    for &m in targets {
+        let oc = m.centre - origin;
+        let along = oc.dot(dir);
+        let reach = best.as_ref().map_or(max, |b| b.1.time_of_impact);
+        if along < -m.radius
+            || along - m.radius > reach
+            || oc.length_squared() - along * along > m.radius * m.radius
+        {
+            continue;
+        }
+        if let Some(hit) =
+            m.collider
+                .shape()
+                .cast_ray_and_get_normal(m.collider.position(), &ray, reach, true)
+        {
+            best = Some((m, hit));
+        }
+    }
+    best
+}
+
+/// Every enabled collider of `world` but `terrain` and the ego's that could
+/// be within `range` of `origin`. Culling them per column
+/// ([`column_targets`]) and testing the few left directly
+/// ([`nearest_machine`]) replaced rapier's query pipeline, a tree walk for
+/// every ray that took a fifth of the suite's time.
+fn targets(
+    world: &PhysicsWorld,
+    terrain: ColliderHandle,
+    ego: RigidBodyHandle,
+    origin: Vector,
+    range: f32,
+) -> Vec<Target<'_>> {
+    world
+        .colliders
+        .iter()
+        .filter(|(h, c)| *h != terrain && c.is_enabled() && c.parent() != Some(ego))
+        .filter_map(|(_, c)| {
+            let aabb = c.compute_aabb();
+            let (centre, radius) = (aabb.center(), aabb.half_extents().length());
+            ((centre - origin).length() - radius <= range).then_some(Target {
+                collider: c,
+                centre,
+                radius,
+            })
+        })
+        .collect()
+}
+
+/// The targets a column can hit, into `out`: its rays lie in the plane
+/// through `origin` with unit `normal`, on the side of `ahead`.
+fn column_targets<'a>(
+    targets: &'a [Target<'a>],
+    origin: Vector,
+    ahead: Vector,
+    normal: Vector,
+    out: &mut Vec<&'a Target<'a>>,
+) {
+    out.clear();
+    out.extend(targets.iter().filter(|m| {
+        let oc = m.centre - origin;
+        oc.dot(normal).abs() <= m.radius && oc.dot(ahead) >= -m.radius
+    }));
+}
+
 impl ColumnCaster<'_> {
     fn cast(&self, cols: std::ops::Range<u32>) -> (Vec<u8>, usize) {
         let spec = &self.lidar.spec;
         let mut out = Vec::with_capacity(cols.len() * spec.beams as usize * POINT_STRIDE);
         let mut count = 0;
         let origin = self.world_from_sensor.translation;
-        let filter = QueryFilter::default()
-            .exclude_rigid_body(self.ego)
-            .exclude_collider(self.terrain_collider);
-        let query = self.world.query_pipeline_with_filter(filter);
-        // Terrain and the ego chassis are the only colliders until the world
-        // has machines: then skip the generic pipeline altogether.
-        let others = self.world.colliders.len() > 2;
         let (rmin, rmax) = (spec.range_min_m as f32, spec.range_max_m as f32);
+        let targets = targets(self.world, self.terrain_collider, self.ego, origin, rmax);
+        let mut near: Vec<&Target> = Vec::with_capacity(targets.len());
         let weather = self.medium.weather;
         let murky = weather.affects_lidar() || !self.medium.plumes.is_empty();
         let o64 = [origin.x as f64, origin.y as f64, origin.z as f64];
@@ -252,25 +348,26 @@ impl ColumnCaster<'_> {
             rng.set_word_pos(col as u128 * WORDS_PER_COLUMN);
             let az = std::f32::consts::TAU * col as f32 / spec.columns as f32;
             let (saz, caz) = az.sin_cos();
+            // The column's rays lie in one plane through the sensor, on the
+            // side of `ahead`: only machines whose bounding sphere reaches
+            // that half plane can be hit.
+            let rot = self.world_from_sensor.rotation;
+            let (ahead, normal) = (
+                rot * Vector::new(caz, saz, 0.0),
+                rot * Vector::new(-saz, caz, 0.0),
+            );
+            column_targets(&targets, origin, ahead, normal, &mut near);
             for (ring, &el) in self.lidar.elevations.iter().enumerate() {
                 let (sel, cel) = el.sin_cos();
                 let dir_sensor = Vector::new(cel * caz, cel * saz, sel);
                 let dir = self.world_from_sensor.rotation * dir_sensor;
                 let hit_ground = self.terrain.cast(origin.to_array(), dir.to_array(), rmax);
-                let machine = if others {
-                    query.cast_ray_and_get_normal(
-                        &Ray::new(origin, dir),
-                        hit_ground.map_or(rmax, |g| g.t),
-                        true,
-                    )
-                } else {
-                    None
-                };
+                let machine = nearest_machine(&near, origin, dir, hit_ground.map_or(rmax, |g| g.t));
                 let hard = match (hit_ground, machine) {
-                    (_, Some((h, hit))) => Some((
+                    (_, Some((m, hit))) => Some((
                         hit.time_of_impact,
                         hit.normal,
-                        machine_reflectivity(self.world.colliders[h].user_data),
+                        machine_reflectivity(m.collider.user_data),
                     )),
                     (Some(g), None) => {
                         let p = origin + dir * g.t;
@@ -406,6 +503,86 @@ mod tests {
             range_min_m: 0.8,
             range_max_m: 200.0,
         }
+    }
+
+    /// The per-column cull and the direct casts find the same first hit as
+    /// rapier's query pipeline, on tilted sensors among turned boxes,
+    /// balls and cylinders.
+    #[test]
+    fn machine_hits_agree_with_the_query_pipeline() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut world = PhysicsWorld::new();
+        for k in 0..40 {
+            let p = Vector::new(
+                rng.random_range(-80.0..80.0),
+                rng.random_range(-80.0..80.0),
+                rng.random_range(-3.0..6.0),
+            );
+            let rot = Rotation::from_euler(
+                rapier3d::glamx::EulerRot::ZYX,
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+            );
+            let b = world.insert_body(RigidBodyBuilder::fixed().pose(Pose::from_parts(p, rot)));
+            let shape = match k % 3 {
+                0 => ColliderBuilder::cuboid(6.0, 3.5, 3.0),
+                1 => ColliderBuilder::ball(1.5),
+                _ => ColliderBuilder::cylinder(2.0, 0.6),
+            };
+            world.insert_collider(shape, Some(b));
+        }
+        world.step();
+        let query = world.query_pipeline();
+        let mut hits = 0;
+        for _ in 0..200 {
+            let origin = Vector::new(
+                rng.random_range(-60.0..60.0),
+                rng.random_range(-60.0..60.0),
+                rng.random_range(0.0..4.0),
+            );
+            let rot = Rotation::from_euler(
+                rapier3d::glamx::EulerRot::ZYX,
+                rng.random_range(-3.2..3.2),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+            );
+            let all = targets(
+                &world,
+                ColliderHandle::invalid(),
+                RigidBodyHandle::invalid(),
+                origin,
+                200.0,
+            );
+            let mut near = Vec::new();
+            for _ in 0..100 {
+                let (saz, caz) = rng.random_range(0.0..std::f32::consts::TAU).sin_cos();
+                let (sel, cel) = rng.random_range(-0.3..0.3f32).sin_cos();
+                let dir = rot * Vector::new(cel * caz, cel * saz, sel);
+                let (ahead, normal) = (
+                    rot * Vector::new(caz, saz, 0.0),
+                    rot * Vector::new(-saz, caz, 0.0),
+                );
+                column_targets(&all, origin, ahead, normal, &mut near);
+                let ours = nearest_machine(&near, origin, dir, 200.0);
+                let theirs = query.cast_ray_and_get_normal(&Ray::new(origin, dir), 200.0, true);
+                match (ours, theirs) {
+                    (None, None) => {}
+                    (Some((_, a)), Some((_, b))) => {
+                        hits += 1;
+                        assert!(
+                            (a.time_of_impact - b.time_of_impact).abs() < 1e-3,
+                            "{} vs {}",
+                            a.time_of_impact,
+                            b.time_of_impact
+                        );
+                        assert!(a.normal.dot(b.normal) > 0.999 || a.time_of_impact == 0.0);
+                    }
+                    (a, b) => panic!("hit disagreement: {:?} vs {:?}", a.map(|x| x.1), b),
+                }
+            }
+        }
+        assert!(hits > 1000, "only {hits} of 20000 rays hit a machine");
     }
 
     fn points(data: &[u8]) -> Vec<([f32; 5], u16)> {

@@ -398,14 +398,23 @@ impl Simulation {
         if threads <= 1 {
             return which.iter().map(|&i| render(i)).collect();
         }
-        let render = &render;
+        // Each thread takes the next camera due until none is left (the
+        // cameras differ in cost).
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let (render, next) = (&render, &next);
         std::thread::scope(|s| {
-            let chunks: Vec<Vec<usize>> = (0..threads)
-                .map(|k| which.iter().copied().skip(k).step_by(threads).collect())
-                .collect();
-            let handles: Vec<_> = chunks
-                .into_iter()
-                .map(|c| s.spawn(move || c.into_iter().map(render).collect::<Vec<_>>()))
+            let handles: Vec<_> = (0..threads)
+                .map(|_| {
+                    s.spawn(move || {
+                        let mut mine = Vec::new();
+                        while let Some(&i) =
+                            which.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
+                        {
+                            mine.push(render(i));
+                        }
+                        mine
+                    })
+                })
                 .collect();
             let mut out: Vec<_> = handles
                 .into_iter()

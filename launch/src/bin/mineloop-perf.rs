@@ -33,6 +33,11 @@ enum Cmd {
     /// on one and two threads, the cameras alone, and what the LiDARs return
     /// in each weather.
     Sensors,
+    /// Only the full-suite speed table (LiDARs, then LiDARs and cameras,
+    /// on one and two threads).
+    Suite,
+    /// Only the cameras-alone table.
+    Cameras,
     /// Only the occupancy ground-truth table (default scenario and the
     /// full sensor suite).
     Occupancy,
@@ -64,6 +69,8 @@ fn main() -> ExitCode {
         }) => pong(&session, &connect, size),
         Some(Cmd::World) => world_table(cli.seconds),
         Some(Cmd::Sensors) => lidar_tables(cli.seconds),
+        Some(Cmd::Suite) => suite_table(cli.seconds),
+        Some(Cmd::Cameras) => camera_table(),
         Some(Cmd::Occupancy) => occupancy_table(),
         Some(Cmd::Maps) => maps_table(),
         None => bench(cli.samples, cli.seconds),
@@ -375,7 +382,14 @@ fn maps_table() -> anyhow::Result<()> {
 /// The LiDAR suite's speed on 1 and 2 threads (median of 3), and its
 /// returns per weather.
 fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
-    use mineloop_sim::weather::{WeatherKind, WeatherSpec};
+    suite_table(seconds)?;
+    camera_table()?;
+    weather_table()
+}
+
+/// The full suite's speed on 1 and 2 threads, LiDARs alone and with the
+/// cameras (median of 3).
+fn suite_table(seconds: f64) -> anyhow::Result<()> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!();
     println!(
@@ -404,6 +418,12 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// The six cameras alone on 1 and 2 threads (median of 3).
+fn camera_table() -> anyhow::Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!();
     println!(
         "## Cameras alone: 6 x 1920 x 1080 at the route start, median of 3 runs of 4 frame sets"
@@ -430,6 +450,12 @@ fn lidar_tables(seconds: f64) -> anyhow::Result<()> {
             r / base
         );
     }
+    Ok(())
+}
+
+/// What the four LiDARs return in each weather.
+fn weather_table() -> anyhow::Result<()> {
+    use mineloop_sim::weather::{WeatherKind, WeatherSpec};
     println!();
     println!("## Full LiDAR suite returns by weather (one sweep of all four at the route start)");
     println!();

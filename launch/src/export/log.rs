@@ -460,11 +460,5 @@ fn jpeg_of_raw(r: &fg::RawImage) -> Result<Vec<u8>, String> {
             r.width, r.height, r.encoding, r.step
         ));
     }
-    let frame = mineloop_sim::camera::Frame {
-        width: r.width,
-        height: r.height,
-        rgb: r.data.clone(),
-        depth: Vec::new(),
-    };
-    mineloop_sim::camera::jpeg(&frame)
+    mineloop_sim::camera::jpeg_rgb(&r.data, r.width, r.height)
 }
