@@ -145,13 +145,20 @@ impl Lidar {
         }
         let first = self.next_column;
         let threads = medium.threads.clamp(1, 16).min((target - first) as usize);
-        let caster = ColumnCaster {
-            lidar: self,
+        let world_from_sensor = *world_from_ego * self.mount;
+        // The machines in range, once for all the chunk's column blocks.
+        let targets = targets(
             world,
-            terrain,
             terrain_collider,
             ego,
-            world_from_sensor: *world_from_ego * self.mount,
+            world_from_sensor.translation,
+            self.spec.range_max_m as f32,
+        );
+        let caster = ColumnCaster {
+            lidar: self,
+            terrain,
+            targets: &targets,
+            world_from_sensor,
             t,
             rng,
             medium,
@@ -236,10 +243,9 @@ impl Lidar {
 /// threads at once, each on its own columns.
 struct ColumnCaster<'a> {
     lidar: &'a Lidar,
-    world: &'a PhysicsWorld,
     terrain: &'a TerrainRaycaster,
-    terrain_collider: ColliderHandle,
-    ego: RigidBodyHandle,
+    /// Machines within range of the sensor ([`targets`]).
+    targets: &'a [Target<'a>],
     world_from_sensor: Pose,
     t: f32,
     rng: &'a ChaCha8Rng,
@@ -336,8 +342,9 @@ impl ColumnCaster<'_> {
         let mut count = 0;
         let origin = self.world_from_sensor.translation;
         let (rmin, rmax) = (spec.range_min_m as f32, spec.range_max_m as f32);
-        let targets = targets(self.world, self.terrain_collider, self.ego, origin, rmax);
+        let targets = self.targets;
         let mut near: Vec<&Target> = Vec::with_capacity(targets.len());
+        let rot = self.world_from_sensor.rotation;
         let weather = self.medium.weather;
         let murky = weather.affects_lidar() || !self.medium.plumes.is_empty();
         let o64 = [origin.x as f64, origin.y as f64, origin.z as f64];
@@ -351,16 +358,15 @@ impl ColumnCaster<'_> {
             // The column's rays lie in one plane through the sensor, on the
             // side of `ahead`: only machines whose bounding sphere reaches
             // that half plane can be hit.
-            let rot = self.world_from_sensor.rotation;
             let (ahead, normal) = (
                 rot * Vector::new(caz, saz, 0.0),
                 rot * Vector::new(-saz, caz, 0.0),
             );
-            column_targets(&targets, origin, ahead, normal, &mut near);
+            column_targets(targets, origin, ahead, normal, &mut near);
             for (ring, &el) in self.lidar.elevations.iter().enumerate() {
                 let (sel, cel) = el.sin_cos();
                 let dir_sensor = Vector::new(cel * caz, cel * saz, sel);
-                let dir = self.world_from_sensor.rotation * dir_sensor;
+                let dir = rot * dir_sensor;
                 let hit_ground = self.terrain.cast(origin.to_array(), dir.to_array(), rmax);
                 let machine = nearest_machine(&near, origin, dir, hit_ground.map_or(rmax, |g| g.t));
                 let hard = match (hit_ground, machine) {
