@@ -399,10 +399,16 @@ pub fn weather_returns(
 
 /// Speed of the world alone: `agents` machines (about half per lane) on a
 /// 3 km two-lane haul road, the ego parked at the start with its brakes on,
-/// sensors off, one core. Returns (simulated s per wall s, agents placed,
-/// mean agents on the road while measuring).
-pub fn world_speed(agents: usize, seconds: f64) -> anyhow::Result<(f64, usize, f64)> {
+/// sensors off, one core; with `bays`, a loading and a dumping pad at the
+/// road's ends, so the trucks run the load-haul-dump cycle through their
+/// bays. Returns (simulated s per wall s, agents placed, mean agents on
+/// the road while measuring).
+pub fn world_speed(agents: usize, seconds: f64, bays: bool) -> anyhow::Result<(f64, usize, f64)> {
     let mut scn = Scenario::load("haul-road-long")?;
+    if bays {
+        scn.loading_area = Some(Default::default());
+        scn.dumping_area = Some(Default::default());
+    }
     scn.lidar.clear();
     scn.terrain.size_m = 3200.0;
     scn.terrain.resolution_m = 2.0;

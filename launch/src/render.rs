@@ -224,6 +224,17 @@ pub fn render(
     }
     let route: Vec<(f64, f64)> = world.route().points.iter().map(|p| (p.x, p.y)).collect();
     c.line(&route, 1.0, [240, 200, 40]);
+    // The loading and dumping bays' paths: approach and exit cyan, the
+    // reverse into the spot magenta.
+    for leg in world.bays.iter().flat_map(|b| &b.legs) {
+        let pts: Vec<(f64, f64)> = leg.path.points.iter().map(|p| (p.x, p.y)).collect();
+        let rgb = if leg.reverse {
+            [230, 50, 200]
+        } else {
+            [50, 200, 230]
+        };
+        c.line(&pts, 0.6, rgb);
+    }
     for a in agents {
         // Fill the oriented rectangle with dots on a grid finer than a pixel.
         let (l, w) = a.size;

@@ -41,8 +41,8 @@ fn region_color(kind: RegionKind) -> fg::Color {
     }
 }
 
-/// The regions' outlines and the road once per episode: carriageway edges, the lane divider and the
-/// ego's route (its lane's centreline).
+/// The regions' outlines and the road once per episode: carriageway edges, the lane divider, the
+/// ego's route (its lane's centreline) and the loading and dumping bays' paths.
 pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
     let road = &sim.world.road;
     let edge = |road: &crate::world::Route, side: f64| {
@@ -110,6 +110,16 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
                                 ]
                             }),
                     )
+                    // The bays' paths on the pads: approach and exit
+                    // cyan, the reverse into the spot magenta.
+                    .chain(sim.world.bays.iter().flat_map(|b| &b.legs).map(|l| {
+                        let c = if l.reverse {
+                            color(0.9, 0.2, 0.8)
+                        } else {
+                            color(0.2, 0.8, 0.9)
+                        };
+                        line(along(&l.path), c)
+                    }))
                     .collect(),
                 texts: vec![],
             },
@@ -134,6 +144,8 @@ fn activity_msg(a: Activity) -> v1::AgentActivity {
         Activity::Following => v1::AgentActivity::Following,
         Activity::Stopped => v1::AgentActivity::Stopped,
         Activity::Static => v1::AgentActivity::Static,
+        Activity::Loading => v1::AgentActivity::Loading,
+        Activity::Dumping => v1::AgentActivity::Dumping,
         Activity::Waiting => v1::AgentActivity::Unspecified,
     }
 }
@@ -166,10 +178,7 @@ pub fn agent_states(sim: &Simulation) -> v1::AgentStates {
                 speed: a.v,
                 loaded: a.loaded,
                 mass_kg: a.mass_kg(),
-                lane: a
-                    .lane
-                    .map(|l| sim.world.lanes[l].id.to_string())
-                    .unwrap_or_default(),
+                lane: Traffic::place(&sim.world, a).to_string(),
                 lane_s: a.s,
             }
         })

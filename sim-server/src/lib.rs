@@ -2,6 +2,7 @@
 //! truck on rapier, ray-cast LiDARs, termination rules, and the process that
 //! serves an episode over Zenoh.
 
+pub mod bay;
 pub mod camera;
 pub mod gt;
 pub mod junction;

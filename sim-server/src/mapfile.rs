@@ -713,6 +713,8 @@ pub fn world_of(map: &Map) -> World {
         junctions: Vec::new(),
         regions: map.regions.clone(),
         fixtures: Vec::new(),
+        bays: Vec::new(),
+        bay_error: None,
     }
 }
 

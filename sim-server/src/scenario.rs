@@ -26,6 +26,7 @@ const BUILTIN: &[(&str, &str)] = &[
         "haul-road-junction",
         include_str!("../scenarios/haul-road-junction.toml"),
     ),
+    ("haul-cycle", include_str!("../scenarios/haul-cycle.toml")),
 ];
 
 /// The scenario `mineloop run` uses when none is given.

@@ -27,6 +27,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
+mod cycle;
+
+pub use cycle::{BayStage, InBay};
+
 use crate::junction::{Approach, EGO_CLAIM_DECEL, Rank, STOP_LINE_M, must_wait};
 use crate::scenario::{ObstacleKind, Scenario};
 use crate::world::{Lane, Route, World};
@@ -169,6 +173,8 @@ const ROLLING_RESISTANCE: f64 = 0.02;
 const GRADE_POWER_SHARE: f64 = 0.85;
 /// Hardest deceleration any machine applies, in an emergency (m/s^2).
 const EMERGENCY_DECEL: f64 = 6.0;
+/// The longest machine on the road (m): a haul truck.
+const LONGEST_M: f64 = 13.0;
 /// How far ahead an agent looks for its leader (m).
 const LOOKAHEAD_M: f64 = 250.0;
 /// Agents closer than this to the ego (m) have an enabled rapier body:
@@ -189,6 +195,10 @@ pub enum Activity {
     Waiting,
     /// A static obstacle.
     Static,
+    /// Standing at a loading bay's spot, being loaded.
+    Loading,
+    /// Standing at a dumping bay's spot, tipping its load.
+    Dumping,
 }
 
 /// One machine on the road.
@@ -220,6 +230,9 @@ pub struct Agent {
     /// The junction (index in `World::junctions`) whose box it has
     /// claimed: it is committed to cross, and crossing traffic waits.
     pub claim: Option<usize>,
+    /// Where it is in a loading or dumping bay (`lane` is then `None` and
+    /// `s` the distance along the bay's leg).
+    pub bay: Option<InBay>,
 }
 
 impl Agent {
@@ -309,6 +322,10 @@ pub struct Traffic {
     rng: ChaCha8Rng,
     /// Face shovels: index in `agents` and the heading they swing about.
     swings: Vec<(usize, f64)>,
+    /// Per bay, per leg, per leg point: the lanes a truck there overlaps,
+    /// with its distance along each and how much of its speed runs along
+    /// it (`cycle::bay_lanes`).
+    bay_lanes: Vec<cycle::BayLanes>,
 }
 
 /// A face shovel's load cycle (s): it swings from the face to a truck
@@ -438,17 +455,20 @@ impl Traffic {
             }
             let len = lane.path.length();
             let mean_gap = 1000.0 / per_km;
+            // Where bays turn off and join, machines start between them.
+            let (lo, hi) = cycle::lane_span(world, lane_ix, len);
             // Same-direction traffic starts ahead of the ego. On a crossing
             // road, the first machine of one lane is timed to reach the
             // junction when the ego would at its limit: the ego meets the
             // right of way whatever the draw.
-            let mut s = if lane_ix == 0 {
+            let mut s = (if lane_ix == 0 {
                 ego_len / 2.0 + t.ego_clearance_m
             } else if let Some(s) = timed_start(world, lane_ix, ego) {
                 s
             } else {
                 rng.random_range(0.0..mean_gap.min(len))
-            };
+            })
+            .max(lo);
             loop {
                 let kind = if rng.random::<f64>() < t.light_vehicle_share {
                     MachineKind::LightVehicle
@@ -469,11 +489,11 @@ impl Traffic {
                         s = hi + spec.length_m / 2.0;
                     }
                 }
-                if s + spec.length_m / 2.0 > len {
+                if s + spec.length_m / 2.0 > hi {
                     break;
                 }
                 let id = agents.len() as u32 + 1;
-                let loaded = lane_loaded(lane);
+                let loaded = lane_loaded(lane, !world.bays.is_empty());
                 let mut agent = add_agent(physics, id, kind, loaded, lane_ix, s);
                 // Start at the desired speed of the spot.
                 let (.., grade) = lane_pose(&lane.path, s);
@@ -543,6 +563,7 @@ impl Traffic {
                 body,
                 collider,
                 claim: None,
+                bay: None,
             });
         }
         let grades = world
@@ -576,11 +597,14 @@ impl Traffic {
             // A stream of its own: the spawn's draws are unchanged.
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6372_6f73_7369_6e67),
             swings: Vec::new(),
+            bay_lanes: Vec::new(),
         };
         traffic.swings = swings;
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
+        traffic.bay_lanes = cycle::bay_lanes(world);
+        cycle::spawn_at_spot(&mut traffic, world, physics);
         for a in &traffic.agents {
-            if a.lane.is_some() {
+            if a.lane.is_some() || a.bay.is_some() {
                 sync_body(physics, a, ego, true);
             }
         }
@@ -620,7 +644,7 @@ impl Traffic {
             .map(|lane| {
                 self.agents
                     .iter()
-                    .filter(|a| a.lane.is_none())
+                    .filter(|a| a.lane.is_none() && a.bay.is_none())
                     .filter_map(|a| {
                         let spec = a.spec();
                         let p = a.pose.translation;
@@ -648,6 +672,12 @@ impl Traffic {
         let ego_lanes = self.ego_in_lanes(world, ego);
         let obstacles = std::mem::take(&mut self.lane_obstacles);
         let approaches = self.approaches(world, ego);
+        let mut bay_free: Vec<bool> = world
+            .bays
+            .iter()
+            .enumerate()
+            .map(|(b, bay)| self.bay_free(b, bay))
+            .collect();
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             // Agents of this lane, front first.
             let mut order: Vec<usize> = (0..self.agents.len())
@@ -666,6 +696,8 @@ impl Traffic {
                 .iter()
                 .map(|&(s, l)| (s - l / 2.0, 0.0))
                 .collect();
+            // Trucks turning off into a bay or joining from one.
+            blockers.extend(self.bay_blockers(lane_ix));
             if let Some(e) = ego_lanes[lane_ix] {
                 blockers.push((e.s - ego.length_m / 2.0, e.speed));
                 // Yield at a single-lane stretch the ego is driving through:
@@ -682,18 +714,26 @@ impl Traffic {
                 let agent = &self.agents[i];
                 let spec = adjusted(agent.spec(), self.grip_ratio);
                 if agent.activity == Activity::Waiting {
-                    // Enter once the lane's start is clear of everything: the
-                    // entering machine spans [0, length], everything else must
-                    // be at least two standstill gaps ahead of it.
-                    let start = spec.length_m / 2.0;
+                    // Enter once the lane's entry is clear of everything: the
+                    // entering machine spans [entry, entry + length],
+                    // everything else must be at least two standstill gaps
+                    // ahead of it or behind it. The entry is the lane's
+                    // start, or where a bay's exit joins it (the pad before
+                    // that point is the bay's).
+                    let entry_s = cycle::entry_s(world, lane_ix);
+                    let start = entry_s + spec.length_m / 2.0;
                     let margin = spec.min_gap_m * 2.0;
-                    let clear = |rear: f64| rear > spec.length_m + margin;
+                    let clear = |rear: f64| {
+                        rear > entry_s + spec.length_m + margin
+                            || rear < entry_s - margin - LONGEST_M
+                    };
                     let ego_clear = ego_lanes[lane_ix].is_none_or(|e| {
-                        clear(e.s - ego.length_m / 2.0) || e.s + ego.length_m / 2.0 < -margin
+                        clear(e.s - ego.length_m / 2.0)
+                            || e.s + ego.length_m / 2.0 < entry_s - margin
                     });
                     // Machines come from beyond sight: one never appears on
                     // the road near the ego (in its sensors, in its path).
-                    let entry = lane.path.at(0.0);
+                    let entry = lane.path.at(entry_s);
                     let out_of_sight = (entry.x - ego.x).hypot(entry.y - ego.y) > ENTRY_SIGHT_M;
                     let held = self
                         .hold_until
@@ -701,9 +741,7 @@ impl Traffic {
                         .is_some_and(|&t| self.clock < t);
                     if !held
                         && front.is_none_or(|(rear, _)| clear(rear))
-                        && blockers
-                            .iter()
-                            .all(|&(rear, _)| clear(rear) || rear < -margin)
+                        && blockers.iter().all(|&(rear, _)| clear(rear))
                         && ego_clear
                         && out_of_sight
                     {
@@ -738,16 +776,19 @@ impl Traffic {
                 let here = lane.path.at(agent.s);
                 let grade = grade_at(&self.grades[lane_ix], agent.s);
                 let v0 = desired_speed(&spec, agent.mass_kg(), here.speed_limit, grade);
-                let acc = idm_accel(&spec, agent.v, v0, leader);
-                let a = &mut self.agents[i];
-                // Ballistic update that stops at zero rather than reversing.
-                let v_new = (a.v + acc * dt).max(0.0);
-                a.s += if v_new > 0.0 {
-                    (a.v + v_new) / 2.0 * dt
-                } else {
-                    a.v * a.v / (2.0 * acc.abs().max(1e-9))
+                let mut acc = idm_accel(&spec, agent.v, v0, leader);
+                // A haul truck turns off into its bay at the branch point,
+                // or waits there while the bay is busy.
+                let branch = cycle::branch_of(world, lane_ix, agent);
+                if let Some(b) = branch
+                    && !bay_free[b]
+                {
+                    let d = world.bays[b].branch_s - agent.s;
+                    acc = acc.min(cycle::stop_accel(agent.v, d, spec.decel));
                 }
-                .min(a.v.max(v_new) * dt);
+                let a = &mut self.agents[i];
+                let (v_new, ds) = cycle::advance(a.v, acc, dt);
+                a.s += ds;
                 a.a = (v_new - a.v) / dt;
                 a.v = v_new;
                 a.activity = match leader {
@@ -757,6 +798,24 @@ impl Traffic {
                     }
                     _ => Activity::Driving,
                 };
+                if let Some(b) = branch
+                    && bay_free[b]
+                    && a.s >= world.bays[b].branch_s - 0.01
+                {
+                    let bay = &world.bays[b];
+                    a.s = (a.s - bay.branch_s).max(0.0);
+                    a.lane = None;
+                    a.claim = None;
+                    a.bay = Some(InBay {
+                        bay: b,
+                        stage: BayStage::Leg(0),
+                    });
+                    bay_free[b] = false;
+                    a.pose = cycle::leg_pose(bay, a, &spec);
+                    sync_body(physics, a, ego, false);
+                    front = Some((bay.branch_s + a.s - spec.length_m / 2.0, a.v));
+                    continue;
+                }
                 if a.s + spec.length_m / 2.0 >= len {
                     // Leave the road; re-enter at the start when clear.
                     a.activity = Activity::Waiting;
@@ -782,6 +841,7 @@ impl Traffic {
             }
         }
         self.lane_obstacles = obstacles;
+        self.step_bays(world, physics, ego, &ego_lanes, dt);
         self.clock += dt;
         let phase = std::f64::consts::TAU * self.clock / SWING_PERIOD_S;
         for &(i, base) in &self.swings {
@@ -912,6 +972,16 @@ impl Traffic {
         None
     }
 
+    /// The lane, bay leg or spot id the agent is on (empty for static
+    /// obstacles).
+    pub fn place(world: &World, agent: &Agent) -> &'static str {
+        match (agent.bay, agent.lane) {
+            (Some(b), _) => cycle::bay_place(&world.bays[b.bay], b.stage),
+            (None, Some(l)) => world.lanes[l].id,
+            (None, None) => "",
+        }
+    }
+
     /// Whether the agent is on the road (not waiting off it).
     pub fn is_on_road(agent: &Agent) -> bool {
         agent.activity != Activity::Waiting
@@ -919,6 +989,9 @@ impl Traffic {
 
     /// Velocity of the agent along its lane, in the world frame.
     pub fn velocity(&self, world: &World, agent: &Agent) -> [f64; 3] {
+        if let Some(b) = agent.bay {
+            return cycle::bay_velocity(&world.bays[b.bay], agent);
+        }
         match agent.lane {
             Some(l) if agent.activity != Activity::Waiting => {
                 let (.., heading, grade) = lane_pose(&world.lanes[l].path, agent.s);
@@ -1025,9 +1098,14 @@ fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad) -> Option<f64> {
 /// Traffic up the ramp (the forward lane climbs) is loaded; down, empty.
 /// On a level crossing road, one direction hauls (loaded), the other
 /// returns.
-fn lane_loaded(lane: &Lane) -> bool {
+/// With bays at both pads, the forward lane hauls from the shovel to the
+/// dump (loaded) and the reverse lane returns.
+fn lane_loaded(lane: &Lane, cycle: bool) -> bool {
     if lane.road != 0 {
         return lane.id == "crossing-a";
+    }
+    if cycle {
+        return lane.id == "forward";
     }
     let pts = &lane.path.points;
     match (pts.first(), pts.last()) {
@@ -1105,6 +1183,7 @@ fn add_agent(
         body,
         collider,
         claim: None,
+        bay: None,
     }
 }
 

@@ -300,6 +300,12 @@ pub struct World {
     /// cones of work zones, the excavator at the loading face and the truck
     /// queued for it.
     pub fixtures: Vec<Fixture>,
+    /// Loading and dumping bays, where the machines' load-haul-dump cycle
+    /// turns at the pads: present when the road has both pads.
+    pub bays: Vec<crate::bay::Bay>,
+    /// Why a road with both pads has no bays (a pad too small for the
+    /// turn), for the log.
+    pub bay_error: Option<String>,
 }
 
 /// A machine or marker placed by the scene, not driving.
@@ -577,7 +583,16 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let l2: f64 = rng.random_range(160.0..240.0);
     let p2: f64 = rng.random_range(0.0..std::f64::consts::TAU);
     let h0: f64 = rng.random_range(-0.3..0.3);
+    // With both pads (the bays of the load-haul-dump cycle, `bay.rs`), the
+    // road runs straight over each pad and its bay and bends only beyond.
+    let straight = if scn.loading_area.is_some() && scn.dumping_area.is_some() {
+        PAD_STRAIGHT_M
+    } else {
+        0.0
+    };
+    let (straight_from, straight_to) = (straight, road.length_m - straight);
     let heading = |s: f64| {
+        let s = s.clamp(straight_from, straight_to.max(straight_from));
         let tau = std::f64::consts::TAU;
         h0 + a1 * ((tau * s / l1 + p1).sin() - p1.sin())
             + a2 * ((tau * s / l2 + p2).sin() - p2.sin())
@@ -903,15 +918,15 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         // face; an empty truck queued behind it for the next load, clear of
         // the oncoming lane.
         let h = road_line.at(0.0).heading;
-        let beside = -ego_side * (a.half_width_m - 10.0).max(road.half_width_m + 6.0);
+        let beside = -ego_side * shovel_lateral(a, road);
         fixtures.push(Fixture {
             kind: crate::traffic::MachineKind::Excavator,
-            base: place(8.0, beside),
+            base: place(SHOVEL_S_M, beside),
             heading: h + std::f64::consts::PI,
         });
         fixtures.push(Fixture {
             kind: crate::traffic::MachineKind::HaulTruck,
-            base: place(32.0, beside),
+            base: place(QUEUED_TRUCK_S_M, beside),
             heading: h + std::f64::consts::PI,
         });
     }
@@ -965,6 +980,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     }
     // The route starts a stand-off from the face and ends at the dump point,
     // a truck's front overhang and a margin short of the dump-edge berm.
+    // The full road, for the bays on the pads beyond the route's ends.
+    let full_road = road_line.clone();
     let cut_start = if load.is_some() { LOAD_STANDOFF_M } else { 0.0 };
     let cut_end = if dump.is_some() { DUMP_STANDOFF_M } else { 0.0 };
     if cut_start > 0.0 || cut_end > 0.0 {
@@ -1025,10 +1042,75 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         },
         lanes,
         road: road_line,
+        bays: Vec::new(),
+        bay_error: None,
     };
+    if let (Some(a), Some(_)) = (load, dump) {
+        add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);
+    }
     add_work_zones(&mut world, scn);
     Ok(world)
 }
+
+/// The loading and dumping bays of a road with both pads (`bay.rs`): the
+/// machines' cycle turns there. The truck queued at the shovel becomes the
+/// one being loaded at the loading spot (the traffic's); a pad too small
+/// for a bay leaves the world without bays.
+fn add_bays(
+    world: &mut World,
+    full_road: &Route,
+    flat_at: &[f64],
+    load: &crate::scenario::AreaSpec,
+    road: &crate::scenario::RoadSpec,
+    ego_side: f64,
+) {
+    let truck = crate::traffic::MachineKind::HaulTruck.spec();
+    let shovel = crate::traffic::MachineKind::Excavator.spec();
+    let terrain = &world.terrain;
+    let height = |x: f64, y: f64| terrain.height_at(x, y);
+    let site = crate::bay::Site {
+        road: full_road,
+        flat: flat_at,
+        lanes: &world.lanes,
+        side: -ego_side,
+        truck: (truck.length_m, truck.width_m),
+        height: &height,
+    };
+    let shovel_lat = shovel_lateral(load, road);
+    let swing = (shovel.length_m / 2.0).hypot(shovel.width_m / 2.0);
+    let centre = full_road.at(SHOVEL_S_M).beside(-ego_side * shovel_lat);
+    let bays = [
+        crate::bay::loading(&site, (centre, swing), shovel_lat),
+        crate::bay::dumping(&site, full_road.length(), road.half_width_m / 2.0),
+    ];
+    match bays {
+        [Ok(l), Ok(d)] => {
+            world
+                .fixtures
+                .retain(|f| f.kind != crate::traffic::MachineKind::HaulTruck);
+            world.bays = vec![l, d];
+        }
+        [l, d] => {
+            let why = l.err().or(d.err()).unwrap_or_default();
+            world.bay_error = Some(why);
+        }
+    }
+}
+
+/// The face shovel stands this far from the face (m along the road), its
+/// queued truck this far.
+const SHOVEL_S_M: f64 = 8.0;
+const QUEUED_TRUCK_S_M: f64 = 32.0;
+
+/// How far the face shovel stands from the road's centreline (m), on the
+/// side of the lane that comes back to the pad.
+fn shovel_lateral(load: &crate::scenario::AreaSpec, road: &crate::scenario::RoadSpec) -> f64 {
+    (load.half_width_m - 10.0).max(road.half_width_m + 6.0)
+}
+
+/// Straight road at each end of a road with both pads (m): the pad, its
+/// taper and the bay's branch and merge points.
+const PAD_STRAIGHT_M: f64 = 100.0;
 
 /// Length over which a loading or dumping pad narrows to the road (m).
 const AREA_TAPER_M: f64 = 20.0;
@@ -1658,9 +1740,17 @@ mod tests {
             s0.y - (LOAD_STANDOFF_M + 6.0) * s0.heading.sin(),
         );
         assert!(behind > s0.z + 10.0, "the face: {behind} vs {}", s0.z);
-        // The excavator at the face and the queued truck stand on the pad,
-        // out of both lanes.
+        // The excavator stands at the face, out of both lanes; with both
+        // pads the truck queued for it is the loading bay's (bay.rs), with
+        // only the loading pad it stands behind the excavator.
         let kinds: Vec<_> = w.fixtures.iter().map(|f| f.kind).collect();
+        assert_eq!(kinds, [crate::traffic::MachineKind::Excavator]);
+        assert_eq!(w.bays.len(), 2);
+        let mut only_load = scn.clone();
+        only_load.dumping_area = None;
+        let w1 = generate(&only_load, 3).expect("world");
+        assert!(w1.bays.is_empty() && w1.bay_error.is_none());
+        let kinds: Vec<_> = w1.fixtures.iter().map(|f| f.kind).collect();
         assert_eq!(
             kinds,
             [
@@ -1668,11 +1758,14 @@ mod tests {
                 crate::traffic::MachineKind::HaulTruck
             ]
         );
-        for f in &w.fixtures {
-            assert_eq!(kind(f.base[0], f.base[1]), Some(RegionKind::Loading));
-            let pr = w.road.project(f.base[0], f.base[1], None);
-            let spec = f.kind.spec();
-            assert!(pr.lateral.abs() - spec.width_m / 2.0 > w.road.points[0].half_width);
+        for w in [&w, &w1] {
+            for f in &w.fixtures {
+                let here = w.regions.at(f.base[0], f.base[1]).map(|r| r.kind);
+                assert_eq!(here, Some(RegionKind::Loading));
+                let pr = w.road.project(f.base[0], f.base[1], None);
+                let spec = f.kind.spec();
+                assert!(pr.lateral.abs() - spec.width_m / 2.0 > w.road.points[0].half_width);
+            }
         }
     }
 

@@ -200,6 +200,24 @@ impl Run {
         out
     }
 
+    /// Runs the privileged expert on `scenario` (without LiDAR), asserts
+    /// that it completes the route with a driving score of 100, and returns
+    /// the finished run (its log kept).
+    pub fn expert_completes(name: &str, scenario: &str) -> Run {
+        let mut run = Run::start(
+            name,
+            &["--scenario", scenario, "--policy", "expert", "--no-lidar"],
+        );
+        let report = run.finish(Duration::from_secs(300));
+        assert!(
+            report.contains("termination       route_completed"),
+            "{report}"
+        );
+        let s = score_log(&run.log);
+        assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+        run
+    }
+
     /// A path in the scratch directory.
     pub fn scratch(&self, name: &str) -> PathBuf {
         self.dir.join(name)

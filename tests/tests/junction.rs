@@ -22,23 +22,7 @@ fn events(log: &Path) -> Vec<v1::EpisodeEvent> {
 
 #[test]
 fn the_expert_gives_way_at_the_junction_and_the_route_follower_fails_to_yield() {
-    let mut run = Run::start(
-        "junction-expert",
-        &[
-            "--scenario",
-            "haul-road-junction",
-            "--policy",
-            "expert",
-            "--no-lidar",
-        ],
-    );
-    let report = run.finish(Duration::from_secs(300));
-    assert!(
-        report.contains("termination       route_completed"),
-        "{report}"
-    );
-    let s = score_log(&run.log);
-    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    let run = Run::expert_completes("junction-expert", "haul-road-junction");
     assert!(
         events(&run.log)
             .iter()

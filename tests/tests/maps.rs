@@ -170,17 +170,7 @@ fn work_zone_scenario(dir: &Path) -> String {
 fn the_expert_detours_round_a_work_zone_and_the_route_follower_hits_its_cones() {
     let dir = std::env::temp_dir().join(unique_session("works"));
     let scenario = work_zone_scenario(&dir);
-    let mut run = Run::start(
-        "works-expert",
-        &["--scenario", &scenario, "--policy", "expert", "--no-lidar"],
-    );
-    let report = run.finish(Duration::from_secs(300));
-    assert!(
-        report.contains("termination       route_completed"),
-        "{report}"
-    );
-    let s = score_log(&run.log);
-    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    let run = Run::expert_completes("works-expert", &scenario);
     // The cones are ground truth like any obstacle.
     let cones = mineloop_recorder::read_messages(&run.log)
         .expect("log")

@@ -224,28 +224,35 @@ fn occupancy_table() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The world-speed table: 0, 20, 50 and 100 agents, median of 3 runs each.
+/// The world-speed table: 0, 20, 50 and 100 agents, median of 3 runs each,
+/// on the plain road and with bays at both ends (the load-haul-dump cycle).
 fn world_table(seconds: f64) -> anyhow::Result<()> {
     println!();
     println!(
         "## World speed with traffic (3 km two-lane road, ego parked, sensors off, one core; median of 3)"
     );
     println!();
-    println!("| agents asked | placed | mean on road | sim s / wall s | vs no agents |");
-    println!("| ---: | ---: | ---: | ---: | ---: |");
+    println!(
+        "| agents asked | placed | mean on road | sim s / wall s | vs no agents | with bays: placed | sim s / wall s |"
+    );
+    println!("| ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     let mut base = None;
     for n in [0usize, 20, 50, 100] {
-        let mut runs = Vec::new();
-        let (mut placed, mut on) = (0, 0.0);
-        for _ in 0..3 {
-            let (speed, p, o) = world_speed(n, seconds)?;
-            runs.push(speed);
-            (placed, on) = (p, o);
-        }
-        let (speed, _) = median_p99(&runs);
+        let run = |bays: bool| -> anyhow::Result<(f64, usize, f64)> {
+            let mut runs = Vec::new();
+            let (mut placed, mut on) = (0, 0.0);
+            for _ in 0..3 {
+                let (speed, p, o) = world_speed(n, seconds, bays)?;
+                runs.push(speed);
+                (placed, on) = (p, o);
+            }
+            Ok((median_p99(&runs).0, placed, on))
+        };
+        let (speed, placed, on) = run(false)?;
+        let (cycle_speed, cycle_placed, _) = run(true)?;
         let b = *base.get_or_insert(speed);
         println!(
-            "| {n} | {placed} | {on:.1} | {speed:.0} | {:.2} |",
+            "| {n} | {placed} | {on:.1} | {speed:.0} | {:.2} | {cycle_placed} | {cycle_speed:.0} |",
             speed / b
         );
     }
