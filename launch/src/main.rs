@@ -147,7 +147,7 @@ enum ScenarioCmd {
         #[arg(long, value_delimiter = ',')]
         density: Vec<f64>,
         /// Obstacles in the ego's lane at 60 % of the road, comma separated:
-        /// none, boulder, broken-down-truck.
+        /// none, boulder, broken-down-truck, wheel-loader, fallen-material.
         #[arg(long, value_delimiter = ',')]
         obstacle: Vec<String>,
         /// Directory to write the variants into.
@@ -873,8 +873,10 @@ fn cmd_sweep(
             "none" => Ok(None),
             "boulder" => Ok(Some(ObstacleKind::Boulder)),
             "broken-down-truck" => Ok(Some(ObstacleKind::BrokenDownTruck)),
+            "wheel-loader" => Ok(Some(ObstacleKind::WheelLoader)),
+            "fallen-material" => Ok(Some(ObstacleKind::FallenMaterial)),
             other => Err(anyhow::anyhow!(
-                "--obstacle: unknown obstacle {other:?} (expected none, boulder, broken-down-truck)"
+                "--obstacle: unknown obstacle {other:?} (expected none, boulder, broken-down-truck, wheel-loader, fallen-material)"
             )),
         })
         .collect::<anyhow::Result<Vec<_>>>()?;

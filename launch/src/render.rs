@@ -134,6 +134,8 @@ pub fn footprints_in_log(log: &Path) -> Result<Vec<Footprint>, RenderError> {
                         AgentKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
                         AgentKind::Cone => MachineKind::Cone,
                         AgentKind::Excavator => MachineKind::Excavator,
+                        AgentKind::WheelLoader => MachineKind::WheelLoader,
+                        AgentKind::FallenMaterial => MachineKind::FallenMaterial,
                         _ => MachineKind::HaulTruck,
                     };
                     Some(Footprint {

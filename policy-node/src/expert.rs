@@ -292,6 +292,8 @@ impl Expert {
                     | AgentKind::BrokenDownTruck
                     | AgentKind::Cone
                     | AgentKind::Excavator
+                    | AgentKind::WheelLoader
+                    | AgentKind::FallenMaterial
             ),
         })
     }

@@ -135,6 +135,8 @@ fn kind_msg(k: MachineKind) -> v1::AgentKind {
         MachineKind::Cone => v1::AgentKind::Cone,
         MachineKind::Excavator => v1::AgentKind::Excavator,
         MachineKind::BrokenDownTruck => v1::AgentKind::BrokenDownTruck,
+        MachineKind::WheelLoader => v1::AgentKind::WheelLoader,
+        MachineKind::FallenMaterial => v1::AgentKind::FallenMaterial,
     }
 }
 

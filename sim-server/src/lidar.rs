@@ -28,14 +28,13 @@ const BERM_REFLECTIVITY: f32 = 0.25;
 const ROCK_REFLECTIVITY: f32 = 0.30;
 /// Reflectivity of a machine or obstacle by its collider's `user_data`
 /// (see `traffic::collider_user_data`): yellow paint, white paint, rock,
-/// a cone's retro-reflective collar.
+/// a cone's retro-reflective collar, broken rock.
 fn machine_reflectivity(user_data: u128) -> f32 {
     match user_data & 0xffff_ffff {
-        1 | 4 => 0.55,
+        1 | 4 | 6 | 7 => 0.55,
         2 => 0.7,
-        3 => 0.3,
+        3 | 8 => 0.3,
         5 => 0.9,
-        6 => 0.55,
         _ => 0.5,
     }
 }

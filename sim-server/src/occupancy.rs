@@ -519,9 +519,11 @@ pub fn class_of(kind: MachineKind) -> Class {
         MachineKind::HaulTruck => Class::HaulTruck,
         MachineKind::LightVehicle => Class::LightVehicle,
         MachineKind::Excavator => Class::Excavator,
-        MachineKind::Boulder | MachineKind::BrokenDownTruck | MachineKind::Cone => {
-            Class::StaticObstacle
-        }
+        MachineKind::WheelLoader => Class::Loader,
+        MachineKind::Boulder
+        | MachineKind::BrokenDownTruck
+        | MachineKind::Cone
+        | MachineKind::FallenMaterial => Class::StaticObstacle,
     }
 }
 

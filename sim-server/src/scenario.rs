@@ -204,6 +204,11 @@ pub enum ObstacleKind {
     Boulder,
     /// A haul truck stopped on the road.
     BrokenDownTruck,
+    /// A wheel loader standing on the road (it does not drive).
+    WheelLoader,
+    /// Rock spilled from a truck's body: a heap 6 m along the lane, 1.2 m
+    /// high.
+    FallenMaterial,
 }
 
 /// A static obstacle placed along the road.
@@ -975,6 +980,8 @@ pub fn variants(
                         match kind {
                             ObstacleKind::Boulder => "boulder",
                             ObstacleKind::BrokenDownTruck => "broken-down-truck",
+                            ObstacleKind::WheelLoader => "wheel-loader",
+                            ObstacleKind::FallenMaterial => "fallen-material",
                         }
                     }
                     None => "none",

@@ -83,6 +83,8 @@ impl Contact {
             Contact::Agent(K::BrokenDownTruck, _) => "broken-down-truck",
             Contact::Agent(K::Cone, _) => "cone",
             Contact::Agent(K::Excavator, _) => "excavator",
+            Contact::Agent(K::WheelLoader, _) => "wheel-loader",
+            Contact::Agent(K::FallenMaterial, _) => "fallen-material",
             Contact::Terrain(world::Surface::Berm) => "berm",
             Contact::Terrain(world::Surface::Road) => "road",
             Contact::Terrain(world::Surface::Rock) => "rock",
@@ -820,32 +822,34 @@ mod tests {
         // Regression: the collision event said "terrain, berm or machine",
         // so the benchmark could not tell a rear-end collision from a
         // scraped berm (CARLA penalises them differently).
-        let mut scn = short();
-        scn.traffic.oncoming_per_km = 0.0;
-        scn.traffic.same_direction_per_km = 0.0;
-        obstacle_in_ego_lane(&mut scn, crate::scenario::ObstacleKind::Boulder, 22.0);
-        let mut sim = Simulation::new(scn, 3).expect("world");
-        let boulder = sim.traffic.agents[0].id;
-        let go = Actuation {
-            throttle: 0.6,
-            ..Default::default()
-        };
-        let mut hit = None;
-        for _ in 0..150 {
-            let (report, _) = sim.step(go);
-            if report.collided {
-                hit = report.collided_with;
-                break;
+        use crate::scenario::ObstacleKind as O;
+        use crate::traffic::MachineKind as M;
+        for (obstacle, kind, subject) in [
+            (O::Boulder, M::Boulder, "boulder"),
+            (O::FallenMaterial, M::FallenMaterial, "fallen-material"),
+            (O::WheelLoader, M::WheelLoader, "wheel-loader"),
+        ] {
+            let mut scn = short();
+            scn.traffic.oncoming_per_km = 0.0;
+            scn.traffic.same_direction_per_km = 0.0;
+            obstacle_in_ego_lane(&mut scn, obstacle, 22.0 + kind.spec().length_m / 2.0);
+            let mut sim = Simulation::new(scn, 3).expect("world");
+            let id = sim.traffic.agents[0].id;
+            let go = Actuation {
+                throttle: 0.6,
+                ..Default::default()
+            };
+            let mut hit = None;
+            for _ in 0..150 {
+                let (report, _) = sim.step(go);
+                if report.collided {
+                    hit = report.collided_with;
+                    break;
+                }
             }
+            assert_eq!(hit, Some(Contact::Agent(kind, id)), "{subject}");
+            assert_eq!(hit.map(Contact::subject), Some(subject));
         }
-        assert_eq!(
-            hit,
-            Some(Contact::Agent(
-                crate::traffic::MachineKind::Boulder,
-                boulder
-            ))
-        );
-        assert_eq!(hit.map(Contact::subject), Some("boulder"));
     }
 
     #[test]

@@ -50,6 +50,10 @@ pub enum MachineKind {
     Cone,
     /// An excavator (face shovel) at the loading face.
     Excavator,
+    /// A large wheel loader standing on the road (it does not drive).
+    WheelLoader,
+    /// Rock spilled from a truck's body: a low heap across part of a lane.
+    FallenMaterial,
 }
 
 /// Dimensions and drive limits of a machine (see the table in
@@ -139,6 +143,12 @@ impl MachineKind {
             MachineKind::Cone => MachineSpec::fixed(0.5, 0.5, 0.9, 7.0),
             // A 2 m boulder.
             MachineKind::Boulder => MachineSpec::fixed(2.0, 2.0, 1.6, 8_500.0),
+            // Caterpillar 994K class wheel loader, bucket lowered.
+            MachineKind::WheelLoader => MachineSpec::fixed(17.8, 6.6, 6.9, 247_000.0),
+            // A spill of broken rock from an overloaded body: 6 m along the
+            // lane, 3.5 m across, 1.2 m high (about 30 t), above the
+            // truck's ground clearance.
+            MachineKind::FallenMaterial => MachineSpec::fixed(6.0, 3.5, 1.2, 30_000.0),
         }
     }
 
@@ -152,6 +162,8 @@ impl MachineKind {
             MachineKind::BrokenDownTruck => 4,
             MachineKind::Cone => 5,
             MachineKind::Excavator => 6,
+            MachineKind::WheelLoader => 7,
+            MachineKind::FallenMaterial => 8,
         }
     }
 
@@ -163,6 +175,8 @@ impl MachineKind {
                 | MachineKind::BrokenDownTruck
                 | MachineKind::Cone
                 | MachineKind::Excavator
+                | MachineKind::WheelLoader
+                | MachineKind::FallenMaterial
         )
     }
 }
@@ -388,6 +402,8 @@ pub fn agent_of_user_data(user_data: u128) -> Option<(MachineKind, u32)> {
         4 => MachineKind::BrokenDownTruck,
         5 => MachineKind::Cone,
         6 => MachineKind::Excavator,
+        7 => MachineKind::WheelLoader,
+        8 => MachineKind::FallenMaterial,
         _ => return None,
     };
     Some((kind, (user_data >> 32) as u32))
@@ -510,6 +526,8 @@ impl Traffic {
             let kind = match o.kind {
                 ObstacleKind::Boulder => MachineKind::Boulder,
                 ObstacleKind::BrokenDownTruck => MachineKind::BrokenDownTruck,
+                ObstacleKind::WheelLoader => MachineKind::WheelLoader,
+                ObstacleKind::FallenMaterial => MachineKind::FallenMaterial,
             };
             let p = world.road.at(o.s_m);
             let [x, y] = p.beside(o.lateral_m);
@@ -1020,6 +1038,8 @@ pub fn display_color(kind: MachineKind, loaded: bool) -> [f32; 3] {
         (MachineKind::BrokenDownTruck, _) => [0.9, 0.15, 0.1],
         (MachineKind::Cone, _) => [1.0, 0.35, 0.0],
         (MachineKind::Excavator, _) => [0.95, 0.65, 0.05],
+        (MachineKind::WheelLoader, _) => [0.9, 0.7, 0.1],
+        (MachineKind::FallenMaterial, _) => [0.5, 0.42, 0.34],
     }
 }
 

@@ -50,7 +50,8 @@ pub struct RouteSpec {
     pub oncoming_per_km: f64,
     /// Machines per km ahead in the ego's lane.
     pub same_direction_per_km: f64,
-    /// `none`, `boulder` or `broken-down-truck`, in the ego's lane.
+    /// `none`, `boulder`, `broken-down-truck`, `wheel-loader` or
+    /// `fallen-material`, in the ego's lane.
     #[serde(default = "none")]
     pub obstacle: String,
     /// Where the obstacle stands, as a fraction of the route.
@@ -259,9 +260,11 @@ impl RouteSpec {
             "none" => None,
             "boulder" => Some(ObstacleKind::Boulder),
             "broken-down-truck" => Some(ObstacleKind::BrokenDownTruck),
+            "wheel-loader" => Some(ObstacleKind::WheelLoader),
+            "fallen-material" => Some(ObstacleKind::FallenMaterial),
             other => {
                 return Err(format!(
-                    "obstacle: {other:?} is not none, boulder or broken-down-truck"
+                    "obstacle: {other:?} is not none, boulder, broken-down-truck, wheel-loader or fallen-material"
                 ));
             }
         };

@@ -333,8 +333,12 @@ pub fn score(trace: &Trace) -> EpisodeScore {
     for e in &trace.events {
         let kind = match e.kind {
             v1::EventKind::Collision => match e.subject.as_str() {
-                "haul-truck" | "light-vehicle" | "excavator" => InfractionKind::CollisionVehicle,
-                "boulder" | "broken-down-truck" | "cone" => InfractionKind::CollisionStatic,
+                "haul-truck" | "light-vehicle" | "excavator" | "wheel-loader" => {
+                    InfractionKind::CollisionVehicle
+                }
+                "boulder" | "broken-down-truck" | "cone" | "fallen-material" => {
+                    InfractionKind::CollisionStatic
+                }
                 _ => InfractionKind::CollisionTerrain,
             },
             v1::EventKind::OffRoad => InfractionKind::OffRoad,
@@ -601,6 +605,8 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                                         | AgentKind::BrokenDownTruck
                                         | AgentKind::Cone
                                         | AgentKind::Excavator
+                                        | AgentKind::WheelLoader
+                                        | AgentKind::FallenMaterial
                                 ),
                                 x: p.x,
                                 y: p.y,
@@ -801,6 +807,8 @@ mod tests {
             ("light-vehicle", InfractionKind::CollisionVehicle),
             ("boulder", InfractionKind::CollisionStatic),
             ("broken-down-truck", InfractionKind::CollisionStatic),
+            ("fallen-material", InfractionKind::CollisionStatic),
+            ("wheel-loader", InfractionKind::CollisionVehicle),
             ("berm", InfractionKind::CollisionTerrain),
             ("rock", InfractionKind::CollisionTerrain),
         ] {

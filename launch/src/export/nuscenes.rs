@@ -245,7 +245,8 @@ pub fn channel(id: &str) -> String {
 fn category_of(kind: AgentKind) -> usize {
     match kind {
         AgentKind::LightVehicle => 3,
-        AgentKind::Boulder => 4,
+        AgentKind::WheelLoader => 2,
+        AgentKind::Boulder | AgentKind::FallenMaterial => 4,
         AgentKind::BrokenDownTruck => 5,
         AgentKind::Cone => 6,
         AgentKind::Excavator => 1,
@@ -255,7 +256,10 @@ fn category_of(kind: AgentKind) -> usize {
 
 fn attributes_of(a: &AgentState) -> Vec<String> {
     let mut out = Vec::new();
-    let vehicle = !matches!(a.kind(), AgentKind::Boulder | AgentKind::Cone);
+    let vehicle = !matches!(
+        a.kind(),
+        AgentKind::Boulder | AgentKind::Cone | AgentKind::FallenMaterial
+    );
     if vehicle {
         let name = match a.activity() {
             AgentActivity::Driving | AgentActivity::Following if a.speed > 0.2 => "vehicle.moving",
