@@ -220,23 +220,26 @@ impl Site<'_> {
         let nearest = path.project(turn[0], turn[1], None).s;
         let mut best: Option<(f64, Leg)> = None;
         let mut s0 = branch_s;
+        let b = path.at(branch_s);
         while s0 < nearest {
             let start = path.at(s0);
+            let chord = (turn[0] - start.x).hypot(turn[1] - start.y);
+            // The stretch along the lane, the same for every curve from s0.
+            let prefix: Vec<[f64; 2]> = std::iter::once([b.x, b.y])
+                .chain(
+                    path.points
+                        .iter()
+                        .filter(|p| p.s > branch_s && p.s < s0)
+                        .map(|p| [p.x, p.y]),
+                )
+                .collect();
             for k in [0.8, 1.0, QUARTER_K, 1.4, 1.7] {
-                let chord = (turn[0] - start.x).hypot(turn[1] - start.y);
                 let m = k * chord;
                 let (m0, m1) = (
                     [m * start.heading.cos(), m * start.heading.sin()],
                     [m * turn_h.cos(), m * turn_h.sin()],
                 );
-                let mut pts: Vec<[f64; 2]> = path
-                    .points
-                    .iter()
-                    .filter(|p| p.s > branch_s && p.s < s0)
-                    .map(|p| [p.x, p.y])
-                    .collect();
-                let b = path.at(branch_s);
-                pts.insert(0, [b.x, b.y]);
+                let mut pts = prefix.clone();
                 pts.extend(hermite([start.x, start.y], m0, turn, m1));
                 let leg = self.path_of(id, &pts, (b.heading, turn_h), false);
                 let r = tightest_radius(&leg.path);
