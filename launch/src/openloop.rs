@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use mineloop_protocol::v1::{AppliedControl, Clock, Control};
+use mineloop_protocol::v1::{AppliedControl, Clock, Control, EpisodeState, EpisodeStatus};
 use mineloop_protocol::{Attachment, Keys, Topic, ZenohArgs, decode, zenoh_config};
 use mineloop_recorder::read::mcap_topic;
 use zenoh::Wait;
@@ -57,10 +57,8 @@ pub fn evaluate(
     if let Some(d) = damage {
         tracing::warn!("evaluating up to the damage: {d}");
     }
-    let (clock, route, control, applied) = (
-        mcap_topic(&Topic::Clock),
+    let (route, applied) = (
         mcap_topic(&Topic::Route),
-        mcap_topic(&Topic::Control),
         mcap_topic(&Topic::AppliedControl),
     );
     let route_bytes = msgs
@@ -76,27 +74,7 @@ pub fn evaluate(
         .filter_map(|m| decode::<AppliedControl>(&m.data).ok())
         .filter_map(|a| a.stamp.map(|s| (s.tick, a.clone())))
         .collect();
-    // Messages grouped by the tick they belong to (the clock opens a tick);
-    // the logged controls are what is being predicted, so they stay out.
-    // `None`: what comes before the first clock (route, scenario, scene).
-    let mut ticks: Vec<(Option<u64>, Vec<usize>)> = vec![(None, Vec::new())];
-    for (i, m) in msgs.iter().enumerate() {
-        if m.topic == control || m.topic == applied {
-            continue;
-        }
-        if m.topic == clock
-            && let Some(t) = decode::<Clock>(&m.data)
-                .ok()
-                .and_then(|c| c.stamp)
-                .map(|s| s.tick)
-        {
-            ticks.push((Some(t), Vec::new()));
-        }
-        if let Some(last) = ticks.last_mut() {
-            last.1.push(i);
-        }
-    }
-
+    let (ticks, closing) = group_ticks(&msgs);
     let session = format!("openloop-{}-{}", std::process::id(), crate::free_port()?);
     let keys = Keys::new(&session)?;
     let endpoint = format!("tcp/127.0.0.1:{}", crate::free_port()?);
@@ -172,6 +150,18 @@ pub fn evaluate(
             }
         }
     }
+    // The episode's end goes out once the last tick is answered: a policy
+    // node quits on it, and the sim published it right after the last
+    // bundle, so replaying it with that tick raced the policy's answer.
+    for &i in &closing {
+        let m = &msgs[i];
+        let key = format!("{}/{}", keys.prefix(), m.topic.trim_start_matches('/'));
+        let att = Attachment {
+            tick: ticks.last().and_then(|t| t.0).unwrap_or(0),
+            sim_time_ns: m.log_time,
+        };
+        pubs.put(&key, m.data.clone(), att).map_err(zerr)?;
+    }
 
     let mut report = OpenLoopReport {
         ticks: replayed,
@@ -201,4 +191,106 @@ pub fn evaluate(
     report.mae_throttle /= n;
     report.mae_brake /= n;
     Ok(report)
+}
+
+/// Indices of the log's messages grouped by the tick they belong to (a clock
+/// opens a tick; `None` is what comes before the first clock: route,
+/// scenario, scene), and apart from them the episode's closing status. The
+/// logged controls are what is being predicted, so they stay out.
+fn group_ticks(
+    msgs: &[mineloop_recorder::LoggedMessage],
+) -> (Vec<(Option<u64>, Vec<usize>)>, Vec<usize>) {
+    let (clock, control, applied, status) = (
+        mcap_topic(&Topic::Clock),
+        mcap_topic(&Topic::Control),
+        mcap_topic(&Topic::AppliedControl),
+        mcap_topic(&Topic::Status),
+    );
+    let mut ticks: Vec<(Option<u64>, Vec<usize>)> = vec![(None, Vec::new())];
+    let mut closing = Vec::new();
+    for (i, m) in msgs.iter().enumerate() {
+        if m.topic == control || m.topic == applied {
+            continue;
+        }
+        if m.topic == status
+            && decode::<EpisodeStatus>(&m.data)
+                .is_ok_and(|s| s.state == EpisodeState::Finished as i32)
+        {
+            closing.push(i);
+            continue;
+        }
+        if m.topic == clock
+            && let Some(t) = decode::<Clock>(&m.data)
+                .ok()
+                .and_then(|c| c.stamp)
+                .map(|s| s.tick)
+        {
+            ticks.push((Some(t), Vec::new()));
+        }
+        if let Some(last) = ticks.last_mut() {
+            last.1.push(i);
+        }
+    }
+    (ticks, closing)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mineloop_protocol::encode;
+    use mineloop_protocol::v1::Stamp;
+
+    fn msg(topic: &Topic, data: Vec<u8>) -> mineloop_recorder::LoggedMessage {
+        mineloop_recorder::LoggedMessage {
+            topic: mcap_topic(topic),
+            schema: None,
+            log_time: 0,
+            sequence: 0,
+            data,
+        }
+    }
+
+    fn clock(tick: u64) -> mineloop_recorder::LoggedMessage {
+        let c = Clock {
+            stamp: Some(Stamp {
+                tick,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        msg(&Topic::Clock, encode(&c))
+    }
+
+    fn status(state: EpisodeState) -> mineloop_recorder::LoggedMessage {
+        let s = EpisodeStatus {
+            state: state as i32,
+            ..Default::default()
+        };
+        msg(&Topic::Status, encode(&s))
+    }
+
+    #[test]
+    fn the_closing_status_is_held_back_from_the_last_tick_and_controls_left_out() {
+        let msgs = vec![
+            msg(&Topic::Route, vec![1]),
+            status(EpisodeState::Running),
+            clock(0),
+            msg(&Topic::Bundle, vec![2]),
+            msg(&Topic::Control, vec![3]),
+            msg(&Topic::AppliedControl, vec![4]),
+            clock(1),
+            msg(&Topic::Bundle, vec![5]),
+            status(EpisodeState::Finished),
+        ];
+        let (ticks, closing) = group_ticks(&msgs);
+        assert_eq!(
+            ticks,
+            vec![
+                (None, vec![0, 1]),
+                (Some(0), vec![2, 3]),
+                (Some(1), vec![6, 7])
+            ]
+        );
+        assert_eq!(closing, vec![8]);
+    }
 }
