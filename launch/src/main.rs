@@ -126,6 +126,11 @@ enum SceneCmd {
         /// Directory to write the map into.
         #[arg(long)]
         out: PathBuf,
+        /// The elevation model's encoding: `png` (16-bit, placed and scaled
+        /// by map.toml) or `geotiff` (float32 metres, placed by its own
+        /// GeoTIFF tags, for GIS tools).
+        #[arg(long, default_value = "png", value_parser = clap::builder::PossibleValuesParser::new(mineloop_sim::mapfile::DemFormat::NAMES))]
+        dem_format: String,
     },
 }
 
@@ -408,8 +413,9 @@ fn main() -> ExitCode {
                     scenario,
                     seed,
                     out,
+                    dem_format,
                 },
-        } => cmd_scene_export(&scenario, seed, &out),
+        } => cmd_scene_export(&scenario, seed, &out, &dem_format),
         Cmd::Scenario {
             command: ScenarioCmd::List,
         } => {
@@ -755,10 +761,17 @@ fn cmd_eval_replay(file: &std::path::Path, policy: &str, tick_timeout: f64) -> a
     Ok(())
 }
 
-fn cmd_scene_export(scenario: &str, seed: Option<u64>, out: &Path) -> anyhow::Result<()> {
+fn cmd_scene_export(
+    scenario: &str,
+    seed: Option<u64>,
+    out: &Path,
+    dem_format: &str,
+) -> anyhow::Result<()> {
     let scn = mineloop_sim::Scenario::load(scenario)?;
     let seed = seed.unwrap_or(scn.seed);
-    let path = mineloop_sim::mapfile::export(&scn, seed, out)?;
+    let format = mineloop_sim::mapfile::DemFormat::from_name(dem_format)
+        .ok_or_else(|| anyhow::anyhow!("--dem-format: unknown format {dem_format:?}"))?;
+    let path = mineloop_sim::mapfile::export(&scn, seed, out, format)?;
     println!(
         "wrote the map of {} (seed {seed}) to {}",
         scn.name,

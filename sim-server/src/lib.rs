@@ -4,6 +4,7 @@
 
 pub mod bay;
 pub mod camera;
+mod geotiff;
 pub mod gt;
 pub mod junction;
 pub mod lidar;

@@ -5,7 +5,8 @@
 //! - `map.toml`, the manifest: the DEM's placement and height encoding, the
 //!   regions file, the traffic side;
 //! - the DEM, a 16-bit grayscale PNG (row 0 north), height =
-//!   `height_offset_m + value * height_scale_m`;
+//!   `height_offset_m + value * height_scale_m`, or a single-band GeoTIFF
+//!   (a survey's DEM as GDAL writes it) placed by its own tags;
 //! - the regions, a GeoJSON FeatureCollection in the DEM's metric
 //!   coordinates: `Polygon`/`MultiPolygon` features with a `kind` (see
 //!   [`RegionKind::name`]), an `id` and an optional `speed_limit_kmh`, and
@@ -61,21 +62,80 @@ pub struct Manifest {
     pub regions: RegionsSpec,
 }
 
-/// `[dem]`: where the elevation model lies and how heights are encoded.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+/// `[dem]`: where the elevation model lies and how heights are encoded. A
+/// PNG needs every field; a GeoTIFF's placement comes from its own tags
+/// (fields given as well must agree with them) and its samples are metres
+/// unless an offset or a step says otherwise.
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DemSpec {
-    /// The PNG, relative to the manifest.
+    /// The PNG (`.png`) or GeoTIFF (`.tif`, `.tiff`), relative to the
+    /// manifest.
     pub file: String,
     /// x of the first column's centre (m).
-    pub west_m: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub west_m: Option<f64>,
     /// y of the last row's centre (m): row 0 is the north edge.
-    pub south_m: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub south_m: Option<f64>,
     /// Pixel spacing (m), the same along both axes.
-    pub resolution_m: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution_m: Option<f64>,
     /// Height of value 0 (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height_offset_m: Option<f64>,
+    /// Metres per step of the sample value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height_scale_m: Option<f64>,
+}
+
+/// How a map's elevation model is encoded.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DemFormat {
+    /// A 16-bit grayscale PNG; the manifest places it and gives the step.
+    #[default]
+    Png,
+    /// A single-band GeoTIFF placed by its own tags.
+    GeoTiff,
+}
+
+impl DemFormat {
+    /// The names `mineloop scene export --dem-format` takes.
+    pub const NAMES: &[&str] = &["png", "geotiff"];
+
+    /// The format called `name` (one of [`DemFormat::NAMES`]).
+    pub fn from_name(name: &str) -> Option<DemFormat> {
+        match name {
+            "png" => Some(DemFormat::Png),
+            "geotiff" => Some(DemFormat::GeoTiff),
+            _ => None,
+        }
+    }
+
+    /// The format of a DEM file, by its extension.
+    fn of(file: &str) -> Option<DemFormat> {
+        let ext = Path::new(file).extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "png" => Some(DemFormat::Png),
+            "tif" | "tiff" => Some(DemFormat::GeoTiff),
+            _ => None,
+        }
+    }
+}
+
+/// Where a map's DEM lies and how its samples become heights, resolved
+/// from the manifest and, for a GeoTIFF, the file's own tags.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Placement {
+    /// x of the first column's centre (m).
+    pub west_m: f64,
+    /// y of the last (southern) row's centre (m).
+    pub south_m: f64,
+    /// Pixel spacing (m).
+    pub resolution_m: f64,
+    /// Height of sample value 0 (m).
     pub height_offset_m: f64,
-    /// Metres per step of the 16-bit value.
+    /// Metres per step of the sample value.
     pub height_scale_m: f64,
 }
 
@@ -128,7 +188,8 @@ fn mm(v: f64) -> f64 {
     (v * 1000.0).round() / 1000.0
 }
 
-/// Writes `world` as a map into `dir`: `map.toml`, `dem.png` and
+/// Writes `world` as a map into `dir`: `map.toml`, the DEM (`dem.png`, or
+/// `dem.tif` in float32 metres placed by its GeoTIFF tags) and
 /// `regions.geojson`. Returns the manifest's path.
 pub fn write(
     world: &World,
@@ -136,6 +197,7 @@ pub fn write(
     side: TrafficSide,
     berm_height_m: f64,
     dir: &Path,
+    format: DemFormat,
 ) -> Result<PathBuf, MapError> {
     std::fs::create_dir_all(dir).map_err(|e| fail(dir, format!("cannot create: {e}")))?;
     let t = &world.terrain;
@@ -152,35 +214,55 @@ pub fn write(
     } else {
         (hi as f64 - offset) / 65_535.0
     };
+    let dem = match format {
+        DemFormat::Png => DemSpec {
+            file: "dem.png".into(),
+            west_m: Some(t.x0),
+            south_m: Some(t.y0),
+            resolution_m: Some(t.res),
+            height_offset_m: Some(offset),
+            height_scale_m: Some(scale),
+        },
+        DemFormat::GeoTiff => DemSpec {
+            file: "dem.tif".into(),
+            ..Default::default()
+        },
+    };
     let manifest = Manifest {
         format: FORMAT.into(),
         name: name.into(),
         traffic_side: side,
         berm_height_m,
-        dem: DemSpec {
-            file: "dem.png".into(),
-            west_m: t.x0,
-            south_m: t.y0,
-            resolution_m: t.res,
-            height_offset_m: offset,
-            height_scale_m: scale,
-        },
+        dem,
         regions: RegionsSpec {
             file: "regions.geojson".into(),
         },
     };
     let dem_path = dir.join(&manifest.dem.file);
-    let mut data = Vec::with_capacity(t.n * t.n * 2);
-    for row in 0..t.n {
-        let iy = t.n - 1 - row;
-        for ix in 0..t.n {
-            let v = ((t.heights[iy * t.n + ix] as f64 - offset) / scale)
-                .round()
-                .clamp(0.0, 65_535.0) as u16;
-            data.extend_from_slice(&v.to_be_bytes());
+    // Row 0 of the file is the north edge.
+    let north_first = (0..t.n)
+        .rev()
+        .flat_map(|iy| &t.heights[iy * t.n..(iy + 1) * t.n]);
+    match format {
+        DemFormat::Png => {
+            let mut data = Vec::with_capacity(t.n * t.n * 2);
+            for &h in north_first {
+                let v = ((h as f64 - offset) / scale).round().clamp(0.0, 65_535.0) as u16;
+                data.extend_from_slice(&v.to_be_bytes());
+            }
+            write_gray_png(&dem_path, (t.n, t.n), png::BitDepth::Sixteen, &data)?;
+        }
+        DemFormat::GeoTiff => {
+            let heights: Vec<f32> = north_first.copied().collect();
+            let at = crate::geotiff::Georef {
+                west_m: t.x0,
+                north_m: t.y0 + (t.n - 1) as f64 * t.res,
+                resolution_m: t.res,
+            };
+            crate::geotiff::write(&dem_path, (t.n, t.n), &heights, at)
+                .map_err(|e| fail(&dem_path, e))?;
         }
     }
-    write_gray_png(&dem_path, (t.n, t.n), png::BitDepth::Sixteen, &data)?;
 
     let mut features: Vec<Value> = world
         .regions
@@ -248,7 +330,12 @@ pub fn write(
 /// `scenario.toml` beside it that drives the same episode on the map (the
 /// scenario's traffic, weather, sensors and limits; the road's condition in
 /// its `[map]` table). Returns the scenario file's path.
-pub fn export(scn: &Scenario, seed: u64, dir: &Path) -> Result<PathBuf, MapError> {
+pub fn export(
+    scn: &Scenario,
+    seed: u64,
+    dir: &Path,
+    format: DemFormat,
+) -> Result<PathBuf, MapError> {
     // The map is the mine without the scenario's work zones: the exported
     // scenario keeps them, and adds them (cones and regions) on the map.
     if scn.junction.is_some() {
@@ -267,6 +354,7 @@ pub fn export(scn: &Scenario, seed: u64, dir: &Path) -> Result<PathBuf, MapError
         scn.road.traffic_side,
         scn.road.berm_height_m,
         dir,
+        format,
     )?;
     let mut on_map = scn.clone();
     // The map holds the pads, the face and the dump edge as terrain and
@@ -322,7 +410,7 @@ pub fn read_manifest(path: &Path) -> Result<Manifest, MapError> {
         ("dem.resolution_m", d.resolution_m),
         ("dem.height_scale_m", d.height_scale_m),
     ] {
-        if !(v.is_finite() && v > 0.0) {
+        if v.is_some_and(|v| !(v.is_finite() && v > 0.0)) {
             return Err(fail(path, format!("{field} must be a positive number")));
         }
     }
@@ -331,9 +419,18 @@ pub fn read_manifest(path: &Path) -> Result<Manifest, MapError> {
         ("dem.south_m", d.south_m),
         ("dem.height_offset_m", d.height_offset_m),
     ] {
-        if !v.is_finite() {
+        if v.is_some_and(|v| !v.is_finite()) {
             return Err(fail(path, format!("{field} must be a number")));
         }
+    }
+    if DemFormat::of(&d.file).is_none() {
+        return Err(fail(
+            path,
+            format!(
+                "dem.file {:?} is neither a PNG (.png) nor a GeoTIFF (.tif, .tiff)",
+                d.file
+            ),
+        ));
     }
     if !(0.0..=10.0).contains(&m.berm_height_m) {
         return Err(fail(path, "berm_height_m must be between 0 and 10 m"));
@@ -352,6 +449,8 @@ fn beside(manifest: &Path, file: &str) -> PathBuf {
 pub struct Outline {
     /// The manifest.
     pub manifest: Manifest,
+    /// Where the DEM lies and how its samples become heights.
+    pub placement: Placement,
     /// The DEM's width and height (pixels).
     pub dem_pixels: (usize, usize),
     /// The regions, in file order.
@@ -368,7 +467,7 @@ impl Outline {
 
     /// Side of the square terrain (m).
     pub fn terrain_size_m(&self) -> f64 {
-        self.manifest.dem.resolution_m * (self.terrain_nodes() - 1) as f64
+        self.placement.resolution_m * (self.terrain_nodes() - 1) as f64
     }
 }
 
@@ -376,21 +475,17 @@ impl Outline {
 /// that the centreline lies on the DEM.
 pub fn outline(path: &Path) -> Result<Outline, MapError> {
     let manifest = read_manifest(path)?;
-    let dem_path = beside(path, &manifest.dem.file);
-    let (_, dem_pixels) = open_dem(&dem_path)?;
+    let (_, dem_pixels, placement) = open_dem(path, &manifest.dem)?;
     let geo_path = beside(path, &manifest.regions.file);
     let (regions, centreline) = read_regions(&geo_path)?;
     let o = Outline {
         manifest,
+        placement,
         dem_pixels,
         regions,
         centreline,
     };
-    let (x0, y0, size) = (
-        o.manifest.dem.west_m,
-        o.manifest.dem.south_m,
-        o.terrain_size_m(),
-    );
+    let (x0, y0, size) = (o.placement.west_m, o.placement.south_m, o.terrain_size_m());
     for (i, p) in o.centreline.points.iter().enumerate() {
         let inside = (x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1]);
         if !inside {
@@ -409,7 +504,25 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
 /// Reads a whole map from its manifest.
 pub fn read(path: &Path) -> Result<Map, MapError> {
     let o = outline(path)?;
-    let terrain = read_dem(&beside(path, &o.manifest.dem.file), &o.manifest.dem)?;
+    let (terrain, missing) = read_dem(path, &o.manifest.dem)?;
+    let dem_path = beside(path, &o.manifest.dem.file);
+    // A survey's no-data pixels may lie around the site, never under the
+    // road the route follows.
+    for (i, p) in o.centreline.points.iter().enumerate() {
+        let (ix, iy) = (
+            ((p[0] - terrain.x0) / terrain.res).round() as usize,
+            ((p[1] - terrain.y0) / terrain.res).round() as usize,
+        );
+        if missing[iy.min(terrain.n - 1) * terrain.n + ix.min(terrain.n - 1)] {
+            return Err(fail(
+                &dem_path,
+                format!(
+                    "has no data under road_centreline vertex {i} ({:.1}, {:.1})",
+                    p[0], p[1]
+                ),
+            ));
+        }
+    }
     Ok(Map {
         manifest: o.manifest,
         terrain,
@@ -418,12 +531,99 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
     })
 }
 
-/// A DEM opened, its header read.
-type DemReader = png::Reader<std::io::BufReader<std::fs::File>>;
+/// Largest DEM side (pixels).
+const MAX_DEM_SIDE: usize = 4097;
 
-/// Opens a DEM and checks its header: a 16-bit grayscale PNG of 2 to 4097
-/// pixels a side. Returns the reader, ready for the pixels, and the size.
-fn open_dem(path: &Path) -> Result<(DemReader, (usize, usize)), MapError> {
+/// A DEM opened, its header read.
+enum Dem {
+    Png(Box<PngReader>),
+    Tiff(Box<crate::geotiff::Dem>),
+}
+
+/// Opens the DEM of the manifest at `manifest` and checks its header (a
+/// 16-bit grayscale PNG or a single-band GeoTIFF, 2 to 4097 pixels a
+/// side). Returns it ready for the pixels, its size, and its placement.
+fn open_dem(manifest: &Path, spec: &DemSpec) -> Result<(Dem, (usize, usize), Placement), MapError> {
+    let path = beside(manifest, &spec.file);
+    let given = |field: &str, v: Option<f64>| -> Result<f64, MapError> {
+        v.ok_or_else(|| {
+            fail(
+                manifest,
+                format!("dem.{field} is missing: a PNG DEM is placed and scaled by the manifest"),
+            )
+        })
+    };
+    match DemFormat::of(&spec.file) {
+        Some(DemFormat::Png) | None => {
+            let (reader, size) = open_png(&path)?;
+            let placement = Placement {
+                west_m: given("west_m", spec.west_m)?,
+                south_m: given("south_m", spec.south_m)?,
+                resolution_m: given("resolution_m", spec.resolution_m)?,
+                height_offset_m: given("height_offset_m", spec.height_offset_m)?,
+                height_scale_m: given("height_scale_m", spec.height_scale_m)?,
+            };
+            Ok((Dem::Png(Box::new(reader)), size, placement))
+        }
+        Some(DemFormat::GeoTiff) => {
+            let dem = crate::geotiff::Dem::open(&path, MAX_DEM_SIDE).map_err(|e| fail(&path, e))?;
+            let (w, h) = dem.size;
+            let tags = dem.georef.map(|g| {
+                [
+                    g.west_m,
+                    g.north_m - (h - 1) as f64 * g.resolution_m,
+                    g.resolution_m,
+                ]
+            });
+            let mut at = [0.0; 3];
+            for (k, (field, v)) in [
+                ("west_m", spec.west_m),
+                ("south_m", spec.south_m),
+                ("resolution_m", spec.resolution_m),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                at[k] = match (v, tags) {
+                    (Some(v), Some(t)) if (v - t[k]).abs() > 1e-3 => {
+                        return Err(fail(
+                            manifest,
+                            format!(
+                                "dem.{field} = {v} disagrees with {}'s GeoTIFF tags ({}): leave it out or correct it",
+                                spec.file, t[k]
+                            ),
+                        ));
+                    }
+                    (_, Some(t)) => t[k],
+                    (Some(v), None) => v,
+                    (None, None) => {
+                        return Err(fail(
+                            manifest,
+                            format!(
+                                "dem.{field} is missing and {} has no GeoTIFF placement (ModelPixelScaleTag and ModelTiepointTag)",
+                                spec.file
+                            ),
+                        ));
+                    }
+                };
+            }
+            let placement = Placement {
+                west_m: at[0],
+                south_m: at[1],
+                resolution_m: at[2],
+                height_offset_m: spec.height_offset_m.unwrap_or(0.0),
+                height_scale_m: spec.height_scale_m.unwrap_or(1.0),
+            };
+            Ok((Dem::Tiff(Box::new(dem)), (w, h), placement))
+        }
+    }
+}
+
+type PngReader = png::Reader<std::io::BufReader<std::fs::File>>;
+
+/// Opens a PNG DEM and checks its header: 16-bit grayscale, 2 to 4097
+/// pixels a side.
+fn open_png(path: &Path) -> Result<(PngReader, (usize, usize)), MapError> {
     let f = std::fs::File::open(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(f));
     dec.set_transformations(png::Transformations::IDENTITY);
@@ -441,45 +641,82 @@ fn open_dem(path: &Path) -> Result<(DemReader, (usize, usize)), MapError> {
         ));
     }
     let (w, h) = (info.width as usize, info.height as usize);
-    if w < 2 || h < 2 || w.max(h) > 4097 {
+    if w < 2 || h < 2 || w.max(h) > MAX_DEM_SIDE {
         return Err(fail(
             path,
-            format!("is {w} x {h}; a DEM is 2 to 4097 pixels a side"),
+            format!("is {w} x {h}; a DEM is 2 to {MAX_DEM_SIDE} pixels a side"),
         ));
     }
     Ok((reader, (w, h)))
 }
 
-fn read_dem(path: &Path, spec: &DemSpec) -> Result<Terrain, MapError> {
-    let (mut reader, (w, h)) = open_dem(path)?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| fail(path, "the image is too large"))?;
-    let mut buf = vec![0u8; size];
-    reader
-        .next_frame(&mut buf)
-        .map_err(|e| fail(path, format!("cannot decode: {e}")))?;
+/// The terrain of the DEM of the manifest at `manifest`, and which of its
+/// nodes had no data (a GeoTIFF's no-data value, or a sample that is not a
+/// number): those take the lowest height of the rest.
+fn read_dem(manifest: &Path, spec: &DemSpec) -> Result<(Terrain, Vec<bool>), MapError> {
+    let path = beside(manifest, &spec.file);
+    let (dem, (w, h), p) = open_dem(manifest, spec)?;
+    // Samples, row 0 (north) first.
+    let samples: Vec<f64> = match dem {
+        Dem::Png(mut reader) => {
+            let size = reader
+                .output_buffer_size()
+                .ok_or_else(|| fail(&path, "the image is too large"))?;
+            let mut buf = vec![0u8; size];
+            reader
+                .next_frame(&mut buf)
+                .map_err(|e| fail(&path, format!("cannot decode: {e}")))?;
+            buf.chunks_exact(2)
+                .take(w * h)
+                .map(|b| u16::from_be_bytes([b[0], b[1]]) as f64)
+                .collect()
+        }
+        Dem::Tiff(t) => t.samples().map_err(|e| fail(&path, e))?,
+    };
     let n = w.max(h);
     let mut heights = vec![0f32; n * n];
+    let mut missing = vec![false; n * n];
+    let mut lowest = f32::INFINITY;
     for iy in 0..n {
-        // Row 0 of the image is the north edge, the last row is `south_m`;
-        // past the image (a rectangular DEM) the edge row or column repeats.
+        // The last row of the image is `south_m`; past the image (a
+        // rectangular DEM) the edge row or column repeats.
         let row = (h - 1).saturating_sub(iy.min(h - 1));
         for ix in 0..n {
-            let c = ix.min(w - 1);
-            let k = (row * w + c) * 2;
-            let v = u16::from_be_bytes([buf[k], buf[k + 1]]);
-            heights[iy * n + ix] = (spec.height_offset_m + v as f64 * spec.height_scale_m) as f32;
+            let v = samples[row * w + ix.min(w - 1)];
+            let k = iy * n + ix;
+            if v.is_nan() {
+                missing[k] = true;
+            } else {
+                heights[k] = (p.height_offset_m + v * p.height_scale_m) as f32;
+                lowest = lowest.min(heights[k]);
+            }
         }
     }
-    Ok(Terrain {
-        n,
-        res: spec.resolution_m,
-        x0: spec.west_m,
-        y0: spec.south_m,
-        heights,
-        surface: vec![Surface::Rock; n * n],
-    })
+    let holes = samples.iter().filter(|v| v.is_nan()).count();
+    if holes == samples.len() {
+        return Err(fail(&path, "has no data at all"));
+    }
+    if holes > 0 {
+        tracing::warn!(
+            "{}: {holes} of {} pixels have no data; they take the lowest height, {lowest:.2} m",
+            path.display(),
+            samples.len()
+        );
+        for (h, _) in heights.iter_mut().zip(&missing).filter(|(_, m)| **m) {
+            *h = lowest;
+        }
+    }
+    Ok((
+        Terrain {
+            n,
+            res: p.resolution_m,
+            x0: p.west_m,
+            y0: p.south_m,
+            heights,
+            surface: vec![Surface::Rock; n * n],
+        },
+        missing,
+    ))
 }
 
 fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline), MapError> {
@@ -733,7 +970,15 @@ mod tests {
         let scn = Scenario::load("haul-road-short").expect("builtin");
         let generated = crate::world::generate(&scn, 11).expect("world");
         let dir = tmp("roundtrip");
-        let manifest = write(&generated, "t", TrafficSide::Right, 1.8, &dir).expect("write");
+        let manifest = write(
+            &generated,
+            "t",
+            TrafficSide::Right,
+            1.8,
+            &dir,
+            DemFormat::Png,
+        )
+        .expect("write");
         let map = read(&manifest).expect("read");
         let imported = world_of(&map);
 
@@ -809,7 +1054,15 @@ mod tests {
         // Writing what was read gives the same DEM, manifest and regions
         // (the centreline is the resampled route, within a millimetre).
         let again = tmp("roundtrip-again");
-        write(&imported, "t", TrafficSide::Right, 1.8, &again).expect("write again");
+        write(
+            &imported,
+            "t",
+            TrafficSide::Right,
+            1.8,
+            &again,
+            DemFormat::Png,
+        )
+        .expect("write again");
         for f in ["dem.png", "map.toml"] {
             let (x, y) = (std::fs::read(dir.join(f)), std::fs::read(again.join(f)));
             assert!(x.expect("first") == y.expect("second"), "{f} differs");
@@ -827,10 +1080,91 @@ mod tests {
     }
 
     #[test]
+    fn a_geotiff_dem_reads_back_exactly_placed_by_its_tags_and_no_data_is_kept_off_the_road() {
+        let scn = Scenario::load("haul-road-short").expect("builtin");
+        let generated = crate::world::generate(&scn, 11).expect("world");
+        let dir = tmp("geotiff");
+        let manifest = write(
+            &generated,
+            "t",
+            TrafficSide::Right,
+            1.8,
+            &dir,
+            DemFormat::GeoTiff,
+        )
+        .expect("write");
+        let text = std::fs::read_to_string(&manifest).expect("manifest");
+        assert!(
+            text.contains("file = \"dem.tif\"") && !text.contains("west_m"),
+            "the placement is in the GeoTIFF alone: {text}"
+        );
+        let map = read(&manifest).expect("read");
+        let (a, b) = (&generated.terrain, &map.terrain);
+        assert_eq!((a.n, a.res, a.x0, a.y0), (b.n, b.res, b.x0, b.y0));
+        assert!(a.heights == b.heights, "float32 heights are stored exactly");
+        let imported = world_of(&map);
+        assert!((imported.route().length() - generated.route().length()).abs() < 0.05);
+
+        // Placement given in the manifest as well must agree with the tags.
+        let with = |extra: &str| {
+            std::fs::write(
+                &manifest,
+                text.replace(
+                    "file = \"dem.tif\"",
+                    &format!("file = \"dem.tif\"\n{extra}"),
+                ),
+            )
+            .expect("edit");
+            read(&manifest).map(|_| ()).map_err(|e| e.to_string())
+        };
+        with(&format!("west_m = {}\nresolution_m = {}", a.x0, a.res)).expect("agrees");
+        let e = with(&format!("south_m = {}", a.y0 + 5.0)).expect_err("disagrees");
+        assert!(
+            e.contains("map.toml: dem.south_m")
+                && e.contains("disagrees with dem.tif's GeoTIFF tags"),
+            "{e}"
+        );
+        std::fs::write(&manifest, &text).expect("restore");
+
+        // No data (NaN) in a corner takes the lowest height; under the road
+        // it is refused.
+        let n = a.n;
+        let mut north_first: Vec<f32> = (0..n)
+            .rev()
+            .flat_map(|iy| a.heights[iy * n..(iy + 1) * n].to_vec())
+            .collect();
+        let at = crate::geotiff::Georef {
+            west_m: a.x0,
+            north_m: a.y0 + (n - 1) as f64 * a.res,
+            resolution_m: a.res,
+        };
+        north_first[0] = f32::NAN;
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &north_first, at).expect("tif");
+        let map = read(&manifest).expect("a hole off the road is filled");
+        let lowest = a.heights.iter().copied().fold(f32::INFINITY, f32::min);
+        assert_eq!(map.terrain.heights[(n - 1) * n], lowest);
+        let p = generated.road.points[0];
+        let (ix, iy) = (
+            ((p.x - a.x0) / a.res).round() as usize,
+            ((p.y - a.y0) / a.res).round() as usize,
+        );
+        north_first[(n - 1 - iy) * n + ix] = f32::NAN;
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &north_first, at).expect("tif");
+        let e = read(&manifest)
+            .expect_err("a hole under the road")
+            .to_string();
+        assert!(
+            e.contains("dem.tif: has no data under road_centreline vertex 0"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn a_scene_with_a_junction_is_not_exported_and_nothing_is_written() {
         let scn = Scenario::load("haul-road-junction").expect("builtin");
         let dir = tmp("junction");
-        let e = export(&scn, scn.seed, &dir).expect_err("no lane graph in maps");
+        let e = export(&scn, scn.seed, &dir, DemFormat::Png).expect_err("no lane graph in maps");
         assert!(e.to_string().contains("[junction]"), "{e}");
         assert!(!dir.exists(), "nothing written");
     }
@@ -840,7 +1174,7 @@ mod tests {
         let scn = Scenario::load("haul-road-short").expect("builtin");
         let w = crate::world::generate(&scn, 3).expect("world");
         let dir = tmp("bad");
-        let manifest = write(&w, "t", TrafficSide::Left, 1.8, &dir).expect("write");
+        let manifest = write(&w, "t", TrafficSide::Left, 1.8, &dir, DemFormat::Png).expect("write");
         let geo_path = dir.join("regions.geojson");
         let geo = std::fs::read_to_string(&geo_path).expect("geojson");
         let expect_err = |needle: &str| {
@@ -862,6 +1196,18 @@ mod tests {
         expect_err("regions.geojson: not JSON");
         std::fs::write(&geo_path, &geo).expect("restore");
         read(&manifest).expect("restored map reads");
+        let text = std::fs::read_to_string(&manifest).expect("manifest");
+        let west = text
+            .lines()
+            .find(|l| l.starts_with("west_m"))
+            .expect("west_m");
+        std::fs::write(&manifest, text.replace(west, "")).expect("edit");
+        expect_err(
+            "map.toml: dem.west_m is missing: a PNG DEM is placed and scaled by the manifest",
+        );
+        std::fs::write(&manifest, text.replace("dem.png", "dem.jpg")).expect("edit");
+        expect_err("dem.file \"dem.jpg\" is neither a PNG (.png) nor a GeoTIFF (.tif, .tiff)");
+        std::fs::write(&manifest, &text).expect("restore");
         // An 8-bit image is not a DEM.
         write_gray_png(&dir.join("dem.png"), (4, 4), png::BitDepth::Eight, &[0; 16]).expect("png");
         expect_err("dem.png: is Grayscale at Eight bits; a DEM is a 16-bit grayscale PNG");
@@ -881,13 +1227,14 @@ mod tests {
         write_gray_png(&path, (3, 2), png::BitDepth::Sixteen, &bytes).expect("png");
         let spec = DemSpec {
             file: "dem.png".into(),
-            west_m: 100.0,
-            south_m: 200.0,
-            resolution_m: 2.0,
-            height_offset_m: -1.0,
-            height_scale_m: 0.5,
+            west_m: Some(100.0),
+            south_m: Some(200.0),
+            resolution_m: Some(2.0),
+            height_offset_m: Some(-1.0),
+            height_scale_m: Some(0.5),
         };
-        let t = read_dem(&path, &spec).expect("dem");
+        let (t, missing) = read_dem(&dir.join("map.toml"), &spec).expect("dem");
+        assert!(!missing.iter().any(|&m| m));
         assert_eq!(t.n, 3);
         assert_eq!(t.height_at(100.0, 200.0), -1.0 + 0.5);
         assert_eq!(t.height_at(104.0, 202.0), -1.0 + 15.0);
@@ -904,7 +1251,7 @@ mod tests {
         let mut scn = Scenario::load("haul-road-short").expect("builtin");
         scn.road.condition = crate::scenario::RoadCondition::Wet;
         let dir = tmp("scenario");
-        let path = export(&scn, 5, &dir).expect("export");
+        let path = export(&scn, 5, &dir, DemFormat::Png).expect("export");
         let on_map = Scenario::from_file(&path).expect("the exported scenario loads");
         assert_eq!(on_map.seed, 5);
         assert_eq!(on_map.road.condition, crate::scenario::RoadCondition::Wet);

@@ -908,7 +908,7 @@ fn fill_from_map(table: &mut toml::Table, origin: &str) -> Result<(), ScenarioEr
         .fold(0.0, f64::max);
     let mut terrain = toml::Table::new();
     terrain.insert("size_m".into(), m.terrain_size_m().into());
-    terrain.insert("resolution_m".into(), m.manifest.dem.resolution_m.into());
+    terrain.insert("resolution_m".into(), m.placement.resolution_m.into());
     terrain.insert("relief_m".into(), 0.0.into());
     let mut road = toml::Table::new();
     road.insert("length_m".into(), c.length().into());

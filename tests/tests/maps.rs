@@ -1,11 +1,13 @@
 //! Maps as a user handles them: `mineloop scene export` writes the shipped
 //! example byte for byte, the expert drives the example map closed loop to
-//! the goal, and a work zone drawn into the map's GeoJSON closes the road.
+//! the goal, a work zone drawn into the map's GeoJSON closes the road, and
+//! GeoTIFF DEMs go both ways between MineLoop and GDAL.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
+use mineloop_tests::python::{python, repo_root};
 use mineloop_tests::{Run, bin, infraction_kinds, score_log, stdout_of_success, unique_session};
 
 fn shipped() -> PathBuf {
@@ -81,6 +83,58 @@ fn the_shipped_map_is_what_export_writes_and_the_expert_drives_it_to_the_goal() 
     let out = stdout_of_success(&out);
     assert!(out.contains("haul-road-short-map"), "{out}");
     assert!(std::fs::metadata(&png).expect("png").len() > 10_000);
+}
+
+fn check_geotiff(args: &[&Path]) -> String {
+    let out = Command::new(python())
+        .arg(repo_root().join("python/tests/check_geotiff.py"))
+        .args(args)
+        .output()
+        .expect("run check_geotiff.py");
+    stdout_of_success(&out)
+}
+
+#[test]
+fn gdal_reads_an_exported_geotiff_and_a_survey_gdal_wrote_is_read_where_it_lies() {
+    let root = std::env::temp_dir().join(unique_session("geotiff"));
+    let (tif, survey, again) = (root.join("tif"), root.join("survey"), root.join("again"));
+    mineloop(&[
+        "scene",
+        "export",
+        "--scenario",
+        "haul-road-short",
+        "--dem-format",
+        "geotiff",
+        "--out",
+        &tif.display().to_string(),
+    ]);
+    let out = check_geotiff(&[Path::new("survey"), &shipped(), &tif, &survey]);
+    assert!(
+        out.contains("GDAL reads dem.tif: 701 x 701 pixels"),
+        "{out}"
+    );
+    // MineLoop builds the survey's world (saying what it filled in) and
+    // writes it out again as a PNG map, which must be the shipped mine.
+    let scenario = survey.join("scenario.toml");
+    let o = Command::new(bin("mineloop"))
+        .args(["scene", "export", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&again)
+        .output()
+        .expect("mineloop runs");
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    stdout_of_success(&o);
+    assert!(
+        stderr.contains("survey.tif: 16 of 491401 pixels have no data"),
+        "{stderr}"
+    );
+    let out = check_geotiff(&[Path::new("compare"), &shipped(), &again]);
+    assert!(
+        out.contains("MineLoop read the survey where it lies"),
+        "{out}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
 }
 
 #[test]

@@ -342,7 +342,8 @@ fn maps_table() -> anyhow::Result<()> {
         naive / n as f64 * 1e9
     );
     let dir = std::env::temp_dir().join(format!("mineloop-perf-map-{}", std::process::id()));
-    let scenario = mineloop_sim::mapfile::export(&scn, scn.seed, &dir)?;
+    let png = mineloop_sim::mapfile::DemFormat::Png;
+    let scenario = mineloop_sim::mapfile::export(&scn, scn.seed, &dir, png)?;
     let on_map = mineloop_sim::Scenario::from_file(&scenario)?;
     let files = ["map.toml", "dem.png", "regions.geojson"];
     let bytes: u64 = files
@@ -361,7 +362,15 @@ fn maps_table() -> anyhow::Result<()> {
         let _ = std::hint::black_box(mineloop_sim::world::generate(&scn, scn.seed));
     });
     let write = median_secs(5, || {
-        let _ = std::hint::black_box(mineloop_sim::mapfile::export(&scn, scn.seed, &dir));
+        let _ = std::hint::black_box(mineloop_sim::mapfile::export(&scn, scn.seed, &dir, png));
+    });
+    let tif_dir = dir.join("geotiff");
+    let tif = mineloop_sim::mapfile::DemFormat::GeoTiff;
+    let tif_scenario = mineloop_sim::mapfile::export(&scn, scn.seed, &tif_dir, tif)?;
+    let on_tif = mineloop_sim::Scenario::from_file(&tif_scenario)?;
+    let tif_bytes = std::fs::metadata(tif_dir.join("dem.tif")).map_or(0, |m| m.len());
+    let read_tif = median_secs(5, || {
+        let _ = std::hint::black_box(mineloop_sim::world::generate(&on_tif, on_tif.seed));
     });
     println!(
         "| read the map and build its world ({} nodes, {:.0} KB of files) | {:.0} ms | | {:.2} of generating it |",
@@ -369,6 +378,12 @@ fn maps_table() -> anyhow::Result<()> {
         bytes as f64 / 1e3,
         read * 1e3,
         read / generate
+    );
+    println!(
+        "| the same with a float32 GeoTIFF DEM ({:.0} KB, Deflate) | {:.0} ms | | {:.2} of generating it |",
+        tif_bytes as f64 / 1e3,
+        read_tif * 1e3,
+        read_tif / generate
     );
     println!(
         "| baseline: generate the same world | {:.0} ms | | 1 |",

@@ -1,0 +1,136 @@
+"""GDAL (through rasterio) and MineLoop agree on GeoTIFF elevation models.
+
+  check_geotiff.py survey SHIPPED EXPORTED OUT
+      SHIPPED is a map with a PNG DEM (sim-server/maps/haul-road-short),
+      EXPORTED the same mine written by `mineloop scene export --dem-format
+      geotiff`. Checks that GDAL places EXPORTED/dem.tif where SHIPPED's
+      manifest places its PNG, with the same heights; then writes OUT, the
+      same mine as a survey would arrive: heights in Int32 centimetres,
+      tiled, Deflate with a horizontal predictor, pixel-is-point, a no-data
+      value and a hole of no data in the north-west corner, and a manifest
+      that leaves the placement to the GeoTIFF.
+
+  check_geotiff.py compare SHIPPED REEXPORTED
+      REEXPORTED is OUT's scenario exported again by MineLoop (as a PNG map).
+      Checks that MineLoop read the survey's heights where they lie, and
+      filled the hole with the lowest height of the rest.
+"""
+
+import shutil
+import sys
+import tomllib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.errors import NotGeoreferencedWarning
+from rasterio.transform import Affine
+
+HOLE = 4  # pixels a side of the block of no data
+NODATA = -999999
+
+
+def png_map(map_dir: Path):
+    """The manifest's [dem] table and the heights of a PNG map (row 0 north)."""
+    dem = tomllib.loads((map_dir / "map.toml").read_text())["dem"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        with rasterio.open(map_dir / dem["file"]) as src:
+            v = src.read(1).astype(np.float64)
+    return dem, dem["height_offset_m"] + v * dem["height_scale_m"]
+
+
+def edges(dem, rows: int):
+    """The affine transform of a PNG map's grid, as GDAL states it."""
+    res = dem["resolution_m"]
+    west = dem["west_m"] - res / 2
+    north = dem["south_m"] + (rows - 1) * res + res / 2
+    return Affine(res, 0.0, west, 0.0, -res, north)
+
+
+def survey(shipped: Path, exported: Path, out: Path) -> None:
+    dem, h = png_map(shipped)
+    rows, cols = h.shape
+    want = edges(dem, rows)
+    with rasterio.open(exported / "dem.tif") as src:
+        assert src.count == 1 and src.dtypes[0] == "float32", (src.count, src.dtypes)
+        assert (src.width, src.height) == (cols, rows), (src.width, src.height)
+        assert src.transform.almost_equals(want, 1e-9), (src.transform, want)
+        t = src.read(1).astype(np.float64)
+    err = np.abs(t - h).max()
+    assert err <= 0.0051, f"heights differ by up to {err} m"
+    print(
+        f"GDAL reads dem.tif: {cols} x {rows} pixels of {want.a} m, "
+        f"west edge {want.c}, north edge {want.f}, heights within {err * 100:.2f} cm of the PNG"
+    )
+
+    cm = np.round(h * 100).astype(np.int32)
+    cm[:HOLE, :HOLE] = NODATA
+    out.mkdir(parents=True, exist_ok=True)
+    profile = dict(
+        driver="GTiff",
+        width=cols,
+        height=rows,
+        count=1,
+        dtype="int32",
+        transform=want,
+        nodata=NODATA,
+        tiled=True,
+        blockxsize=256,
+        blockysize=256,
+        compress="deflate",
+        predictor=2,
+    )
+    with rasterio.open(out / "survey.tif", "w", **profile) as dst:
+        dst.update_tags(AREA_OR_POINT="Point")
+        dst.write(cm, 1)
+    with rasterio.open(out / "survey.tif") as src:
+        assert src.tags().get("AREA_OR_POINT") == "Point", src.tags()
+        assert src.transform.almost_equals(want, 1e-9), (src.transform, want)
+        assert src.profile.get("tiled") and src.nodata == NODATA, src.profile
+    manifest = tomllib.loads((shipped / "map.toml").read_text())
+    (out / "map.toml").write_text(
+        "# The haul-road-short map as a survey arrives: a GDAL GeoTIFF in centimetres.\n"
+        'format = "mineloop-map/1"\n'
+        f'name = "{manifest["name"]}-survey"\n'
+        f'traffic_side = "{manifest["traffic_side"]}"\n'
+        f"berm_height_m = {manifest['berm_height_m']}\n"
+        "\n[dem]\n"
+        'file = "survey.tif"\n'
+        "height_scale_m = 0.01\n"
+        "\n[regions]\n"
+        f'file = "{manifest["regions"]["file"]}"\n'
+    )
+    shutil.copy(shipped / manifest["regions"]["file"], out / manifest["regions"]["file"])
+    shutil.copy(shipped / "scenario.toml", out / "scenario.toml")
+    print(f"wrote the survey: {out / 'survey.tif'}, {HOLE * HOLE} pixels without data")
+
+
+def compare(shipped: Path, again: Path) -> None:
+    dem, h = png_map(shipped)
+    dem2, h2 = png_map(again)
+    assert h.shape == h2.shape, (h.shape, h2.shape)
+    for k in ("west_m", "south_m", "resolution_m"):
+        assert abs(dem[k] - dem2[k]) < 1e-6, (k, dem[k], dem2[k])
+    hole = np.zeros(h.shape, bool)
+    hole[:HOLE, :HOLE] = True
+    err = np.abs(h2 - h)[~hole].max()
+    assert err <= 0.0051, f"heights differ by up to {err} m"
+    lowest = h[~hole].min()
+    fill = np.abs(h2[hole] - lowest).max()
+    assert fill <= 0.0051, f"the hole is {h2[hole]}, not the lowest height {lowest}"
+    print(
+        f"MineLoop read the survey where it lies: heights within {err * 100:.2f} cm, "
+        f"the hole filled with the lowest height ({lowest:.2f} m)"
+    )
+
+
+if __name__ == "__main__":
+    cmd, *args = sys.argv[1:]
+    if cmd == "survey":
+        survey(*map(Path, args))
+    elif cmd == "compare":
+        compare(*map(Path, args))
+    else:
+        sys.exit(f"unknown command {cmd!r}: survey or compare")
