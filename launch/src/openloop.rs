@@ -193,20 +193,21 @@ pub fn evaluate(
     Ok(report)
 }
 
+/// Indices of messages by the tick they belong to (`None`: before the first).
+type TickGroups = Vec<(Option<u64>, Vec<usize>)>;
+
 /// Indices of the log's messages grouped by the tick they belong to (a clock
 /// opens a tick; `None` is what comes before the first clock: route,
 /// scenario, scene), and apart from them the episode's closing status. The
 /// logged controls are what is being predicted, so they stay out.
-fn group_ticks(
-    msgs: &[mineloop_recorder::LoggedMessage],
-) -> (Vec<(Option<u64>, Vec<usize>)>, Vec<usize>) {
+fn group_ticks(msgs: &[mineloop_recorder::LoggedMessage]) -> (TickGroups, Vec<usize>) {
     let (clock, control, applied, status) = (
         mcap_topic(&Topic::Clock),
         mcap_topic(&Topic::Control),
         mcap_topic(&Topic::AppliedControl),
         mcap_topic(&Topic::Status),
     );
-    let mut ticks: Vec<(Option<u64>, Vec<usize>)> = vec![(None, Vec::new())];
+    let mut ticks: TickGroups = vec![(None, Vec::new())];
     let mut closing = Vec::new();
     for (i, m) in msgs.iter().enumerate() {
         if m.topic == control || m.topic == applied {
