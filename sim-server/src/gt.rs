@@ -148,6 +148,7 @@ fn activity_msg(a: Activity) -> v1::AgentActivity {
         Activity::Static => v1::AgentActivity::Static,
         Activity::Loading => v1::AgentActivity::Loading,
         Activity::Dumping => v1::AgentActivity::Dumping,
+        Activity::Overtaking => v1::AgentActivity::Overtaking,
         Activity::Waiting => v1::AgentActivity::Unspecified,
     }
 }

@@ -170,6 +170,10 @@ pub struct TrafficSpec {
     /// Machines per km in each lane of a junction's crossing road.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crossing_per_km: f64,
+    /// Whether the site lets light vehicles overtake slower haul trucks
+    /// (where the road is wide enough; see `traffic/pass.rs`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub overtaking: bool,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -192,6 +196,7 @@ impl Default for TrafficSpec {
             light_vehicle_share: default_light_share(),
             ego_clearance_m: default_clearance(),
             crossing_per_km: 0.0,
+            overtaking: false,
         }
     }
 }

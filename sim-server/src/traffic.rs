@@ -10,8 +10,9 @@
 //! grade (a loaded truck crawls up a ramp). The leader of an agent is the
 //! nearest machine ahead in its lane: another agent, a static obstacle, or
 //! the ego truck, so agents slow for, stop and queue behind the ego.
-//! Overtaking is not allowed on this two-lane road (there is no free lane
-//! in the same direction).
+//! Where the site allows it, light vehicles pass slower haul trucks on a
+//! road wide enough to do it without a gap in the oncoming traffic
+//! (`pass.rs`).
 //!
 //! Like CARLA's hybrid physics mode, only agents within
 //! [`PHYSICS_RADIUS_M`] of the ego have a body in the rapier world (moved
@@ -28,8 +29,10 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 mod cycle;
+mod pass;
 
 pub use cycle::{BayStage, InBay};
+pub use pass::{LATERAL_SPEED, PASS_CLEARANCE_M, Pass, PassPhase};
 
 use crate::junction::{Approach, EGO_CLAIM_DECEL, Rank, STOP_LINE_M, must_wait};
 use crate::scenario::{ObstacleKind, Scenario};
@@ -213,6 +216,8 @@ pub enum Activity {
     Loading,
     /// Standing at a dumping bay's spot, tipping its load.
     Dumping,
+    /// Passing a slower machine.
+    Overtaking,
 }
 
 /// One machine on the road.
@@ -247,6 +252,8 @@ pub struct Agent {
     /// Where it is in a loading or dumping bay (`lane` is then `None` and
     /// `s` the distance along the bay's leg).
     pub bay: Option<InBay>,
+    /// The pass it is making, if it is overtaking.
+    pub pass: Option<Pass>,
 }
 
 impl Agent {
@@ -340,6 +347,12 @@ pub struct Traffic {
     /// with its distance along each and how much of its speed runs along
     /// it (`cycle::bay_lanes`).
     bay_lanes: Vec<cycle::BayLanes>,
+    /// Whether light vehicles may pass slower trucks (the scenario's
+    /// `traffic.overtaking`).
+    overtaking: bool,
+    /// Per lane, which side of it the road's centre line is (+1 left, -1
+    /// right, 0 where nobody passes).
+    sides: Vec<f64>,
 }
 
 /// A face shovel's load cycle (s): it swings from the face to a truck
@@ -582,6 +595,7 @@ impl Traffic {
                 collider,
                 claim: None,
                 bay: None,
+                pass: None,
             });
         }
         let grades = world
@@ -616,6 +630,8 @@ impl Traffic {
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6372_6f73_7369_6e67),
             swings: Vec::new(),
             bay_lanes: Vec::new(),
+            overtaking: t.overtaking,
+            sides: Traffic::pass_sides(world),
         };
         traffic.swings = swings;
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
@@ -728,6 +744,10 @@ impl Traffic {
                 }
             }
             let mut front: Option<(f64, f64)> = None; // rear s and speed of the agent ahead
+            // Who set `front`, and every machine of the lane ahead that is
+            // not beside it (passing), nearest last.
+            let mut front_ix: Option<usize> = None;
+            let mut ahead: Vec<usize> = Vec::new();
             for &i in &order {
                 let agent = &self.agents[i];
                 let spec = adjusted(agent.spec(), self.grip_ratio);
@@ -777,17 +797,34 @@ impl Traffic {
                         a.pose = lane_body_pose(&lane.path, a.s, &spec);
                         sync_body(physics, a, ego, true);
                         front = Some((a.s - spec.length_m / 2.0, a.v));
+                        front_ix = Some(i);
+                        ahead.push(i);
                     }
                     continue;
                 }
                 let stop_line = self.junction_stop(world, &approaches, i, lane_ix, &spec);
                 let agent = &self.agents[i];
                 let front_s = agent.s + spec.length_m / 2.0;
+                // Beside the lane's traffic, a passer sees only the machine
+                // ahead of the truck it passes.
+                let beside = agent.pass.filter(Pass::beside);
+                let lane_front = match beside {
+                    Some(p) => ahead
+                        .iter()
+                        .rev()
+                        .map(|&k| &self.agents[k])
+                        .find(|b| b.id != p.passing)
+                        .map(|b| (b.s - b.spec().length_m / 2.0, b.v)),
+                    None => front,
+                };
+                let truck = agent
+                    .pass
+                    .and_then(|p| pass::passed(&self.agents, &p, lane_ix));
                 let leader = blockers
                     .iter()
                     .copied()
                     .chain(stop_line)
-                    .chain(front)
+                    .chain(lane_front)
                     .filter(|&(rear, _)| rear > front_s - 0.5 && rear - front_s < LOOKAHEAD_M)
                     .min_by(|a, b| a.0.total_cmp(&b.0))
                     .map(|(rear, v)| (rear - front_s, agent.v - v));
@@ -795,6 +832,28 @@ impl Traffic {
                 let grade = grade_at(&self.grades[lane_ix], agent.s);
                 let v0 = desired_speed(&spec, agent.mass_kg(), here.speed_limit, grade);
                 let mut acc = idm_accel(&spec, agent.v, v0, leader);
+                if let Some(p) = &agent.pass {
+                    acc = acc.min(pass::pass_accel(p, agent.v, truck, spec.decel));
+                }
+                // A light vehicle held up by a truck passes it where it may.
+                let plan = match front_ix {
+                    Some(j) if agent.pass.is_none() && self.overtaking => self.plan_pass(
+                        world,
+                        lane_ix,
+                        (i, j),
+                        &ahead,
+                        &pass::PassContext {
+                            ego_lanes: &ego_lanes,
+                            ego_speed: ego.speed,
+                            obstacles: &obstacles,
+                        },
+                    ),
+                    _ => None,
+                };
+                let truck = match &plan {
+                    Some(p) => pass::passed(&self.agents, p, lane_ix),
+                    None => truck,
+                };
                 // A haul truck turns off into its bay at the branch point,
                 // or waits there while the bay is busy.
                 let branch = cycle::branch_of(world, lane_ix, agent);
@@ -816,6 +875,24 @@ impl Traffic {
                     }
                     _ => Activity::Driving,
                 };
+                if plan.is_some() {
+                    a.pass = plan;
+                }
+                if let Some(mut p) = a.pass {
+                    let on = pass::advance_pass(
+                        &mut p,
+                        a.s,
+                        spec.length_m,
+                        MachineKind::HaulTruck.spec().min_gap_m,
+                        truck,
+                        adjusted(MachineKind::HaulTruck.spec(), self.grip_ratio).headway_s,
+                        dt,
+                    );
+                    a.pass = on.then_some(p);
+                    if on {
+                        a.activity = Activity::Overtaking;
+                    }
+                }
                 if let Some(b) = branch
                     && bay_free[b]
                     && a.s >= world.bays[b].branch_s - 0.01
@@ -832,12 +909,14 @@ impl Traffic {
                     a.pose = cycle::leg_pose(bay, a, &spec);
                     sync_body(physics, a, ego, false);
                     front = Some((bay.branch_s + a.s - spec.length_m / 2.0, a.v));
+                    front_ix = None;
                     continue;
                 }
                 if a.s + spec.length_m / 2.0 >= len {
                     // Leave the road; re-enter at the start when clear.
                     a.activity = Activity::Waiting;
                     a.claim = None;
+                    a.pass = None;
                     if lane.road != 0 {
                         let draw: f64 = self.rng.random_range(1e-6..1.0);
                         self.hold_until
@@ -848,14 +927,21 @@ impl Traffic {
                     sync_body(physics, a, ego, false);
                     continue;
                 }
-                let p = lane.path.at(a.s);
+                let mut p = lane.path.at(a.s);
+                if let Some(pass) = a.pass {
+                    [p.x, p.y] = p.beside(self.sides[lane_ix] * pass.lateral);
+                }
                 let (dx, dy) = (p.x - ego.x, p.y - ego.y);
                 let near = dx * dx + dy * dy < PHYSICS_RADIUS_M * PHYSICS_RADIUS_M;
                 if near || all_poses || physics.bodies[a.body].is_enabled() {
                     a.pose = body_pose(&p, grade_at(&self.grades[lane_ix], a.s), &spec);
                     sync_body(physics, a, ego, false);
                 }
-                front = Some((a.s - spec.length_m / 2.0, a.v));
+                if !a.pass.is_some_and(|p| p.beside()) {
+                    front = Some((a.s - spec.length_m / 2.0, a.v));
+                    front_ix = Some(i);
+                    ahead.push(i);
+                }
             }
         }
         self.lane_obstacles = obstacles;
@@ -1204,6 +1290,7 @@ fn add_agent(
         collider,
         claim: None,
         bay: None,
+        pass: None,
     }
 }
 

@@ -262,7 +262,11 @@ fn attributes_of(a: &AgentState) -> Vec<String> {
     );
     if vehicle {
         let name = match a.activity() {
-            AgentActivity::Driving | AgentActivity::Following if a.speed > 0.2 => "vehicle.moving",
+            AgentActivity::Driving | AgentActivity::Following | AgentActivity::Overtaking
+                if a.speed > 0.2 =>
+            {
+                "vehicle.moving"
+            }
             AgentActivity::Static => "vehicle.parked",
             _ => "vehicle.stopped",
         };
