@@ -745,7 +745,8 @@ impl Traffic {
             }
             let mut front: Option<(f64, f64)> = None; // rear s and speed of the agent ahead
             // Who set `front`, and every machine of the lane ahead that is
-            // not beside it (passing), nearest last.
+            // not beside it (passing), nearest last (kept only where
+            // machines may pass: nothing else reads it).
             let mut front_ix: Option<usize> = None;
             let mut ahead: Vec<usize> = Vec::new();
             for &i in &order {
@@ -798,7 +799,9 @@ impl Traffic {
                         sync_body(physics, a, ego, true);
                         front = Some((a.s - spec.length_m / 2.0, a.v));
                         front_ix = Some(i);
-                        ahead.push(i);
+                        if self.overtaking {
+                            ahead.push(i);
+                        }
                     }
                     continue;
                 }
@@ -940,7 +943,9 @@ impl Traffic {
                 if !a.pass.is_some_and(|p| p.beside()) {
                     front = Some((a.s - spec.length_m / 2.0, a.v));
                     front_ix = Some(i);
-                    ahead.push(i);
+                    if self.overtaking {
+                        ahead.push(i);
+                    }
                 }
             }
         }
