@@ -1322,16 +1322,55 @@ mod tests {
         }
     }
 
-    /// The ego parked far off the lanes: agents only see each other.
-    fn far_ego() -> EgoOnRoad {
+    /// The ego (a haul truck's size) standing at `(x, y)`, off any junction.
+    pub(super) fn ego_at(x: f64, y: f64) -> EgoOnRoad {
         EgoOnRoad {
-            x: 1e6,
-            y: 1e6,
+            x,
+            y,
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
             route_s: -1e6,
             loaded: false,
+        }
+    }
+
+    /// The ego parked far off the lanes: agents only see each other.
+    pub(super) fn far_ego() -> EgoOnRoad {
+        ego_at(1e6, 1e6)
+    }
+
+    /// An agent's box on the ground, from its pose.
+    pub(super) fn footprint_of(a: &Agent) -> [[f64; 2]; 4] {
+        let spec = a.spec();
+        let t = a.pose.translation;
+        let x = a.pose.rotation * Vector::X;
+        crate::bay::footprint(
+            t.x as f64,
+            t.y as f64,
+            (x.y as f64).atan2(x.x as f64),
+            spec.length_m,
+            spec.width_m,
+        )
+    }
+
+    /// Panics, naming them with `describe` and the time `at_s`, if the
+    /// boxes of two agents on the road overlap.
+    pub(super) fn assert_none_touch(
+        agents: &[Agent],
+        at_s: f64,
+        describe: impl Fn(&Agent) -> String,
+    ) {
+        let on: Vec<&Agent> = agents.iter().filter(|a| Traffic::is_on_road(a)).collect();
+        for (j, a) in on.iter().enumerate() {
+            for b in &on[j + 1..] {
+                assert!(
+                    !crate::bay::boxes_overlap(&footprint_of(a), &footprint_of(b)),
+                    "agents {} and {} touch at {at_s:.1} s",
+                    describe(a),
+                    describe(b),
+                );
+            }
         }
     }
 

@@ -443,8 +443,8 @@ impl Traffic {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::{assert_none_touch, ego_at};
     use super::*;
-    use crate::bay::{boxes_overlap, footprint};
     use crate::scenario::{AreaSpec, Scenario, TrafficSpec};
     use crate::sim::Simulation;
 
@@ -461,35 +461,6 @@ mod tests {
             ..TrafficSpec::default()
         };
         s
-    }
-
-    fn ego_at(x: f64, y: f64) -> EgoOnRoad {
-        EgoOnRoad {
-            x,
-            y,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-            route_s: -1e6,
-            loaded: false,
-        }
-    }
-
-    fn yaw(p: &Pose) -> f64 {
-        let (x, _) = (p.rotation * Vector::X, 0);
-        (x.y as f64).atan2(x.x as f64)
-    }
-
-    fn footprint_of(a: &Agent) -> [[f64; 2]; 4] {
-        let spec = a.spec();
-        let t = a.pose.translation;
-        footprint(
-            t.x as f64,
-            t.y as f64,
-            yaw(&a.pose),
-            spec.length_m,
-            spec.width_m,
-        )
     }
 
     #[test]
@@ -525,27 +496,15 @@ mod tests {
                 }
             }
             if step % 25 == 0 {
+                let describe =
+                    |a: &Agent| format!("{} ({:?} {})", a.id, a.bay, Traffic::place(&sim.world, a));
+                assert_none_touch(&sim.traffic.agents, step as f64 * dt, describe);
                 let on: Vec<&Agent> = sim
                     .traffic
                     .agents
                     .iter()
                     .filter(|a| Traffic::is_on_road(a))
                     .collect();
-                for (j, a) in on.iter().enumerate() {
-                    for b in &on[j + 1..] {
-                        assert!(
-                            !boxes_overlap(&footprint_of(a), &footprint_of(b)),
-                            "agents {} ({:?} {}) and {} ({:?} {}) touch at {:.1} s",
-                            a.id,
-                            a.bay,
-                            Traffic::place(&sim.world, a),
-                            b.id,
-                            b.bay,
-                            Traffic::place(&sim.world, b),
-                            step as f64 * dt
-                        );
-                    }
-                }
                 // Trucks standing in the reverse lane within 80 m of the
                 // loading bay's branch: the queue for the shovel.
                 let bay = &sim.world.bays[0];

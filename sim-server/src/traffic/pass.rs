@@ -339,9 +339,8 @@ pub(super) fn advance_pass(
 
 #[cfg(test)]
 mod tests {
-    use super::super::Traffic;
+    use super::super::tests::{assert_none_touch, far_ego};
     use super::*;
-    use crate::bay::{boxes_overlap, footprint};
     use crate::scenario::Scenario;
     use crate::sim::Simulation;
 
@@ -353,31 +352,6 @@ mod tests {
         scn.traffic.overtaking = overtaking;
         scn.road.half_width_m = half_width_m;
         scn
-    }
-
-    fn far_ego() -> super::super::EgoOnRoad {
-        super::super::EgoOnRoad {
-            x: 1e6,
-            y: 1e6,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-            route_s: -1e6,
-            loaded: false,
-        }
-    }
-
-    fn footprint_of(a: &Agent) -> [[f64; 2]; 4] {
-        let spec = a.spec();
-        let t = a.pose.translation;
-        let x = a.pose.rotation * rapier3d::prelude::Vector::X;
-        footprint(
-            t.x as f64,
-            t.y as f64,
-            (x.y as f64).atan2(x.x as f64),
-            spec.length_m,
-            spec.width_m,
-        )
     }
 
     /// Runs 20 simulated minutes; returns the passes completed (the light
@@ -416,25 +390,8 @@ mod tests {
                 was[k] = a.pass;
             }
             if step % 20 == 0 {
-                let on: Vec<&Agent> = sim
-                    .traffic
-                    .agents
-                    .iter()
-                    .filter(|a| Traffic::is_on_road(a))
-                    .collect();
-                for (j, a) in on.iter().enumerate() {
-                    for b in &on[j + 1..] {
-                        assert!(
-                            !boxes_overlap(&footprint_of(a), &footprint_of(b)),
-                            "agents {} ({:?}) and {} ({:?}) touch at {:.1} s",
-                            a.id,
-                            a.pass,
-                            b.id,
-                            b.pass,
-                            step as f64 * dt
-                        );
-                    }
-                }
+                let describe = |a: &Agent| format!("{} ({:?})", a.id, a.pass);
+                assert_none_touch(&sim.traffic.agents, step as f64 * dt, describe);
             }
         }
         (done, given_up)
