@@ -239,27 +239,18 @@ pub fn write(
         },
     };
     let dem_path = dir.join(&manifest.dem.file);
-    // Row 0 of the file is the north edge.
-    let north_first = (0..t.n)
-        .rev()
-        .flat_map(|iy| &t.heights[iy * t.n..(iy + 1) * t.n]);
     match format {
         DemFormat::Png => {
             let mut data = Vec::with_capacity(t.n * t.n * 2);
-            for &h in north_first {
+            for &h in north_first(t) {
                 let v = ((h as f64 - offset) / scale).round().clamp(0.0, 65_535.0) as u16;
                 data.extend_from_slice(&v.to_be_bytes());
             }
             write_gray_png(&dem_path, (t.n, t.n), png::BitDepth::Sixteen, &data)?;
         }
         DemFormat::GeoTiff => {
-            let heights: Vec<f32> = north_first.copied().collect();
-            let at = crate::geotiff::Georef {
-                west_m: t.x0,
-                north_m: t.y0 + (t.n - 1) as f64 * t.res,
-                resolution_m: t.res,
-            };
-            crate::geotiff::write(&dem_path, (t.n, t.n), &heights, at)
+            let heights: Vec<f32> = north_first(t).copied().collect();
+            crate::geotiff::write(&dem_path, (t.n, t.n), &heights, georef_of(t))
                 .map_err(|e| fail(&dem_path, e))?;
         }
     }
@@ -375,6 +366,22 @@ pub fn export(
     );
     std::fs::write(&path, header + &on_map.to_toml()).map_err(|e| fail(&path, e.to_string()))?;
     Ok(path)
+}
+
+/// The terrain's heights in a DEM file's order: row 0 is the north edge.
+fn north_first(t: &Terrain) -> impl Iterator<Item = &f32> {
+    (0..t.n)
+        .rev()
+        .flat_map(|iy| &t.heights[iy * t.n..(iy + 1) * t.n])
+}
+
+/// Where the terrain's grid lies, as a GeoTIFF places it.
+fn georef_of(t: &Terrain) -> crate::geotiff::Georef {
+    crate::geotiff::Georef {
+        west_m: t.x0,
+        north_m: t.y0 + (t.n - 1) as f64 * t.res,
+        resolution_m: t.res,
+    }
 }
 
 /// Writes a grayscale PNG of `size` pixels from `data` (big-endian samples
@@ -965,20 +972,21 @@ mod tests {
         d
     }
 
-    #[test]
-    fn a_generated_mine_written_and_read_back_is_the_same_mine() {
+    /// The default scenario's world under seed 11, written as a map with
+    /// `format` into a fresh `tmp(name)`: the world, the directory and the
+    /// manifest.
+    fn written(name: &str, format: DemFormat) -> (World, PathBuf, PathBuf) {
         let scn = Scenario::load("haul-road-short").expect("builtin");
         let generated = crate::world::generate(&scn, 11).expect("world");
-        let dir = tmp("roundtrip");
-        let manifest = write(
-            &generated,
-            "t",
-            TrafficSide::Right,
-            1.8,
-            &dir,
-            DemFormat::Png,
-        )
-        .expect("write");
+        let dir = tmp(name);
+        let manifest =
+            write(&generated, "t", TrafficSide::Right, 1.8, &dir, format).expect("write");
+        (generated, dir, manifest)
+    }
+
+    #[test]
+    fn a_generated_mine_written_and_read_back_is_the_same_mine() {
+        let (generated, dir, manifest) = written("roundtrip", DemFormat::Png);
         let map = read(&manifest).expect("read");
         let imported = world_of(&map);
 
@@ -1081,18 +1089,7 @@ mod tests {
 
     #[test]
     fn a_geotiff_dem_reads_back_exactly_placed_by_its_tags_and_no_data_is_kept_off_the_road() {
-        let scn = Scenario::load("haul-road-short").expect("builtin");
-        let generated = crate::world::generate(&scn, 11).expect("world");
-        let dir = tmp("geotiff");
-        let manifest = write(
-            &generated,
-            "t",
-            TrafficSide::Right,
-            1.8,
-            &dir,
-            DemFormat::GeoTiff,
-        )
-        .expect("write");
+        let (generated, dir, manifest) = written("geotiff", DemFormat::GeoTiff);
         let text = std::fs::read_to_string(&manifest).expect("manifest");
         assert!(
             text.contains("file = \"dem.tif\"") && !text.contains("west_m"),
@@ -1129,17 +1126,10 @@ mod tests {
         // No data (NaN) in a corner takes the lowest height; under the road
         // it is refused.
         let n = a.n;
-        let mut north_first: Vec<f32> = (0..n)
-            .rev()
-            .flat_map(|iy| a.heights[iy * n..(iy + 1) * n].to_vec())
-            .collect();
-        let at = crate::geotiff::Georef {
-            west_m: a.x0,
-            north_m: a.y0 + (n - 1) as f64 * a.res,
-            resolution_m: a.res,
-        };
-        north_first[0] = f32::NAN;
-        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &north_first, at).expect("tif");
+        let mut heights: Vec<f32> = north_first(a).copied().collect();
+        let at = georef_of(a);
+        heights[0] = f32::NAN;
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at).expect("tif");
         let map = read(&manifest).expect("a hole off the road is filled");
         let lowest = a.heights.iter().copied().fold(f32::INFINITY, f32::min);
         assert_eq!(map.terrain.heights[(n - 1) * n], lowest);
@@ -1148,8 +1138,8 @@ mod tests {
             ((p.x - a.x0) / a.res).round() as usize,
             ((p.y - a.y0) / a.res).round() as usize,
         );
-        north_first[(n - 1 - iy) * n + ix] = f32::NAN;
-        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &north_first, at).expect("tif");
+        heights[(n - 1 - iy) * n + ix] = f32::NAN;
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at).expect("tif");
         let e = read(&manifest)
             .expect_err("a hole under the road")
             .to_string();
