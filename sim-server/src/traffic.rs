@@ -820,8 +820,26 @@ impl Traffic {
                         .map(|b| (b.s - b.spec().length_m / 2.0, b.v)),
                     None => front,
                 };
+                // A light vehicle held up by a truck passes it where it may.
+                let plan = match front_ix {
+                    Some(j) if agent.pass.is_none() && self.overtaking => self.plan_pass(
+                        world,
+                        lane_ix,
+                        (i, j),
+                        &ahead,
+                        &pass::PassContext {
+                            ego_lanes: &ego_lanes,
+                            ego_speed: ego.speed,
+                            obstacles: &obstacles,
+                        },
+                    ),
+                    _ => None,
+                };
+                // The truck being passed, by the pass under way or the one
+                // just planned.
                 let truck = agent
                     .pass
+                    .or(plan)
                     .and_then(|p| pass::passed(&self.agents, &p, lane_ix));
                 let leader = blockers
                     .iter()
@@ -838,25 +856,6 @@ impl Traffic {
                 if let Some(p) = &agent.pass {
                     acc = acc.min(pass::pass_accel(p, agent.v, truck, spec.decel));
                 }
-                // A light vehicle held up by a truck passes it where it may.
-                let plan = match front_ix {
-                    Some(j) if agent.pass.is_none() && self.overtaking => self.plan_pass(
-                        world,
-                        lane_ix,
-                        (i, j),
-                        &ahead,
-                        &pass::PassContext {
-                            ego_lanes: &ego_lanes,
-                            ego_speed: ego.speed,
-                            obstacles: &obstacles,
-                        },
-                    ),
-                    _ => None,
-                };
-                let truck = match &plan {
-                    Some(p) => pass::passed(&self.agents, p, lane_ix),
-                    None => truck,
-                };
                 // A haul truck turns off into its bay at the branch point,
                 // or waits there while the bay is busy.
                 let branch = cycle::branch_of(world, lane_ix, agent);
