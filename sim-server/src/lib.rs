@@ -10,6 +10,7 @@ pub mod junction;
 pub mod lidar;
 pub mod mapfile;
 pub mod occupancy;
+pub mod pit;
 pub mod raymarch;
 pub mod regions;
 pub mod scenario;

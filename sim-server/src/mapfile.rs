@@ -959,6 +959,7 @@ pub fn world_of(map: &Map) -> World {
         fixtures: Vec::new(),
         bays: Vec::new(),
         bay_error: None,
+        pit: None,
     }
 }
 

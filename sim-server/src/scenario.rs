@@ -27,6 +27,7 @@ const BUILTIN: &[(&str, &str)] = &[
         include_str!("../scenarios/haul-road-junction.toml"),
     ),
     ("haul-cycle", include_str!("../scenarios/haul-cycle.toml")),
+    ("open-pit", include_str!("../scenarios/open-pit.toml")),
 ];
 
 /// The scenario `mineloop run` uses when none is given.
@@ -113,6 +114,10 @@ pub struct Scenario {
     /// traffic (`traffic.crossing_per_km`) and a right-of-way rule.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub junction: Option<JunctionSpec>,
+    /// An open pit with benched walls that the road climbs out of on a
+    /// spiral ramp, instead of a winding road with one ramp (`pit.rs`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pit: Option<PitSpec>,
     /// Weather: clear, dust, fog, rain or night, with an intensity.
     #[serde(default)]
     pub weather: WeatherSpec,
@@ -226,6 +231,38 @@ pub struct ObstacleSpec {
     pub s_m: f64,
     /// Offset from the centreline, positive to the left of travel (m).
     pub lateral_m: f64,
+}
+
+/// `[pit]`: an open pit, its floor at the foot of the road's ramp and its
+/// rim at the head. The ramp spirals up its benched walls at
+/// `road.max_grade`; the loading area (if any) lies on the floor and the
+/// dumping area past the rim.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PitSpec {
+    /// Floor to rim (m).
+    pub depth_m: f64,
+    /// Height of a bench's face (m).
+    #[serde(default = "default_bench_height")]
+    pub bench_height_m: f64,
+    /// Width of the flat catch bench at each face's foot (m).
+    #[serde(default = "default_bench_width")]
+    pub bench_width_m: f64,
+    /// Angle of the faces from the horizontal (degrees).
+    #[serde(default = "default_face_angle")]
+    pub face_angle_deg: f64,
+}
+
+fn default_bench_height() -> f64 {
+    10.0
+}
+
+fn default_bench_width() -> f64 {
+    8.0
+}
+
+fn default_face_angle() -> f64 {
+    70.0
 }
 
 /// A stockpile: a cone of broken rock at its angle of repose (37 degrees),
@@ -812,6 +849,29 @@ impl Scenario {
                         room.end()
                     ),
                 ));
+            }
+        }
+        if let Some(p) = &self.pit {
+            if self.map.is_some() {
+                return Err(bad("pit", "is for generated terrain; a map brings its own"));
+            }
+            if self.junction.is_some() {
+                return Err(bad("junction", "cannot cross a pit's spiral ramp"));
+            }
+            let checks = [
+                ("pit.depth_m", p.depth_m, 20.0, 300.0),
+                ("pit.bench_height_m", p.bench_height_m, 5.0, 30.0),
+                ("pit.bench_width_m", p.bench_width_m, 3.0, 40.0),
+                ("pit.face_angle_deg", p.face_angle_deg, 40.0, 85.0),
+                ("road.max_grade", self.road.max_grade, 0.04, 0.15),
+            ];
+            for (field, v, lo, hi) in checks {
+                if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                    return Err(bad(
+                        field,
+                        &format!("must be between {lo} and {hi} in a pit"),
+                    ));
+                }
             }
         }
         for (i, p) in self.stockpile.iter().enumerate() {

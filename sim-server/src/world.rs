@@ -306,6 +306,8 @@ pub struct World {
     /// Why a road with both pads has no bays (a pad too small for the
     /// turn), for the log.
     pub bay_error: Option<String>,
+    /// The open pit the road climbs out of, in a scenario with one.
+    pub pit: Option<crate::pit::Pit>,
 }
 
 /// A machine or marker placed by the scene, not driving.
@@ -554,26 +556,16 @@ fn add_stockpiles(
     Ok(out)
 }
 
-/// Grade above which the road counts as a ramp (its speed limit applies).
-pub const RAMP_GRADE: f64 = 0.03;
-
-/// Generates the world of a scenario; the same scenario and seed always give
-/// the same world.
-pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
-    let err = |message: String| WorldError {
-        scenario: scn.name.clone(),
-        message,
-    };
-    if let Some(m) = &scn.map {
-        let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
-        let mut world = crate::mapfile::world_of(&map);
-        add_work_zones(&mut world, scn);
-        return Ok(world);
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let road = &scn.road;
-    let limit = road.speed_limit_kmh / 3.6;
-
+/// The centreline of a winding haul road with one ramp: its points, whether
+/// each is on the ramp, and the ramp's rise (m). With both pads (the bays of
+/// the load-haul-dump cycle, `bay.rs`), the road runs `straight` metres
+/// straight over each pad and its bay and bends only beyond.
+fn winding_route(
+    rng: &mut ChaCha8Rng,
+    road: &crate::scenario::RoadSpec,
+    limit: f64,
+    straight: f64,
+) -> (Vec<RoutePoint>, Vec<bool>, f64) {
     // Centreline: heading is a sum of two slow sinusoids, curvature bounded
     // so the tightest bend has a radius of about 60 m or more.
     let a1: f64 = rng.random_range(0.25..0.5);
@@ -583,13 +575,6 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let l2: f64 = rng.random_range(160.0..240.0);
     let p2: f64 = rng.random_range(0.0..std::f64::consts::TAU);
     let h0: f64 = rng.random_range(-0.3..0.3);
-    // With both pads (the bays of the load-haul-dump cycle, `bay.rs`), the
-    // road runs straight over each pad and its bay and bends only beyond.
-    let straight = if scn.loading_area.is_some() && scn.dumping_area.is_some() {
-        PAD_STRAIGHT_M
-    } else {
-        0.0
-    };
     let (straight_from, straight_to) = (straight, road.length_m - straight);
     let heading = |s: f64| {
         let s = s.clamp(straight_from, straight_to.max(straight_from));
@@ -634,6 +619,122 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         x += ROUTE_SPACING_M * hm.cos();
         y += ROUTE_SPACING_M * hm.sin();
     }
+    (pts, on_ramp, rise)
+}
+
+/// The route points of a pit road's stations (`pit.rs`), with the road's
+/// width and speed limits, and whether each is on the ramp.
+fn pit_route(
+    stations: &[crate::pit::Station],
+    road: &crate::scenario::RoadSpec,
+    limit: f64,
+) -> (Vec<RoutePoint>, Vec<bool>) {
+    let reverse = road.ramp == crate::scenario::RampDirection::Descent;
+    let mut ordered: Vec<crate::pit::Station> = stations.to_vec();
+    if reverse {
+        ordered.reverse();
+        for st in &mut ordered {
+            st.heading += std::f64::consts::PI;
+        }
+    }
+    let on_ramp: Vec<bool> = ordered.iter().map(|st| st.grade > RAMP_GRADE).collect();
+    let pts = ordered
+        .iter()
+        .enumerate()
+        .map(|(i, st)| RoutePoint {
+            x: st.x,
+            y: st.y,
+            z: st.z,
+            s: i as f64 * ROUTE_SPACING_M,
+            heading: st.heading,
+            speed_limit: match road.ramp_speed_limit_kmh {
+                Some(kmh) if st.grade > RAMP_GRADE => limit.min(kmh / 3.6),
+                _ => limit,
+            },
+            half_width: road.half_width_m,
+        })
+        .collect();
+    (pts, on_ramp)
+}
+
+/// Whether a road's turns around a pit keep `clear` metres between their
+/// centrelines: parts more than three times that apart along the road must
+/// lie that far apart on the ground.
+fn turns_clear(pts: &[RoutePoint], clear: f64) -> Result<(), String> {
+    const STRIDE: usize = 4;
+    for (i, a) in pts.iter().enumerate().step_by(STRIDE) {
+        for b in pts[i..].iter().step_by(STRIDE) {
+            if b.s - a.s > 3.0 * clear && (a.x - b.x).hypot(a.y - b.y) < clear {
+                return Err(format!(
+                    "the pit road at {:.0} m runs {:.0} m from itself at {:.0} m, under the {clear:.0} m \
+                     its two carriageways, berms and a catch bench need: lower road.max_grade or \
+                     widen pit.bench_width_m",
+                    a.s,
+                    (a.x - b.x).hypot(a.y - b.y),
+                    b.s
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Grade above which the road counts as a ramp (its speed limit applies).
+pub const RAMP_GRADE: f64 = 0.03;
+
+/// Generates the world of a scenario; the same scenario and seed always give
+/// the same world.
+pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
+    let err = |message: String| WorldError {
+        scenario: scn.name.clone(),
+        message,
+    };
+    if let Some(m) = &scn.map {
+        let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
+        let mut world = crate::mapfile::world_of(&map);
+        add_work_zones(&mut world, scn);
+        return Ok(world);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let road = &scn.road;
+    let limit = road.speed_limit_kmh / 3.6;
+
+    let straight = if scn.loading_area.is_some() && scn.dumping_area.is_some() {
+        PAD_STRAIGHT_M
+    } else {
+        0.0
+    };
+    let (pts, on_ramp, rise, mut pit) = match &scn.pit {
+        Some(spec) => {
+            let pad = |a: Option<&crate::scenario::AreaSpec>| {
+                if a.is_some() { PAD_STRAIGHT_M } else { 0.0 }
+            };
+            let (stations, pit) = crate::pit::centreline(
+                spec,
+                road.max_grade,
+                road.length_m,
+                ROUTE_SPACING_M,
+                (
+                    pad(scn.loading_area.as_ref()),
+                    pad(scn.dumping_area.as_ref()),
+                ),
+                &mut rng,
+            )
+            .map_err(err)?;
+            let (pts, on_ramp) = pit_route(&stations, road, limit);
+            turns_clear(
+                &pts,
+                2.0 * road_reach(road.half_width_m) + 2.0 * spec.bench_width_m,
+            )
+            .map_err(err)?;
+            (pts, on_ramp, spec.depth_m, Some(pit))
+        }
+        None => {
+            let (pts, on_ramp, rise) = winding_route(&mut rng, road, limit, straight);
+            (pts, on_ramp, rise, None)
+        }
+    };
+    let mut pts = pts;
     // Centre the route on the terrain.
     let (mut minx, mut maxx, mut miny, mut maxy) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for p in &pts {
@@ -641,6 +742,14 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         maxx = maxx.max(p.x);
         miny = miny.min(p.y);
         maxy = maxy.max(p.y);
+    }
+    // The pit's rim, with a bench's room past it, lies on the terrain too.
+    if let Some(p) = &pit {
+        let r = p.rim_radius() + p.period;
+        minx = minx.min(p.centre[0] - r);
+        maxx = maxx.max(p.centre[0] + r);
+        miny = miny.min(p.centre[1] - r);
+        maxy = maxy.max(p.centre[1] + r);
     }
     let (load, dump) = (scn.loading_area.as_ref(), scn.dumping_area.as_ref());
     let widest = [load, dump]
@@ -663,6 +772,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         p.x -= cx;
         p.y -= cy;
     }
+    if let Some(p) = &mut pit {
+        p.centre = [p.centre[0] - cx, p.centre[1] - cy];
+    }
     let road_line = Route { points: pts };
     let route = &road_line;
     let bounds = [-half + margin, -half + margin, half - margin, half - margin];
@@ -679,12 +791,22 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let (x0, y0) = (-half, -half);
     let noise = ValueNoise { seed: rng.random() };
     let relief = scn.terrain.relief_m;
-    let base = rise * 0.5;
+    // Around a pit, the ground lies level with its rim on average, and the
+    // benched walls are cut down into it.
+    let base = if pit.is_some() { rise } else { rise * 0.5 };
     let mut natural = vec![0f64; n * n];
+    let mut blend_at = vec![BLEND_M; if pit.is_some() { n * n } else { 0 }];
     for iy in 0..n {
         for ix in 0..n {
             let (wx, wy) = (x0 + ix as f64 * res, y0 + iy as f64 * res);
-            natural[iy * n + ix] = base + relief * noise.fbm(wx / 140.0, wy / 140.0);
+            let ground = base + relief * noise.fbm(wx / 140.0, wy / 140.0);
+            natural[iy * n + ix] = match &pit {
+                Some(p) => {
+                    blend_at[iy * n + ix] = p.blend_m(wx, wy, BLEND_M);
+                    ground.min(p.wall_z(wx, wy))
+                }
+                None => ground,
+            };
         }
     }
     // Nearest centreline point within the road's footprint.
@@ -746,8 +868,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         );
         let along = wx * p.heading.cos() + wy * p.heading.sin();
         let across = -wx * p.heading.sin() + wy * p.heading.cos();
+        let blend_m = blend_at.get(c).copied().unwrap_or(BLEND_M);
         let blend = |h: f64, beyond: f64| {
-            let t = smoothstep(beyond / BLEND_M);
+            let t = smoothstep(beyond / blend_m);
             h * (1.0 - t) + natural[c] * t
         };
         if k == last && dump.is_some() && along > 0.0 && across.abs() <= berm_end {
@@ -1044,6 +1167,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         road: road_line,
         bays: Vec::new(),
         bay_error: None,
+        pit,
     };
     if let (Some(a), Some(_)) = (load, dump) {
         add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);
@@ -1773,7 +1897,7 @@ mod tests {
     fn every_route_is_drivable_by_the_trucks_turning_radius_and_grade_over_many_seeds() {
         let truck = crate::vehicle::TruckSpec::default();
         let turning = f64::from(truck.wheelbase_m) / f64::from(truck.max_steer_rad).tan();
-        for name in ["haul-road-short", "haul-road-long"] {
+        for name in ["haul-road-short", "haul-road-long", "open-pit"] {
             let mut scn = Scenario::load(name).expect("builtin");
             scn.loading_area = Some(crate::scenario::AreaSpec::default());
             scn.dumping_area = Some(crate::scenario::AreaSpec::default());
