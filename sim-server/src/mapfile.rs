@@ -152,8 +152,12 @@ pub struct RegionsSpec {
 pub struct Centreline {
     /// Vertices `[x, y, z]` (m).
     pub points: Vec<[f64; 3]>,
-    /// Half of the carriageway (m).
+    /// Half of the carriageway (m): the narrowest, where `half_widths_m`
+    /// gives each vertex its own.
     pub half_width_m: f64,
+    /// Half of the carriageway at each vertex (m), where it varies (the
+    /// generator widens curves).
+    pub half_widths_m: Option<Vec<f64>>,
     /// Speed limit outside regions that set their own (km/h).
     pub speed_limit_kmh: f64,
 }
@@ -291,14 +295,22 @@ pub fn write(
         .and_then(|r| r.speed_limit_kmh)
         .or_else(|| road.first().map(|p| p.speed_limit * 3.6))
         .unwrap_or(0.0);
+    let narrowest = road
+        .iter()
+        .map(|p| p.half_width)
+        .fold(f64::INFINITY, f64::min);
+    let mut props = json!({
+        "id": "road",
+        "kind": "road_centreline",
+        "half_width_m": if narrowest.is_finite() { mm(narrowest) } else { 0.0 },
+        "speed_limit_kmh": road_limit,
+    });
+    if road.iter().any(|p| mm(p.half_width) != mm(narrowest)) {
+        props["half_widths_m"] = road.iter().map(|p| mm(p.half_width)).collect();
+    }
     features.push(json!({
         "type": "Feature",
-        "properties": {
-            "id": "road",
-            "kind": "road_centreline",
-            "half_width_m": road.first().map_or(0.0, |p| p.half_width),
-            "speed_limit_kmh": road_limit,
-        },
+        "properties": props,
         "geometry": {
             "type": "LineString",
             "coordinates": road.iter().map(|p| [mm(p.x), mm(p.y), mm(p.z)]).collect::<Vec<_>>(),
@@ -787,8 +799,31 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline), MapError> {
             if points.len() < 2 {
                 return Err(bad("geometry.coordinates", "needs at least two positions"));
             }
+            let half_widths_m = match props.get("half_widths_m") {
+                None | Some(Value::Null) => None,
+                Some(v) => {
+                    let widths: Option<Vec<f64>> = v.as_array().and_then(|a| {
+                        a.iter()
+                            .map(|w| w.as_f64().filter(|x| x.is_finite() && *x > 0.0))
+                            .collect()
+                    });
+                    match widths {
+                        Some(w) if w.len() == points.len() => Some(w),
+                        _ => {
+                            return Err(bad(
+                                "properties.half_widths_m",
+                                &format!(
+                                    "must be an array of {} positive numbers, one for each position",
+                                    points.len()
+                                ),
+                            ));
+                        }
+                    }
+                }
+            };
             let c = Centreline {
                 points,
+                half_widths_m,
                 half_width_m: number("half_width_m")?
                     .ok_or_else(|| bad("properties.half_width_m", "is missing"))?,
                 speed_limit_kmh: number("speed_limit_kmh")?
@@ -927,7 +962,7 @@ pub fn world_of(map: &Map) -> World {
             s,
             heading: 0.0,
             speed_limit: 0.0,
-            half_width: c.half_width_m,
+            half_width: c.half_widths_m.as_ref().map_or(c.half_width_m, |w| w[i]),
         });
     }
     let mut points = resample(&raw);
@@ -1051,7 +1086,23 @@ mod tests {
                 "limit at s={}",
                 p.s
             );
+            // The width, widened on the curves, to the millimetre.
+            assert!(
+                (p.half_width - q.half_width).abs() < 1e-3,
+                "half width at s={}: {} vs {}",
+                p.s,
+                p.half_width,
+                q.half_width
+            );
         }
+        let widths = |w: &World| {
+            w.road
+                .points
+                .iter()
+                .map(|p| p.half_width)
+                .fold(0.0, f64::max)
+        };
+        assert!(widths(&imported) > widths(&generated) - 1e-3 && widths(&imported) > 15.0);
         for (p, q) in generated.road.points.iter().zip(&imported.road.points) {
             let dh = (p.heading - q.heading).rem_euclid(std::f64::consts::TAU);
             assert!(
@@ -1183,6 +1234,19 @@ mod tests {
         v["features"].as_array_mut().expect("features").pop();
         std::fs::write(&geo_path, v.to_string()).expect("edit");
         expect_err("no LineString feature of kind road_centreline");
+        let mut v: Value = serde_json::from_str(&geo).expect("json");
+        let road = v["features"]
+            .as_array_mut()
+            .expect("features")
+            .iter_mut()
+            .find(|f| f["properties"]["kind"] == "road_centreline")
+            .expect("centreline");
+        road["properties"]["half_widths_m"]
+            .as_array_mut()
+            .expect("widened curves")
+            .pop();
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        expect_err("properties.half_widths_m must be an array of");
         std::fs::write(&geo_path, "{\"type\": \"Feature\"").expect("edit");
         expect_err("regions.geojson: not JSON");
         std::fs::write(&geo_path, &geo).expect("restore");

@@ -254,7 +254,7 @@ fn too_short(length: f64, needed: f64) -> String {
 }
 
 /// An angle wrapped to (−π, π].
-fn wrap(a: f64) -> f64 {
+pub(crate) fn wrap(a: f64) -> f64 {
     let a = a.rem_euclid(TAU);
     if a > std::f64::consts::PI { a - TAU } else { a }
 }

@@ -435,7 +435,8 @@ pub struct TerrainSpec {
 pub struct RoadSpec {
     /// Route length (m).
     pub length_m: f64,
-    /// Half of the drivable width (m).
+    /// Half of the drivable width (m) on straights; curves widen to four
+    /// haul-truck widths where this is narrower.
     pub half_width_m: f64,
     /// Steepest grade of the ramp (rise over run).
     pub max_grade: f64,

@@ -1879,10 +1879,12 @@ mod tests {
             blocked[1].is_empty(),
             "the reverse lane is free: {blocked:?}"
         );
-        // Where it is along the lane: 500 m of road from the lane's start.
-        let lane_s = sim.world.lanes[0].s_of_road_s(500.0, sim.world.road.length());
+        // Where it is along the lane: where it stands, 500 m along the road
+        // and 7 m right, projected onto the lane.
+        let [x, y] = sim.world.road.at(500.0).beside(-7.0);
+        let lane_s = sim.world.lanes[0].path.project(x, y, None).s;
         assert!(
-            (blocked[0][0].0 - lane_s).abs() < 5.0,
+            (blocked[0][0].0 - lane_s).abs() < 0.5,
             "{blocked:?} vs {lane_s}"
         );
     }

@@ -360,6 +360,7 @@ pub(crate) fn resample(points: &[RoutePoint]) -> Vec<RoutePoint> {
             z: a.z + t * (b.z - a.z),
             s,
             heading: (b.y - a.y).atan2(b.x - a.x),
+            half_width: a.half_width + t * (b.half_width - a.half_width),
             ..a
         });
     };
@@ -496,6 +497,15 @@ fn add_stockpiles(
         let at = road.at(p.s_m);
         let [cx, cy] = at.beside(p.lateral_m);
         let r = p.radius_m;
+        // The file's check used the road's width; on a curve it is wider.
+        let clear = road_reach(at.half_width) + r;
+        if p.lateral_m.abs() < clear {
+            return Err(format!(
+                "stockpile[{k}] at s_m = {} stands on the road's berm, which is wider on the curve there: \
+                 |lateral_m| must be at least {clear:.1} m",
+                p.s_m
+            ));
+        }
         if let Some(x) = crossing {
             let pr = x.project(cx, cy, None);
             let q = x.points[pr.index];
@@ -657,6 +667,56 @@ fn pit_route(
     (pts, on_ramp)
 }
 
+/// On curves a two-way haul road is at least this many widths of the widest
+/// truck wide (3.5 on straights is the scenario's to give).
+pub const CURVE_TRUCK_WIDTHS: f64 = 4.0;
+/// A bend of a smaller radius than this is a curve (m).
+pub const CURVE_RADIUS_M: f64 = 200.0;
+/// Length over which the carriageway widens into a curve and narrows out
+/// of it (m).
+pub const CURVE_TAPER_M: f64 = 30.0;
+
+/// Widens the carriageway on curves to `CURVE_TRUCK_WIDTHS` haul-truck
+/// widths, where the road's own width is less: full width wherever the
+/// centreline's radius (over 10 m) is under `CURVE_RADIUS_M`, narrowing
+/// back over `CURVE_TAPER_M` on either side.
+fn widen_curves(pts: &mut [RoutePoint]) {
+    let truck = crate::traffic::MachineKind::HaulTruck.spec().width_m;
+    let target = CURVE_TRUCK_WIDTHS * truck / 2.0;
+    let n = pts.len();
+    let curved: Vec<bool> = (0..n)
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(5), (i + 5).min(n.saturating_sub(1)));
+            let turned = crate::pit::wrap(pts[b].heading - pts[a].heading).abs();
+            b > a && turned * CURVE_RADIUS_M > pts[b].s - pts[a].s
+        })
+        .collect();
+    // Distance along the road to the nearest curved point.
+    let mut to_curve = vec![f64::INFINITY; n];
+    let mut last: Option<f64> = None;
+    for i in 0..n {
+        if curved[i] {
+            last = Some(pts[i].s);
+        }
+        if let Some(s) = last {
+            to_curve[i] = pts[i].s - s;
+        }
+    }
+    last = None;
+    for i in (0..n).rev() {
+        if curved[i] {
+            last = Some(pts[i].s);
+        }
+        if let Some(s) = last {
+            to_curve[i] = to_curve[i].min(s - pts[i].s);
+        }
+    }
+    for (p, d) in pts.iter_mut().zip(to_curve) {
+        let t = smoothstep(1.0 - d / CURVE_TAPER_M);
+        p.half_width += (target - p.half_width).max(0.0) * t;
+    }
+}
+
 /// Whether a road's turns around a pit keep `clear` metres between their
 /// centrelines: parts more than three times that apart along the road must
 /// lie that far apart on the ground.
@@ -721,12 +781,10 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
                 &mut rng,
             )
             .map_err(err)?;
-            let (pts, on_ramp) = pit_route(&stations, road, limit);
-            turns_clear(
-                &pts,
-                2.0 * road_reach(road.half_width_m) + 2.0 * spec.bench_width_m,
-            )
-            .map_err(err)?;
+            let (mut pts, on_ramp) = pit_route(&stations, road, limit);
+            widen_curves(&mut pts);
+            let widest = pts.iter().map(|p| p.half_width).fold(0.0, f64::max);
+            turns_clear(&pts, 2.0 * road_reach(widest) + 2.0 * spec.bench_width_m).map_err(err)?;
             (pts, on_ramp, spec.depth_m, Some(pit))
         }
         None => {
@@ -735,6 +793,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         }
     };
     let mut pts = pts;
+    if pit.is_none() {
+        widen_curves(&mut pts);
+    }
     // Centre the route on the terrain.
     let (mut minx, mut maxx, mut miny, mut maxy) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for p in &pts {
@@ -756,6 +817,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         .into_iter()
         .flatten()
         .map(|a| a.half_width_m)
+        .chain(pts.iter().map(|p| p.half_width))
         .fold(road.half_width_m, f64::max);
     let margin = widest + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + 20.0;
     let half = scn.terrain.size_m / 2.0;
@@ -830,20 +892,20 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     // Flat half width (carriageway and shoulder) at each road point: the
     // loading and dumping pads, with a taper to the road's width.
     let total = route.length();
-    let widen = |from_end: f64, a: &crate::scenario::AreaSpec| {
+    let widen = |from_end: f64, a: &crate::scenario::AreaSpec, hw: f64| {
         let u = ((from_end - a.length_m) / AREA_TAPER_M).clamp(0.0, 1.0);
-        a.half_width_m + (road.half_width_m - a.half_width_m) * u
+        a.half_width_m + (hw - a.half_width_m) * u
     };
     let flat_at: Vec<f64> = route
         .points
         .iter()
         .map(|p| {
-            let mut hw = road.half_width_m;
+            let mut hw = p.half_width;
             if let Some(a) = load {
-                hw = hw.max(widen(p.s, a));
+                hw = hw.max(widen(p.s, a, p.half_width));
             }
             if let Some(a) = dump {
-                hw = hw.max(widen(total - p.s, a));
+                hw = hw.max(widen(total - p.s, a, p.half_width));
             }
             hw + SHOULDER_M
         })
@@ -976,7 +1038,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         for (side, sign) in [(0, 1.0), (1, -1.0)] {
             let (lo, hi) = berm_gap(
                 sign,
-                road.half_width_m + SHOULDER_M,
+                at.half_width + SHOULDER_M,
                 x.points[0].half_width + SHOULDER_M,
                 theta,
             );
@@ -998,14 +1060,14 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             let (ring, half) = crate::junction::junction_box(
                 [at.x, at.y],
                 at.heading,
-                road.half_width_m,
+                at.half_width,
                 x.points[0].heading,
                 x.points[0].half_width,
             );
             regions.extend(crossing_regions(
                 x,
                 &at,
-                road.half_width_m,
+                at.half_width,
                 road.speed_limit_kmh,
                 road.berm_height_m > 0.0,
             ));
@@ -1306,9 +1368,10 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
     };
     let mut regions = world.regions.all().to_vec();
     for (k, z) in scn.work_zone.iter().enumerate() {
-        let hw = world.road.at(z.s_m).half_width;
-        let (edge, line) = (side * (hw - 1.0), side * CONE_LINE_M);
         let (a, b) = (z.s_m, z.s_m + z.length_m);
+        // The carriageway's edge, which widens on curves.
+        let edge_at = |s: f64| side * (world.road.at(s).half_width - 1.0);
+        let line = side * CONE_LINE_M;
         // Cones as (s, lateral): taper in, the line, taper out.
         let mut chain: Vec<(f64, f64)> = Vec::new();
         let taper = |from: f64, len: f64, l0: f64, l1: f64, chain: &mut Vec<(f64, f64)>| {
@@ -1321,7 +1384,7 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
         taper(
             a - WORK_ZONE_TAPER_M,
             WORK_ZONE_TAPER_M,
-            edge,
+            edge_at(a - WORK_ZONE_TAPER_M),
             line,
             &mut chain,
         );
@@ -1329,8 +1392,9 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
         for i in 0..n {
             chain.push((a + i as f64 * z.length_m / n as f64, line));
         }
-        taper(b, WORK_ZONE_EXIT_M, line, edge, &mut chain);
-        chain.push((b + WORK_ZONE_EXIT_M, edge));
+        let exit_edge = edge_at(b + WORK_ZONE_EXIT_M);
+        taper(b, WORK_ZONE_EXIT_M, line, exit_edge, &mut chain);
+        chain.push((b + WORK_ZONE_EXIT_M, exit_edge));
         world.fixtures.extend(chain.iter().map(|&(s, l)| Fixture {
             kind: crate::traffic::MachineKind::Cone,
             base: at(s, l),
@@ -1345,7 +1409,8 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
         let steps = ((s1 - s0) / REGION_VERTEX_M as f64).ceil() as usize;
         for i in (0..=steps).rev() {
             let s = s0 + (s1 - s0) * i as f64 / steps as f64;
-            ring.push(world.road.at(s).beside(side * hw));
+            let p = world.road.at(s);
+            ring.push(p.beside(side * p.half_width));
         }
         regions.push(Region {
             id: format!("work-zone-{}", k + 1),
@@ -1374,24 +1439,25 @@ fn road_regions(
     ramp_limit_kmh: Option<f64>,
 ) -> Vec<Region> {
     let pts = &road.points;
-    let xyh = |p: &RoutePoint| (p.x, p.y, p.heading);
-    let sparse = |range: std::ops::RangeInclusive<usize>| -> Vec<(f64, f64, f64)> {
+    let sparse = |range: std::ops::RangeInclusive<usize>| -> Vec<RoutePoint> {
         let (a, b) = (*range.start(), *range.end());
-        let mut v: Vec<_> = (a..=b)
-            .step_by(REGION_VERTEX_M)
-            .map(|i| xyh(&pts[i]))
-            .collect();
+        let mut v: Vec<_> = (a..=b).step_by(REGION_VERTEX_M).map(|i| pts[i]).collect();
         if (b - a) % REGION_VERTEX_M != 0 {
-            v.push(xyh(&pts[b]));
+            v.push(pts[b]);
         }
         v
     };
-    let hw = pts.first().map_or(0.0, |p| p.half_width);
+    // The carriageway's edges, which widen on curves.
+    let carriageway = |line: &[RoutePoint]| -> Vec<[f64; 2]> {
+        let mut ring: Vec<[f64; 2]> = line.iter().map(|p| p.beside(p.half_width)).collect();
+        ring.extend(line.iter().rev().map(|p| p.beside(-p.half_width)));
+        ring
+    };
     let last = pts.len().saturating_sub(1);
     let mut out = vec![Region {
         id: "road-carriageway".into(),
         kind: RegionKind::HaulRoad,
-        rings: vec![strip(&sparse(0..=last), hw, -hw)],
+        rings: vec![carriageway(&sparse(0..=last))],
         speed_limit_kmh: Some(limit_kmh),
     }];
     let mut i = 0;
@@ -1404,12 +1470,10 @@ fn road_regions(
         while i + 1 < on_ramp.len() && on_ramp[i + 1] {
             i += 1;
         }
-        let cap = |p: &RoutePoint, ds: f64| {
-            (
-                p.x + ds * p.heading.cos(),
-                p.y + ds * p.heading.sin(),
-                p.heading,
-            )
+        let cap = |p: &RoutePoint, ds: f64| RoutePoint {
+            x: p.x + ds * p.heading.cos(),
+            y: p.y + ds * p.heading.sin(),
+            ..*p
         };
         let mut line = vec![cap(&pts[start], -0.5 * ROUTE_SPACING_M)];
         line.extend(sparse(start..=i));
@@ -1417,7 +1481,7 @@ fn road_regions(
         out.push(Region {
             id: format!("ramp-{}", out.len()),
             kind: RegionKind::Ramp,
-            rings: vec![strip(&line, hw, -hw)],
+            rings: vec![carriageway(&line)],
             speed_limit_kmh: ramp_limit_kmh,
         });
         i += 1;
@@ -1695,7 +1759,9 @@ mod tests {
                     rev.path.points[rev.path.points.len() - 1],
                 );
                 let turn = (a.heading - b.heading).rem_euclid(std::f64::consts::TAU);
-                assert!((turn - std::f64::consts::PI).abs() < 0.05, "{turn}");
+                // Where the road widens into a curve at an end, each lane
+                // turns out by up to 0.03 rad from the centreline.
+                assert!((turn - std::f64::consts::PI).abs() < 0.08, "{turn}");
                 assert!((fwd.s_of_road_s(0.0, w.road.length()) - 0.0).abs() < 1e-9);
                 assert!((rev.s_of_road_s(0.0, w.road.length()) - rev.path.length()).abs() < 1e-9);
             }
@@ -1890,6 +1956,84 @@ mod tests {
                 let spec = f.kind.spec();
                 assert!(pr.lateral.abs() - spec.width_m / 2.0 > w.road.points[0].half_width);
             }
+        }
+    }
+
+    #[test]
+    fn the_carriageway_is_four_truck_widths_on_curves_and_as_given_on_straights_over_many_seeds() {
+        let truck = crate::traffic::MachineKind::HaulTruck.spec().width_m;
+        for name in ["haul-road-short", "haul-road-long", "open-pit"] {
+            let scn = Scenario::load(name).expect("builtin");
+            let base = scn.road.half_width_m;
+            assert!(2.0 * base >= 3.5 * truck && 2.0 * base < 4.0 * truck);
+            let (mut curved, mut straight) = (0, 0);
+            for seed in 0..6 {
+                let w = generate(&scn, seed).expect("world");
+                let pts = &w.road.points;
+                let n = pts.len();
+                let radius = |i: usize| {
+                    let (a, b) = (i.saturating_sub(5), (i + 5).min(n - 1));
+                    let turned = crate::pit::wrap(pts[b].heading - pts[a].heading).abs();
+                    (pts[b].s - pts[a].s) / turned.max(1e-12)
+                };
+                let curve: Vec<bool> = (0..n).map(|i| radius(i) < CURVE_RADIUS_M).collect();
+                for (i, p) in pts.iter().enumerate() {
+                    let near_curve = (i.saturating_sub(CURVE_TAPER_M as usize)
+                        ..(i + CURVE_TAPER_M as usize + 1).min(n))
+                        .any(|j| curve[j]);
+                    if curve[i] {
+                        curved += 1;
+                        assert!(
+                            2.0 * p.half_width >= CURVE_TRUCK_WIDTHS * truck - 1e-9,
+                            "{name} seed {seed} s {}: {:.2} m wide on a {:.0} m bend",
+                            p.s,
+                            2.0 * p.half_width,
+                            radius(i)
+                        );
+                    } else if !near_curve {
+                        straight += 1;
+                        assert_eq!(p.half_width, base, "{name} seed {seed} s {}", p.s);
+                    }
+                    assert!(p.half_width >= base && 2.0 * p.half_width <= 4.0 * truck + 1e-9);
+                    // The running surface, the haul-road region and the
+                    // lanes reach the widened edges.
+                    if curve[i] && i % 10 == 5 && i + 1 < n {
+                        for side in [1.0, -1.0] {
+                            let [x, y] = p.beside(side * (p.half_width - 0.5));
+                            assert!(
+                                (w.terrain.height_at(x, y) - p.z).abs() < 0.3,
+                                "{name} seed {seed} s {}: off the flat",
+                                p.s
+                            );
+                            let r = w.regions.at(x, y);
+                            assert!(
+                                r.is_some_and(|r| r.kind.traversable()),
+                                "{name} seed {seed} s {}: {:?} at {:.2} of {:.2}",
+                                p.s,
+                                r.map(|r| (&r.id, r.kind)),
+                                side * (p.half_width - 0.5),
+                                p.half_width
+                            );
+                        }
+                    }
+                }
+                for lane in &w.lanes[..2] {
+                    for q in lane.path.points.iter().step_by(20) {
+                        let pr = w.road.project(q.x, q.y, None);
+                        let hw = w.road.points[pr.index].half_width;
+                        assert!(
+                            (pr.lateral.abs() - hw / 2.0).abs() < 0.3,
+                            "{name} seed {seed} {}: {:.2} m off the centreline on a {hw:.2} m half width",
+                            lane.id,
+                            pr.lateral
+                        );
+                    }
+                }
+            }
+            assert!(
+                curved > 500 && straight > 100,
+                "{name}: {curved} curved, {straight} straight"
+            );
         }
     }
 

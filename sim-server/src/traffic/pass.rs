@@ -355,14 +355,15 @@ mod tests {
     }
 
     /// Runs 20 simulated minutes; returns the passes completed (the light
-    /// vehicle back in its lane ahead of the truck it passed) and the ones
-    /// given up, checking every second that no two machines touch and that
-    /// every passer stays on the carriageway.
-    fn run(scn: Scenario) -> (usize, usize) {
+    /// vehicle back in its lane ahead of the truck it passed), the ones
+    /// given up, and the narrowest road half width a passer was on,
+    /// checking every second that no two machines touch and that every
+    /// passer stays on the carriageway.
+    fn run(scn: Scenario) -> (usize, usize, f64) {
         let mut sim = Simulation::new(scn, 4).expect("world");
         let ego = far_ego();
         let dt = 0.05;
-        let (mut done, mut given_up) = (0, 0);
+        let (mut done, mut given_up, mut narrowest) = (0, 0, f64::INFINITY);
         let mut was: Vec<Option<Pass>> = vec![None; sim.traffic.agents.len()];
         for step in 0..(1200.0 / dt) as usize {
             sim.traffic
@@ -381,6 +382,7 @@ mod tests {
                     let t = a.pose.translation;
                     let pr = sim.world.road.project(t.x as f64, t.y as f64, None);
                     let half = sim.world.road.points[pr.index].half_width;
+                    narrowest = narrowest.min(half);
                     assert!(
                         pr.lateral.abs() + a.spec().width_m / 2.0 <= half,
                         "passer {} off the carriageway: {pr:?}",
@@ -394,12 +396,12 @@ mod tests {
                 assert_none_touch(&sim.traffic.agents, step as f64 * dt, describe);
             }
         }
-        (done, given_up)
+        (done, given_up, narrowest)
     }
 
     #[test]
     fn light_vehicles_pass_crawling_trucks_where_allowed_and_nobody_touches() {
-        let (done, given_up) = run(scenario(true, 14.0));
+        let (done, given_up, _) = run(scenario(true, 14.0));
         eprintln!("{done} passes completed, {given_up} given up");
         assert!(done >= 3, "{done} passes completed, {given_up} given up");
     }
@@ -457,9 +459,15 @@ mod tests {
 
     #[test]
     fn nobody_passes_where_the_site_forbids_it_or_the_road_is_too_narrow() {
-        assert_eq!(run(scenario(false, 14.0)), (0, 0));
+        let (done, given_up, _) = run(scenario(false, 14.0));
+        assert_eq!((done, given_up), (0, 0));
         // 3.5 truck widths: beside the truck a light vehicle would come
-        // within 2 m of an oncoming truck.
-        assert_eq!(run(scenario(true, 13.3)), (0, 0));
+        // within 2 m of an oncoming truck. Only the curves, widened to four
+        // truck widths, are wide enough.
+        let (done, _, narrowest) = run(scenario(true, 13.3));
+        assert!(
+            narrowest > 13.3 + 0.1,
+            "a pass on the 13.3 m half width: {narrowest} ({done} passes)"
+        );
     }
 }
