@@ -13,9 +13,9 @@ use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v3.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v4.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v3.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v4.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
