@@ -297,7 +297,13 @@ mod tests {
     /// the road's cut.
     fn steps_along(w: &World, pit: &Pit, angle: f64) -> (Vec<(f64, f64)>, Vec<f64>) {
         const STEP: f64 = 0.25;
-        let clear = road_reach(w.road.points[0].half_width) + WALL_BLEND_M + 2.0;
+        let widest = w
+            .road
+            .points
+            .iter()
+            .map(|p| p.half_width)
+            .fold(0.0, f64::max);
+        let clear = road_reach(widest) + WALL_BLEND_M + 2.0;
         let at = |rho: f64| {
             let (x, y) = (
                 pit.centre[0] + rho * angle.cos(),
@@ -392,8 +398,6 @@ mod tests {
             // both sides, the highwall rising past its outer berm and the
             // drop to the bench below past its inner one.
             let half_tyre = f64::from(crate::vehicle::TruckSpec::default().wheel_radius_m);
-            let crest = road_reach(last.half_width) - 2.5;
-            let past = road_reach(last.half_width) + WALL_BLEND_M + 6.0;
             let pit = w.pit.as_ref().expect("pit");
             let (mut ramp, mut middle) = (0, 0);
             for (p, g) in road.iter().zip(&gr).step_by(10) {
@@ -401,6 +405,10 @@ mod tests {
                     let [x, y] = p.beside(lateral);
                     w.terrain.height_at(x, y)
                 };
+                // The berm's crest and the ground past it, from this
+                // point's carriageway (widened on the curves).
+                let crest = road_reach(p.half_width) - 2.5;
+                let past = road_reach(p.half_width) + WALL_BLEND_M + 6.0;
                 assert!(
                     (h(0.0) - p.z).abs() < 0.05,
                     "seed {seed} s {}: road {} vs ground {}",
@@ -458,6 +466,57 @@ mod tests {
             [true, true],
             "spirals both ways over the seeds"
         );
+    }
+
+    #[test]
+    fn each_pad_lies_on_a_straight_going_up_or_down_with_one_pad() {
+        let (base, _) = pit_world(2);
+        for (ramp, load) in [
+            (crate::scenario::RampDirection::Ascent, true),
+            (crate::scenario::RampDirection::Descent, true),
+            (crate::scenario::RampDirection::Descent, false),
+        ] {
+            let mut scn = base.clone();
+            scn.road.ramp = ramp;
+            // One pad: the loading area at the start or the dumping area at
+            // the end.
+            let pad = if load {
+                scn.dumping_area = None;
+                scn.loading_area.clone()
+            } else {
+                scn.loading_area = None;
+                scn.dumping_area.clone()
+            }
+            .expect("pad");
+            let w = generate(&scn, 2).expect("world");
+            let road = &w.road.points;
+            let (first, last) = (road[0], *road.last().expect("points"));
+            let depth = scn.pit.as_ref().expect("pit").depth_m;
+            let (top, bottom) = match ramp {
+                crate::scenario::RampDirection::Ascent => (last.z, first.z),
+                crate::scenario::RampDirection::Descent => (first.z, last.z),
+            };
+            assert!(
+                (top - depth).abs() < 0.01 && bottom.abs() < 1e-6,
+                "{ramp:?}"
+            );
+            // The pad and its taper, less the route's stand-off from the
+            // face or the dump edge, run straight.
+            let len = pad.length_m + 20.0 - 20.0;
+            let stretch: Vec<&RoutePoint> = if load {
+                road.iter().take_while(|p| p.s <= len).collect()
+            } else {
+                road.iter()
+                    .rev()
+                    .take_while(|p| last.s - p.s <= len)
+                    .collect()
+            };
+            let h0 = stretch[0].heading;
+            assert!(
+                stretch.iter().all(|p| wrap(p.heading - h0).abs() < 1e-6),
+                "{ramp:?} load {load}: the pad bends"
+            );
+        }
     }
 
     #[test]

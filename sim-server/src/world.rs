@@ -727,8 +727,8 @@ fn turns_clear(pts: &[RoutePoint], clear: f64) -> Result<(), String> {
             if b.s - a.s > 3.0 * clear && (a.x - b.x).hypot(a.y - b.y) < clear {
                 return Err(format!(
                     "the pit road at {:.0} m runs {:.0} m from itself at {:.0} m, under the {clear:.0} m \
-                     its two carriageways, berms and a catch bench need: lower road.max_grade or \
-                     widen pit.bench_width_m",
+                     that two carriageways with their berms and two catch benches need: lower \
+                     road.max_grade or widen pit.bench_width_m",
                     a.s,
                     (a.x - b.x).hypot(a.y - b.y),
                     b.s
@@ -769,15 +769,23 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             let pad = |a: Option<&crate::scenario::AreaSpec>| {
                 if a.is_some() { PAD_STRAIGHT_M } else { 0.0 }
             };
+            // The loading pad lies at the route's start and the dumping pad
+            // at its end: on the floor and past the rim going up, the other
+            // way round going down.
+            let (start, end) = (
+                pad(scn.loading_area.as_ref()),
+                pad(scn.dumping_area.as_ref()),
+            );
+            let straights = match road.ramp {
+                crate::scenario::RampDirection::Ascent => (start, end),
+                crate::scenario::RampDirection::Descent => (end, start),
+            };
             let (stations, pit) = crate::pit::centreline(
                 spec,
                 road.max_grade,
                 road.length_m,
                 ROUTE_SPACING_M,
-                (
-                    pad(scn.loading_area.as_ref()),
-                    pad(scn.dumping_area.as_ref()),
-                ),
+                straights,
                 &mut rng,
             )
             .map_err(err)?;

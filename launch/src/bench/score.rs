@@ -540,6 +540,13 @@ pub enum ScoreError {
     },
 }
 
+/// Where the other lane starts at route distance `s`: the value of the last
+/// route point at or before it (the first point's before the route).
+fn centreline_at(points: &[(f64, Option<f64>)], s: f64) -> Option<f64> {
+    let k = points.partition_point(|c| c.0 <= s);
+    points.get(k.saturating_sub(1)).and_then(|c| c.1)
+}
+
 /// Reads the trace of the log at `path`. A log cut short (its recorder
 /// died) is read up to its damage; the episode then has no final status and
 /// counts as not completed.
@@ -550,7 +557,9 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
         message: message.to_string(),
     };
     let mut trace = Trace::default();
-    let mut centreline: Option<f64> = None;
+    // Where the other lane starts at each route point, by route distance:
+    // the carriageway widens on curves, and the lanes with it.
+    let mut centreline: Vec<(f64, Option<f64>)> = Vec::new();
     let mut agents: Option<(u64, Vec<AgentBox>)> = None;
     let mut pending: Option<Sample> = None;
     let ns = |t: u64| t as f64 * 1e-9;
@@ -573,17 +582,22 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                             }
                         })
                         .collect();
-                    centreline = r.points.first().and_then(|p| {
-                        // The road's centreline sits a lane's half width to
-                        // the side with the other lane.
-                        if p.left_width > p.right_width + 1e-6 {
-                            Some(p.half_width)
-                        } else if p.right_width > p.left_width + 1e-6 {
-                            Some(-p.half_width)
-                        } else {
-                            None
-                        }
-                    });
+                    centreline = r
+                        .points
+                        .iter()
+                        .map(|p| {
+                            // The road's centreline sits a lane's half width
+                            // to the side with the other lane.
+                            let c = if p.left_width > p.right_width + 1e-6 {
+                                Some(p.half_width)
+                            } else if p.right_width > p.left_width + 1e-6 {
+                                Some(-p.half_width)
+                            } else {
+                                None
+                            };
+                            (p.s, c)
+                        })
+                        .collect();
                 }
             }
             "/gt/agents" => {
@@ -638,7 +652,7 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                         speed: e.speed,
                         accel: e.acceleration,
                         yaw_rate: e.angular_velocity_world.map_or(0.0, |w| w.z),
-                        centreline,
+                        centreline: centreline.first().and_then(|c| c.1),
                         ..Default::default()
                     });
                 }
@@ -648,6 +662,9 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                     s.progress = n.progress_m;
                     s.limit = n.speed_limit;
                     s.lateral = n.lateral_offset;
+                    if !centreline.is_empty() {
+                        s.centreline = centreline_at(&centreline, n.progress_m);
+                    }
                 }
             }
             "/sim/events" => {
@@ -736,6 +753,33 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-9
+    }
+
+    #[test]
+    fn the_other_lane_starts_where_the_route_point_at_the_progress_says() {
+        // A right-hand lane on a 14 m half-width road that widens to 15.2
+        // on a curve from 100 m to 200 m: the centreline is the lane's
+        // half width to its left.
+        let points: Vec<(f64, Option<f64>)> = (0..=300)
+            .map(|s| {
+                let s = f64::from(s);
+                (
+                    s,
+                    Some(if (100.0..200.0).contains(&s) {
+                        7.6
+                    } else {
+                        7.0
+                    }),
+                )
+            })
+            .collect();
+        assert_eq!(centreline_at(&points, -5.0), Some(7.0), "before the route");
+        assert_eq!(centreline_at(&points, 50.5), Some(7.0));
+        assert_eq!(centreline_at(&points, 150.5), Some(7.6), "on the curve");
+        assert_eq!(centreline_at(&points, 250.0), Some(7.0));
+        assert_eq!(centreline_at(&points, 1e6), Some(7.0), "past the goal");
+        assert_eq!(centreline_at(&[(0.0, None)], 3.0), None, "one lane");
+        assert_eq!(centreline_at(&[], 3.0), None);
     }
 
     #[test]

@@ -190,8 +190,13 @@ impl Traffic {
         // keeps the clearance to the widest machine in the oncoming lane.
         // (The lanes split the carriageway: their centres lie a road half
         // width apart.)
+        // The road's width where the lane is at `s`: projected, since the
+        // lane is longer or shorter than the road on bends.
         let room = |s: f64| {
-            let r = world.road.at(road_s(world, lane_ix, s)).half_width;
+            let q = lane.path.at(s);
+            let hint = (road_s(world, lane_ix, s) / crate::world::ROUTE_SPACING_M) as usize;
+            let pr = world.road.project(q.x, q.y, Some(hint));
+            let r = world.road.points[pr.index].half_width;
             offset + sa.width_m / 2.0 + PASS_CLEARANCE_M <= r - widest / 2.0
         };
         let mut s = s0;
@@ -200,6 +205,9 @@ impl Traffic {
                 return None;
             }
             s += 10.0;
+        }
+        if !room(s1) {
+            return None;
         }
         let (ra, rb) = (road_s(world, lane_ix, s0), road_s(world, lane_ix, s1));
         let road_zone = (ra.min(rb), ra.max(rb));
@@ -466,7 +474,7 @@ mod tests {
         // truck widths, are wide enough.
         let (done, _, narrowest) = run(scenario(true, 13.3));
         assert!(
-            narrowest > 13.3 + 0.1,
+            done > 0 && narrowest > 13.3 + 0.1,
             "a pass on the 13.3 m half width: {narrowest} ({done} passes)"
         );
     }
