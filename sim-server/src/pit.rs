@@ -161,6 +161,18 @@ pub fn centreline(
     let mut floor_radius = 0.0;
     let mut exit: Option<f64> = None;
     let mut z = 0.0;
+    // The grade `s` metres along the route: level until the ramp, then
+    // rising linearly to the full grade over the foot's vertical curve and
+    // back down over the head's.
+    let grade_at = |ramp_from: Option<f64>, s: f64| match ramp_from {
+        Some(r0) => {
+            let u = s - r0;
+            grade
+                * (u / VERTICAL_CURVE_M).clamp(0.0, 1.0)
+                * ((ramp_len - u) / VERTICAL_CURVE_M).clamp(0.0, 1.0)
+        }
+        None => 0.0,
+    };
     for i in 0..n {
         let s = i as f64 * spacing;
         let on_spiral = ramp_from.is_some() && exit.is_none();
@@ -177,15 +189,7 @@ pub fn centreline(
                 return Err("the bend from the pit floor onto the ramp does not close".into());
             }
         }
-        let g = match ramp_from {
-            Some(r0) => {
-                let u = s - r0;
-                grade
-                    * (u / VERTICAL_CURVE_M).clamp(0.0, 1.0)
-                    * ((ramp_len - u) / VERTICAL_CURVE_M).clamp(0.0, 1.0)
-            }
-            None => 0.0,
-        };
+        let g = grade_at(ramp_from, s);
         if let Some(r0) = ramp_from
             && exit.is_none()
             && s - r0 >= ramp_len
@@ -211,16 +215,7 @@ pub fn centreline(
         x += spacing * hm.cos();
         y += spacing * hm.sin();
         // The grade half a step on, for the height.
-        let gm = match ramp_from {
-            Some(r0) => {
-                let u = s + 0.5 * spacing - r0;
-                grade
-                    * (u / VERTICAL_CURVE_M).clamp(0.0, 1.0)
-                    * ((ramp_len - u) / VERTICAL_CURVE_M).clamp(0.0, 1.0)
-            }
-            None => 0.0,
-        };
-        z += spacing * gm;
+        z += spacing * grade_at(ramp_from, s + 0.5 * spacing);
     }
     let needed = |at: f64| at + exit_straight;
     match exit {

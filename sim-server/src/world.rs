@@ -610,10 +610,7 @@ fn winding_route(
         };
         // smoothstep's slope is 6u(1-u) over the ramp's length.
         let grade = rise / (r1 - r0) * 6.0 * u.clamp(0.0, 1.0) * (1.0 - u.clamp(0.0, 1.0));
-        let zone_limit = match road.ramp_speed_limit_kmh {
-            Some(kmh) if grade > RAMP_GRADE => limit.min(kmh / 3.6),
-            _ => limit,
-        };
+        let zone_limit = ramp_limit(road, limit, grade);
         on_ramp.push(grade > RAMP_GRADE);
         pts.push(RoutePoint {
             x,
@@ -657,14 +654,21 @@ fn pit_route(
             z: st.z,
             s: i as f64 * ROUTE_SPACING_M,
             heading: st.heading,
-            speed_limit: match road.ramp_speed_limit_kmh {
-                Some(kmh) if st.grade > RAMP_GRADE => limit.min(kmh / 3.6),
-                _ => limit,
-            },
+            speed_limit: ramp_limit(road, limit, st.grade),
             half_width: road.half_width_m,
         })
         .collect();
     (pts, on_ramp)
+}
+
+/// The speed limit (m/s) at a point of the road with this grade: the
+/// ramp's limit where the grade makes it a ramp, the road's `limit`
+/// otherwise.
+fn ramp_limit(road: &crate::scenario::RoadSpec, limit: f64, grade: f64) -> f64 {
+    match road.ramp_speed_limit_kmh {
+        Some(kmh) if grade > RAMP_GRADE => limit.min(kmh / 3.6),
+        _ => limit,
+    }
 }
 
 /// On curves a two-way haul road is at least this many widths of the widest
@@ -759,12 +763,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let road = &scn.road;
     let limit = road.speed_limit_kmh / 3.6;
 
-    let straight = if scn.loading_area.is_some() && scn.dumping_area.is_some() {
-        PAD_STRAIGHT_M
-    } else {
-        0.0
-    };
-    let (pts, on_ramp, rise, mut pit) = match &scn.pit {
+    let (mut pts, on_ramp, rise, mut pit) = match &scn.pit {
         Some(spec) => {
             let pad = |a: Option<&crate::scenario::AreaSpec>| {
                 if a.is_some() { PAD_STRAIGHT_M } else { 0.0 }
@@ -789,20 +788,25 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
                 &mut rng,
             )
             .map_err(err)?;
-            let (mut pts, on_ramp) = pit_route(&stations, road, limit);
-            widen_curves(&mut pts);
-            let widest = pts.iter().map(|p| p.half_width).fold(0.0, f64::max);
-            turns_clear(&pts, 2.0 * road_reach(widest) + 2.0 * spec.bench_width_m).map_err(err)?;
+            let (pts, on_ramp) = pit_route(&stations, road, limit);
             (pts, on_ramp, spec.depth_m, Some(pit))
         }
         None => {
+            // With both pads (the bays of the load-haul-dump cycle), the
+            // road runs straight over each pad and its bay.
+            let straight = if scn.loading_area.is_some() && scn.dumping_area.is_some() {
+                PAD_STRAIGHT_M
+            } else {
+                0.0
+            };
             let (pts, on_ramp, rise) = winding_route(&mut rng, road, limit, straight);
             (pts, on_ramp, rise, None)
         }
     };
-    let mut pts = pts;
-    if pit.is_none() {
-        widen_curves(&mut pts);
+    widen_curves(&mut pts);
+    if let Some(spec) = &scn.pit {
+        let widest = pts.iter().map(|p| p.half_width).fold(0.0, f64::max);
+        turns_clear(&pts, 2.0 * road_reach(widest) + 2.0 * spec.bench_width_m).map_err(err)?;
     }
     // Centre the route on the terrain.
     let (mut minx, mut maxx, mut miny, mut maxy) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
@@ -865,16 +869,12 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     // benched walls are cut down into it.
     let base = if pit.is_some() { rise } else { rise * 0.5 };
     let mut natural = vec![0f64; n * n];
-    let mut blend_at = vec![BLEND_M; if pit.is_some() { n * n } else { 0 }];
     for iy in 0..n {
         for ix in 0..n {
             let (wx, wy) = (x0 + ix as f64 * res, y0 + iy as f64 * res);
             let ground = base + relief * noise.fbm(wx / 140.0, wy / 140.0);
             natural[iy * n + ix] = match &pit {
-                Some(p) => {
-                    blend_at[iy * n + ix] = p.blend_m(wx, wy, BLEND_M);
-                    ground.min(p.wall_z(wx, wy))
-                }
+                Some(p) => ground.min(p.wall_z(wx, wy)),
                 None => ground,
             };
         }
@@ -932,13 +932,11 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         let road_z = p.z;
         let flat = flat_at[k];
         let (berm_mid, berm_end) = (flat + BERM_HALF_BASE_M, flat + 2.0 * BERM_HALF_BASE_M);
-        let (wx, wy) = (
-            x0 + (c % n) as f64 * res - p.x,
-            y0 + (c / n) as f64 * res - p.y,
-        );
+        let (gx, gy) = (x0 + (c % n) as f64 * res, y0 + (c / n) as f64 * res);
+        let (wx, wy) = (gx - p.x, gy - p.y);
         let along = wx * p.heading.cos() + wy * p.heading.sin();
         let across = -wx * p.heading.sin() + wy * p.heading.cos();
-        let blend_m = blend_at.get(c).copied().unwrap_or(BLEND_M);
+        let blend_m = pit.as_ref().map_or(BLEND_M, |q| q.blend_m(gx, gy, BLEND_M));
         let blend = |h: f64, beyond: f64| {
             let t = smoothstep(beyond / blend_m);
             h * (1.0 - t) + natural[c] * t

@@ -662,9 +662,7 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                     s.progress = n.progress_m;
                     s.limit = n.speed_limit;
                     s.lateral = n.lateral_offset;
-                    if !centreline.is_empty() {
-                        s.centreline = centreline_at(&centreline, n.progress_m);
-                    }
+                    s.centreline = centreline_at(&centreline, n.progress_m);
                 }
             }
             "/sim/events" => {
