@@ -343,6 +343,9 @@ impl ColumnCaster<'_> {
         let (rmin, rmax) = (spec.range_min_m as f32, spec.range_max_m as f32);
         let targets = self.targets;
         let mut near: Vec<&Target> = Vec::with_capacity(targets.len());
+        let mut dirs = Vec::with_capacity(self.lidar.elevations.len());
+        let mut world_dirs = Vec::with_capacity(self.lidar.elevations.len());
+        let mut ground_hits = Vec::with_capacity(self.lidar.elevations.len());
         let rot = self.world_from_sensor.rotation;
         let weather = self.medium.weather;
         let murky = weather.affects_lidar() || !self.medium.plumes.is_empty();
@@ -362,11 +365,20 @@ impl ColumnCaster<'_> {
                 rot * Vector::new(-saz, caz, 0.0),
             );
             column_targets(targets, origin, ahead, normal, &mut near);
-            for (ring, &el) in self.lidar.elevations.iter().enumerate() {
+            // The column's beams are one fan, in elevation order.
+            dirs.clear();
+            dirs.extend(self.lidar.elevations.iter().map(|&el| {
                 let (sel, cel) = el.sin_cos();
-                let dir_sensor = Vector::new(cel * caz, cel * saz, sel);
-                let dir = rot * dir_sensor;
-                let hit_ground = self.terrain.cast(origin.to_array(), dir.to_array(), rmax);
+                Vector::new(cel * caz, cel * saz, sel)
+            }));
+            world_dirs.clear();
+            world_dirs.extend(dirs.iter().map(|&d| (rot * d).to_array()));
+            self.terrain
+                .cast_fan(origin.to_array(), &world_dirs, rmax, &mut ground_hits);
+            for (ring, ((&dir_sensor, &dir), &hit_ground)) in
+                dirs.iter().zip(&world_dirs).zip(&ground_hits).enumerate()
+            {
+                let dir = Vector::from_array(dir);
                 let machine = nearest_machine(&near, origin, dir, hit_ground.map_or(rmax, |g| g.t));
                 let hard = match (hit_ground, machine) {
                     (_, Some((m, hit))) => Some((

@@ -26,6 +26,9 @@ pub struct TerrainRaycaster {
     heights: Vec<f32>,
     /// `levels[l]` is `(cells per side, max heights)`; level 0 is per cell.
     levels: Vec<(usize, Vec<f32>)>,
+    /// The same pyramid of the steepest triangle's slope (rise over run)
+    /// in each block, for [`Self::cast_fan`].
+    slopes: Vec<(usize, Vec<f32>)>,
 }
 
 impl TerrainRaycaster {
@@ -41,19 +44,20 @@ impl TerrainRaycaster {
                 base[cy * cells + cx] = h[i].max(h[i + 1]).max(h[i + n]).max(h[i + n + 1]);
             }
         }
-        let mut levels = vec![(cells, base)];
-        while levels.last().is_some_and(|(side, _)| *side > 1) {
-            let (side, prev) = levels.last().map(|(s, v)| (*s, v)).expect("non-empty");
-            let next_side = side.div_ceil(2);
-            let mut next = vec![f32::MIN; next_side * next_side];
-            for cy in 0..side {
-                for cx in 0..side {
-                    let m = &mut next[(cy / 2) * next_side + cx / 2];
-                    *m = m.max(prev[cy * side + cx]);
-                }
+        // Each cell's two triangles (split along the lower-left to
+        // upper-right diagonal) are planes with gradients from their edges.
+        let mut slope = vec![0f32; cells * cells];
+        for cy in 0..cells {
+            for cx in 0..cells {
+                let i = cy * n + cx;
+                let (h00, h10, h01, h11) = (h[i], h[i + 1], h[i + n], h[i + n + 1]);
+                let lower = (h10 - h00).hypot(h11 - h10);
+                let upper = (h11 - h01).hypot(h01 - h00);
+                slope[cy * cells + cx] = lower.max(upper) / terrain.res as f32;
             }
-            levels.push((next_side, next));
         }
+        let levels = max_pyramid(cells, base);
+        let slopes = max_pyramid(cells, slope);
         TerrainRaycaster {
             n,
             res: terrain.res as f32,
@@ -61,28 +65,208 @@ impl TerrainRaycaster {
             y0: terrain.y0 as f32,
             heights: h.clone(),
             levels,
+            slopes,
         }
+    }
+
+    /// The steepest slope in the cells `[cx0, cx1) x [cy0, cy1)`, or more:
+    /// the blocks of the pyramid level where they span at most 4 x 4.
+    fn max_slope(&self, [cx0, cy0, cx1, cy1]: [usize; 4]) -> f32 {
+        let span = (cx1 - cx0).max(cy1 - cy0).max(1);
+        let level = (usize::BITS - (span.div_ceil(4) - 1).leading_zeros()) as usize;
+        let level = level.min(self.slopes.len() - 1);
+        let (side, maxes) = &self.slopes[level];
+        let (bx0, by0) = (cx0 >> level, cy0 >> level);
+        let (bx1, by1) = (
+            ((cx1 - 1) >> level).min(side - 1),
+            ((cy1 - 1) >> level).min(side - 1),
+        );
+        let mut m = 0f32;
+        for by in by0..=by1 {
+            for bx in bx0..=bx1 {
+                m = m.max(maxes[by * side + bx]);
+            }
+        }
+        m
+    }
+
+    /// First hits of a fan of rays from `origin` (unit `dirs` in one plane
+    /// through `origin`, ordered by their angle in that plane, as the beams
+    /// of one LiDAR column are), into `out`: the same hits as casting each
+    /// ray alone, found faster.
+    ///
+    /// In the fan's plane, take `s` along its horizontal direction and `w`
+    /// across it. Where the plane leans from the vertical by less than the
+    /// steepest terrain slope under the fan allows
+    /// (`slope * tan(lean) < 1`), the
+    /// ground below the surface at each `s` is an interval `w < g(s)`: so
+    /// a ray above another reaches the ground at an `s` no nearer than the
+    /// lower one does, and cannot hit before the `s` up to which the lower
+    /// one found nothing. Each ray's cast starts there. Where the plane
+    /// leans more, a ray points backwards, or the fan may leave the
+    /// terrain's grid (outside it there is no ground to bound anything),
+    /// every ray is cast alone from its origin.
+    pub fn cast_fan(
+        &self,
+        origin: [f32; 3],
+        dirs: &[[f32; 3]],
+        max_t: f32,
+        out: &mut Vec<Option<TerrainHit>>,
+    ) {
+        out.clear();
+        let Some(frame) = self.fan_frame(origin, dirs, max_t) else {
+            out.extend(dirs.iter().map(|&d| self.cast(origin, d, max_t)));
+            return;
+        };
+        let (along, ascending) = frame;
+        // `s` up to which every ray above the last one cast is known to
+        // find no ground.
+        let mut clear = 0f32;
+        out.resize(dirs.len(), None);
+        let last = dirs.len() - 1;
+        for i in 0..dirs.len() {
+            let k = if ascending { i } else { last - i };
+            let d = dirs[k];
+            let c = d[0] * along[0] + d[1] * along[1];
+            // A little before the bound, against rounding.
+            let start = (clear / c - FAN_START_SLACK_M).max(0.0);
+            let hit = if start < max_t {
+                self.cast_near(origin, d, start, max_t)
+            } else {
+                None
+            };
+            clear = clear.max(hit.map_or(max_t, |h| h.t) * c);
+            out[k] = hit;
+        }
+    }
+
+    /// The fan's horizontal direction in its plane, and whether `dirs`
+    /// go upwards in that plane, where [`Self::cast_fan`]'s bound holds;
+    /// `None` where it does not.
+    fn fan_frame(&self, o: [f32; 3], dirs: &[[f32; 3]], max_t: f32) -> Option<([f32; 2], bool)> {
+        let (first, last) = (*dirs.first()?, *dirs.last()?);
+        let cross = |a: [f32; 3], b: [f32; 3]| {
+            [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ]
+        };
+        let n = cross(first, last);
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if len < 1e-4 {
+            return None;
+        }
+        let n = n.map(|v| v / len);
+        // The plane's lean from the vertical: sin = |n_z|.
+        let sin = n[2].abs();
+        let cos = (1.0 - sin * sin).max(0.0).sqrt();
+        // Horizontal in the plane (z x n), pointing the way the rays go.
+        let h = [-n[1], n[0]];
+        let hl = h[0].hypot(h[1]);
+        let mut along = [h[0] / hl, h[1] / hl];
+        if first[0] * along[0] + first[1] * along[1] < 0.0 {
+            along = [-along[0], -along[1]];
+        }
+        if dirs
+            .iter()
+            .any(|d| d[0] * along[0] + d[1] * along[1] < FAN_MIN_ALONG)
+        {
+            return None;
+        }
+        // Upwards in the plane: its unit vector across `along` with z > 0
+        // is (n x along3) or its opposite; the rays' order follows the
+        // sign of `w` from the first to the last.
+        let up = cross(n, [along[0], along[1], 0.0]);
+        let up = if up[2] < 0.0 { up.map(|v| -v) } else { up };
+        let w = |d: [f32; 3]| d[0] * up[0] + d[1] * up[1] + d[2] * up[2];
+        let ascending = w(first) <= w(last);
+        // The fan within `max_t` lies in the triangle of the origin and the
+        // outer rays at `max_t / cos(half its angle)`; the grid is convex.
+        let cos_half = ((1.0 + first[0] * last[0] + first[1] * last[1] + first[2] * last[2]) / 2.0)
+            .max(0.0)
+            .sqrt();
+        if cos_half < 0.1 {
+            return None;
+        }
+        let reach = max_t / cos_half;
+        // The triangle in grid units.
+        let corners = [
+            [o[0], o[1]],
+            [o[0] + first[0] * reach, o[1] + first[1] * reach],
+            [o[0] + last[0] * reach, o[1] + last[1] * reach],
+        ]
+        .map(|[x, y]| [(x - self.x0) / self.res, (y - self.y0) / self.res]);
+        let cells = (self.n - 1) as f32;
+        if corners
+            .iter()
+            .any(|&[u, v]| !(u > 0.0 && v > 0.0 && u < cells && v < cells))
+        {
+            return None;
+        }
+        let lo = |k: usize| corners.iter().map(|c| c[k]).fold(f32::MAX, f32::min) as usize;
+        let hi = |k: usize| corners.iter().map(|c| c[k]).fold(0.0, f32::max) as usize + 1;
+        let slope = self.max_slope([lo(0), lo(1), hi(0), hi(1)]);
+        (slope * sin < FAN_SLOPE_MARGIN * cos).then_some((along, ascending))
+    }
+
+    /// [`Self::cast_span`] for a ray that is likely to hit soon after
+    /// `t_min`: its first [`FAN_NEAR_M`] are walked cell by cell, without
+    /// descending the pyramid from the top.
+    fn cast_near(
+        &self,
+        origin: [f32; 3],
+        dir: [f32; 3],
+        t_min: f32,
+        max_t: f32,
+    ) -> Option<TerrainHit> {
+        let t_end = (t_min + FAN_NEAR_M).min(max_t);
+        let ray = Ray::new(origin, dir);
+        let cells = self.n - 1;
+        let cell = |axis: usize, t: f32| {
+            let (o, lo) = if axis == 0 {
+                (ray.o[0], self.x0)
+            } else {
+                (ray.o[1], self.y0)
+            };
+            ((o + ray.d[axis] * t - lo) / self.res)
+                .floor()
+                .clamp(0.0, cells as f32 - 1.0) as usize
+        };
+        let (xa, xb) = (cell(0, t_min), cell(0, t_end));
+        let (ya, yb) = (cell(1, t_min), cell(1, t_end));
+        let region = [xa.min(xb), ya.min(yb), xa.max(xb) + 1, ya.max(yb) + 1];
+        if let Some((a, b)) = self.clip(&ray, region, (t_min, t_end))
+            && let Some(hit) = self.walk(&ray, 0, region, a, b)
+        {
+            return Some(hit);
+        }
+        if t_end < max_t {
+            self.cast_span(origin, dir, t_end, max_t)
+        } else {
+            None
+        }
+    }
+
+    /// First hit of the ray `origin + t * dir` with `t` in `[t_min, max_t]`.
+    fn cast_span(
+        &self,
+        origin: [f32; 3],
+        dir: [f32; 3],
+        t_min: f32,
+        max_t: f32,
+    ) -> Option<TerrainHit> {
+        let ray = Ray::new(origin, dir);
+        let top = self.levels.len() - 1;
+        let cells = self.n - 1;
+        let (a, b) = self.clip(&ray, [0, 0, cells, cells], (t_min, max_t))?;
+        self.node(&ray, top, 0, 0, a, b)
     }
 
     /// First hit of the ray `origin + t * dir` (`dir` a unit vector) with
     /// `t` in `[0, max_t]`. A ray starting below the surface hits at `t = 0`.
     pub fn cast(&self, origin: [f32; 3], dir: [f32; 3], max_t: f32) -> Option<TerrainHit> {
-        let inv = |d: f32| {
-            if d.abs() < 1e-12 {
-                f32::INFINITY
-            } else {
-                1.0 / d
-            }
-        };
-        let ray = Ray {
-            o: origin,
-            d: dir,
-            inv: [inv(dir[0]), inv(dir[1])],
-        };
-        let top = self.levels.len() - 1;
-        let cells = self.n - 1;
-        let (a, b) = self.clip(&ray, [0, 0, cells, cells], (0.0, max_t))?;
-        self.node(&ray, top, 0, 0, a, b)
+        self.cast_span(origin, dir, 0.0, max_t)
     }
 
     /// `t` interval of the ray inside the x/y box of cells
@@ -378,12 +562,59 @@ struct Ray {
     inv: [f32; 2],
 }
 
+impl Ray {
+    fn new(o: [f32; 3], d: [f32; 3]) -> Ray {
+        let inv = |d: f32| {
+            if d.abs() < 1e-12 {
+                f32::INFINITY
+            } else {
+                1.0 / d
+            }
+        };
+        Ray {
+            o,
+            d,
+            inv: [inv(d[0]), inv(d[1])],
+        }
+    }
+}
+
 /// Pyramid levels at and below which a block's cells are walked in order
 /// instead of descended into (level 3: blocks of 8 x 8 cells). Measured
 /// with `mineloop-perf sensors` on the four corner OS2-128s, two threads:
 /// levels 2 to 7 with walks starting at levels 0 to 2 all fell within 5 %
 /// of this choice, with 5.17 M rays/s the best.
 const DDA_LEVEL: usize = 3;
+/// `(cells per side, values)` of each level, from `base` (`cells` x
+/// `cells`) up to one block; each block keeps the largest of its 2 x 2.
+fn max_pyramid(cells: usize, base: Vec<f32>) -> Vec<(usize, Vec<f32>)> {
+    let mut levels = vec![(cells, base)];
+    while levels.last().is_some_and(|(side, _)| *side > 1) {
+        let (side, prev) = levels.last().map(|(s, v)| (*s, v)).expect("non-empty");
+        let next_side = side.div_ceil(2);
+        let mut next = vec![f32::MIN; next_side * next_side];
+        for cy in 0..side {
+            for cx in 0..side {
+                let m = &mut next[(cy / 2) * next_side + cx / 2];
+                *m = m.max(prev[cy * side + cx]);
+            }
+        }
+        levels.push((next_side, next));
+    }
+    levels
+}
+
+/// [`TerrainRaycaster::cast_fan`] bounds a ray only where the plane's lean
+/// keeps `max_slope * tan(lean)` under this (1 is the exact limit).
+const FAN_SLOPE_MARGIN: f32 = 0.9;
+/// Smallest horizontal component, along the fan, of a ray it bounds.
+const FAN_MIN_ALONG: f32 = 0.05;
+/// How far past its start a fan ray is walked cell by cell before the
+/// pyramid takes over (m).
+const FAN_NEAR_M: f32 = 8.0;
+/// How far before its bound a fan ray's cast starts (m): rounding in the
+/// ray below it must not hide a hit.
+const FAN_START_SLACK_M: f32 = 0.01;
 
 #[cfg(test)]
 mod tests {
@@ -453,6 +684,105 @@ mod tests {
             checked > 10_000 && hits > 5_000,
             "checked {checked}, hits {hits}"
         );
+    }
+
+    /// A fan (a LiDAR column's beams) finds the hits its rays find alone,
+    /// on a road's terrain and in a pit's benched walls, over fans that
+    /// lean from nothing to past where its bound holds.
+    #[test]
+    fn a_fan_finds_the_hits_its_rays_find_alone() {
+        for (name, span) in [("haul-road-short", 330.0f32), ("open-pit", 420.0)] {
+            let mut scn = Scenario::load(name).expect("builtin");
+            scn.lidar.clear();
+            let sim = Simulation::new(scn, 4).expect("world");
+            let caster = TerrainRaycaster::new(&sim.world.terrain);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let (mut bounded, mut hits, mut out) = (0, 0, Vec::new());
+            for _ in 0..600 {
+                let (x, y) = (rng.random_range(-span..span), rng.random_range(-span..span));
+                let ground = sim.world.terrain.height_at(x as f64, y as f64) as f32;
+                let o = [x, y, ground + rng.random_range(1.0..8.0)];
+                // A sensor yawed at random and pitched or rolled by up to
+                // 30 degrees; its column at a random azimuth.
+                let rot = Rotation::from_euler(
+                    rapier3d::glamx::EulerRot::ZYX,
+                    rng.random_range(0.0..std::f32::consts::TAU),
+                    rng.random_range(-0.5..0.5f32) * rng.random::<f32>(),
+                    rng.random_range(-0.5..0.5f32) * rng.random::<f32>(),
+                );
+                let az: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+                let half = 11.25f32.to_radians();
+                let dirs: Vec<[f32; 3]> = (0..128)
+                    .map(|b| {
+                        let el = half - 2.0 * half * b as f32 / 127.0;
+                        let d = Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+                        (rot * d).to_array()
+                    })
+                    .collect();
+                bounded += usize::from(caster.fan_frame(o, &dirs, 200.0).is_some());
+                caster.cast_fan(o, &dirs, 200.0, &mut out);
+                for (d, fan) in dirs.iter().zip(&out) {
+                    match (fan, caster.cast(o, *d, 200.0)) {
+                        (Some(a), Some(b)) => {
+                            hits += 1;
+                            assert!(
+                                (a.t - b.t).abs() < 1e-3 * (1.0 + b.t),
+                                "{name} {o:?} {d:?}: {a:?} vs {b:?}"
+                            );
+                            assert!(
+                                a.normal
+                                    .iter()
+                                    .zip(b.normal)
+                                    .map(|(p, q)| p * q)
+                                    .sum::<f32>()
+                                    > 0.9999
+                            );
+                        }
+                        (None, None) => {}
+                        (a, b) => panic!("{name} {o:?} {d:?}: fan {a:?}, alone {b:?}"),
+                    }
+                }
+            }
+            assert!(
+                bounded > 300 && bounded < 600,
+                "{name}: {bounded} of 600 fans bounded"
+            );
+            assert!(hits > 20_000, "{name}: {hits} hits");
+        }
+    }
+
+    /// The slope pyramid's answer for a box is never below the steepest
+    /// cell in it, nor above the steepest cell of a box four times as wide.
+    #[test]
+    fn the_slope_query_covers_the_box() {
+        let mut scn = Scenario::load("open-pit").expect("builtin");
+        scn.lidar.clear();
+        let sim = Simulation::new(scn, 4).expect("world");
+        let caster = TerrainRaycaster::new(&sim.world.terrain);
+        let cells = caster.n - 1;
+        let base = &caster.slopes[0].1;
+        let brute = |[x0, y0, x1, y1]: [usize; 4]| {
+            (y0..y1)
+                .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+                .map(|(x, y)| base[y * cells + x])
+                .fold(0f32, f32::max)
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..400 {
+            let (x0, y0) = (rng.random_range(0..cells), rng.random_range(0..cells));
+            let (w, h) = (rng.random_range(1..300usize), rng.random_range(1..300usize));
+            let b = [x0, y0, (x0 + w).min(cells), (y0 + h).min(cells)];
+            let q = caster.max_slope(b);
+            assert!(q >= brute(b), "{b:?}: {q} under {}", brute(b));
+            let span = w.max(h);
+            let wide = [
+                b[0].saturating_sub(2 * span),
+                b[1].saturating_sub(2 * span),
+                (b[2] + 2 * span).min(cells),
+                (b[3] + 2 * span).min(cells),
+            ];
+            assert!(q <= brute(wide), "{b:?}: {q} over {}", brute(wide));
+        }
     }
 
     #[test]
