@@ -20,6 +20,8 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::raymarch::TerrainRaycaster;
+use crate::scenario::LightSpec;
 use crate::weather::{WeatherKind, WeatherSpec};
 use crate::world::{Surface, Terrain};
 
@@ -76,6 +78,15 @@ pub struct Scene<'a> {
     pub world_from_ego: Pose,
     /// Seed of this frame's noise (episode seed, camera, frame).
     pub noise_seed: u64,
+    /// The sun and the light's variation.
+    pub light: &'a LightSpec,
+    /// Which terrain nodes the sun reaches ([`sunlit_nodes`]); all of them
+    /// when `None`.
+    pub sunlit: Option<&'a [u8]>,
+    /// Seed of what stays the same over the episode (the clouds).
+    pub episode_seed: u64,
+    /// Simulated time (s): the clouds drift with it.
+    pub time_s: f64,
 }
 
 /// A rendered frame: RGB8 pixels, row-major, and the depth (optical z, m;
@@ -112,8 +123,13 @@ pub struct Camera {
     pub c: [f32; 2],
 }
 
-/// Sun direction (towards the sun), world frame: north-west, 40 degrees up.
-const SUN: [f32; 3] = [-0.542, 0.542, 0.643];
+/// Largest fraction of the direct sun a cloud's shadow takes (at
+/// `light.variation` 1).
+const CLOUD_SHADE: f32 = 0.7;
+/// Speed at which cloud shadows drift over the ground (m/s).
+const CLOUD_DRIFT_M_S: f32 = 6.0;
+/// Log-normal sigma of a frame's exposure error at `light.variation` 1.
+const EXPOSURE_SIGMA: f32 = 0.5;
 
 impl Camera {
     /// The camera of `spec`.
@@ -172,7 +188,7 @@ impl Camera {
         let fwd = world_from_cam.rotation * Vector::Z;
         let weather = scene.weather;
         let night = weather.kind == WeatherKind::Night;
-        let light = Light::new(weather, &scene.world_from_ego);
+        let light = Light::new(weather, scene);
         let t = scene.terrain;
         let ground = t.height_at(eye.x as f64, eye.y as f64);
         let eye_h = eye.z as f64 - ground;
@@ -214,7 +230,8 @@ impl Camera {
                         let base = surface_color(ground_grid.surface(&g), z, scene.road);
                         let dist = rel.length();
                         let hit_h = z as f64 - ground;
-                        let c = light.shade(base, n, Vector::new(px, py, z));
+                        let lit = ground_grid.sunlit(&g, scene.sunlit);
+                        let c = light.shade(base, n, Vector::new(px, py, z), lit);
                         let c = fog(weather, c, dist, eye_h, hit_h, night);
                         let span = i * h + row.max(0) as usize..i * h + top.min(h as i64) as usize;
                         rgb[span.clone()].fill(c);
@@ -239,32 +256,26 @@ impl Camera {
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
         let lut = gamma_table();
         let steps = (lut.len() - 1) as f32;
-        // Display values, still column-major (one pass in memory order),
-        // then moved to row-major in tiles so that both sides stay in
-        // cache.
-        let mut display = vec![[0u8; 3]; w * h];
-        for i in 0..w {
-            let column = &rgb[i * h..(i + 1) * h];
-            for (r, (o, c)) in display[i * h..(i + 1) * h]
-                .iter_mut()
-                .zip(column)
-                .enumerate()
-            {
-                let n = pixel_noise(scene.noise_seed, r * w + i) * sigma;
-                *o = c.map(|v| {
-                    let d = lut[(v.clamp(0.0, 1.0) * steps + 0.5) as usize];
-                    (d + n).clamp(0.0, 255.0) as u8
-                });
-            }
-        }
+        // Display values, written row-major a 32 x 32 tile at a time: the
+        // tile's column-major floats and its row-major bytes both stay in
+        // cache. Noise, gamma and the conversions are integer-friendly
+        // (32-bit hash, `i32` casts) so the pass stays cheap.
         let mut out = vec![0u8; w * h * 3];
         const TILE: usize = 32;
         for r0 in (0..h).step_by(TILE) {
+            let r1 = (r0 + TILE).min(h);
             for i0 in (0..w).step_by(TILE) {
-                for r in r0..(r0 + TILE).min(h) {
-                    let row = &mut out[3 * (r * w + i0)..3 * (r * w + (i0 + TILE).min(w))];
-                    for (k, o) in row.chunks_exact_mut(3).enumerate() {
-                        o.copy_from_slice(&display[(i0 + k) * h + r]);
+                for i in i0..(i0 + TILE).min(w) {
+                    let column = &rgb[i * h + r0..i * h + r1];
+                    for (r, c) in (r0..r1).zip(column) {
+                        let k = r * w + i;
+                        let n = pixel_noise(scene.noise_seed, k) * sigma;
+                        let o = &mut out[3 * k..3 * k + 3];
+                        for (o, &v) in o.iter_mut().zip(c) {
+                            let v = (v * light.exposure).clamp(0.0, 1.0);
+                            let d = lut[(v * steps + 0.5) as i32 as usize];
+                            *o = (d + n).clamp(0.0, 255.0) as i32 as u8;
+                        }
                     }
                 }
             }
@@ -350,6 +361,12 @@ impl Camera {
         let eye = world_from_cam.translation;
         let night = scene.weather.kind == WeatherKind::Night;
         let ground = scene.terrain.height_at(eye.x as f64, eye.y as f64);
+        // A machine is in the terrain's shadow where the ground under its
+        // centre is (machines cast no shadows themselves).
+        let lit = Ground::new(scene.terrain).sunlit(
+            &Ground::new(scene.terrain).at(b.pose.translation.x, b.pose.translation.y),
+            scene.sunlit,
+        );
         for (n_box, quad) in faces {
             let n = b.pose.rotation * Vector::from_array(n_box);
             let world: Vec<Vector> = quad.iter().map(|c| corner(c[0], c[1], c[2])).collect();
@@ -372,7 +389,7 @@ impl Camera {
                 .collect();
             let centre = b.pose.translation;
             let dist = (centre - eye).length();
-            let shaded = light.shade(b.color, n, centre);
+            let shaded = light.shade(b.color, n, centre, lit);
             // Work lights and beacons keep a machine faintly visible at night.
             let emissive = if night { 0.006 } else { 0.0 };
             let shaded = shaded.map(|v| v + emissive);
@@ -416,41 +433,113 @@ impl Camera {
     }
 }
 
-/// Sun and, at night, the headlights.
+/// Sun and, at night, the headlights; the clouds and the frame's exposure.
 struct Light {
     sun: f32,
     ambient: f32,
+    /// Towards the sun (world).
+    dir: Vector,
     /// Headlight origin and axis (world), at night.
     head: Option<(Vector, Vector)>,
+    /// Cloud shadows, where the light varies.
+    clouds: Option<Clouds>,
+    /// The frame's exposure error (a gain on linear light).
+    exposure: f32,
 }
 
-impl Light {
-    fn new(weather: &WeatherSpec, world_from_ego: &Pose) -> Light {
-        match weather.kind {
-            WeatherKind::Night => Light {
-                sun: 0.0,
-                ambient: 0.004,
-                head: Some((
-                    *world_from_ego * Vector::new(9.0, 0.0, 2.5),
-                    (world_from_ego.rotation * Vector::new(1.0, 0.0, -0.08)).normalize(),
-                )),
-            },
-            WeatherKind::Fog | WeatherKind::Rain => Light {
-                sun: 0.35,
-                ambient: 0.45,
-                head: None,
-            },
-            _ => Light {
-                sun: 0.75,
-                ambient: 0.3,
-                head: None,
-            },
+/// Cloud shadows drifting over the ground: three long waves summed, shade
+/// where they add up high.
+struct Clouds {
+    /// Wave vectors (rad/m) and phases, with the drift already in them.
+    waves: [([f32; 2], f32); 3],
+    /// Largest fraction of the sun they take.
+    depth: f32,
+}
+
+impl Clouds {
+    fn new(seed: u64, time_s: f64, variation: f32) -> Clouds {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xC10D_5EED);
+        let wind = rng.random_range(0.0..std::f32::consts::TAU);
+        let drift = [wind.cos(), wind.sin()].map(|v| v * CLOUD_DRIFT_M_S * time_s as f32);
+        let waves = std::array::from_fn(|_| {
+            let len: f32 = rng.random_range(180.0..420.0);
+            let a = rng.random_range(0.0..std::f32::consts::TAU);
+            let k = [a.cos(), a.sin()].map(|v| v * std::f32::consts::TAU / len);
+            let phase =
+                rng.random_range(0.0..std::f32::consts::TAU) - (k[0] * drift[0] + k[1] * drift[1]);
+            (k, phase)
+        });
+        Clouds {
+            waves,
+            depth: CLOUD_SHADE * variation,
         }
     }
 
-    fn shade(&self, base: [f32; 3], n: Vector, p: Vector) -> [f32; 3] {
-        let lambert = n.dot(Vector::from_array(SUN)).max(0.0);
-        let mut l = self.ambient + self.sun * lambert;
+    /// Fraction of the direct sun that reaches `(x, y)`.
+    fn sun_at(&self, x: f32, y: f32) -> f32 {
+        let s: f32 = self
+            .waves
+            .iter()
+            .map(|(k, ph)| (k[0] * x + k[1] * y + ph).sin())
+            .sum::<f32>()
+            / 3.0;
+        let t = ((s - 0.1) / 0.4).clamp(0.0, 1.0);
+        1.0 - self.depth * t * t * (3.0 - 2.0 * t)
+    }
+}
+
+impl Light {
+    fn new(weather: &WeatherSpec, scene: &Scene<'_>) -> Light {
+        let world_from_ego = &scene.world_from_ego;
+        let spec = scene.light;
+        let (sun, ambient, head) = match weather.kind {
+            WeatherKind::Night => (
+                0.0,
+                0.004,
+                Some((
+                    *world_from_ego * Vector::new(9.0, 0.0, 2.5),
+                    (world_from_ego.rotation * Vector::new(1.0, 0.0, -0.08)).normalize(),
+                )),
+            ),
+            WeatherKind::Fog | WeatherKind::Rain => (0.35, 0.45, None),
+            _ => (0.75, 0.3, None),
+        };
+        let variation = spec.variation as f32;
+        let (clouds, exposure) = if variation > 0.0 {
+            // A standard normal from four uniforms (Irwin-Hall), for the
+            // frame's exposure error.
+            let z = (0..4)
+                .map(|k| pixel_noise(scene.noise_seed ^ 0xE4F0_5E7E, k))
+                .sum::<f32>()
+                * (3.0f32).sqrt()
+                / 2.0;
+            (
+                Some(Clouds::new(scene.episode_seed, scene.time_s, variation)),
+                (EXPOSURE_SIGMA * variation * z).exp(),
+            )
+        } else {
+            (None, 1.0)
+        };
+        Light {
+            sun,
+            ambient,
+            dir: Vector::from_array(spec.sun_direction().map(|v| v as f32)),
+            head,
+            clouds,
+            exposure,
+        }
+    }
+
+    /// Linear colour of a surface of colour `base` and unit normal `n` at
+    /// `p`, of which `lit` (0 to 1) is in the sun.
+    fn shade(&self, base: [f32; 3], n: Vector, p: Vector, lit: f32) -> [f32; 3] {
+        let mut direct = self.sun * lit * n.dot(self.dir).max(0.0);
+        if let Some(c) = &self.clouds
+            && direct > 0.0
+        {
+            direct *= c.sun_at(p.x, p.y);
+        }
+        let mut l = self.ambient + direct;
         if let Some((o, axis)) = self.head {
             let to = p - o;
             let d = to.length().max(1.0);
@@ -464,6 +553,53 @@ impl Light {
         base.map(|v| v * l)
     }
 }
+
+/// Which terrain nodes the sun reaches, row-major like the heights: 255
+/// where a ray from just above the node towards the sun is free, 0 where
+/// the terrain blocks it (a highwall, a berm, a stockpile, a hill). `None`
+/// at night. Cast on `threads` threads, a band of rows each.
+pub fn sunlit_nodes(
+    terrain: &Terrain,
+    caster: &TerrainRaycaster,
+    weather: &WeatherSpec,
+    light: &LightSpec,
+    threads: usize,
+) -> Option<Vec<u8>> {
+    if weather.kind == WeatherKind::Night {
+        return None;
+    }
+    let dir = light.sun_direction().map(|v| v as f32);
+    let n = terrain.n;
+    let mut lit = vec![0u8; n * n];
+    let rows = n.div_ceil(threads.max(1));
+    std::thread::scope(|s| {
+        for (band, out) in lit.chunks_mut(rows * n).enumerate() {
+            s.spawn(move || {
+                for (k, o) in out.iter_mut().enumerate() {
+                    let i = band * rows * n + k;
+                    let (ix, iy) = (i % n, i / n);
+                    let origin = [
+                        (terrain.x0 + ix as f64 * terrain.res) as f32,
+                        (terrain.y0 + iy as f64 * terrain.res) as f32,
+                        terrain.heights[i] + SUN_RAY_LIFT_M,
+                    ];
+                    *o = if caster.cast(origin, dir, SUN_RAY_MAX_M).is_some() {
+                        0
+                    } else {
+                        255
+                    };
+                }
+            });
+        }
+    });
+    Some(lit)
+}
+
+/// How far above a node its sun ray starts (m), so that the ground it
+/// stands on does not shadow it.
+const SUN_RAY_LIFT_M: f32 = 0.1;
+/// How far a sun ray looks for terrain in its way (m).
+const SUN_RAY_MAX_M: f32 = 5000.0;
 
 /// Display values (0 to 255) of linear intensities 0..=1 in `GAMMA_STEPS`
 /// even steps, gamma 2.2: a look-up (16 KB, in the first-level cache) in
@@ -479,15 +615,17 @@ fn gamma_table() -> &'static [f32] {
     })
 }
 
-/// Uniform noise in [-1, 1) for pixel `k` of a frame: a SplitMix64 hash of
-/// the frame's seed and the pixel, so it needs no generator state and any
-/// pixel's value can be computed alone.
+/// Uniform noise in [-1, 1) for pixel `k` of a frame: a 32-bit integer
+/// hash (Wellons' "lowbias32") of the pixel and the frame's seed, so it
+/// needs no generator state and any pixel's value can be computed alone.
 fn pixel_noise(seed: u64, k: usize) -> f32 {
-    let mut z = seed.wrapping_add((k as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+    let mut x = (k as u32).wrapping_mul(0x9E37_79B9) ^ (seed as u32) ^ (seed >> 32) as u32;
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7FEB_352D);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846C_A68B);
+    x ^= x >> 16;
+    (x >> 8) as i32 as f32 / (1u32 << 23) as f32 - 1.0
 }
 
 /// The terrain's bilinear surface as the column renderer samples it, in
@@ -550,6 +688,20 @@ impl<'a> Ground<'a> {
         let dzdx = ((h10 - h00) * (1.0 - g.ty) + (h11 - h01) * g.ty) * self.inv_res;
         let dzdy = ((h01 - h00) * (1.0 - g.tx) + (h11 - h10) * g.tx) * self.inv_res;
         Vector::new(-dzdx, -dzdy, 1.0).normalize()
+    }
+
+    /// Fraction of the sample in the sun: the bilinear blend of its
+    /// cell's corners in `sunlit` ([`sunlit_nodes`]), 1 without a map.
+    fn sunlit(&self, g: &GroundSample, sunlit: Option<&[u8]>) -> f32 {
+        let Some(m) = sunlit else {
+            return 1.0;
+        };
+        let n = self.t.n;
+        let c = |k: usize| m[k] as f32;
+        let (a, b) = (c(g.cell), c(g.cell + 1));
+        let (d, e) = (c(g.cell + n), c(g.cell + n + 1));
+        ((a * (1.0 - g.tx) + b * g.tx) * (1.0 - g.ty) + (d * (1.0 - g.tx) + e * g.tx) * g.ty)
+            / 255.0
     }
 
     /// The surface at the grid node nearest a sample.
@@ -864,5 +1016,174 @@ mod tests {
         // Same seed, same frame.
         let again = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         assert_eq!(night.rgb, again.rgb);
+    }
+
+    /// A flat plain with a 10 m ridge along the y axis (|x| <= 1 m).
+    fn ridge() -> Terrain {
+        let n = 201;
+        let heights = (0..n * n)
+            .map(|i| {
+                if ((i % n) as i64 - 100).abs() <= 1 {
+                    10.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Terrain {
+            n,
+            res: 1.0,
+            x0: -100.0,
+            y0: -100.0,
+            heights,
+            surface: vec![Surface::Rock; n * n],
+        }
+    }
+
+    /// A sun 20 degrees up in the west.
+    fn low_western_sun() -> LightSpec {
+        LightSpec {
+            sun_elevation_deg: 20.0,
+            sun_azimuth_deg: 270.0,
+            variation: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_default_sun_stands_north_west_forty_degrees_up() {
+        let d = LightSpec::default().sun_direction();
+        for (a, b) in d.iter().zip([-0.542, 0.542, 0.643]) {
+            assert!((a - b).abs() < 1e-3, "{d:?}");
+        }
+        let east = LightSpec {
+            sun_azimuth_deg: 90.0,
+            sun_elevation_deg: 0.0,
+            ..LightSpec::default()
+        };
+        let d = east.sun_direction();
+        assert!((d[0] - 1.0).abs() < 1e-9 && d[1].abs() < 1e-9 && d[2].abs() < 1e-9);
+    }
+
+    /// A low sun from the west leaves the ground east of a 10 m ridge in
+    /// shadow for 10 / tan(20 degrees) = 27.5 m, and lights the rest.
+    #[test]
+    fn a_ridge_shadows_the_ground_behind_it_as_far_as_the_sun_says() {
+        let t = ridge();
+        let caster = TerrainRaycaster::new(&t);
+        let light = low_western_sun();
+        let clear = WeatherSpec::default();
+        let lit = sunlit_nodes(&t, &caster, &clear, &light, 2).expect("day");
+        for iy in [20, 100, 180] {
+            for ix in 0..t.n {
+                let x = ix as f64 - 100.0;
+                let v = lit[iy * t.n + ix];
+                if (2.0..=26.0).contains(&x) {
+                    assert_eq!(v, 0, "x {x}: lit behind the ridge");
+                } else if !(-1.5..=29.5).contains(&x) {
+                    assert_eq!(v, 255, "x {x}: in shadow");
+                }
+            }
+        }
+        // The same on one thread; none at night.
+        assert_eq!(
+            sunlit_nodes(&t, &caster, &clear, &light, 1).expect("day"),
+            lit
+        );
+        let night = WeatherSpec {
+            kind: WeatherKind::Night,
+            intensity: 1.0,
+        };
+        assert!(sunlit_nodes(&t, &caster, &night, &light, 2).is_none());
+    }
+
+    fn ridge_frame(
+        light: &LightSpec,
+        sunlit: Option<&[u8]>,
+        noise_seed: u64,
+        time_s: f64,
+    ) -> Frame {
+        let t = ridge();
+        let camera = Camera::new(CameraSpec {
+            mount_xyz: [0.0, 0.0, 3.0],
+            ..cam("east", 0.0, 320, 180, 90.0)
+        });
+        let weather = WeatherSpec::default();
+        camera.render(&Scene {
+            road: crate::scenario::RoadCondition::default(),
+            terrain: &t,
+            boxes: &[],
+            weather: &weather,
+            world_from_ego: Pose::from_parts(Vector::new(3.0, 0.0, 0.0), Rotation::IDENTITY),
+            noise_seed,
+            light,
+            sunlit,
+            episode_seed: 5,
+            time_s,
+        })
+    }
+
+    /// Looking east from just past the ridge, the ground in its shadow is
+    /// darker than the same ground with the shadows left out, and the
+    /// ground far off is not.
+    #[test]
+    fn the_ground_in_the_shadow_renders_darker() {
+        let t = ridge();
+        let caster = TerrainRaycaster::new(&t);
+        let light = low_western_sun();
+        let lit = sunlit_nodes(&t, &caster, &WeatherSpec::default(), &light, 2).expect("day");
+        let shadowed = ridge_frame(&light, Some(&lit), 1, 0.0);
+        let open = ridge_frame(&light, None, 1, 0.0);
+        let mean_rows = |f: &Frame, rows: std::ops::Range<usize>| {
+            let px: Vec<f32> = rows
+                .flat_map(|r| (0..320).map(move |i| (r, i)))
+                .map(|(r, i)| f.rgb[(r * 320 + i) * 3 + 1] as f32)
+                .collect();
+            px.iter().sum::<f32>() / px.len() as f32
+        };
+        // Rows 170..180 look at the ground 3.6 to 5 m ahead (x 6.6 to 8),
+        // in the shadow; rows 95..100 at about 30 to 60 m ahead, past it.
+        let (near_s, near_o) = (mean_rows(&shadowed, 170..180), mean_rows(&open, 170..180));
+        let (far_s, far_o) = (mean_rows(&shadowed, 95..100), mean_rows(&open, 95..100));
+        assert!(near_s < 0.8 * near_o, "shadow {near_s} vs open {near_o}");
+        assert!((far_s - far_o).abs() < 2.0, "far {far_s} vs {far_o}");
+    }
+
+    /// With `light.variation`, frames differ in exposure and the clouds'
+    /// shadows move; without it, frames differ only by their noise.
+    #[test]
+    fn illumination_variation_changes_exposure_and_moves_cloud_shadows() {
+        let mean = |f: &Frame| f.rgb.iter().map(|&v| v as f32).sum::<f32>() / f.rgb.len() as f32;
+        let spread = |light: &LightSpec| {
+            let means: Vec<f32> = (1..9)
+                .map(|k| mean(&ridge_frame(light, None, k, 0.0)))
+                .collect();
+            let max = means.iter().cloned().fold(f32::MIN, f32::max);
+            let min = means.iter().cloned().fold(f32::MAX, f32::min);
+            max - min
+        };
+        let steady = LightSpec::default();
+        let varied = LightSpec {
+            variation: 1.0,
+            ..LightSpec::default()
+        };
+        assert!(spread(&steady) < 0.5, "steady light: {}", spread(&steady));
+        assert!(spread(&varied) > 15.0, "varied light: {}", spread(&varied));
+        // The clouds: deep shade somewhere and open sun elsewhere over two
+        // kilometres, and a minute later they have moved.
+        let (now, later) = (Clouds::new(5, 0.0, 1.0), Clouds::new(5, 60.0, 1.0));
+        let grid: Vec<(f32, f32)> = (0..40)
+            .flat_map(|i| {
+                (0..40).map(move |j| (i as f32 * 50.0 - 1000.0, j as f32 * 50.0 - 1000.0))
+            })
+            .collect();
+        let suns: Vec<f32> = grid.iter().map(|&(x, y)| now.sun_at(x, y)).collect();
+        assert!(suns.iter().any(|&v| v < 0.4) && suns.iter().any(|&v| v > 0.99));
+        assert!(suns.iter().all(|&v| (0.3 - 1e-6..=1.0).contains(&v)));
+        let moved = grid
+            .iter()
+            .zip(&suns)
+            .filter(|&(&(x, y), &v)| (later.sun_at(x, y) - v).abs() > 0.2)
+            .count();
+        assert!(moved > 100, "{moved} of 1600 points changed");
     }
 }

@@ -121,12 +121,70 @@ pub struct Scenario {
     /// Weather: clear, dust, fog, rain or night, with an intensity.
     #[serde(default)]
     pub weather: WeatherSpec,
+    /// The sun's place and how the light varies from frame to frame (the
+    /// cameras' illumination).
+    #[serde(default, skip_serializing_if = "LightSpec::is_default")]
+    pub light: LightSpec,
     /// Pinhole cameras on the ego truck.
     #[serde(default)]
     pub camera: Vec<CameraSpec>,
     /// Occupancy ground truth (off unless enabled).
     #[serde(default)]
     pub occupancy: crate::occupancy::OccupancySpec,
+}
+
+/// `[light]`: the sun and the variation of the light, as the cameras see
+/// it (the LiDARs bring their own light). Terrain in the shadow of a
+/// highwall, a berm or a stockpile gets no direct sun.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LightSpec {
+    /// The sun's height above the horizon (degrees, 0 to 90; default 40).
+    #[serde(default = "default_sun_elevation")]
+    pub sun_elevation_deg: f64,
+    /// Where the sun stands, clockwise from the map's north (+y) in
+    /// degrees, 0 to 360 (default 315, the north-west).
+    #[serde(default = "default_sun_azimuth")]
+    pub sun_azimuth_deg: f64,
+    /// Illumination variation, 0 (steady, the default) to 1: each frame's
+    /// exposure is off by a random factor (log-normal, sigma 0.5 at 1, as
+    /// an auto-exposure that lags and hunts), and cloud shadows drift over
+    /// the ground, taking up to 70 % of the direct sun where they pass.
+    #[serde(default)]
+    pub variation: f64,
+}
+
+fn default_sun_elevation() -> f64 {
+    40.0
+}
+
+fn default_sun_azimuth() -> f64 {
+    315.0
+}
+
+impl Default for LightSpec {
+    fn default() -> LightSpec {
+        LightSpec {
+            sun_elevation_deg: default_sun_elevation(),
+            sun_azimuth_deg: default_sun_azimuth(),
+            variation: 0.0,
+        }
+    }
+}
+
+impl LightSpec {
+    fn is_default(&self) -> bool {
+        *self == LightSpec::default()
+    }
+
+    /// Unit vector towards the sun in the world frame (x east, y north).
+    pub fn sun_direction(&self) -> [f64; 3] {
+        let (e, a) = (
+            self.sun_elevation_deg.to_radians(),
+            self.sun_azimuth_deg.to_radians(),
+        );
+        [e.cos() * a.sin(), e.cos() * a.cos(), e.sin()]
+    }
 }
 
 /// `[map]`: the map a scenario is driven on.
@@ -738,6 +796,22 @@ impl Scenario {
         if !(0.0..=1.0).contains(&self.weather.intensity) {
             return Err(bad("weather.intensity", "must be between 0 and 1"));
         }
+        let l = &self.light;
+        if !(0.0..=90.0).contains(&l.sun_elevation_deg) {
+            return Err(bad(
+                "light.sun_elevation_deg",
+                "must be between 0 and 90 degrees",
+            ));
+        }
+        if !(0.0..360.0).contains(&l.sun_azimuth_deg) {
+            return Err(bad(
+                "light.sun_azimuth_deg",
+                "must be at least 0 and under 360 degrees",
+            ));
+        }
+        if !(0.0..=1.0).contains(&l.variation) {
+            return Err(bad("light.variation", "must be between 0 and 1"));
+        }
         let t = &self.traffic;
         for (field, v) in [
             ("traffic.same_direction_per_km", t.same_direction_per_km),
@@ -1147,6 +1221,36 @@ mod tests {
             .replace("max_grade = 0.06", "max_grade = 0.9");
         let err = Scenario::parse(&text, "x.toml").expect_err("bad grade");
         assert!(err.to_string().contains("road.max_grade"), "{err}");
+    }
+
+    #[test]
+    fn light_errors_name_the_field_and_a_set_light_round_trips() {
+        let base = Scenario::load("haul-road-short")
+            .expect("builtin")
+            .to_toml();
+        assert!(
+            !base.contains("[light]"),
+            "the default light is not written"
+        );
+        for (light, field) in [
+            ("sun_elevation_deg = 95.0", "light.sun_elevation_deg"),
+            ("sun_elevation_deg = -5.0", "light.sun_elevation_deg"),
+            ("sun_azimuth_deg = 360.0", "light.sun_azimuth_deg"),
+            ("variation = 1.5", "light.variation"),
+            ("sun_height = 3.0", "sun_height"),
+        ] {
+            let text = format!("{base}\n[light]\n{light}\n");
+            let err = Scenario::parse(&text, "x.toml").expect_err(light);
+            assert!(err.to_string().contains(field), "{light}: {err}");
+        }
+        let text = format!("{base}\n[light]\nsun_elevation_deg = 12.0\nvariation = 0.4\n");
+        let s = Scenario::parse(&text, "x.toml").expect("valid light");
+        assert_eq!(s.light.sun_elevation_deg, 12.0);
+        assert_eq!(s.light.sun_azimuth_deg, 315.0);
+        assert_eq!(
+            Scenario::parse(&s.to_toml(), "again").expect("round trip"),
+            s
+        );
     }
 
     #[test]

@@ -123,6 +123,10 @@ pub struct Simulation {
     pub lidar_threads: usize,
     /// The cameras.
     pub cameras: Vec<crate::camera::Camera>,
+    /// Which terrain nodes the sun reaches, for the cameras
+    /// ([`crate::camera::sunlit_nodes`]); `None` without cameras or at
+    /// night.
+    pub sunlit: Option<Vec<u8>>,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -192,7 +196,7 @@ impl Simulation {
             spawn,
         );
         let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
-        let cameras = scenario
+        let cameras: Vec<_> = scenario
             .camera
             .iter()
             .cloned()
@@ -220,6 +224,18 @@ impl Simulation {
         let projection = world.route().project(start.x, start.y, None);
         let road_projection = world.road.project(start.x, start.y, None);
         let terrain_caster = TerrainRaycaster::new(&world.terrain);
+        let lidar_threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let sunlit = if cameras.is_empty() {
+            None
+        } else {
+            crate::camera::sunlit_nodes(
+                &world.terrain,
+                &terrain_caster,
+                &scenario.weather,
+                &scenario.light,
+                lidar_threads,
+            )
+        };
         let entered_junctions = vec![false; world.junctions.len()];
         let mut sim = Simulation {
             entered_junctions,
@@ -232,8 +248,9 @@ impl Simulation {
             truck,
             lidars,
             traffic,
-            lidar_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            lidar_threads,
             cameras,
+            sunlit,
             tick: 0,
             projection,
             road_projection,
@@ -386,6 +403,10 @@ impl Simulation {
                 weather: &self.scenario.weather,
                 world_from_ego: pose,
                 noise_seed: self.seed ^ ((i as u64) << 48) ^ self.tick,
+                light: &self.scenario.light,
+                sunlit: self.sunlit.as_deref(),
+                episode_seed: self.seed,
+                time_s: self.sim_time_ns() as f64 * 1e-9,
             };
             let frame = self.cameras[i].render(&scene);
             let jpeg = (encode && self.cameras[i].spec.format == "jpeg")
