@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::raymarch::TerrainRaycaster;
 use crate::scenario::LightSpec;
-use crate::weather::{WeatherKind, WeatherSpec};
+use crate::weather::{Plume, WeatherKind, WeatherSpec};
 use crate::world::{Surface, Terrain};
 
 /// A camera of the scenario.
@@ -87,6 +87,9 @@ pub struct Scene<'a> {
     pub episode_seed: u64,
     /// Simulated time (s): the clouds drift with it.
     pub time_s: f64,
+    /// Dust plumes behind moving trucks (world frame), as the LiDAR sees
+    /// them.
+    pub plumes: &'a [Plume],
 }
 
 /// A rendered frame: RGB8 pixels, row-major, and the depth (optical z, m;
@@ -248,6 +251,10 @@ impl Camera {
         for b in scene.boxes {
             self.draw_box(b, &world_from_cam, &mut rgb, &mut depth, &light, scene);
         }
+        let air = airlight(weather, night);
+        for p in scene.plumes {
+            self.draw_plume(p, &world_from_cam, &mut rgb, &depth, air);
+        }
         if weather.kind == WeatherKind::Rain && weather.intensity > 0.0 {
             rain_streaks(&mut rgb, w, h, weather.intensity, scene.noise_seed);
         }
@@ -261,6 +268,7 @@ impl Camera {
         // cache. Noise, gamma and the conversions are integer-friendly
         // (32-bit hash, `i32` casts) so the pass stays cheap.
         let mut out = vec![0u8; w * h * 3];
+        let noise_seed = splitmix64(scene.noise_seed) as u32;
         const TILE: usize = 32;
         for r0 in (0..h).step_by(TILE) {
             let r1 = (r0 + TILE).min(h);
@@ -269,7 +277,7 @@ impl Camera {
                     let column = &rgb[i * h + r0..i * h + r1];
                     for (r, c) in (r0..r1).zip(column) {
                         let k = r * w + i;
-                        let n = pixel_noise(scene.noise_seed, k) * sigma;
+                        let n = pixel_noise(noise_seed, k) * sigma;
                         let o = &mut out[3 * k..3 * k + 3];
                         for (o, &v) in o.iter_mut().zip(c) {
                             let v = (v * light.exposure).clamp(0.0, 1.0);
@@ -285,6 +293,70 @@ impl Camera {
             height: h as u32,
             rgb: out,
             depth,
+        }
+    }
+
+    /// Veils the pixels whose ray crosses the plume in front of what they
+    /// show: Koschmieder over the chord inside it (up to the pixel's
+    /// depth), towards the weather's airlight. Only the pixels of the
+    /// plume's bounding rectangle on screen are visited.
+    fn draw_plume(
+        &self,
+        p: &Plume,
+        world_from_cam: &Pose,
+        rgb: &mut [[f32; 3]],
+        depth: &[f32],
+        air: [f32; 3],
+    ) {
+        let (w, h) = (self.spec.width as usize, self.spec.height as usize);
+        let q = world_from_cam.inverse()
+            * Vector::new(p.centre[0] as f32, p.centre[1] as f32, p.centre[2] as f32);
+        let r = p.radius as f32;
+        if q.z + r <= 0.0 {
+            return; // behind the camera
+        }
+        // The sphere's box in the optical frame projects inside the
+        // extremes of its corners where it is wholly in front; otherwise
+        // take the whole image.
+        let (cols, rows) = if q.z - r > 0.1 {
+            let span = |c: f32, centre: f32, limit: usize| {
+                let e = [
+                    (c - r) / (q.z - r),
+                    (c - r) / (q.z + r),
+                    (c + r) / (q.z - r),
+                    (c + r) / (q.z + r),
+                ];
+                let lo = e.iter().cloned().fold(f32::MAX, f32::min) * self.f + centre;
+                let hi = e.iter().cloned().fold(f32::MIN, f32::max) * self.f + centre;
+                let lo = lo.floor().clamp(0.0, limit as f32) as usize;
+                let hi = (hi.ceil() + 1.0).clamp(0.0, limit as f32) as usize;
+                lo..hi
+            };
+            (span(q.x, self.c[0], w), span(q.y, self.c[1], h))
+        } else {
+            (0..w, 0..h)
+        };
+        let o = world_from_cam.translation;
+        let o = [o.x as f64, o.y as f64, o.z as f64];
+        for i in cols {
+            for row in rows.clone() {
+                // The pixel's ray, unit, and the distance along it to what
+                // it shows (the depth is the optical z).
+                let d = world_from_cam.rotation
+                    * Vector::new(
+                        (i as f32 - self.c[0]) / self.f,
+                        (row as f32 - self.c[1]) / self.f,
+                        1.0,
+                    );
+                let len = d.length();
+                let k = i * h + row;
+                let t_max = (depth[k] * len).min(1e5) as f64;
+                let d = d / len;
+                if let Some((chord, _)) = p.chord(o, [d.x as f64, d.y as f64, d.z as f64], t_max) {
+                    let t = (-p.extinction * chord).exp() as f32;
+                    rgb[k] = [0, 1, 2].map(|c| rgb[k][c] * t + air[c] * (1.0 - t));
+                }
+            }
         }
     }
 
@@ -509,7 +581,7 @@ impl Light {
             // A standard normal from four uniforms (Irwin-Hall), for the
             // frame's exposure error.
             let z = (0..4)
-                .map(|k| pixel_noise(scene.noise_seed ^ 0xE4F0_5E7E, k))
+                .map(|k| pixel_noise(splitmix64(scene.noise_seed ^ 0xE4F0_5E7E) as u32, k))
                 .sum::<f32>()
                 * (3.0f32).sqrt()
                 / 2.0;
@@ -616,16 +688,25 @@ fn gamma_table() -> &'static [f32] {
 }
 
 /// Uniform noise in [-1, 1) for pixel `k` of a frame: a 32-bit integer
-/// hash (Wellons' "lowbias32") of the pixel and the frame's seed, so it
-/// needs no generator state and any pixel's value can be computed alone.
-fn pixel_noise(seed: u64, k: usize) -> f32 {
-    let mut x = (k as u32).wrapping_mul(0x9E37_79B9) ^ (seed as u32) ^ (seed >> 32) as u32;
+/// hash (Wellons' "lowbias32") of the pixel and the frame's seed (already
+/// mixed, [`splitmix64`]), so it needs no generator state and any pixel's
+/// value can be computed alone.
+fn pixel_noise(seed: u32, k: usize) -> f32 {
+    let mut x = (k as u32).wrapping_mul(0x9E37_79B9) ^ seed;
     x ^= x >> 16;
     x = x.wrapping_mul(0x7FEB_352D);
     x ^= x >> 15;
     x = x.wrapping_mul(0x846C_A68B);
     x ^= x >> 16;
     (x >> 8) as i32 as f32 / (1u32 << 23) as f32 - 1.0
+}
+
+/// SplitMix64's output mix: every bit of `z` reaches every bit out.
+pub fn splitmix64(z: u64) -> u64 {
+    let mut z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// The terrain's bilinear surface as the column renderer samples it, in
@@ -1102,24 +1183,96 @@ mod tests {
         noise_seed: u64,
         time_s: f64,
     ) -> Frame {
+        ridge_scene(
+            light,
+            sunlit,
+            noise_seed,
+            time_s,
+            &WeatherSpec::default(),
+            &[],
+            &[],
+        )
+    }
+
+    /// A 320 x 180 camera 3 m up at x = 3, looking east over the ridge's
+    /// plain.
+    fn ridge_scene(
+        light: &LightSpec,
+        sunlit: Option<&[u8]>,
+        noise_seed: u64,
+        time_s: f64,
+        weather: &WeatherSpec,
+        boxes: &[DrawBox],
+        plumes: &[Plume],
+    ) -> Frame {
         let t = ridge();
         let camera = Camera::new(CameraSpec {
             mount_xyz: [0.0, 0.0, 3.0],
             ..cam("east", 0.0, 320, 180, 90.0)
         });
-        let weather = WeatherSpec::default();
         camera.render(&Scene {
             road: crate::scenario::RoadCondition::default(),
             terrain: &t,
-            boxes: &[],
-            weather: &weather,
+            boxes,
+            weather,
             world_from_ego: Pose::from_parts(Vector::new(3.0, 0.0, 0.0), Rotation::IDENTITY),
             noise_seed,
             light,
             sunlit,
             episode_seed: 5,
             time_s,
+            plumes,
         })
+    }
+
+    /// A dust plume 30 m ahead veils what lies behind it towards the
+    /// dust's airlight, leaves a machine in front of it and the image
+    /// away from it untouched.
+    #[test]
+    fn a_dust_plume_veils_what_is_behind_it_only() {
+        let dust = WeatherSpec {
+            kind: WeatherKind::Dust,
+            intensity: 0.0,
+        };
+        let machine = [DrawBox {
+            pose: Pose::from_translation(Vector::new(13.0, 0.0, 2.0)),
+            half: [1.0, 1.0, 1.0],
+            color: [0.6, 0.4, 0.05],
+        }];
+        let plume = [Plume {
+            centre: [33.0, 0.0, 3.0],
+            radius: 8.0,
+            extinction: 0.25,
+        }];
+        let light = LightSpec::default();
+        let open = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &[]);
+        let veiled = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &plume);
+        let px = |f: &Frame, i: usize, r: usize| {
+            let k = (r * 320 + i) * 3;
+            [f.rgb[k], f.rgb[k + 1], f.rgb[k + 2]].map(|v| v as f32)
+        };
+        // Just above the horizon, through the plume's middle (a 16 m
+        // chord: 2 % of the sky gets through).
+        let air = airlight(&dust, false).map(|v| v.powf(1.0 / 2.2) * 255.0);
+        let (a, b) = (px(&open, 160, 80), px(&veiled, 160, 80));
+        for c in 0..3 {
+            assert!(
+                (b[c] - air[c]).abs() < 10.0,
+                "veiled {b:?} vs airlight {air:?}"
+            );
+        }
+        assert!(
+            (a[2] - air[2]).abs() > 30.0,
+            "the open sky {a:?} is not airlight {air:?}"
+        );
+        // The machine 10 m ahead, in front of the plume, and the left edge
+        // of the image, far from it, are the same.
+        assert_eq!(px(&open, 160, 100), px(&veiled, 160, 100));
+        for r in 0..180 {
+            for i in 0..90 {
+                assert_eq!(px(&open, i, r), px(&veiled, i, r), "pixel {i}, {r}");
+            }
+        }
     }
 
     /// Looking east from just past the ridge, the ground in its shadow is

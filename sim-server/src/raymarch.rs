@@ -70,7 +70,8 @@ impl TerrainRaycaster {
     }
 
     /// The steepest slope in the cells `[cx0, cx1) x [cy0, cy1)`, or more:
-    /// the blocks of the pyramid level where they span at most 4 x 4.
+    /// the blocks of the pyramid level where the box is at most 4 blocks
+    /// wide (it may touch 5 x 5 of them).
     fn max_slope(&self, [cx0, cy0, cx1, cy1]: [usize; 4]) -> f32 {
         let span = (cx1 - cx0).max(cy1 - cy0).max(1);
         let level = (usize::BITS - (span.div_ceil(4) - 1).leading_zeros()) as usize;
@@ -181,6 +182,19 @@ impl TerrainRaycaster {
         let up = if up[2] < 0.0 { up.map(|v| -v) } else { up };
         let w = |d: [f32; 3]| d[0] * up[0] + d[1] * up[1] + d[2] * up[2];
         let ascending = w(first) <= w(last);
+        // The caller's promise: the rays are ordered by their angle.
+        let tan = |d: &[f32; 3]| w(*d) / (d[0] * along[0] + d[1] * along[1]);
+        debug_assert!(
+            dirs.windows(2).all(|p| {
+                let step = tan(&p[1]) - tan(&p[0]);
+                if ascending {
+                    step >= -1e-4
+                } else {
+                    step <= 1e-4
+                }
+            }),
+            "cast_fan: rays not ordered by their angle in the fan"
+        );
         // The fan within `max_t` lies in the triangle of the origin and the
         // outer rays at `max_t / cos(half its angle)`; the grid is convex.
         let cos_half = ((1.0 + first[0] * last[0] + first[1] * last[1] + first[2] * last[2]) / 2.0)
@@ -712,13 +726,17 @@ mod tests {
                 );
                 let az: f32 = rng.random_range(0.0..std::f32::consts::TAU);
                 let half = 11.25f32.to_radians();
-                let dirs: Vec<[f32; 3]> = (0..128)
+                let mut dirs: Vec<[f32; 3]> = (0..128)
                     .map(|b| {
                         let el = half - 2.0 * half * b as f32 / 127.0;
                         let d = Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
                         (rot * d).to_array()
                     })
                     .collect();
+                // Top to bottom (a LiDAR's ring order) or bottom to top.
+                if rng.random::<bool>() {
+                    dirs.reverse();
+                }
                 bounded += usize::from(caster.fan_frame(o, &dirs, 200.0).is_some());
                 caster.cast_fan(o, &dirs, 200.0, &mut out);
                 for (d, fan) in dirs.iter().zip(&out) {

@@ -147,9 +147,10 @@ pub struct LightSpec {
     #[serde(default = "default_sun_azimuth")]
     pub sun_azimuth_deg: f64,
     /// Illumination variation, 0 (steady, the default) to 1: each frame's
-    /// exposure is off by a random factor (log-normal, sigma 0.5 at 1, as
-    /// an auto-exposure that lags and hunts), and cloud shadows drift over
-    /// the ground, taking up to 70 % of the direct sun where they pass.
+    /// exposure is off by an independent random factor (log-normal, sigma
+    /// 0.5 at 1: a metering error, drawn afresh per camera and frame), and
+    /// cloud shadows drift over the ground, taking up to 70 % of the direct
+    /// sun where they pass.
     #[serde(default)]
     pub variation: f64,
 }

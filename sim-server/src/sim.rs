@@ -124,9 +124,9 @@ pub struct Simulation {
     /// The cameras.
     pub cameras: Vec<crate::camera::Camera>,
     /// Which terrain nodes the sun reaches, for the cameras
-    /// ([`crate::camera::sunlit_nodes`]); `None` without cameras or at
-    /// night.
-    pub sunlit: Option<Vec<u8>>,
+    /// ([`crate::camera::sunlit_nodes`]): cast on the first render, with
+    /// that render's weather and thread count; `None` at night.
+    sunlit: std::sync::OnceLock<Option<Vec<u8>>>,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -224,18 +224,6 @@ impl Simulation {
         let projection = world.route().project(start.x, start.y, None);
         let road_projection = world.road.project(start.x, start.y, None);
         let terrain_caster = TerrainRaycaster::new(&world.terrain);
-        let lidar_threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let sunlit = if cameras.is_empty() {
-            None
-        } else {
-            crate::camera::sunlit_nodes(
-                &world.terrain,
-                &terrain_caster,
-                &scenario.weather,
-                &scenario.light,
-                lidar_threads,
-            )
-        };
         let entered_junctions = vec![false; world.junctions.len()];
         let mut sim = Simulation {
             entered_junctions,
@@ -248,9 +236,9 @@ impl Simulation {
             truck,
             lidars,
             traffic,
-            lidar_threads,
+            lidar_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             cameras,
-            sunlit,
+            sunlit: std::sync::OnceLock::new(),
             tick: 0,
             projection,
             road_projection,
@@ -395,6 +383,19 @@ impl Simulation {
             })
             .collect();
         let pose = self.ego_pose();
+        let plumes = self.plumes();
+        let sunlit = self
+            .sunlit
+            .get_or_init(|| {
+                crate::camera::sunlit_nodes(
+                    &self.world.terrain,
+                    &self.terrain_caster,
+                    &self.scenario.weather,
+                    &self.scenario.light,
+                    self.lidar_threads.max(1),
+                )
+            })
+            .as_deref();
         let render = |i: usize| {
             let scene = Scene {
                 road: self.scenario.road.condition,
@@ -402,11 +403,14 @@ impl Simulation {
                 boxes: &boxes,
                 weather: &self.scenario.weather,
                 world_from_ego: pose,
-                noise_seed: self.seed ^ ((i as u64) << 48) ^ self.tick,
+                noise_seed: crate::camera::splitmix64(
+                    self.seed ^ crate::camera::splitmix64(((i as u64) << 48) ^ self.tick),
+                ),
                 light: &self.scenario.light,
-                sunlit: self.sunlit.as_deref(),
+                sunlit,
                 episode_seed: self.seed,
                 time_s: self.sim_time_ns() as f64 * 1e-9,
+                plumes: &plumes,
             };
             let frame = self.cameras[i].render(&scene);
             let jpeg = (encode && self.cameras[i].spec.format == "jpeg")
@@ -449,7 +453,7 @@ impl Simulation {
     }
 
     /// Dust plumes behind the moving trucks near the ego (and the ego's
-    /// own), for the LiDAR's medium.
+    /// own), for the LiDAR's medium and the cameras.
     fn plumes(&self) -> Vec<crate::weather::Plume> {
         let w = &self.scenario.weather;
         if w.kind != crate::weather::WeatherKind::Dust {
