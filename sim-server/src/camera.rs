@@ -191,7 +191,7 @@ impl Camera {
         let fwd = world_from_cam.rotation * Vector::Z;
         let weather = scene.weather;
         let night = weather.kind == WeatherKind::Night;
-        let light = Light::new(weather, scene);
+        let light = Light::new(scene);
         let t = scene.terrain;
         let ground = t.height_at(eye.x as f64, eye.y as f64);
         let eye_h = eye.z as f64 - ground;
@@ -354,7 +354,7 @@ impl Camera {
                 let d = d / len;
                 if let Some((chord, _)) = p.chord(o, [d.x as f64, d.y as f64, d.z as f64], t_max) {
                     let t = (-p.extinction * chord).exp() as f32;
-                    rgb[k] = [0, 1, 2].map(|c| rgb[k][c] * t + air[c] * (1.0 - t));
+                    rgb[k] = veil(rgb[k], air, t);
                 }
             }
         }
@@ -435,8 +435,9 @@ impl Camera {
         let ground = scene.terrain.height_at(eye.x as f64, eye.y as f64);
         // A machine is in the terrain's shadow where the ground under its
         // centre is (machines cast no shadows themselves).
-        let lit = Ground::new(scene.terrain).sunlit(
-            &Ground::new(scene.terrain).at(b.pose.translation.x, b.pose.translation.y),
+        let grid = Ground::new(scene.terrain);
+        let lit = grid.sunlit(
+            &grid.at(b.pose.translation.x, b.pose.translation.y),
             scene.sunlit,
         );
         for (n_box, quad) in faces {
@@ -561,10 +562,10 @@ impl Clouds {
 }
 
 impl Light {
-    fn new(weather: &WeatherSpec, scene: &Scene<'_>) -> Light {
+    fn new(scene: &Scene<'_>) -> Light {
         let world_from_ego = &scene.world_from_ego;
         let spec = scene.light;
-        let (sun, ambient, head) = match weather.kind {
+        let (sun, ambient, head) = match scene.weather.kind {
             WeatherKind::Night => (
                 0.0,
                 0.004,
@@ -580,11 +581,8 @@ impl Light {
         let (clouds, exposure) = if variation > 0.0 {
             // A standard normal from four uniforms (Irwin-Hall), for the
             // frame's exposure error.
-            let z = (0..4)
-                .map(|k| pixel_noise(splitmix64(scene.noise_seed ^ 0xE4F0_5E7E) as u32, k))
-                .sum::<f32>()
-                * (3.0f32).sqrt()
-                / 2.0;
+            let seed = splitmix64(scene.noise_seed ^ 0xE4F0_5E7E) as u32;
+            let z = (0..4).map(|k| pixel_noise(seed, k)).sum::<f32>() * (3.0f32).sqrt() / 2.0;
             (
                 Some(Clouds::new(scene.episode_seed, scene.time_s, variation)),
                 (EXPOSURE_SIGMA * variation * z).exp(),
@@ -844,6 +842,12 @@ fn fog(w: &WeatherSpec, c: [f32; 3], dist: f32, h0: f64, h1: f64, night: bool) -
     }
     let t = (-alpha * dist as f64).exp() as f32;
     let air = airlight(w, night);
+    veil(c, air, t)
+}
+
+/// `c` seen through a medium that lets `t` of it through and scatters
+/// `air` in place of the rest.
+fn veil(c: [f32; 3], air: [f32; 3], t: f32) -> [f32; 3] {
     [0, 1, 2].map(|i| c[i] * t + air[i] * (1.0 - t))
 }
 

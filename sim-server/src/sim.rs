@@ -196,7 +196,7 @@ impl Simulation {
             spawn,
         );
         let lidars = scenario.lidar.iter().cloned().map(Lidar::new).collect();
-        let cameras: Vec<_> = scenario
+        let cameras = scenario
             .camera
             .iter()
             .cloned()
