@@ -262,11 +262,13 @@ impl Camera {
         // gain goes up at night).
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
         let lut = gamma_table();
-        let steps = (lut.len() - 1) as f32;
+        let steps = GAMMA_STEPS as f32;
+        let scale = light.exposure * steps;
         // Display values, written row-major a 32 x 32 tile at a time: the
         // tile's column-major floats and its row-major bytes both stay in
         // cache. Noise, gamma and the conversions are integer-friendly
-        // (32-bit hash, `i32` casts) so the pass stays cheap.
+        // (32-bit hash, rounding by `round_small` in place of saturating
+        // casts) so the pass stays cheap.
         let mut out = vec![0u8; w * h * 3];
         let noise_seed = splitmix64(scene.noise_seed) as u32;
         const TILE: usize = 32;
@@ -280,9 +282,9 @@ impl Camera {
                         let n = pixel_noise(noise_seed, k) * sigma;
                         let o = &mut out[3 * k..3 * k + 3];
                         for (o, &v) in o.iter_mut().zip(c) {
-                            let v = (v * light.exposure).clamp(0.0, 1.0);
-                            let d = lut[(v * steps + 0.5) as i32 as usize];
-                            *o = (d + n).clamp(0.0, 255.0) as i32 as u8;
+                            let step = round_small((v * scale).clamp(0.0, steps));
+                            let d = lut[step as usize & GAMMA_STEPS];
+                            *o = round_small((d + n).clamp(0.0, 255.0)) as u8;
                         }
                     }
                 }
@@ -675,14 +677,23 @@ const SUN_RAY_MAX_M: f32 = 5000.0;
 /// even steps, gamma 2.2: a look-up (16 KB, in the first-level cache) in
 /// place of three `powf` a pixel. A step is under 1.2 display levels above
 /// linear 0.002 (far less than the sensor noise), 5.8 at the very bottom.
-fn gamma_table() -> &'static [f32] {
-    const GAMMA_STEPS: usize = 4095;
-    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+fn gamma_table() -> &'static [f32; GAMMA_STEPS + 1] {
+    static TABLE: std::sync::OnceLock<[f32; GAMMA_STEPS + 1]> = std::sync::OnceLock::new();
     TABLE.get_or_init(|| {
-        (0..=GAMMA_STEPS)
-            .map(|i| (i as f32 / GAMMA_STEPS as f32).powf(1.0 / 2.2) * 255.0)
-            .collect()
+        std::array::from_fn(|i| (i as f32 / GAMMA_STEPS as f32).powf(1.0 / 2.2) * 255.0)
     })
+}
+
+/// Steps of [`gamma_table`]: one less than a power of two, so that an index
+/// masked with it needs no bounds check.
+const GAMMA_STEPS: usize = 4095;
+
+/// `x` (0 to 2^22) rounded to the nearest whole number, ties to even: adding
+/// 1.5 * 2^23 leaves exactly that in the low bits of the sum's mantissa. It
+/// takes two instructions where `as` takes a saturating conversion with
+/// branches for NaN and range, and it vectorises.
+fn round_small(x: f32) -> u32 {
+    (x + 12_582_912.0).to_bits() & 0x003F_FFFF
 }
 
 /// Uniform noise in [-1, 1) for pixel `k` of a frame: a 32-bit integer
@@ -1016,14 +1027,27 @@ mod tests {
     #[test]
     fn the_gamma_table_is_within_a_display_level_of_powf() {
         let lut = gamma_table();
-        let steps = (lut.len() - 1) as f32;
+        let steps = GAMMA_STEPS as f32;
         for k in 0..=100_000 {
             let v = k as f32 / 100_000.0;
             let exact = v.powf(1.0 / 2.2) * 255.0;
-            let table = lut[(v * steps + 0.5) as usize];
+            let table = lut[round_small(v * steps) as usize];
             let bound = if v >= 0.002 { 0.6 } else { 6.0 };
             assert!((table - exact).abs() <= bound, "{v}: {table} vs {exact}");
         }
+    }
+
+    #[test]
+    fn round_small_rounds_to_the_nearest_ties_to_even() {
+        let mut x = 0.0f32;
+        while x < 4_200_000.0 {
+            for v in [x, x + 0.25, x + 0.5, x + 0.75, x + 0.999] {
+                assert_eq!(round_small(v), v.round_ties_even() as u32, "{v}");
+            }
+            x = (x * 1.01).max(x + 1.0);
+        }
+        assert_eq!(round_small(255.0), 255);
+        assert_eq!(round_small(0.0), 0);
     }
 
     #[test]
