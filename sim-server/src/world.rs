@@ -941,32 +941,46 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             let t = smoothstep(beyond / blend_m);
             h * (1.0 - t) + natural[c] * t
         };
-        if k == last && dump.is_some() && along > 0.0 && across.abs() <= berm_end {
+        // Past the pad's end, across its width: the dump edge or the face.
+        let end = if k == last && dump.is_some() && along > 0.0 {
             let top = 2.0 * BERM_HALF_BASE_M;
-            if along <= top {
+            Some(if along <= top {
                 // Flat-topped, so its crest is its full height.
                 let u = 2.0 * (1.0 - ((along - BERM_HALF_BASE_M).abs() / BERM_HALF_BASE_M));
-                return (road_z + dump_berm_h * smoothstep(u), Surface::Berm);
-            }
-            let drop = ((along - top) * CREST_SLOPE).min(DUMP_DROP_M);
-            let toe = top + DUMP_DROP_M / CREST_SLOPE;
-            return (blend(road_z - drop, (along - toe).max(0.0)), Surface::Rock);
-        }
-        if k == 0 && load.is_some() && along < 0.0 && across.abs() <= berm_end {
+                (road_z + dump_berm_h * smoothstep(u), Surface::Berm)
+            } else {
+                let drop = ((along - top) * CREST_SLOPE).min(DUMP_DROP_M);
+                let toe = top + DUMP_DROP_M / CREST_SLOPE;
+                (blend(road_z - drop, (along - toe).max(0.0)), Surface::Rock)
+            })
+        } else if k == 0 && load.is_some() && along < 0.0 {
             let rise = (-along * FACE_SLOPE).min(FACE_HEIGHT_M);
             let crest = FACE_HEIGHT_M / FACE_SLOPE;
-            return (
+            Some((
                 blend(road_z + rise, (-along - crest).max(0.0)),
                 Surface::Rock,
-            );
-        }
-        if d <= flat {
+            ))
+        } else {
+            None
+        };
+        let side = if d <= flat {
             (road_z, Surface::Road)
         } else if d <= berm_end {
             let u = 1.0 - ((d - berm_mid).abs() / BERM_HALF_BASE_M);
             (road_z + road.berm_height_m * smoothstep(u), Surface::Berm)
         } else {
             (blend(road_z, d - berm_end), Surface::Rock)
+        };
+        // The end's profile runs across the pad's width and then gives way
+        // to the side's over `END_SIDE_BLEND_M`: the crest and the face
+        // turn the corner rather than stand as a cliff at the pad's side.
+        match end {
+            Some((h, surface)) if across.abs() < berm_end + END_SIDE_BLEND_M => {
+                let w = 1.0 - smoothstep((across.abs() - berm_end).max(0.0) / END_SIDE_BLEND_M);
+                let h = h * w + side.0 * (1.0 - w);
+                (h, if w >= 0.5 { surface } else { side.1 })
+            }
+            _ => side,
         }
     };
     // A crossing road cuts through level at the junction's height: its
@@ -1308,9 +1322,15 @@ const PAD_STRAIGHT_M: f64 = 100.0;
 const AREA_TAPER_M: f64 = 20.0;
 /// A dump-edge berm is at least half a haul truck's tyre high (m).
 const DUMP_BERM_MIN_M: f64 = 1.8;
-/// How far the ground drops past the dump edge (m), and how steeply.
+/// How far the ground drops past the dump edge (m), and how steeply: the
+/// tipped material stands at its angle of repose, about 37 degrees
+/// (slope 0.75; broken rock rests at 35 to 40).
 const DUMP_DROP_M: f64 = 12.0;
-const CREST_SLOPE: f64 = 1.5;
+const CREST_SLOPE: f64 = 0.75;
+/// Width beside a pad over which the dump crest and the loading face give
+/// way to the ground at the pad's sides (m): a 12 m step across it is
+/// under 45 degrees at its steepest.
+const END_SIDE_BLEND_M: f64 = 20.0;
 /// Height and steepness of the loading face behind the loading area.
 const FACE_HEIGHT_M: f64 = 12.0;
 const FACE_SLOPE: f64 = 3.0;
@@ -1928,7 +1948,12 @@ mod tests {
             ),
             Some(RegionKind::Berm)
         );
-        assert!(ahead(toe + 15.0) < road_end.z - 8.0, "the crest drops away");
+        // The crest drops away at the angle of repose.
+        let crest = toe + 2.0 * BERM_HALF_BASE_M;
+        let foot = crest + DUMP_DROP_M / CREST_SLOPE;
+        assert!(ahead(foot) < road_end.z - DUMP_DROP_M + 0.5, "{profile:?}");
+        let face = (ahead(crest + 2.0) - ahead(foot - 2.0)) / (foot - crest - 4.0);
+        assert!((face - CREST_SLOPE).abs() < 0.1, "tip face slope {face}");
         // Behind the start: the loading face rises.
         let s0 = w.road.points[0];
         let behind = w.terrain.height_at(
@@ -1961,6 +1986,69 @@ mod tests {
                 let pr = w.road.project(f.base[0], f.base[1], None);
                 let spec = f.kind.spec();
                 assert!(pr.lateral.abs() - spec.width_m / 2.0 > w.road.points[0].half_width);
+            }
+        }
+    }
+
+    /// Past the pads' ends the loading face and the dump crest turn the
+    /// corners into the ground beside the pads. Near the loading end no
+    /// step between terrain nodes is steeper than the face; past the dump
+    /// crest none is steeper than 1.25 (51 degrees, where the 37 degree tip
+    /// face turns to the pad's side). Before, both ends stopped in a 12 m
+    /// cliff at the pad's sides.
+    #[test]
+    fn the_face_and_the_dump_crest_meet_the_pads_sides_without_a_cliff_over_many_seeds() {
+        for name in ["haul-cycle", "open-pit"] {
+            let scn = Scenario::load(name).expect("builtin");
+            for seed in 1..=6u64 {
+                let w = generate(&scn, seed).expect("fits");
+                let t = &w.terrain;
+                let (start, end) = (w.road.points[0], *w.road.points.last().expect("points"));
+                let (mut at_face, mut at_crest) = (0.0f64, 0.0f64);
+                // The route ends short of the dump-edge berm.
+                let crest = DUMP_STANDOFF_M + 2.0 * BERM_HALF_BASE_M + 1.0;
+                // Across the dump pad and the band where its crest gives
+                // way to the ground beside it (beyond it, in the pit, are
+                // the benched walls).
+                let pad = scn
+                    .dumping_area
+                    .as_ref()
+                    .expect("a dumping pad")
+                    .half_width_m;
+                let beside = pad + SHOULDER_M + 2.0 * BERM_HALF_BASE_M + END_SIDE_BLEND_M + 5.0;
+                for iy in 0..t.n - 1 {
+                    for ix in 0..t.n - 1 {
+                        let (x, y) = (t.x0 + ix as f64 * t.res, t.y0 + iy as f64 * t.res);
+                        let h = t.node(ix, iy);
+                        let step = (t.node(ix + 1, iy) - h)
+                            .abs()
+                            .max((t.node(ix, iy + 1) - h).abs())
+                            / t.res;
+                        if (x - start.x).hypot(y - start.y) < 90.0 {
+                            at_face = at_face.max(step);
+                        }
+                        // Past the dump-edge berm and its crest: only the
+                        // tip face and the ground.
+                        let along =
+                            (x - end.x) * end.heading.cos() + (y - end.y) * end.heading.sin();
+                        let across =
+                            -(x - end.x) * end.heading.sin() + (y - end.y) * end.heading.cos();
+                        if (x - end.x).hypot(y - end.y) < 90.0
+                            && along > crest
+                            && across.abs() < beside
+                        {
+                            at_crest = at_crest.max(step);
+                        }
+                    }
+                }
+                assert!(
+                    at_face <= FACE_SLOPE + 0.1,
+                    "{name} seed {seed}: {at_face:.2} at the face"
+                );
+                assert!(
+                    at_crest <= 1.25,
+                    "{name} seed {seed}: {at_crest:.2} past the crest"
+                );
             }
         }
     }
