@@ -161,6 +161,7 @@ fn region_tint(kind: RegionKind) -> ([f64; 3], f64) {
         RegionKind::WorkZone => ([240.0, 60.0, 30.0], 0.8),
         RegionKind::Berm => ([110.0, 80.0, 55.0], 0.6),
         RegionKind::NoGo => ([120.0, 20.0, 20.0], 0.5),
+        RegionKind::PitWall => ([150.0, 120.0, 90.0], 0.35),
     }
 }
 

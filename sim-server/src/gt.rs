@@ -38,6 +38,7 @@ fn region_color(kind: RegionKind) -> fg::Color {
         RegionKind::WorkZone => color(1.0, 0.25, 0.1),
         RegionKind::Berm => color(0.55, 0.4, 0.28),
         RegionKind::NoGo => color(0.6, 0.1, 0.1),
+        RegionKind::PitWall => color(0.45, 0.38, 0.3),
     }
 }
 

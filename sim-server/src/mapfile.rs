@@ -364,6 +364,8 @@ pub fn export(
     // regions, and the route as its centreline.
     on_map.loading_area = None;
     on_map.dumping_area = None;
+    // And the pit as its terrain and its walls' region.
+    on_map.pit = None;
     on_map.name = name;
     on_map.seed = seed;
     on_map.map = Some(MapSpec {
@@ -1012,8 +1014,18 @@ mod tests {
     /// `format` into a fresh `tmp(name)`: the world, the directory and the
     /// manifest.
     fn written(name: &str, format: DemFormat) -> (World, PathBuf, PathBuf) {
-        let scn = Scenario::load("haul-road-short").expect("builtin");
-        let generated = crate::world::generate(&scn, 11).expect("world");
+        written_from("haul-road-short", 11, name, format)
+    }
+
+    /// [`written`] for the world of a built-in scenario under `seed`.
+    fn written_from(
+        scenario: &str,
+        seed: u64,
+        name: &str,
+        format: DemFormat,
+    ) -> (World, PathBuf, PathBuf) {
+        let scn = Scenario::load(scenario).expect("builtin");
+        let generated = crate::world::generate(&scn, seed).expect("world");
         let dir = tmp(name);
         let manifest =
             write(&generated, "t", TrafficSide::Right, 1.8, &dir, format).expect("write");
@@ -1022,7 +1034,54 @@ mod tests {
 
     #[test]
     fn a_generated_mine_written_and_read_back_is_the_same_mine() {
-        let (generated, dir, manifest) = written("roundtrip", DemFormat::Png);
+        round_trip("haul-road-short", 11, "roundtrip");
+    }
+
+    /// The open pit: its benched walls, the spiral ramp's regions and
+    /// limits, and the pads come back; and its exported scenario (no
+    /// `[pit]`: the map brings it) drives the same route.
+    #[test]
+    fn a_pit_written_and_read_back_is_the_same_pit() {
+        let imported = round_trip("open-pit", 3, "roundtrip-pit");
+        let kinds: Vec<RegionKind> = imported.regions.all().iter().map(|r| r.kind).collect();
+        for k in [
+            RegionKind::PitWall,
+            RegionKind::Ramp,
+            RegionKind::Loading,
+            RegionKind::Dumping,
+        ] {
+            assert!(kinds.contains(&k), "{k:?} in {kinds:?}");
+        }
+        let scn = Scenario::load("open-pit").expect("builtin");
+        let dir = tmp("pit-scenario");
+        let path = export(&scn, 3, &dir, DemFormat::Png).expect("export");
+        let on_map = Scenario::from_file(&path).expect("the exported pit scenario loads");
+        assert!(on_map.pit.is_none() && on_map.map.is_some());
+        let generated = crate::world::generate(&scn, 3).expect("world");
+        let driven = crate::world::generate(&on_map, 3).expect("map world");
+        let (a, b) = (generated.route(), driven.route());
+        assert!(
+            (a.length() - b.length()).abs() < 0.05,
+            "{} vs {}",
+            a.length(),
+            b.length()
+        );
+        // The ramp's limit holds on the same stretch.
+        for (p, q) in a.points.iter().zip(&b.points).step_by(10) {
+            assert!(
+                (p.speed_limit - q.speed_limit).abs() < 1e-9,
+                "limit at s={}",
+                p.s
+            );
+            assert!((p.z - q.z).abs() < 0.01, "height at s={}", p.s);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Writes the world of `scenario` under `seed` as a map, reads it back
+    /// and checks that it is the same mine; returns the world read.
+    fn round_trip(scenario: &str, seed: u64, name: &str) -> World {
+        let (generated, dir, manifest) = written_from(scenario, seed, name, DemFormat::Png);
         let map = read(&manifest).expect("read");
         let imported = world_of(&map);
 
@@ -1081,10 +1140,18 @@ mod tests {
                 p.s
             );
             assert!((p.z - q.z).abs() < 0.01);
+            // A lane point takes the limit of a road point within a metre
+            // of it, and a road point on a region's edge (a pad's end) may
+            // fall either side of it after the millimetre rounding.
+            let (c, sn) = (p.heading.cos(), p.heading.sin());
+            let id = |x: f64, y: f64| generated.regions.at(x, y).map(|r| r.id.clone());
+            let on_edge = id(p.x - c, p.y - sn) != id(p.x + c, p.y + sn);
             assert!(
-                (p.speed_limit - q.speed_limit).abs() < 1e-9,
-                "limit at s={}",
-                p.s
+                on_edge || (p.speed_limit - q.speed_limit).abs() < 1e-9,
+                "limit at s={}: {} vs {} m/s",
+                p.s,
+                p.speed_limit,
+                q.speed_limit,
             );
             // The width, widened on the curves, to the millimetre.
             assert!(
@@ -1113,7 +1180,7 @@ mod tests {
         }
         // Writing what was read gives the same DEM, manifest and regions
         // (the centreline is the resampled route, within a millimetre).
-        let again = tmp("roundtrip-again");
+        let again = tmp(&format!("{name}-again"));
         write(
             &imported,
             "t",
@@ -1137,6 +1204,7 @@ mod tests {
         assert!(features(&dir) == features(&again), "the regions differ");
         let _ = std::fs::remove_dir_all(&dir);
         let _ = std::fs::remove_dir_all(&again);
+        imported
     }
 
     #[test]

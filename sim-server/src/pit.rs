@@ -65,6 +65,12 @@ impl Pit {
         self.floor_radius + self.depth / self.slope
     }
 
+    /// Radius of the toe of the lowest face, where the floor ends (m):
+    /// the steps start half a bench out (see [`Pit::wall_z`]).
+    pub fn floor_toe_radius(&self) -> f64 {
+        self.floor_radius + (self.period - self.face_run) / 2.0
+    }
+
     /// Distance from the centre (m).
     pub fn radius_of(&self, x: f64, y: f64) -> f64 {
         (x - self.centre[0]).hypot(y - self.centre[1])
@@ -546,6 +552,59 @@ mod tests {
             assert!(
                 (b - spec.bench_width_m).abs() < 1.5,
                 "a bench {b:.2} m wide: {benches:?}"
+            );
+        }
+    }
+
+    /// The benched walls are a closed region from the lowest face's toe
+    /// to the rim; the ramp cut into them, and its berms, stay what they
+    /// were, and the floor and the ground past the rim are not wall.
+    #[test]
+    fn the_walls_are_a_pit_wall_region_that_the_ramp_cuts_through() {
+        use crate::regions::RegionKind;
+        for seed in [2, 5] {
+            let (_, w) = pit_world(seed);
+            let pit = w.pit.as_ref().expect("pit");
+            let (toe, rim) = (pit.floor_toe_radius(), pit.rim_radius());
+            assert!(toe > pit.floor_radius && rim > toe + 50.0, "{toe} {rim}");
+            let (mut wall, mut road, mut inside) = (0, 0, 0);
+            for i in 0..48 {
+                let a = TAU * f64::from(i) / 48.0;
+                let mut rho = 0.0;
+                while rho < rim + 40.0 {
+                    let (x, y) = (pit.centre[0] + rho * a.cos(), pit.centre[1] + rho * a.sin());
+                    let r = w.regions.at(x, y);
+                    let is_wall = r.is_some_and(|r| r.kind == RegionKind::PitWall);
+                    if rho < toe - 0.5 || rho > rim + 0.5 {
+                        assert!(
+                            !is_wall,
+                            "seed {seed}: wall at {rho:.1} m ({toe:.1} to {rim:.1})"
+                        );
+                    } else if rho > toe + 0.5 && rho < rim - 0.5 {
+                        inside += 1;
+                        // The spiral passes a ray more than once: the
+                        // nearest of all its points.
+                        let pr = w.road.project(x, y, None);
+                        let p = w.road.points[pr.index];
+                        if pr.lateral.abs() < p.half_width - 0.5 {
+                            // On the ramp's carriageway: the road decides.
+                            road += 1;
+                            assert!(
+                                r.is_some_and(|r| r.kind.traversable()),
+                                "seed {seed}: the ramp at {rho:.1} m is {r:?}"
+                            );
+                        } else if r.is_none_or(|r| r.kind == RegionKind::PitWall) {
+                            assert!(is_wall, "seed {seed}: no region on the wall at {rho:.1} m");
+                            wall += 1;
+                        }
+                    }
+                    rho += 1.0;
+                }
+            }
+            assert!(!RegionKind::PitWall.traversable());
+            assert!(
+                road > 100 && wall > inside / 2,
+                "{road} on the ramp, {wall} of {inside} wall"
             );
         }
     }

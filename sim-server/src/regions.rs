@@ -23,11 +23,15 @@ pub enum RegionKind {
     Berm,
     /// Anywhere else a truck must not go (highwall toe, crest, pond).
     NoGo,
+    /// An open pit's benched walls, from the toe of the lowest face to the
+    /// rim: not to be driven on, and the lowest priority, so the ramps cut
+    /// into them (and their berms) decide where they lie.
+    PitWall,
 }
 
 impl RegionKind {
     /// Every kind, in the order of [`RegionKind::name`]'s documentation.
-    pub const ALL: [RegionKind; 8] = [
+    pub const ALL: [RegionKind; 9] = [
         RegionKind::HaulRoad,
         RegionKind::Ramp,
         RegionKind::Intersection,
@@ -36,6 +40,7 @@ impl RegionKind {
         RegionKind::WorkZone,
         RegionKind::Berm,
         RegionKind::NoGo,
+        RegionKind::PitWall,
     ];
 
     /// The name in map files (GeoJSON `kind`).
@@ -49,6 +54,7 @@ impl RegionKind {
             RegionKind::WorkZone => "work_zone",
             RegionKind::Berm => "berm",
             RegionKind::NoGo => "no_go",
+            RegionKind::PitWall => "pit_wall",
         }
     }
 
@@ -73,6 +79,7 @@ impl RegionKind {
     /// zone on a road closes it, a ramp on a road sets its limit.
     pub fn priority(self) -> u8 {
         match self {
+            RegionKind::PitWall => 0,
             RegionKind::HaulRoad => 1,
             RegionKind::Ramp => 2,
             RegionKind::Loading | RegionKind::Dumping => 3,

@@ -1161,6 +1161,9 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             speed_limit_kmh: None,
         });
     }
+    if let Some(q) = &pit {
+        regions.push(pit_wall_region(q));
+    }
     let regions = Regions::new(regions);
     // Route points in an area or a junction take its limit.
     let mut road_line = road_line;
@@ -1451,6 +1454,30 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
 /// Spacing of region polygon vertices along the road (m): the chord of a
 /// 60 m bend over 2 m strays 8 mm from the arc.
 const REGION_VERTEX_M: usize = 2;
+
+/// Vertices of the pit wall region's circles: one every 2 degrees, within
+/// 4 cm of the circle on a 230 m rim.
+const PIT_WALL_VERTICES: usize = 180;
+
+/// The pit's benched walls (`pit-wall`): the ring from the toe of the
+/// lowest face to the rim at the ramp's head, the floor its hole. The ramp,
+/// its berms and the pads, of higher priority, cut through it.
+fn pit_wall_region(pit: &crate::pit::Pit) -> Region {
+    let circle = |r: f64| -> Vec<[f64; 2]> {
+        (0..PIT_WALL_VERTICES)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / PIT_WALL_VERTICES as f64;
+                [pit.centre[0] + r * a.cos(), pit.centre[1] + r * a.sin()]
+            })
+            .collect()
+    };
+    Region {
+        id: "pit-wall".into(),
+        kind: RegionKind::PitWall,
+        rings: vec![circle(pit.rim_radius()), circle(pit.floor_toe_radius())],
+        speed_limit_kmh: None,
+    }
+}
 
 /// The regions of a generated road: its carriageway (`road-carriageway`),
 /// each ramp (`ramp-<k>`, where `on_ramp` holds, capped half a route step
