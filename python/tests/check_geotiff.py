@@ -10,12 +10,19 @@
       value and a hole of no data in the north-west corner, and a manifest
       that leaves the placement to the GeoTIFF.
 
+  check_geotiff.py utm SHIPPED OUT
+      Writes OUT, SHIPPED as a survey in UTM zone 50 S (EPSG:32750), 500 km
+      east and 7000 km north of SHIPPED's origin: a float32 GeoTIFF with
+      GDAL's CRS keys and the regions saved with their "crs", as ogr2ogr
+      writes them.
+
   check_geotiff.py compare SHIPPED REEXPORTED
       REEXPORTED is OUT's scenario exported again by MineLoop (as a PNG map).
       Checks that MineLoop read the survey's heights where they lie, and
       filled the hole with the lowest height of the rest.
 """
 
+import json
 import shutil
 import sys
 import tomllib
@@ -28,6 +35,7 @@ from rasterio.errors import NotGeoreferencedWarning
 from rasterio.transform import Affine
 
 HOLE = 4  # pixels a side of the block of no data
+EAST, NORTH = 500_000.0, 7_000_000.0  # where the UTM survey's origin lies
 NODATA = -999999
 
 
@@ -107,6 +115,53 @@ def survey(shipped: Path, exported: Path, out: Path) -> None:
     print(f"wrote the survey: {out / 'survey.tif'}, {HOLE * HOLE} pixels without data")
 
 
+def shifted(c, dx: float, dy: float):
+    """GeoJSON coordinates (a position or nested lists of them) moved by (dx, dy)."""
+    if c and isinstance(c[0], (int, float)):
+        return [c[0] + dx, c[1] + dy, *c[2:]]
+    return [shifted(p, dx, dy) for p in c]
+
+
+def utm(shipped: Path, out: Path) -> None:
+    dem, h = png_map(shipped)
+    rows, cols = h.shape
+    t = edges(dem, rows)
+    far = Affine(t.a, 0.0, t.c + EAST, 0.0, t.e, t.f + NORTH)
+    out.mkdir(parents=True, exist_ok=True)
+    profile = dict(
+        driver="GTiff",
+        width=cols,
+        height=rows,
+        count=1,
+        dtype="float32",
+        transform=far,
+        crs="EPSG:32750",
+        compress="deflate",
+    )
+    with rasterio.open(out / "survey.tif", "w", **profile) as dst:
+        dst.write(h.astype(np.float32), 1)
+    with rasterio.open(out / "survey.tif") as src:
+        assert src.crs.to_epsg() == 32750, src.crs
+    manifest = tomllib.loads((shipped / "map.toml").read_text())
+    regions = manifest["regions"]["file"]
+    geo = json.loads((shipped / regions).read_text())
+    for f in geo["features"]:
+        f["geometry"]["coordinates"] = shifted(f["geometry"]["coordinates"], EAST, NORTH)
+    geo["crs"] = {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::32750"}}
+    (out / regions).write_text(json.dumps(geo))
+    (out / "map.toml").write_text(
+        "# The haul-road-short map as a survey in UTM zone 50 S.\n"
+        'format = "mineloop-map/1"\n'
+        f'name = "{manifest["name"]}-utm"\n'
+        f'traffic_side = "{manifest["traffic_side"]}"\n'
+        f"berm_height_m = {manifest['berm_height_m']}\n"
+        '\n[dem]\nfile = "survey.tif"\n'
+        f'\n[regions]\nfile = "{regions}"\n'
+    )
+    shutil.copy(shipped / "scenario.toml", out / "scenario.toml")
+    print(f"wrote the survey in EPSG:32750 at {far.c:.1f} E, {far.f:.1f} N: {out / 'survey.tif'}")
+
+
 def compare(shipped: Path, again: Path) -> None:
     dem, h = png_map(shipped)
     dem2, h2 = png_map(again)
@@ -130,7 +185,9 @@ if __name__ == "__main__":
     cmd, *args = sys.argv[1:]
     if cmd == "survey":
         survey(*map(Path, args))
+    elif cmd == "utm":
+        utm(*map(Path, args))
     elif cmd == "compare":
         compare(*map(Path, args))
     else:
-        sys.exit(f"unknown command {cmd!r}: survey or compare")
+        sys.exit(f"unknown command {cmd!r}: survey, utm or compare")

@@ -35,11 +35,43 @@ pub struct Dem {
     pub georef: Option<Georef>,
     /// The GDAL no-data value, where the file has one.
     pub nodata: Option<f64>,
+    /// What its GeoKeys say of its coordinate reference system.
+    pub crs: Crs,
+}
+
+/// A GeoTIFF's coordinate reference system, as far as MineLoop reads it: a
+/// projected CRS in metres (a geographic one, in degrees, or one in feet is
+/// refused when the file is opened).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Crs {
+    /// The EPSG code of the projected CRS (`ProjectedCSTypeGeoKey`), where
+    /// the file names one rather than a user-defined CRS.
+    pub epsg: Option<u16>,
+    /// Metres per unit of the heights (`VerticalUnitsGeoKey`), where the
+    /// file says they are not metres.
+    pub vertical_unit_m: Option<f64>,
 }
 
 /// `GTRasterTypeGeoKey` and its `RasterPixelIsPoint` value.
 const GT_RASTER_TYPE: u16 = 1025;
 const PIXEL_IS_POINT: u16 = 2;
+/// `GTModelTypeGeoKey` and its values for a geographic and a geocentric
+/// model (1 is projected).
+const GT_MODEL_TYPE: u16 = 1024;
+const MODEL_GEOGRAPHIC: u16 = 2;
+const MODEL_GEOCENTRIC: u16 = 3;
+/// `GeographicTypeGeoKey`, `ProjectedCSTypeGeoKey`, `ProjLinearUnitsGeoKey`
+/// and `VerticalUnitsGeoKey`.
+const GEOGRAPHIC_TYPE: u16 = 2048;
+const PROJECTED_CS_TYPE: u16 = 3072;
+const PROJ_LINEAR_UNITS: u16 = 3076;
+const VERTICAL_UNITS: u16 = 4099;
+/// A GeoKey's "user-defined" value.
+const USER_DEFINED: u16 = 32767;
+/// EPSG unit codes: the metre, the international foot, the US survey foot.
+const UNIT_METRE: u16 = 9001;
+const UNIT_FOOT: u16 = 9002;
+const UNIT_US_FOOT: u16 = 9003;
 
 fn err(what: &str) -> impl Fn(tiff::TiffError) -> String + '_ {
     move |e| format!("{what}: {e}")
@@ -64,7 +96,9 @@ impl Dem {
                 "is {w} x {h}; a DEM is 2 to {max_side} pixels a side"
             ));
         }
-        let georef = georef(&mut dec)?;
+        let keys = geokeys(&mut dec)?;
+        let crs = crs(&keys)?;
+        let georef = georef(&mut dec, &keys)?;
         let nodata = match dec.find_tag(Tag::GdalNodata).map_err(err("GDAL_NODATA"))? {
             None => None,
             Some(v) => {
@@ -77,6 +111,7 @@ impl Dem {
             }
         };
         Ok(Dem {
+            crs,
             decoder: dec,
             size: (w, h),
             georef,
@@ -123,7 +158,7 @@ impl Dem {
 
 /// The placement from `ModelPixelScaleTag` and `ModelTiepointTag`, with the
 /// pixel-is-area or pixel-is-point convention of `GTRasterTypeGeoKey`.
-fn georef(dec: &mut Decoder<BufReader<File>>) -> Result<Option<Georef>, String> {
+fn georef(dec: &mut Decoder<BufReader<File>>, keys: &GeoKeys) -> Result<Option<Georef>, String> {
     if dec
         .find_tag(Tag::ModelTransformationTag)
         .map_err(err("ModelTransformationTag"))?
@@ -178,7 +213,7 @@ fn georef(dec: &mut Decoder<BufReader<File>>) -> Result<Option<Georef>, String> 
             "has {sx} x {sy} m pixels; MineLoop needs square pixels: resample, e.g. gdalwarp -tr {sx} {sx} -r bilinear in.tif out.tif"
         ));
     }
-    let point = raster_type(dec)? == Some(PIXEL_IS_POINT);
+    let point = keys.get(GT_RASTER_TYPE) == Some(PIXEL_IS_POINT);
     // A tiepoint ties raster position (i, j) to (x, y). Under pixel-is-area
     // (the default) pixel (0, 0) spans raster [0, 1) and its centre is at
     // 0.5; under pixel-is-point its centre is at 0.
@@ -194,29 +229,96 @@ fn georef(dec: &mut Decoder<BufReader<File>>) -> Result<Option<Georef>, String> 
     }))
 }
 
-/// `GTRasterTypeGeoKey` from the GeoKey directory, where there is one.
-fn raster_type(dec: &mut Decoder<BufReader<File>>) -> Result<Option<u16>, String> {
+/// The short values of a GeoKey directory (those held in the directory
+/// itself), by key.
+struct GeoKeys(Vec<(u16, u16)>);
+
+impl GeoKeys {
+    fn get(&self, key: u16) -> Option<u16> {
+        self.0.iter().find(|k| k.0 == key).map(|k| k.1)
+    }
+}
+
+/// The GeoKey directory's inline values; none without a directory.
+fn geokeys(dec: &mut Decoder<BufReader<File>>) -> Result<GeoKeys, String> {
     let Some(dir) = dec
         .find_tag(Tag::GeoKeyDirectoryTag)
         .map_err(err("GeoKeyDirectoryTag"))?
     else {
-        return Ok(None);
+        return Ok(GeoKeys(Vec::new()));
     };
     let dir = dir.into_u16_vec().map_err(err("GeoKeyDirectoryTag"))?;
     // Header (version, revision, minor, count), then count entries of
     // (key, location, count, value); location 0 holds the value inline.
-    Ok(dir
-        .get(4..)
-        .unwrap_or_default()
-        .chunks_exact(4)
-        .find(|k| k[0] == GT_RASTER_TYPE && k[1] == 0)
-        .map(|k| k[3]))
+    Ok(GeoKeys(
+        dir.get(4..)
+            .unwrap_or_default()
+            .chunks_exact(4)
+            .filter(|k| k[1] == 0)
+            .map(|k| (k[0], k[3]))
+            .collect(),
+    ))
+}
+
+/// The CRS the GeoKeys describe; refuses one whose coordinates are not
+/// metres (longitude and latitude, geocentric, feet), with the `gdalwarp`
+/// call that fixes it.
+fn crs(keys: &GeoKeys) -> Result<Crs, String> {
+    let reproject = "MineLoop needs a projected CRS in metres: reproject it, e.g. \
+                     gdalwarp -t_srs EPSG:32750 -r bilinear in.tif out.tif with the site's UTM zone";
+    let model = keys.get(GT_MODEL_TYPE);
+    let projected = keys.get(PROJECTED_CS_TYPE);
+    if model == Some(MODEL_GEOGRAPHIC)
+        || (model.is_none() && projected.is_none() && keys.get(GEOGRAPHIC_TYPE).is_some())
+    {
+        let code = keys
+            .get(GEOGRAPHIC_TYPE)
+            .filter(|&c| c != USER_DEFINED)
+            .map_or(String::new(), |c| format!(", EPSG:{c}"));
+        return Err(format!(
+            "is in geographic coordinates (longitude and latitude in degrees{code}); {reproject}"
+        ));
+    }
+    if model == Some(MODEL_GEOCENTRIC) {
+        return Err(format!("is in geocentric coordinates; {reproject}"));
+    }
+    if let Some(unit) = keys.get(PROJ_LINEAR_UNITS).filter(|&u| u != UNIT_METRE) {
+        let name = match unit {
+            UNIT_FOOT => "feet".to_string(),
+            UNIT_US_FOOT => "US survey feet".to_string(),
+            u => format!("unit EPSG:{u}"),
+        };
+        return Err(format!(
+            "has its coordinates in {name} (ProjLinearUnitsGeoKey {unit}); {reproject}"
+        ));
+    }
+    let vertical_unit_m = match keys.get(VERTICAL_UNITS) {
+        None | Some(UNIT_METRE) | Some(USER_DEFINED) => None,
+        Some(UNIT_FOOT) => Some(0.3048),
+        Some(UNIT_US_FOOT) => Some(1200.0 / 3937.0),
+        Some(u) => {
+            return Err(format!(
+                "has its heights in unit EPSG:{u} (VerticalUnitsGeoKey); MineLoop reads metres or feet"
+            ));
+        }
+    };
+    Ok(Crs {
+        epsg: projected.filter(|&c| c != USER_DEFINED),
+        vertical_unit_m,
+    })
 }
 
 /// Writes a single-band float32 GeoTIFF of heights, row 0 (north) first,
-/// Deflate-compressed, pixel-is-area, in a user-defined metric projected
-/// frame (MineLoop's local frame; GDAL and QGIS read its placement).
-pub fn write(path: &Path, size: (usize, usize), heights: &[f32], at: Georef) -> Result<(), String> {
+/// Deflate-compressed, pixel-is-area, in the projected CRS `epsg` or, with
+/// none, a user-defined metric projected frame (MineLoop's local frame;
+/// GDAL and QGIS read its placement).
+pub fn write(
+    path: &Path,
+    size: (usize, usize),
+    heights: &[f32],
+    at: Georef,
+    epsg: Option<u16>,
+) -> Result<(), String> {
     let (w, h) = size;
     if heights.len() != w * h {
         return Err(format!("{} heights for {w} x {h} pixels", heights.len()));
@@ -247,14 +349,18 @@ pub fn write(path: &Path, size: (usize, usize), heights: &[f32], at: Georef) -> 
         ][..],
     )
     .map_err(&e)?;
-    let citation = "MineLoop local frame (metres)|";
+    let citation = if epsg.is_some() {
+        "MineLoop map (metres)|"
+    } else {
+        "MineLoop local frame (metres)|"
+    };
     #[rustfmt::skip]
     let keys: [u16; 24] = [
         1, 1, 0, 5,
         1024, 0, 1, 1,                                // GTModelType: projected
         1025, 0, 1, 1,                                // GTRasterType: pixel is area
         1026, 34737, citation.len() as u16, 0,        // GTCitation
-        3072, 0, 1, 32767,                            // ProjectedCSType: user-defined
+        3072, 0, 1, epsg.unwrap_or(USER_DEFINED),     // ProjectedCSType
         3076, 0, 1, 9001,                             // ProjLinearUnits: metre
     ];
     d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..])
@@ -283,14 +389,89 @@ mod tests {
         };
         let heights: Vec<f32> = (0..12).map(|i| i as f32 * 0.37 - 2.0).collect();
         let p = tmp("round.tif");
-        write(&p, (4, 3), &heights, at).expect("write");
+        write(&p, (4, 3), &heights, at, None).expect("write");
         let dem = Dem::open(&p, 4097).expect("open");
         assert_eq!(dem.size, (4, 3));
         assert_eq!(dem.georef, Some(at));
         assert_eq!(dem.nodata, None);
+        assert_eq!(dem.crs, Crs::default());
         let back = dem.samples().expect("samples");
         let want: Vec<f64> = heights.iter().map(|&h| h as f64).collect();
         assert_eq!(back, want);
+        // With a CRS, it reads back.
+        write(&p, (4, 3), &heights, at, Some(32750)).expect("write");
+        assert_eq!(Dem::open(&p, 4097).expect("open").crs.epsg, Some(32750));
+    }
+
+    /// A 2 x 2 float GeoTIFF placed at 1 m pixels with these GeoKeys (key,
+    /// value pairs), opened.
+    fn with_keys(name: &str, keys: &[(u16, u16)]) -> Result<Dem, String> {
+        let p = tmp(name);
+        let mut dir = vec![1u16, 1, 0, keys.len() as u16];
+        for &(k, v) in keys {
+            dir.extend([k, 0, 1, v]);
+        }
+        let mut buf = Cursor::new(Vec::new());
+        let mut enc = TiffEncoder::new(&mut buf).expect("enc");
+        let mut img = enc.new_image::<colortype::Gray32Float>(2, 2).expect("img");
+        let d = img.encoder();
+        d.write_tag(Tag::ModelPixelScaleTag, &[1.0, 1.0, 0.0][..])
+            .expect("tag");
+        d.write_tag(
+            Tag::ModelTiepointTag,
+            &[0.0, 0.0, 0.0, 500_000.0, 7_000_000.0, 0.0][..],
+        )
+        .expect("tag");
+        d.write_tag(Tag::GeoKeyDirectoryTag, &dir[..]).expect("tag");
+        img.write_data(&[0f32; 4]).expect("data");
+        std::fs::write(&p, buf.into_inner()).expect("write");
+        Dem::open(&p, 4097)
+    }
+
+    #[test]
+    fn a_projected_crs_is_read_and_degrees_and_feet_are_refused_with_the_fix() {
+        // UTM zone 50 S in metres, heights in feet, as GDAL writes them.
+        let dem = with_keys(
+            "utm.tif",
+            &[(1024, 1), (3072, 32750), (3076, 9001), (4099, 9002)],
+        )
+        .expect("a UTM DEM opens");
+        assert_eq!(dem.crs.epsg, Some(32750));
+        assert_eq!(dem.crs.vertical_unit_m, Some(0.3048));
+        let user = with_keys("user.tif", &[(1024, 1), (3072, 32767)]).expect("opens");
+        assert_eq!(user.crs, Crs::default());
+        let e = with_keys("wgs84.tif", &[(1024, 2), (2048, 4326)])
+            .err()
+            .expect("refused");
+        assert!(
+            e.contains("longitude and latitude")
+                && e.contains("EPSG:4326")
+                && e.contains("gdalwarp -t_srs"),
+            "{e}"
+        );
+        // A geographic CRS without the model type.
+        let e = with_keys("gcs.tif", &[(2048, 4283)])
+            .err()
+            .expect("refused");
+        assert!(e.contains("EPSG:4283"), "{e}");
+        let e = with_keys("feet.tif", &[(1024, 1), (3072, 2230), (3076, 9003)])
+            .err()
+            .expect("refused");
+        assert!(
+            e.contains("US survey feet") && e.contains("gdalwarp"),
+            "{e}"
+        );
+        let e = with_keys("geocentric.tif", &[(1024, 3)])
+            .err()
+            .expect("refused");
+        assert!(e.contains("geocentric"), "{e}");
+        let e = with_keys("fathoms.tif", &[(1024, 1), (4099, 9014)])
+            .err()
+            .expect("refused");
+        assert!(
+            e.contains("EPSG:9014") && e.contains("VerticalUnitsGeoKey"),
+            "{e}"
+        );
     }
 
     /// A GeoTIFF as GDAL writes `-ot Int16 -a_nodata -32768 -co

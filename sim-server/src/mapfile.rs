@@ -137,6 +137,9 @@ pub struct Placement {
     pub height_offset_m: f64,
     /// Metres per step of the sample value.
     pub height_scale_m: f64,
+    /// The EPSG code of the DEM's projected CRS, where its GeoTIFF names
+    /// one.
+    pub epsg: Option<u16>,
 }
 
 /// `[regions]`.
@@ -184,6 +187,31 @@ pub struct Map {
     pub regions: Regions,
     /// The road the route follows.
     pub centreline: Centreline,
+    /// Where the simulator's origin lies in the map's own coordinates:
+    /// the terrain, regions and centreline above are the map's less this
+    /// ([`local_origin`]).
+    pub origin_m: [f64; 2],
+    /// The EPSG code of the map's projected CRS, where its GeoTIFF names
+    /// one.
+    pub epsg: Option<u16>,
+}
+
+/// A map this far or farther from its CRS's origin (m, at the DEM's
+/// centre) is simulated about a local origin: in a UTM zone the
+/// coordinates run to 10,000 km, where an `f32` (the sensors', the
+/// renderer's, rapier's) keeps only half a metre.
+pub const LOCAL_ORIGIN_BEYOND_M: f64 = 10_000.0;
+
+/// The local origin of a DEM centred at `centre` (map coordinates): the
+/// whole kilometre nearest its centre where that lies
+/// [`LOCAL_ORIGIN_BEYOND_M`] or more from the CRS's origin, else the CRS's
+/// own origin (a generated map's, say).
+pub fn local_origin(centre: [f64; 2]) -> [f64; 2] {
+    if centre[0].abs().max(centre[1].abs()) < LOCAL_ORIGIN_BEYOND_M {
+        [0.0, 0.0]
+    } else {
+        centre.map(|c| (c / 1000.0).round() * 1000.0)
+    }
 }
 
 /// Millimetres: coordinates in map files are rounded to them, so a map
@@ -204,6 +232,8 @@ pub fn write(
     format: DemFormat,
 ) -> Result<PathBuf, MapError> {
     std::fs::create_dir_all(dir).map_err(|e| fail(dir, format!("cannot create: {e}")))?;
+    // In the map's own coordinates: the world's plus its origin.
+    let [ox, oy] = world.origin_m;
     let t = &world.terrain;
     let (lo, hi) = t
         .heights
@@ -221,8 +251,8 @@ pub fn write(
     let dem = match format {
         DemFormat::Png => DemSpec {
             file: "dem.png".into(),
-            west_m: Some(t.x0),
-            south_m: Some(t.y0),
+            west_m: Some(t.x0 + ox),
+            south_m: Some(t.y0 + oy),
             resolution_m: Some(t.res),
             height_offset_m: Some(offset),
             height_scale_m: Some(scale),
@@ -254,7 +284,10 @@ pub fn write(
         }
         DemFormat::GeoTiff => {
             let heights: Vec<f32> = north_first(t).copied().collect();
-            crate::geotiff::write(&dem_path, (t.n, t.n), &heights, georef_of(t))
+            let mut at = georef_of(t);
+            at.west_m += ox;
+            at.north_m += oy;
+            crate::geotiff::write(&dem_path, (t.n, t.n), &heights, at, world.epsg)
                 .map_err(|e| fail(&dem_path, e))?;
         }
     }
@@ -268,7 +301,10 @@ pub fn write(
                 .rings
                 .iter()
                 .map(|ring| {
-                    let mut v: Vec<[f64; 2]> = ring.iter().map(|p| [mm(p[0]), mm(p[1])]).collect();
+                    let mut v: Vec<[f64; 2]> = ring
+                        .iter()
+                        .map(|p| [mm(p[0] + ox), mm(p[1] + oy)])
+                        .collect();
                     if let Some(first) = v.first().copied() {
                         v.push(first);
                     }
@@ -313,7 +349,7 @@ pub fn write(
         "properties": props,
         "geometry": {
             "type": "LineString",
-            "coordinates": road.iter().map(|p| [mm(p.x), mm(p.y), mm(p.z)]).collect::<Vec<_>>(),
+            "coordinates": road.iter().map(|p| [mm(p.x + ox), mm(p.y + oy), mm(p.z)]).collect::<Vec<_>>(),
         },
     }));
     let geo = json!({"type": "FeatureCollection", "name": name, "features": features});
@@ -498,7 +534,28 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
     let manifest = read_manifest(path)?;
     let (_, dem_pixels, placement) = open_dem(path, &manifest.dem)?;
     let geo_path = beside(path, &manifest.regions.file);
-    let (regions, centreline) = read_regions(&geo_path)?;
+    let (regions, centreline, geo_crs) = read_regions(&geo_path)?;
+    match (geo_crs, placement.epsg) {
+        (Some(GeoCrs::Degrees(name)), _) => {
+            return Err(fail(
+                &geo_path,
+                format!(
+                    "is in longitude and latitude (crs {name}); the regions must be in the DEM's metres: \
+                     save the layer in the DEM's CRS (e.g. ogr2ogr -t_srs EPSG:32750 out.geojson in.geojson)"
+                ),
+            ));
+        }
+        (Some(GeoCrs::Epsg(g)), Some(d)) if g != d => {
+            return Err(fail(
+                &geo_path,
+                format!(
+                    "is in EPSG:{g} and the DEM in EPSG:{d}: save the layer in the DEM's CRS \
+                     (ogr2ogr -t_srs EPSG:{d} out.geojson in.geojson)"
+                ),
+            ));
+        }
+        _ => {}
+    }
     let o = Outline {
         manifest,
         placement,
@@ -510,10 +567,15 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
     for (i, p) in o.centreline.points.iter().enumerate() {
         let inside = (x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1]);
         if !inside {
+            let degrees = if looks_like_degrees(p[0], p[1]) {
+                " (it looks like longitude and latitude: the regions must be in the DEM's metres)"
+            } else {
+                ""
+            };
             return Err(fail(
                 &geo_path,
                 format!(
-                    "road_centreline vertex {i} ({:.1}, {:.1}) lies outside the DEM",
+                    "road_centreline vertex {i} ({:.1}, {:.1}) lies outside the DEM{degrees}",
                     p[0], p[1]
                 ),
             ));
@@ -544,11 +606,32 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
             ));
         }
     }
+    // About a local origin where the map's coordinates are large.
+    let half = (terrain.n - 1) as f64 * terrain.res / 2.0;
+    let origin = local_origin([terrain.x0 + half, terrain.y0 + half]);
+    let mut terrain = terrain;
+    terrain.x0 -= origin[0];
+    terrain.y0 -= origin[1];
+    let mut regions = o.regions;
+    for p in regions
+        .iter_mut()
+        .flat_map(|r| r.rings.iter_mut().flatten())
+    {
+        p[0] -= origin[0];
+        p[1] -= origin[1];
+    }
+    let mut centreline = o.centreline;
+    for p in &mut centreline.points {
+        p[0] -= origin[0];
+        p[1] -= origin[1];
+    }
     Ok(Map {
         manifest: o.manifest,
         terrain,
-        regions: Regions::new(o.regions),
-        centreline: o.centreline,
+        regions: Regions::new(regions),
+        centreline,
+        origin_m: origin,
+        epsg: o.placement.epsg,
     })
 }
 
@@ -583,6 +666,7 @@ fn open_dem(manifest: &Path, spec: &DemSpec) -> Result<(Dem, (usize, usize), Pla
                 resolution_m: given("resolution_m", spec.resolution_m)?,
                 height_offset_m: given("height_offset_m", spec.height_offset_m)?,
                 height_scale_m: given("height_scale_m", spec.height_scale_m)?,
+                epsg: None,
             };
             Ok((Dem::Png(Box::new(reader)), size, placement))
         }
@@ -628,12 +712,22 @@ fn open_dem(manifest: &Path, spec: &DemSpec) -> Result<(Dem, (usize, usize), Pla
                     }
                 };
             }
+            // Heights in feet need the scale that says so.
+            if let (Some(u), None) = (dem.crs.vertical_unit_m, spec.height_scale_m) {
+                return Err(fail(
+                    &path,
+                    format!(
+                        "has its heights in feet (VerticalUnitsGeoKey): set dem.height_scale_m = {u:.7} in the manifest"
+                    ),
+                ));
+            }
             let placement = Placement {
                 west_m: at[0],
                 south_m: at[1],
                 resolution_m: at[2],
                 height_offset_m: spec.height_offset_m.unwrap_or(0.0),
                 height_scale_m: spec.height_scale_m.unwrap_or(1.0),
+                epsg: dem.crs.epsg,
             };
             Ok((Dem::Tiff(Box::new(dem)), (w, h), placement))
         }
@@ -740,7 +834,42 @@ fn read_dem(manifest: &Path, spec: &DemSpec) -> Result<(Terrain, Vec<bool>), Map
     ))
 }
 
-fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline), MapError> {
+/// Whether a position could be a longitude and a latitude (a layer saved
+/// in WGS 84 rather than the DEM's metres).
+fn looks_like_degrees(x: f64, y: f64) -> bool {
+    x.abs() <= 180.0 && y.abs() <= 90.0
+}
+
+/// A GeoJSON file's `crs` member (GDAL writes one; RFC 7946 dropped it).
+#[derive(Clone, Debug, PartialEq)]
+enum GeoCrs {
+    /// A projected CRS by its EPSG code.
+    Epsg(u16),
+    /// Longitude and latitude (`CRS84`, `EPSG:4326`), named as the file
+    /// names it.
+    Degrees(String),
+}
+
+/// Reads `crs.properties.name` (`urn:ogc:def:crs:EPSG::32750`,
+/// `EPSG:32750`, `urn:ogc:def:crs:OGC:1.3:CRS84`); `None` without one or
+/// where the name is not one of these.
+fn geo_crs(geo: &Value) -> Option<GeoCrs> {
+    let name = geo.get("crs")?.get("properties")?.get("name")?.as_str()?;
+    if name.ends_with("CRS84") {
+        return Some(GeoCrs::Degrees(name.to_string()));
+    }
+    let (_, code) = name.rsplit_once(':')?;
+    let code: u16 = code.parse().ok()?;
+    // EPSG:4326 (WGS 84) and the other common geographic CRSs a GIS tool
+    // saves in: ETRS89, GDA94, GDA2020, NAD83, SIRGAS 2000.
+    if [4326, 4258, 4283, 7844, 4269, 4674].contains(&code) {
+        Some(GeoCrs::Degrees(name.to_string()))
+    } else {
+        Some(GeoCrs::Epsg(code))
+    }
+}
+
+fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>), MapError> {
     let text =
         std::fs::read_to_string(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
     let geo: Value =
@@ -832,7 +961,15 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline), MapError> {
                     .ok_or_else(|| bad("properties.speed_limit_kmh", "is missing"))?,
             };
             if c.length() < 20.0 {
-                return Err(bad("geometry.coordinates", "is shorter than 20 m"));
+                let degrees = c.points.iter().all(|p| looks_like_degrees(p[0], p[1]));
+                return Err(bad(
+                    "geometry.coordinates",
+                    if degrees {
+                        "is shorter than 20 m (its positions look like longitude and latitude: the regions must be in the DEM's metres)"
+                    } else {
+                        "is shorter than 20 m"
+                    },
+                ));
             }
             centreline = Some(c);
             continue;
@@ -907,7 +1044,7 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline), MapError> {
             "has no LineString feature of kind road_centreline; the route follows one",
         )
     })?;
-    Ok((regions, centreline))
+    Ok((regions, centreline, geo_crs(&geo)))
 }
 
 /// `[[x, y(, z)], ...]` as `[x, y, z]` (z NaN where absent).
@@ -997,6 +1134,8 @@ pub fn world_of(map: &Map) -> World {
         bays: Vec::new(),
         bay_error: None,
         pit: None,
+        origin_m: map.origin_m,
+        epsg: map.epsg,
     }
 }
 
@@ -1207,6 +1346,165 @@ mod tests {
         imported
     }
 
+    /// The default mine written as a survey in UTM zone 50 S (EPSG:32750),
+    /// 500 km east and 7000 km north, with a GeoTIFF DEM: the world, the
+    /// directory and the manifest.
+    fn written_far(name: &str) -> (World, PathBuf, PathBuf) {
+        let scn = Scenario::load("haul-road-short").expect("builtin");
+        let generated = crate::world::generate(&scn, 11).expect("world");
+        let mut far = generated.clone();
+        far.origin_m = [500_000.0, 7_000_000.0];
+        far.epsg = Some(32750);
+        let dir = tmp(name);
+        let manifest = write(
+            &far,
+            "utm",
+            TrafficSide::Right,
+            1.8,
+            &dir,
+            DemFormat::GeoTiff,
+        )
+        .expect("write");
+        (generated, dir, manifest)
+    }
+
+    /// Where a map's coordinates are large (a UTM survey), the simulator
+    /// works about a whole-kilometre origin near the DEM's centre, so that
+    /// its `f32` sensors and physics keep millimetres: the same mine as the
+    /// one written at the origin, and written back where it lies.
+    #[test]
+    fn a_survey_far_out_in_utm_is_simulated_about_a_local_origin_and_written_back_where_it_lies() {
+        assert_eq!(local_origin([120.0, -9_999.0]), [0.0, 0.0]);
+        assert_eq!(
+            local_origin([499_650.4, 7_000_499.0]),
+            [500_000.0, 7_000_000.0]
+        );
+        let (generated, dir, manifest) = written_far("utm");
+        let text = std::fs::read_to_string(dir.join("regions.geojson")).expect("geojson");
+        let geo: Value = serde_json::from_str(&text).expect("json");
+        let first = &geo["features"][0]["geometry"]["coordinates"][0][0];
+        let (x, y) = (first[0].as_f64().expect("x"), first[1].as_f64().expect("y"));
+        assert!(
+            x > 499_000.0 && y > 6_999_000.0,
+            "the files hold the survey's ({x}, {y})"
+        );
+
+        let map = read(&manifest).expect("read");
+        assert_eq!(
+            (map.origin_m, map.epsg),
+            ([500_000.0, 7_000_000.0], Some(32750))
+        );
+        let t = &map.terrain;
+        assert!(
+            (t.x0 - generated.terrain.x0).abs() < 1e-6
+                && (t.y0 - generated.terrain.y0).abs() < 1e-6,
+            "local placement ({}, {})",
+            t.x0,
+            t.y0
+        );
+        let imported = world_of(&map);
+        for (p, q) in generated
+            .route()
+            .points
+            .iter()
+            .zip(&imported.route().points)
+        {
+            assert!(
+                (p.x - q.x).hypot(p.y - q.y) < 0.02,
+                "at s={}: {p:?} vs {q:?}",
+                p.s
+            );
+        }
+        for (ra, rb) in generated.regions.all().iter().zip(imported.regions.all()) {
+            assert_eq!(ra.id, rb.id);
+            for (pa, pb) in ra.rings.iter().flatten().zip(rb.rings.iter().flatten()) {
+                assert!((pa[0] - pb[0]).abs() <= 5e-4 && (pa[1] - pb[1]).abs() <= 5e-4);
+            }
+        }
+        // Written again from the local world: the same DEM and manifest,
+        // in the survey's coordinates and CRS.
+        let again = tmp("utm-again");
+        write(
+            &imported,
+            "utm",
+            TrafficSide::Right,
+            1.8,
+            &again,
+            DemFormat::GeoTiff,
+        )
+        .expect("write again");
+        for f in ["dem.tif", "map.toml"] {
+            let (a, b) = (std::fs::read(dir.join(f)), std::fs::read(again.join(f)));
+            assert!(a.expect("first") == b.expect("second"), "{f} differs");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&again);
+    }
+
+    /// GDAL writes a `crs` member into GeoJSON: regions saved in another
+    /// CRS than the DEM's, or in longitude and latitude, are refused with
+    /// the `ogr2ogr` call that fixes them; so is a centreline that looks
+    /// like degrees where the file says nothing.
+    #[test]
+    fn regions_in_another_crs_or_in_degrees_are_refused_naming_the_fix() {
+        let (_, dir, manifest) = written_far("utm-crs");
+        let path = dir.join("regions.geojson");
+        let text = std::fs::read_to_string(&path).expect("geojson");
+        let mut geo: Value = serde_json::from_str(&text).expect("json");
+        let mut with_crs = |name: &str| {
+            geo["crs"] = json!({"type": "name", "properties": {"name": name}});
+            std::fs::write(&path, geo.to_string()).expect("write");
+            read(&manifest).err().map(|e| e.to_string())
+        };
+        assert!(
+            with_crs("urn:ogc:def:crs:EPSG::32750").is_none(),
+            "the DEM's own CRS reads"
+        );
+        let e = with_crs("urn:ogc:def:crs:EPSG::32751").expect("refused");
+        assert!(
+            e.contains("regions.geojson")
+                && e.contains("EPSG:32751 and the DEM in EPSG:32750")
+                && e.contains("ogr2ogr -t_srs EPSG:32750"),
+            "{e}"
+        );
+        let e = with_crs("urn:ogc:def:crs:OGC:1.3:CRS84").expect("refused");
+        assert!(
+            e.contains("longitude and latitude (crs urn:ogc:def:crs:OGC:1.3:CRS84)"),
+            "{e}"
+        );
+        let e = with_crs("EPSG:4326").expect("refused");
+        assert!(e.contains("longitude and latitude"), "{e}");
+        // No crs, but a centreline in degrees: too short for a road in
+        // metres, or (spanning degrees) off the DEM.
+        let in_degrees = |coords: Value| {
+            let mut geo: Value = serde_json::from_str(&text).expect("json");
+            let line = geo["features"]
+                .as_array_mut()
+                .and_then(|f| f.last_mut())
+                .expect("centreline");
+            line["geometry"]["coordinates"] = coords;
+            if let Some(p) = line["properties"].as_object_mut() {
+                p.remove("half_widths_m");
+            }
+            std::fs::write(&path, geo.to_string()).expect("write");
+            match read(&manifest) {
+                Ok(_) => panic!("a centreline in degrees is refused"),
+                Err(e) => e.to_string(),
+            }
+        };
+        let e = in_degrees(json!([[117.1, -31.9, 10.0], [117.2, -31.9, 10.0]]));
+        assert!(
+            e.contains("shorter than 20 m (its positions look like longitude and latitude"),
+            "{e}"
+        );
+        let e = in_degrees(json!([[117.1, -31.9, 10.0], [147.2, -31.9, 10.0]]));
+        assert!(
+            e.contains("lies outside the DEM (it looks like longitude and latitude"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn a_geotiff_dem_reads_back_exactly_placed_by_its_tags_and_no_data_is_kept_off_the_road() {
         let (generated, dir, manifest) = written("geotiff", DemFormat::GeoTiff);
@@ -1249,7 +1547,7 @@ mod tests {
         let mut heights: Vec<f32> = north_first(a).copied().collect();
         let at = georef_of(a);
         heights[0] = f32::NAN;
-        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at).expect("tif");
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at, None).expect("tif");
         let map = read(&manifest).expect("a hole off the road is filled");
         let lowest = a.heights.iter().copied().fold(f32::INFINITY, f32::min);
         assert_eq!(map.terrain.heights[(n - 1) * n], lowest);
@@ -1259,7 +1557,7 @@ mod tests {
             ((p.y - a.y0) / a.res).round() as usize,
         );
         heights[(n - 1 - iy) * n + ix] = f32::NAN;
-        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at).expect("tif");
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at, None).expect("tif");
         let e = read(&manifest)
             .expect_err("a hole under the road")
             .to_string();

@@ -581,6 +581,12 @@ pub fn serve(
         &stop,
     )?;
     tracing::info!(session = %opts.session, mode = ?opts.mode, "episode starts");
+    if sim.world.origin_m != [0.0, 0.0] {
+        let [x, y] = sim.world.origin_m;
+        tracing::info!(
+            "the map is simulated about a local origin: world (0, 0) is ({x:.0}, {y:.0}) in its own coordinates"
+        );
+    }
 
     pubs.put(
         &Topic::Scenario,

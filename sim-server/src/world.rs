@@ -308,6 +308,13 @@ pub struct World {
     pub bay_error: Option<String>,
     /// The open pit the road climbs out of, in a scenario with one.
     pub pit: Option<crate::pit::Pit>,
+    /// Where the world's origin lies in its map's own coordinates (its
+    /// CRS), for a map far from that CRS's origin
+    /// ([`crate::mapfile::local_origin`]); zero for a generated world.
+    pub origin_m: [f64; 2],
+    /// The EPSG code of its map's projected CRS, where the map's GeoTIFF
+    /// named one (written back when the world is exported).
+    pub epsg: Option<u16>,
 }
 
 /// A machine or marker placed by the scene, not driving.
@@ -1253,6 +1260,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         bays: Vec::new(),
         bay_error: None,
         pit,
+        origin_m: [0.0, 0.0],
+        epsg: None,
     };
     if let (Some(a), Some(_)) = (load, dump) {
         add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);

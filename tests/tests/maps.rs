@@ -1,7 +1,8 @@
 //! Maps as a user handles them: `mineloop scene export` writes the shipped
 //! example byte for byte, the expert drives the example map closed loop to
-//! the goal, a work zone drawn into the map's GeoJSON closes the road, and
-//! GeoTIFF DEMs go both ways between MineLoop and GDAL.
+//! the goal, a work zone drawn into the map's GeoJSON closes the road,
+//! GeoTIFF DEMs go both ways between MineLoop and GDAL, and a survey in UTM
+//! coordinates is driven like the map at the origin.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -134,6 +135,42 @@ fn gdal_reads_an_exported_geotiff_and_a_survey_gdal_wrote_is_read_where_it_lies(
         out.contains("MineLoop read the survey where it lies"),
         "{out}"
     );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The shipped map as a survey arrives from a GIS in UTM zone 50 S
+/// (EPSG:32750): GDAL's GeoTIFF 500 km east and 7000 km north, the regions
+/// saved with their `crs`. The simulator works about a local origin (in
+/// those coordinates an `f32` keeps only half a metre), so the expert
+/// drives it to the goal as it drives the map at the origin.
+#[test]
+fn a_survey_gdal_placed_in_utm_is_driven_to_the_goal() {
+    let root = std::env::temp_dir().join(unique_session("utm"));
+    let out = check_geotiff(&[Path::new("utm"), &shipped(), &root]);
+    assert!(
+        out.contains("EPSG:32750 at 499649.5 E, 7000350.5 N"),
+        "{out}"
+    );
+    let scenario = root.join("scenario.toml");
+    let mut run = Run::start(
+        "utm-expert",
+        &[
+            "--scenario",
+            &scenario.display().to_string(),
+            "--policy",
+            "expert",
+            "--lidar-columns",
+            "32",
+        ],
+    );
+    let report = run.finish(Duration::from_secs(300));
+    assert!(report.contains("haul-road-short-map"), "{report}");
+    assert!(
+        report.contains("termination       route_completed"),
+        "{report}"
+    );
+    let s = score_log(&run.log);
+    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
     let _ = std::fs::remove_dir_all(&root);
 }
 
