@@ -352,7 +352,12 @@ pub fn write(
             "coordinates": road.iter().map(|p| [mm(p.x + ox), mm(p.y + oy), mm(p.z)]).collect::<Vec<_>>(),
         },
     }));
-    let geo = json!({"type": "FeatureCollection", "name": name, "features": features});
+    let mut geo = json!({"type": "FeatureCollection", "name": name, "features": features});
+    // Where the map came in a named CRS, say so as GDAL does, so that a GIS
+    // places the layer without being told.
+    if let Some(code) = world.epsg {
+        geo["crs"] = json!({"type": "name", "properties": {"name": format!("urn:ogc:def:crs:EPSG::{code}")}});
+    }
     let geo_path = dir.join(&manifest.regions.file);
     let text = serde_json::to_string(&geo).map_err(|e| fail(&geo_path, e.to_string()))?;
     std::fs::write(&geo_path, text + "\n").map_err(|e| fail(&geo_path, e.to_string()))?;
@@ -1382,6 +1387,10 @@ mod tests {
         let (generated, dir, manifest) = written_far("utm");
         let text = std::fs::read_to_string(dir.join("regions.geojson")).expect("geojson");
         let geo: Value = serde_json::from_str(&text).expect("json");
+        assert_eq!(
+            geo["crs"]["properties"]["name"],
+            "urn:ogc:def:crs:EPSG::32750"
+        );
         let first = &geo["features"][0]["geometry"]["coordinates"][0][0];
         let (x, y) = (first[0].as_f64().expect("x"), first[1].as_f64().expect("y"));
         assert!(
