@@ -1646,6 +1646,71 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A survey whose GeoTIFF says its heights are in feet
+    /// (`VerticalUnitsGeoKey` 9002) is refused until the manifest gives the
+    /// scale, and then read in metres.
+    #[test]
+    fn heights_in_feet_need_the_scale_that_says_so() {
+        use tiff::encoder::{TiffEncoder, colortype};
+        use tiff::tags::Tag;
+        let (generated, dir, manifest) = written_far("utm-feet");
+        let t = &generated.terrain;
+        // The same grid, its heights in feet, with GDAL's keys for it.
+        let feet: Vec<f32> = north_first(t).map(|h| h / 0.3048).collect();
+        let mut buf = std::io::Cursor::new(Vec::new());
+        let mut enc = TiffEncoder::new(&mut buf).expect("enc");
+        let mut img = enc
+            .new_image::<colortype::Gray32Float>(t.n as u32, t.n as u32)
+            .expect("img");
+        let d = img.encoder();
+        let r = t.res;
+        d.write_tag(Tag::ModelPixelScaleTag, &[r, r, 0.0][..])
+            .expect("tag");
+        let (west, north) = (
+            t.x0 + 500_000.0 - r / 2.0,
+            t.y0 + (t.n - 1) as f64 * r + 7_000_000.0 + r / 2.0,
+        );
+        d.write_tag(
+            Tag::ModelTiepointTag,
+            &[0.0, 0.0, 0.0, west, north, 0.0][..],
+        )
+        .expect("tag");
+        let keys = [
+            1u16, 1, 0, 3, 1024, 0, 1, 1, 3072, 0, 1, 32750, 4099, 0, 1, 9002,
+        ];
+        d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..])
+            .expect("tag");
+        img.write_data(&feet).expect("data");
+        std::fs::write(dir.join("dem.tif"), buf.into_inner()).expect("write");
+        let e = match read(&manifest) {
+            Ok(_) => panic!("heights in feet without a scale are refused"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            e.contains("dem.tif")
+                && e.contains("heights in feet")
+                && e.contains("height_scale_m = 0.3048000"),
+            "{e}"
+        );
+        let text = std::fs::read_to_string(&manifest).expect("manifest");
+        let scaled = text.replace(
+            "file = \"dem.tif\"",
+            "file = \"dem.tif\"\nheight_scale_m = 0.3048",
+        );
+        assert_ne!(scaled, text);
+        std::fs::write(&manifest, scaled).expect("write");
+        let map = read(&manifest).expect("read with the scale");
+        let worst = map
+            .terrain
+            .heights
+            .iter()
+            .zip(&t.heights)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-3, "heights in metres within {worst} m");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn a_rectangular_dem_is_padded_to_a_square_with_its_edge_heights() {
         let dir = tmp("rect");
