@@ -370,6 +370,41 @@ pub fn write(
     std::fs::write(path, buf.into_inner()).map_err(|e| format!("cannot write: {e}"))
 }
 
+/// For tests that need GeoKeys [`write`] does not write: a float32
+/// GeoTIFF of `heights` (row 0 north), the north-west corner of its pixel
+/// (0, 0) at `corner`, `res` m pixels, and these inline GeoKeys (key, value
+/// pairs). Panics where it cannot write.
+#[cfg(test)]
+pub(crate) fn write_with_keys(
+    path: &Path,
+    size: (usize, usize),
+    heights: &[f32],
+    corner: [f64; 2],
+    res: f64,
+    keys: &[(u16, u16)],
+) {
+    let mut dir = vec![1u16, 1, 0, keys.len() as u16];
+    for &(k, v) in keys {
+        dir.extend([k, 0, 1, v]);
+    }
+    let mut buf = Cursor::new(Vec::new());
+    let mut enc = TiffEncoder::new(&mut buf).expect("enc");
+    let mut img = enc
+        .new_image::<colortype::Gray32Float>(size.0 as u32, size.1 as u32)
+        .expect("img");
+    let d = img.encoder();
+    d.write_tag(Tag::ModelPixelScaleTag, &[res, res, 0.0][..])
+        .expect("tag");
+    d.write_tag(
+        Tag::ModelTiepointTag,
+        &[0.0, 0.0, 0.0, corner[0], corner[1], 0.0][..],
+    )
+    .expect("tag");
+    d.write_tag(Tag::GeoKeyDirectoryTag, &dir[..]).expect("tag");
+    img.write_data(heights).expect("data");
+    std::fs::write(path, buf.into_inner()).expect("write");
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -407,24 +442,7 @@ mod tests {
     /// value pairs), opened.
     fn with_keys(name: &str, keys: &[(u16, u16)]) -> Result<Dem, String> {
         let p = tmp(name);
-        let mut dir = vec![1u16, 1, 0, keys.len() as u16];
-        for &(k, v) in keys {
-            dir.extend([k, 0, 1, v]);
-        }
-        let mut buf = Cursor::new(Vec::new());
-        let mut enc = TiffEncoder::new(&mut buf).expect("enc");
-        let mut img = enc.new_image::<colortype::Gray32Float>(2, 2).expect("img");
-        let d = img.encoder();
-        d.write_tag(Tag::ModelPixelScaleTag, &[1.0, 1.0, 0.0][..])
-            .expect("tag");
-        d.write_tag(
-            Tag::ModelTiepointTag,
-            &[0.0, 0.0, 0.0, 500_000.0, 7_000_000.0, 0.0][..],
-        )
-        .expect("tag");
-        d.write_tag(Tag::GeoKeyDirectoryTag, &dir[..]).expect("tag");
-        img.write_data(&[0f32; 4]).expect("data");
-        std::fs::write(&p, buf.into_inner()).expect("write");
+        write_with_keys(&p, (2, 2), &[0f32; 4], [500_000.0, 7_000_000.0], 1.0, keys);
         Dem::open(&p, 4097)
     }
 

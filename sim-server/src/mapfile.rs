@@ -592,7 +592,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
 /// Reads a whole map from its manifest.
 pub fn read(path: &Path) -> Result<Map, MapError> {
     let o = outline(path)?;
-    let (terrain, missing) = read_dem(path, &o.manifest.dem)?;
+    let (mut terrain, missing) = read_dem(path, &o.manifest.dem)?;
     let dem_path = beside(path, &o.manifest.dem.file);
     // A survey's no-data pixels may lie around the site, never under the
     // road the route follows.
@@ -614,7 +614,6 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
     // About a local origin where the map's coordinates are large.
     let half = (terrain.n - 1) as f64 * terrain.res / 2.0;
     let origin = local_origin([terrain.x0 + half, terrain.y0 + half]);
-    let mut terrain = terrain;
     terrain.x0 -= origin[0];
     terrain.y0 -= origin[1];
     let mut regions = o.regions;
@@ -1176,6 +1175,30 @@ mod tests {
         (generated, dir, manifest)
     }
 
+    /// The same regions in both worlds: ids, kinds and limits, vertices to
+    /// the millimetre.
+    fn same_regions(a: &World, b: &World) {
+        let (a, b) = (a.regions.all(), b.regions.all());
+        assert_eq!(a.len(), b.len());
+        for (ra, rb) in a.iter().zip(b) {
+            assert_eq!(
+                (&ra.id, ra.kind, ra.speed_limit_kmh),
+                (&rb.id, rb.kind, rb.speed_limit_kmh)
+            );
+            for (pa, pb) in ra.rings.iter().flatten().zip(rb.rings.iter().flatten()) {
+                assert!((pa[0] - pb[0]).abs() <= 5e-4 && (pa[1] - pb[1]).abs() <= 5e-4);
+            }
+        }
+    }
+
+    /// The same bytes in `files` of both directories.
+    fn same_files(a: &Path, b: &Path, files: &[&str]) {
+        for f in files {
+            let (x, y) = (std::fs::read(a.join(f)), std::fs::read(b.join(f)));
+            assert!(x.expect("first") == y.expect("second"), "{f} differs");
+        }
+    }
+
     #[test]
     fn a_generated_mine_written_and_read_back_is_the_same_mine() {
         round_trip("haul-road-short", 11, "roundtrip");
@@ -1229,19 +1252,14 @@ mod tests {
         let map = read(&manifest).expect("read");
         let imported = world_of(&map);
 
-        // Regions: the same ids, kinds and limits, vertices to the millimetre.
-        let (a, b) = (generated.regions.all(), imported.regions.all());
-        assert_eq!(a.len(), b.len());
-        assert!(a.iter().any(|r| r.kind == RegionKind::Ramp));
-        for (ra, rb) in a.iter().zip(b) {
-            assert_eq!(
-                (&ra.id, ra.kind, ra.speed_limit_kmh),
-                (&rb.id, rb.kind, rb.speed_limit_kmh)
-            );
-            for (pa, pb) in ra.rings.iter().flatten().zip(rb.rings.iter().flatten()) {
-                assert!((pa[0] - pb[0]).abs() <= 5e-4 && (pa[1] - pb[1]).abs() <= 5e-4);
-            }
-        }
+        same_regions(&generated, &imported);
+        assert!(
+            generated
+                .regions
+                .all()
+                .iter()
+                .any(|r| r.kind == RegionKind::Ramp)
+        );
         // Heights to the centimetre step of the DEM.
         let t = &generated.terrain;
         assert_eq!(
@@ -1334,10 +1352,7 @@ mod tests {
             DemFormat::Png,
         )
         .expect("write again");
-        for f in ["dem.png", "map.toml"] {
-            let (x, y) = (std::fs::read(dir.join(f)), std::fs::read(again.join(f)));
-            assert!(x.expect("first") == y.expect("second"), "{f} differs");
-        }
+        same_files(&dir, &again, &["dem.png", "map.toml"]);
         let features = |d: &Path| -> Vec<Value> {
             let text = std::fs::read_to_string(d.join("regions.geojson")).expect("geojson");
             let v: Value = serde_json::from_str(&text).expect("json");
@@ -1424,12 +1439,7 @@ mod tests {
                 p.s
             );
         }
-        for (ra, rb) in generated.regions.all().iter().zip(imported.regions.all()) {
-            assert_eq!(ra.id, rb.id);
-            for (pa, pb) in ra.rings.iter().flatten().zip(rb.rings.iter().flatten()) {
-                assert!((pa[0] - pb[0]).abs() <= 5e-4 && (pa[1] - pb[1]).abs() <= 5e-4);
-            }
-        }
+        same_regions(&generated, &imported);
         // Written again from the local world: the same DEM and manifest,
         // in the survey's coordinates and CRS.
         let again = tmp("utm-again");
@@ -1442,10 +1452,7 @@ mod tests {
             DemFormat::GeoTiff,
         )
         .expect("write again");
-        for f in ["dem.tif", "map.toml"] {
-            let (a, b) = (std::fs::read(dir.join(f)), std::fs::read(again.join(f)));
-            assert!(a.expect("first") == b.expect("second"), "{f} differs");
-        }
+        same_files(&dir, &again, &["dem.tif", "map.toml"]);
         let _ = std::fs::remove_dir_all(&dir);
         let _ = std::fs::remove_dir_all(&again);
     }
@@ -1651,37 +1658,17 @@ mod tests {
     /// scale, and then read in metres.
     #[test]
     fn heights_in_feet_need_the_scale_that_says_so() {
-        use tiff::encoder::{TiffEncoder, colortype};
-        use tiff::tags::Tag;
         let (generated, dir, manifest) = written_far("utm-feet");
         let t = &generated.terrain;
         // The same grid, its heights in feet, with GDAL's keys for it.
         let feet: Vec<f32> = north_first(t).map(|h| h / 0.3048).collect();
-        let mut buf = std::io::Cursor::new(Vec::new());
-        let mut enc = TiffEncoder::new(&mut buf).expect("enc");
-        let mut img = enc
-            .new_image::<colortype::Gray32Float>(t.n as u32, t.n as u32)
-            .expect("img");
-        let d = img.encoder();
         let r = t.res;
-        d.write_tag(Tag::ModelPixelScaleTag, &[r, r, 0.0][..])
-            .expect("tag");
-        let (west, north) = (
+        let corner = [
             t.x0 + 500_000.0 - r / 2.0,
             t.y0 + (t.n - 1) as f64 * r + 7_000_000.0 + r / 2.0,
-        );
-        d.write_tag(
-            Tag::ModelTiepointTag,
-            &[0.0, 0.0, 0.0, west, north, 0.0][..],
-        )
-        .expect("tag");
-        let keys = [
-            1u16, 1, 0, 3, 1024, 0, 1, 1, 3072, 0, 1, 32750, 4099, 0, 1, 9002,
         ];
-        d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..])
-            .expect("tag");
-        img.write_data(&feet).expect("data");
-        std::fs::write(dir.join("dem.tif"), buf.into_inner()).expect("write");
+        let keys = [(1024, 1), (3072, 32750), (4099, 9002)];
+        crate::geotiff::write_with_keys(&dir.join("dem.tif"), (t.n, t.n), &feet, corner, r, &keys);
         let e = match read(&manifest) {
             Ok(_) => panic!("heights in feet without a scale are refused"),
             Err(e) => e.to_string(),

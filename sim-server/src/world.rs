@@ -948,8 +948,10 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             let t = smoothstep(beyond / blend_m);
             h * (1.0 - t) + natural[c] * t
         };
-        // Past the pad's end, across its width: the dump edge or the face.
-        let end = if k == last && dump.is_some() && along > 0.0 {
+        // Past the pad's end, across its width and the band beside it
+        // where it gives way to the side: the dump edge or the face.
+        let near_end = across.abs() < berm_end + END_SIDE_BLEND_M;
+        let end = if k == last && dump.is_some() && along > 0.0 && near_end {
             let top = 2.0 * BERM_HALF_BASE_M;
             Some(if along <= top {
                 // Flat-topped, so its crest is its full height.
@@ -960,7 +962,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
                 let toe = top + DUMP_DROP_M / CREST_SLOPE;
                 (blend(road_z - drop, (along - toe).max(0.0)), Surface::Rock)
             })
-        } else if k == 0 && load.is_some() && along < 0.0 {
+        } else if k == 0 && load.is_some() && along < 0.0 && near_end {
             let rise = (-along * FACE_SLOPE).min(FACE_HEIGHT_M);
             let crest = FACE_HEIGHT_M / FACE_SLOPE;
             Some((
@@ -982,12 +984,12 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         // to the side's over `END_SIDE_BLEND_M`: the crest and the face
         // turn the corner rather than stand as a cliff at the pad's side.
         match end {
-            Some((h, surface)) if across.abs() < berm_end + END_SIDE_BLEND_M => {
+            Some((h, surface)) => {
                 let w = 1.0 - smoothstep((across.abs() - berm_end).max(0.0) / END_SIDE_BLEND_M);
                 let h = h * w + side.0 * (1.0 - w);
                 (h, if w >= 0.5 { surface } else { side.1 })
             }
-            _ => side,
+            None => side,
         }
     };
     // A crossing road cuts through level at the junction's height: its
