@@ -57,6 +57,26 @@ def edges(dem, rows: int):
     return Affine(res, 0.0, west, 0.0, -res, north)
 
 
+def survey_map(shipped: Path, out: Path, what: str, suffix: str, dem_lines: str) -> str:
+    """Writes OUT's manifest (SHIPPED's, its DEM `survey.tif` with `dem_lines`
+    added, its name with `-suffix`) and copies SHIPPED's scenario; returns the
+    regions file's name, for the caller to write."""
+    manifest = tomllib.loads((shipped / "map.toml").read_text())
+    regions = manifest["regions"]["file"]
+    (out / "map.toml").write_text(
+        f"# The haul-road-short map as a survey arrives: {what}.\n"
+        'format = "mineloop-map/1"\n'
+        f'name = "{manifest["name"]}-{suffix}"\n'
+        f'traffic_side = "{manifest["traffic_side"]}"\n'
+        f"berm_height_m = {manifest['berm_height_m']}\n"
+        '\n[dem]\nfile = "survey.tif"\n'
+        f"{dem_lines}"
+        f'\n[regions]\nfile = "{regions}"\n'
+    )
+    shutil.copy(shipped / "scenario.toml", out / "scenario.toml")
+    return regions
+
+
 def survey(shipped: Path, exported: Path, out: Path) -> None:
     dem, h = png_map(shipped)
     rows, cols = h.shape
@@ -97,21 +117,14 @@ def survey(shipped: Path, exported: Path, out: Path) -> None:
         assert src.tags().get("AREA_OR_POINT") == "Point", src.tags()
         assert src.transform.almost_equals(want, 1e-9), (src.transform, want)
         assert src.profile.get("tiled") and src.nodata == NODATA, src.profile
-    manifest = tomllib.loads((shipped / "map.toml").read_text())
-    (out / "map.toml").write_text(
-        "# The haul-road-short map as a survey arrives: a GDAL GeoTIFF in centimetres.\n"
-        'format = "mineloop-map/1"\n'
-        f'name = "{manifest["name"]}-survey"\n'
-        f'traffic_side = "{manifest["traffic_side"]}"\n'
-        f"berm_height_m = {manifest['berm_height_m']}\n"
-        "\n[dem]\n"
-        'file = "survey.tif"\n'
-        "height_scale_m = 0.01\n"
-        "\n[regions]\n"
-        f'file = "{manifest["regions"]["file"]}"\n'
+    regions = survey_map(
+        shipped,
+        out,
+        "a GDAL GeoTIFF in centimetres",
+        "survey",
+        "height_scale_m = 0.01\n",
     )
-    shutil.copy(shipped / manifest["regions"]["file"], out / manifest["regions"]["file"])
-    shutil.copy(shipped / "scenario.toml", out / "scenario.toml")
+    shutil.copy(shipped / regions, out / regions)
     print(f"wrote the survey: {out / 'survey.tif'}, {HOLE * HOLE} pixels without data")
 
 
@@ -142,23 +155,12 @@ def utm(shipped: Path, out: Path) -> None:
         dst.write(h.astype(np.float32), 1)
     with rasterio.open(out / "survey.tif") as src:
         assert src.crs.to_epsg() == 32750, src.crs
-    manifest = tomllib.loads((shipped / "map.toml").read_text())
-    regions = manifest["regions"]["file"]
+    regions = survey_map(shipped, out, "in UTM zone 50 S", "utm", "")
     geo = json.loads((shipped / regions).read_text())
     for f in geo["features"]:
         f["geometry"]["coordinates"] = shifted(f["geometry"]["coordinates"], EAST, NORTH)
     geo["crs"] = {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::32750"}}
     (out / regions).write_text(json.dumps(geo))
-    (out / "map.toml").write_text(
-        "# The haul-road-short map as a survey in UTM zone 50 S.\n"
-        'format = "mineloop-map/1"\n'
-        f'name = "{manifest["name"]}-utm"\n'
-        f'traffic_side = "{manifest["traffic_side"]}"\n'
-        f"berm_height_m = {manifest['berm_height_m']}\n"
-        '\n[dem]\nfile = "survey.tif"\n'
-        f'\n[regions]\nfile = "{regions}"\n'
-    )
-    shutil.copy(shipped / "scenario.toml", out / "scenario.toml")
     print(f"wrote the survey in EPSG:32750 at {far.c:.1f} E, {far.f:.1f} N: {out / 'survey.tif'}")
 
 

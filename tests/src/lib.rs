@@ -204,10 +204,15 @@ impl Run {
     /// that it completes the route with a driving score of 100, and returns
     /// the finished run (its log kept).
     pub fn expert_completes(name: &str, scenario: &str) -> Run {
-        let mut run = Run::start(
-            name,
-            &["--scenario", scenario, "--policy", "expert", "--no-lidar"],
-        );
+        Run::expert_completes_with(name, scenario, &["--no-lidar"]).0
+    }
+
+    /// [`Run::expert_completes`] with these sensor arguments (`--no-lidar`,
+    /// `--lidar-columns N`, ...); returns the run and its report.
+    pub fn expert_completes_with(name: &str, scenario: &str, sensors: &[&str]) -> (Run, String) {
+        let mut args = vec!["--scenario", scenario, "--policy", "expert"];
+        args.extend_from_slice(sensors);
+        let mut run = Run::start(name, &args);
         let report = run.finish(Duration::from_secs(300));
         assert!(
             report.contains("termination       route_completed"),
@@ -215,7 +220,7 @@ impl Run {
         );
         let s = score_log(&run.log);
         assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
-        run
+        (run, report)
     }
 
     /// A path in the scratch directory.

@@ -23,6 +23,16 @@ fn mineloop(args: &[&str]) -> String {
     stdout_of_success(&out)
 }
 
+/// Runs the expert closed loop on the shipped map's scenario at `scenario`
+/// (32 LiDAR columns) and checks that it reaches the goal on that map with
+/// a Driving Score of 100; returns the finished run.
+fn expert_drives_to_the_goal(name: &str, scenario: &Path) -> Run {
+    let scenario = scenario.display().to_string();
+    let (run, report) = Run::expert_completes_with(name, &scenario, &["--lidar-columns", "32"]);
+    assert!(report.contains("haul-road-short-map"), "{report}");
+    run
+}
+
 #[test]
 fn the_shipped_map_is_what_export_writes_and_the_expert_drives_it_to_the_goal() {
     let dir = std::env::temp_dir().join(unique_session("map-export"));
@@ -46,26 +56,7 @@ fn the_shipped_map_is_what_export_writes_and_the_expert_drives_it_to_the_goal() 
     }
     let _ = std::fs::remove_dir_all(&dir);
 
-    let scenario = shipped().join("scenario.toml");
-    let mut run = Run::start(
-        "map-expert",
-        &[
-            "--scenario",
-            &scenario.display().to_string(),
-            "--policy",
-            "expert",
-            "--lidar-columns",
-            "32",
-        ],
-    );
-    let report = run.finish(Duration::from_secs(300));
-    assert!(report.contains("haul-road-short-map"), "{report}");
-    assert!(
-        report.contains("termination       route_completed"),
-        "{report}"
-    );
-    let s = score_log(&run.log);
-    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    let run = expert_drives_to_the_goal("map-expert", &shipped().join("scenario.toml"));
     // The logged scenario names the map by its absolute path, so the log's
     // scene can be drawn from anywhere.
     let png = run.scratch("scene.png");
@@ -151,26 +142,7 @@ fn a_survey_gdal_placed_in_utm_is_driven_to_the_goal() {
         out.contains("EPSG:32750 at 499649.5 E, 7000350.5 N"),
         "{out}"
     );
-    let scenario = root.join("scenario.toml");
-    let mut run = Run::start(
-        "utm-expert",
-        &[
-            "--scenario",
-            &scenario.display().to_string(),
-            "--policy",
-            "expert",
-            "--lidar-columns",
-            "32",
-        ],
-    );
-    let report = run.finish(Duration::from_secs(300));
-    assert!(report.contains("haul-road-short-map"), "{report}");
-    assert!(
-        report.contains("termination       route_completed"),
-        "{report}"
-    );
-    let s = score_log(&run.log);
-    assert_eq!(s["driving_score"].as_f64(), Some(100.0), "{s}");
+    expert_drives_to_the_goal("utm-expert", &root.join("scenario.toml"));
     let _ = std::fs::remove_dir_all(&root);
 }
 
