@@ -544,13 +544,16 @@ pub fn labels(sim: &crate::Simulation, spec: &OccupancySpec) -> OccupancyGrid {
     let t = ego.translation;
     let mut g = OccupancyGrid::around(spec, [t.x as f64, t.y as f64, t.z as f64], yaw);
     g.fill_terrain(&sim.world.terrain);
+    // The machines' parts, as the LiDAR sees them (the space under a
+    // truck's body is free).
     for a in sim.traffic.agents.iter().filter(|a| Traffic::is_on_road(a)) {
-        let s = a.spec();
-        g.fill_box(&WorldBox {
-            pose: a.pose,
-            half: [s.length_m / 2.0, s.width_m / 2.0, s.height_m / 2.0],
-            class: class_of(a.kind),
-        });
+        for p in crate::traffic::machine_parts(a.kind, a.loaded) {
+            g.fill_box(&WorldBox {
+                pose: a.pose * Pose::from_translation(Vector::from_array(p.centre)),
+                half: p.half.map(|v| v as f64),
+                class: class_of(a.kind),
+            });
+        }
     }
     if let Some(c) = sim.physics.colliders.get(sim.truck.collider)
         && let Some(cuboid) = c.shape().as_cuboid()

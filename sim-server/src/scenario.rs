@@ -793,6 +793,11 @@ impl Scenario {
             if c.format != "jpeg" && c.format != "rgb8" {
                 return Err(bad(&f("format"), "must be \"jpeg\" or \"rgb8\""));
             }
+            if c.distortion.iter().any(|&v| v != 0.0)
+                && let Err(e) = crate::camera::Camera::new(c.clone())
+            {
+                return Err(bad(&f("distortion"), &e));
+            }
         }
         if !(0.0..=1.0).contains(&self.weather.intensity) {
             return Err(bad("weather.intensity", "must be between 0 and 1"));
@@ -1252,6 +1257,41 @@ mod tests {
             Scenario::parse(&s.to_toml(), "again").expect("round trip"),
             s
         );
+    }
+
+    /// A lens's distortion reads from the file, is checked, and is
+    /// written back only where it is set.
+    #[test]
+    fn camera_distortion_is_checked_and_round_trips() {
+        let base = Scenario::load("haul-road-short")
+            .expect("builtin")
+            .to_toml();
+        assert!(!base.contains("distortion"), "no distortion is written");
+        // The cameras go in as an array of tables.
+        let base = base.replace("camera = []\n", "");
+        let camera = "[[camera]]\nid = \"front\"\nmount_xyz = [9.0, 0.0, 4.0]\n\
+                      mount_rpy_deg = [0.0, 0.0, 0.0]\nwidth = 640\nheight = 360\n\
+                      hfov_deg = 90.0\nrate_hz = 2.0\n";
+        let lens = format!("{base}\n{camera}distortion = [-0.25, 0.07, 0.001, -0.001, 0.0]\n");
+        let s = Scenario::parse(&lens, "x.toml").expect("a valid lens");
+        assert_eq!(s.camera[0].distortion, [-0.25, 0.07, 0.001, -0.001, 0.0]);
+        assert_eq!(
+            Scenario::parse(&s.to_toml(), "again").expect("round trip"),
+            s
+        );
+        for (d, says) in [
+            ("[-0.9, 0.0, 0.0, 0.0, 0.0]", "fold"),
+            ("[-0.2, 0.0]", "length 5"),
+        ] {
+            let text = format!("{base}\n{camera}distortion = {d}\n");
+            let e = Scenario::parse(&text, "x.toml").expect_err(d).to_string();
+            assert!(e.contains(says), "{d}: {e}");
+        }
+        let text = format!("{base}\n{camera}distortion = [-0.9, 0.0, 0.0, 0.0, 0.0]\n");
+        let e = Scenario::parse(&text, "x.toml")
+            .expect_err("folds")
+            .to_string();
+        assert!(e.contains("camera[0].distortion"), "{e}");
     }
 
     #[test]

@@ -389,7 +389,8 @@ fn transforms(sim: &Simulation) -> fg::FrameTransforms {
     fg::FrameTransforms { transforms: list }
 }
 
-/// A camera's calibration: pinhole, no distortion, `P = [K | 0]`.
+/// A camera's calibration: `plumb_bob` with the camera's distortion (none
+/// by default), `P = [K | 0]`.
 fn calibration(cam: &crate::camera::Camera, sim_time_ns: u64) -> fg::CameraCalibration {
     let timestamp = Some(mineloop_protocol::duration_to_timestamp(
         Duration::from_nanos(sim_time_ns),
@@ -401,7 +402,7 @@ fn calibration(cam: &crate::camera::Camera, sim_time_ns: u64) -> fg::CameraCalib
         width: cam.spec.width,
         height: cam.spec.height,
         distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
+        d: cam.spec.distortion.to_vec(),
         k: k.to_vec(),
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         p: vec![

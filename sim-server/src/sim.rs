@@ -199,9 +199,12 @@ impl Simulation {
         let cameras = scenario
             .camera
             .iter()
-            .cloned()
-            .map(crate::camera::Camera::new)
-            .collect();
+            .map(|c| {
+                crate::camera::Camera::new(c.clone()).map_err(|e| {
+                    WorldError::new(&scenario.name, format!("camera {}'s distortion: {e}", c.id))
+                })
+            })
+            .collect::<Result<_, _>>()?;
         let ego_centre = spawn * Vector::new(spec_wheelbase_half, 0.0, 0.0);
         let traffic = Traffic::spawn(
             &scenario,
@@ -372,17 +375,32 @@ impl Simulation {
                 let p = a.pose.translation;
                 (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < 600.0
             })
-            .map(|a| {
-                let s = a.spec();
-                DrawBox {
-                    pose: a.pose,
-                    half: [s.length_m, s.width_m, s.height_m].map(|v| v as f32 / 2.0),
-                    // The renderer shades in linear light.
-                    color: crate::traffic::display_color(a.kind, a.loaded).map(|v| v.powf(2.2)),
-                }
+            .flat_map(|a| {
+                let paint = crate::traffic::display_color(a.kind, a.loaded);
+                crate::traffic::machine_parts(a.kind, a.loaded)
+                    .into_iter()
+                    .map(move |p| DrawBox {
+                        pose: a.pose * Pose::from_translation(Vector::from_array(p.centre)),
+                        half: p.half,
+                        // The renderer shades in linear light.
+                        color: p.look.color(paint).map(|v| v.powf(2.2)),
+                    })
             })
             .collect();
         let pose = self.ego_pose();
+        // The ego truck casts its shadow, ground to roof, but is not drawn:
+        // the cameras ride on it.
+        let spec = &self.truck.spec;
+        let ego_box = [crate::camera::DrawBox {
+            pose: pose
+                * Pose::from_translation(Vector::new(
+                    spec.wheelbase_m / 2.0,
+                    0.0,
+                    spec.height_m / 2.0,
+                )),
+            half: [spec.length_m, spec.width_m, spec.height_m].map(|v| v / 2.0),
+            color: [0.0; 3],
+        }];
         let plumes = self.plumes();
         let sunlit = self
             .sunlit
@@ -401,6 +419,7 @@ impl Simulation {
                 road: self.scenario.road.condition,
                 terrain: &self.world.terrain,
                 boxes: &boxes,
+                unseen: &ego_box,
                 weather: &self.scenario.weather,
                 world_from_ego: pose,
                 noise_seed: crate::camera::splitmix64(

@@ -30,6 +30,7 @@ use rapier3d::prelude::*;
 
 mod cycle;
 mod pass;
+pub mod shape;
 
 pub use cycle::{BayStage, InBay};
 pub use pass::{LATERAL_SPEED, PASS_CLEARANCE_M, Pass, PassPhase};
@@ -422,15 +423,23 @@ pub fn agent_of_user_data(user_data: u128) -> Option<(MachineKind, u32)> {
     Some((kind, (user_data >> 32) as u32))
 }
 
-fn box_collider(kind: MachineKind, id: u32) -> ColliderBuilder {
-    let spec = kind.spec();
-    ColliderBuilder::cuboid(
-        spec.length_m as f32 / 2.0,
-        spec.width_m as f32 / 2.0,
-        spec.height_m as f32 / 2.0,
+/// The parts of a machine's shape ([`shape::parts`]) at its kind's size.
+pub fn machine_parts(kind: MachineKind, loaded: bool) -> Vec<shape::Part> {
+    let s = kind.spec();
+    shape::parts(
+        kind,
+        loaded,
+        s.length_m as f32,
+        s.width_m as f32,
+        s.height_m as f32,
     )
-    .friction(0.6)
-    .user_data(collider_user_data(kind, id))
+}
+
+/// A machine's collider: the compound of its parts.
+fn machine_collider(kind: MachineKind, id: u32, loaded: bool) -> ColliderBuilder {
+    ColliderBuilder::new(shape::compound(&machine_parts(kind, loaded)))
+        .friction(0.6)
+        .user_data(collider_user_data(kind, id))
 }
 
 fn lane_body_pose(lane: &Route, s: f64, spec: &MachineSpec) -> Pose {
@@ -572,7 +581,7 @@ impl Traffic {
             let body = physics.bodies.insert(builder.pose(pose));
             let id = agents.len() as u32 + 1;
             let collider = physics.colliders.insert_with_parent(
-                box_collider(kind, id),
+                machine_collider(kind, id, false),
                 body,
                 &mut physics.bodies,
             );
@@ -1276,10 +1285,11 @@ fn add_agent(
     let body = physics
         .bodies
         .insert(RigidBodyBuilder::kinematic_position_based().enabled(false));
-    let collider =
-        physics
-            .colliders
-            .insert_with_parent(box_collider(kind, id), body, &mut physics.bodies);
+    let collider = physics.colliders.insert_with_parent(
+        machine_collider(kind, id, loaded),
+        body,
+        &mut physics.bodies,
+    );
     Agent {
         id,
         kind,

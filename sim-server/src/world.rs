@@ -29,6 +29,16 @@ pub struct WorldError {
     message: String,
 }
 
+impl WorldError {
+    /// What keeps scenario `scenario` from being built.
+    pub fn new(scenario: &str, message: String) -> WorldError {
+        WorldError {
+            scenario: scenario.to_string(),
+            message,
+        }
+    }
+}
+
 /// A point of the route centreline.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RoutePoint {

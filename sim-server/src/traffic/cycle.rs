@@ -160,6 +160,11 @@ impl Traffic {
                             // Done: out along the exit, loaded or empty.
                             let a = &mut self.agents[i];
                             a.loaded = bay.kind == BayKind::Loading;
+                            // The load shows in the body (and to the LiDAR).
+                            let parts = super::machine_parts(a.kind, a.loaded);
+                            if let Some(c) = physics.colliders.get_mut(a.collider) {
+                                c.set_shape(super::shape::compound(&parts));
+                            }
                             a.bay = Some(InBay {
                                 bay: b,
                                 stage: BayStage::Leg(2),

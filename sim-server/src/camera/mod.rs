@@ -8,12 +8,18 @@
 //! for level cameras (no pitch or roll) and approximate in proportion to
 //! the pitch otherwise. Machines are boxes, rasterised with a depth buffer
 //! after the terrain. On top come shading by slope and material with a sun,
-//! a sky, Koschmieder extinction and airlight for dust and fog, rain
-//! streaks, and night with the truck's headlights and sensor noise.
+//! the shadows of the terrain and of the machines ([`shadow`]), a sky that
+//! follows the sun ([`sky`]), Koschmieder extinction and airlight for dust
+//! and fog, rain streaks, night with the truck's headlights and sensor
+//! noise, and lens distortion where the camera has it ([`lens`]).
 //!
 //! The image frame is the ROS optical frame (x right, y down, z forward);
 //! pixel (i, j) has its centre at (u, v) = (i, j), and `K` uses that
 //! convention.
+
+pub mod lens;
+mod shadow;
+mod sky;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -47,6 +53,14 @@ pub struct CameraSpec {
     /// `jpeg` (foxglove.CompressedImage) or `rgb8` (foxglove.RawImage).
     #[serde(default = "default_format")]
     pub format: String,
+    /// Lens distortion `[k1, k2, p1, p2, k3]` (OpenCV's and ROS's
+    /// `plumb_bob`, see [`lens`]); none by default.
+    #[serde(default, skip_serializing_if = "is_pinhole")]
+    pub distortion: [f64; 5],
+}
+
+fn is_pinhole(d: &[f64; 5]) -> bool {
+    d.iter().all(|&v| v == 0.0)
 }
 
 fn default_format() -> String {
@@ -72,6 +86,9 @@ pub struct Scene<'a> {
     pub terrain: &'a Terrain,
     /// Machines and obstacles.
     pub boxes: &'a [DrawBox],
+    /// Boxes that cast shadows but are not drawn: the ego truck, which
+    /// carries the cameras.
+    pub unseen: &'a [DrawBox],
     /// Weather.
     pub weather: &'a WeatherSpec,
     /// world_from_ego (for the headlights).
@@ -124,7 +141,25 @@ pub struct Camera {
     pub f: f32,
     /// Principal point (pixels).
     pub c: [f32; 2],
+    /// With lens distortion: the pinhole camera the image is rendered with
+    /// and where each pixel samples it.
+    lens: Option<(Box<Camera>, lens::Remap)>,
 }
+
+/// A frame before the display pass: linear colour and depth, column-major,
+/// and its exposure.
+struct Linear {
+    rgb: Vec<[f32; 3]>,
+    depth: Vec<f32>,
+    exposure: f32,
+}
+
+/// The direct sun's strength in a clear sky (linear, on a surface facing
+/// it).
+const DAY_SUN: f32 = 0.75;
+/// How far above a surface its shadow ray starts (m), so that the surface
+/// itself does not shade it.
+const SHADOW_LIFT_M: f32 = 0.05;
 
 /// Largest fraction of the direct sun a cloud's shadow takes (at
 /// `light.variation` 1).
@@ -135,8 +170,8 @@ const CLOUD_DRIFT_M_S: f32 = 6.0;
 const EXPOSURE_SIGMA: f32 = 0.5;
 
 impl Camera {
-    /// The camera of `spec`.
-    pub fn new(spec: CameraSpec) -> Camera {
+    /// The camera of `spec`, or what is wrong with its distortion.
+    pub fn new(spec: CameraSpec) -> Result<Camera, String> {
         let [x, y, z] = spec.mount_xyz.map(|v| v as f32);
         let [r, p, yaw] = spec.mount_rpy_deg.map(|v| (v as f32).to_radians());
         let body = Rotation::from_euler(rapier3d::glamx::EulerRot::ZYX, yaw, p, r);
@@ -147,15 +182,42 @@ impl Camera {
             Vector::new(1.0, 0.0, 0.0),
         ));
         let f = (spec.width as f32 / 2.0) / (spec.hfov_deg as f32 / 2.0).to_radians().tan();
-        Camera {
-            mount: Pose::from_parts(Vector::new(x, y, z), body * body_from_optical),
+        let c = [
+            (spec.width as f32 - 1.0) / 2.0,
+            (spec.height as f32 - 1.0) / 2.0,
+        ];
+        let mount = Pose::from_parts(Vector::new(x, y, z), body * body_from_optical);
+        let lens = if is_pinhole(&spec.distortion) {
+            None
+        } else {
+            let remap = lens::Remap::new(
+                &spec.distortion,
+                spec.width as usize,
+                spec.height as usize,
+                f as f64,
+                c.map(|v| v as f64),
+            )?;
+            let pinhole = Camera {
+                spec: CameraSpec {
+                    width: remap.width as u32,
+                    height: remap.height as u32,
+                    distortion: [0.0; 5],
+                    ..spec.clone()
+                },
+                mount,
+                f,
+                c: remap.c,
+                lens: None,
+            };
+            Some((Box::new(pinhole), remap))
+        };
+        Ok(Camera {
+            mount,
             f,
-            c: [
-                (spec.width as f32 - 1.0) / 2.0,
-                (spec.height as f32 - 1.0) / 2.0,
-            ],
+            c,
             spec,
-        }
+            lens,
+        })
     }
 
     /// Row-major 3x3 intrinsic matrix `K`.
@@ -169,101 +231,37 @@ impl Camera {
     pub fn project(&self, world_from_ego: &Pose, p: Vector) -> Option<[f32; 2]> {
         let q = (*world_from_ego * self.mount).inverse() * p;
         (q.z > 1e-3).then(|| {
-            [
-                self.f * q.x / q.z + self.c[0],
-                self.f * q.y / q.z + self.c[1],
-            ]
+            let [x, y] = lens::distort(
+                &self.spec.distortion,
+                (q.x / q.z) as f64,
+                (q.y / q.z) as f64,
+            );
+            [self.f * x as f32 + self.c[0], self.f * y as f32 + self.c[1]]
         })
     }
 
     /// Renders the scene from `world_from_ego`.
     pub fn render(&self, scene: &Scene<'_>) -> Frame {
         let (w, h) = (self.spec.width as usize, self.spec.height as usize);
-        let world_from_cam = scene.world_from_ego * self.mount;
-        // Column-major while drawing (pixel (i, r) at `i * h + r`): the
-        // terrain is drawn a column at a time, and a row-major buffer
-        // took a cache miss per pixel.
-        let mut rgb = vec![[0f32; 3]; w * h];
-        let mut depth = vec![f32::INFINITY; w * h];
-        let eye = world_from_cam.translation;
-        let right = world_from_cam.rotation * Vector::X;
-        let down = world_from_cam.rotation * Vector::Y;
-        let fwd = world_from_cam.rotation * Vector::Z;
-        let weather = scene.weather;
-        let night = weather.kind == WeatherKind::Night;
-        let light = Light::new(scene);
-        let t = scene.terrain;
-        let ground = t.height_at(eye.x as f64, eye.y as f64);
-        let eye_h = eye.z as f64 - ground;
-        // Horizontal forward and right (level cameras: exact).
-        let fh = Vector::new(fwd.x, fwd.y, 0.0).normalize_or_zero();
-        let rh = Vector::new(right.x, right.y, 0.0).normalize_or_zero();
-        let far = 800.0f32
-            .min(weather.visibility_m().min(1e9) as f32 * 2.0)
-            .max(60.0);
-        let ground_grid = Ground::new(t);
-        // The sky's colour depends on the row only.
-        let sky_rows: Vec<[f32; 3]> = (0..h)
-            .map(|r| sky(weather, -(r as f32 - self.c[1]) / self.f, night))
-            .collect();
-        for i in 0..w {
-            let a = (i as f32 - self.c[0]) / self.f;
-            let dir = (fh + rh * a).normalize_or_zero();
-            let mut top = h as i64; // rows [top, h) are drawn
-            let mut d = 1.0f32;
-            while d < far && top > 0 {
-                let px = eye.x + dir.x * d;
-                let py = eye.y + dir.y * d;
-                let g = ground_grid.at(px, py);
-                let z = g.height;
-                let rel = Vector::new(px - eye.x, py - eye.y, z - eye.z);
-                let zc = rel.dot(fwd);
-                if zc > 0.1 {
-                    let v = self.f * rel.dot(down) / zc + self.c[1];
-                    // Positive: truncation is floor, and one more is ceil
-                    // unless `v` is whole.
-                    let row = if v <= 0.0 {
-                        0
-                    } else {
-                        let f = v as i64;
-                        f + i64::from(v > f as f32)
-                    };
-                    if row < top {
-                        let n = ground_grid.normal(&g);
-                        let base = surface_color(ground_grid.surface(&g), z, scene.road);
-                        let dist = rel.length();
-                        let hit_h = z as f64 - ground;
-                        let lit = ground_grid.sunlit(&g, scene.sunlit);
-                        let c = light.shade(base, n, Vector::new(px, py, z), lit);
-                        let c = fog(weather, c, dist, eye_h, hit_h, night);
-                        let span = i * h + row.max(0) as usize..i * h + top.min(h as i64) as usize;
-                        rgb[span.clone()].fill(c);
-                        depth[span].fill(zc);
-                        top = row;
-                    }
-                }
-                d += (0.004 * d).max(0.25);
+        let Linear {
+            rgb,
+            depth,
+            exposure,
+        } = match &self.lens {
+            None => self.render_linear(scene),
+            Some((pinhole, remap)) => {
+                let l = pinhole.render_linear(scene);
+                let (rgb, depth) = remap.apply(&l.rgb, &l.depth);
+                Linear { rgb, depth, ..l }
             }
-            // Sky above the horizon line reached.
-            let top = top.clamp(0, h as i64) as usize;
-            rgb[i * h..i * h + top].copy_from_slice(&sky_rows[..top]);
-        }
-        for b in scene.boxes {
-            self.draw_box(b, &world_from_cam, &mut rgb, &mut depth, &light, scene);
-        }
-        let air = airlight(weather, night);
-        for p in scene.plumes {
-            self.draw_plume(p, &world_from_cam, &mut rgb, &depth, air);
-        }
-        if weather.kind == WeatherKind::Rain && weather.intensity > 0.0 {
-            rain_streaks(&mut rgb, w, h, weather.intensity, scene.noise_seed);
-        }
+        };
+        let night = scene.weather.kind == WeatherKind::Night;
         // Sensor noise, in display values: grows as the light fades (the
         // gain goes up at night).
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
         let lut = gamma_table();
         let steps = GAMMA_STEPS as f32;
-        let scale = light.exposure * steps;
+        let scale = exposure * steps;
         // Display values, written row-major a 32 x 32 tile at a time: the
         // tile's column-major floats and its row-major bytes both stay in
         // cache. Noise, gamma and the conversions are integer-friendly
@@ -295,6 +293,131 @@ impl Camera {
             height: h as u32,
             rgb: out,
             depth,
+        }
+    }
+
+    /// The frame in linear light, before noise and display values (the
+    /// pinhole image, at this camera's size).
+    fn render_linear(&self, scene: &Scene<'_>) -> Linear {
+        let (w, h) = (self.spec.width as usize, self.spec.height as usize);
+        let world_from_cam = scene.world_from_ego * self.mount;
+        // Column-major while drawing (pixel (i, r) at `i * h + r`): the
+        // terrain is drawn a column at a time, and a row-major buffer
+        // took a cache miss per pixel.
+        let mut rgb = vec![[0f32; 3]; w * h];
+        let mut depth = vec![f32::INFINITY; w * h];
+        let eye = world_from_cam.translation;
+        let right = world_from_cam.rotation * Vector::X;
+        let down = world_from_cam.rotation * Vector::Y;
+        let fwd = world_from_cam.rotation * Vector::Z;
+        let weather = scene.weather;
+        let night = weather.kind == WeatherKind::Night;
+        let light = Light::new(scene);
+        let t = scene.terrain;
+        let ground = t.height_at(eye.x as f64, eye.y as f64);
+        let eye_h = eye.z as f64 - ground;
+        // Horizontal forward and right (level cameras: exact).
+        let fh = Vector::new(fwd.x, fwd.y, 0.0).normalize_or_zero();
+        let rh = Vector::new(right.x, right.y, 0.0).normalize_or_zero();
+        let far = 800.0f32
+            .min(weather.visibility_m().min(1e9) as f32 * 2.0)
+            .max(60.0);
+        let ground_grid = Ground::new(t);
+        let sky = sky::Sky::new(
+            weather,
+            scene.light,
+            light.sun / DAY_SUN,
+            airlight(weather, night),
+            night,
+        );
+        let shadows = shadow::Shadows::new(
+            scene.boxes.iter().chain(scene.unseen),
+            (light.sun > 0.0).then_some(light.dir),
+            t,
+        );
+        // Each row's offset along `down` of its pixels' rays.
+        let sky_rows: Vec<f32> = (0..h).map(|r| (r as f32 - self.c[1]) / self.f).collect();
+        let mut spans = Vec::new();
+        for i in 0..w {
+            let a = (i as f32 - self.c[0]) / self.f;
+            let dir = (fh + rh * a).normalize_or_zero();
+            // The machines whose shadows this column may show, and where.
+            shadows.along([eye.x, eye.y], [dir.x, dir.y], 1.0, far, &mut spans);
+            let mut top = h as i64; // rows [top, h) are drawn
+            let mut d = 1.0f32;
+            while d < far && top > 0 {
+                let px = eye.x + dir.x * d;
+                let py = eye.y + dir.y * d;
+                let g = ground_grid.at(px, py);
+                let z = g.height;
+                let rel = Vector::new(px - eye.x, py - eye.y, z - eye.z);
+                let zc = rel.dot(fwd);
+                if zc > 0.1 {
+                    let v = self.f * rel.dot(down) / zc + self.c[1];
+                    // Positive: truncation is floor, and one more is ceil
+                    // unless `v` is whole.
+                    let row = if v <= 0.0 {
+                        0
+                    } else {
+                        let f = v as i64;
+                        f + i64::from(v > f as f32)
+                    };
+                    if row < top {
+                        let n = ground_grid.normal(&g);
+                        let base = surface_color(ground_grid.surface(&g), z, scene.road);
+                        let dist = rel.length();
+                        let hit_h = z as f64 - ground;
+                        let mut lit = ground_grid.sunlit(&g, scene.sunlit);
+                        let p = Vector::new(px, py, z);
+                        if !spans.is_empty()
+                            && lit > 0.0
+                            && shadows.shades(&spans, d, p + Vector::Z * SHADOW_LIFT_M)
+                        {
+                            lit = 0.0;
+                        }
+                        let c = light.shade(base, n, p, lit);
+                        let c = fog(weather, c, dist, eye_h, hit_h, night);
+                        let span = i * h + row.max(0) as usize..i * h + top.min(h as i64) as usize;
+                        rgb[span.clone()].fill(c);
+                        depth[span].fill(zc);
+                        top = row;
+                    }
+                }
+                d += (0.004 * d).max(0.25);
+            }
+            // The sky above the horizon line reached, along each pixel's
+            // ray.
+            let top = top.clamp(0, h as i64) as usize;
+            sky.fill(
+                fwd + right * a,
+                down,
+                &sky_rows[..top],
+                &mut rgb[i * h..i * h + top],
+            );
+        }
+        for (k, b) in scene.boxes.iter().enumerate() {
+            let unshaded = |p: Vector| !shadows.shades_except(k, p);
+            self.draw_box(
+                b,
+                &world_from_cam,
+                &mut rgb,
+                &mut depth,
+                &light,
+                scene,
+                unshaded,
+            );
+        }
+        let air = airlight(weather, night);
+        for p in scene.plumes {
+            self.draw_plume(p, &world_from_cam, &mut rgb, &depth, air);
+        }
+        if weather.kind == WeatherKind::Rain && weather.intensity > 0.0 {
+            rain_streaks(&mut rgb, w, h, weather.intensity, scene.noise_seed);
+        }
+        Linear {
+            rgb,
+            depth,
+            exposure: light.exposure,
         }
     }
 
@@ -362,6 +485,9 @@ impl Camera {
         }
     }
 
+    /// Draws box `b`; `unshaded(p)` says whether the other machines leave
+    /// the point `p` of its faces in the sun.
+    #[allow(clippy::too_many_arguments)]
     fn draw_box(
         &self,
         b: &DrawBox,
@@ -370,6 +496,7 @@ impl Camera {
         depth: &mut [f32],
         light: &Light,
         scene: &Scene<'_>,
+        unshaded: impl Fn(Vector) -> bool,
     ) {
         let (w, h) = (self.spec.width as i64, self.spec.height as i64);
         let cam_from_world = world_from_cam.inverse();
@@ -436,7 +563,7 @@ impl Camera {
         let night = scene.weather.kind == WeatherKind::Night;
         let ground = scene.terrain.height_at(eye.x as f64, eye.y as f64);
         // A machine is in the terrain's shadow where the ground under its
-        // centre is (machines cast no shadows themselves).
+        // centre is; a face is in another machine's where its centre is.
         let grid = Ground::new(scene.terrain);
         let lit = grid.sunlit(
             &grid.at(b.pose.translation.x, b.pose.translation.y),
@@ -464,6 +591,8 @@ impl Camera {
                 .collect();
             let centre = b.pose.translation;
             let dist = (centre - eye).length();
+            let face = (world[0] + world[2]) * 0.5 + n * SHADOW_LIFT_M;
+            let lit = if unshaded(face) { lit } else { 0.0 };
             let shaded = light.shade(b.color, n, centre, lit);
             // Work lights and beacons keep a machine faintly visible at night.
             let emissive = if night { 0.006 } else { 0.0 };
@@ -511,6 +640,8 @@ impl Camera {
 /// Sun and, at night, the headlights; the clouds and the frame's exposure.
 struct Light {
     sun: f32,
+    /// The sun's colour: white, reddening as it sinks.
+    tint: [f32; 3],
     ambient: f32,
     /// Towards the sun (world).
     dir: Vector,
@@ -577,7 +708,7 @@ impl Light {
                 )),
             ),
             WeatherKind::Fog | WeatherKind::Rain => (0.35, 0.45, None),
-            _ => (0.75, 0.3, None),
+            _ => (DAY_SUN, 0.3, None),
         };
         let variation = spec.variation as f32;
         let (clouds, exposure) = if variation > 0.0 {
@@ -592,8 +723,10 @@ impl Light {
         } else {
             (None, 1.0)
         };
+        let warm = sky::warmth(spec);
         Light {
             sun,
+            tint: [1.0, 1.0 - 0.2 * warm, 1.0 - 0.45 * warm],
             ambient,
             dir: Vector::from_array(spec.sun_direction().map(|v| v as f32)),
             head,
@@ -611,7 +744,7 @@ impl Light {
         {
             direct *= c.sun_at(p.x, p.y);
         }
-        let mut l = self.ambient + direct;
+        let mut l = self.ambient;
         if let Some((o, axis)) = self.head {
             let to = p - o;
             let d = to.length().max(1.0);
@@ -622,7 +755,11 @@ impl Light {
                 l += spot * 900.0 / (d * d) * n.dot(-to / d).max(0.0);
             }
         }
-        base.map(|v| v * l)
+        [
+            base[0] * (l + direct * self.tint[0]),
+            base[1] * (l + direct * self.tint[1]),
+            base[2] * (l + direct * self.tint[2]),
+        ]
     }
 }
 
@@ -821,20 +958,8 @@ fn surface_color(s: Surface, z: f32, road: crate::scenario::RoadCondition) -> [f
     }
 }
 
-/// The sky: blue with a paler horizon by day, near black at night, the
-/// airlight colour in fog and dust.
-fn sky(w: &WeatherSpec, up: f32, night: bool) -> [f32; 3] {
-    let t = up.clamp(0.0, 1.0);
-    let clear = if night {
-        [0.0008, 0.001, 0.0025]
-    } else {
-        [0.55 - 0.3 * t, 0.68 - 0.25 * t, 0.85 - 0.1 * t]
-    };
-    let k = (1.0 - (-w.extinction() * 300.0).exp()) as f32;
-    let air = airlight(w, night);
-    [0, 1, 2].map(|i| clear[i] * (1.0 - k) + air[i] * k)
-}
-
+/// The weather's airlight: the colour of the light the air scatters
+/// towards the camera.
 fn airlight(w: &WeatherSpec, night: bool) -> [f32; 3] {
     let c = match w.kind {
         WeatherKind::Dust => [0.55, 0.45, 0.32],
@@ -914,6 +1039,7 @@ mod tests {
             hfov_deg: hfov,
             rate_hz: 2.0,
             format: "jpeg".into(),
+            distortion: [0.0; 5],
         }
     }
 
@@ -927,7 +1053,7 @@ mod tests {
             .into_iter()
             .enumerate()
         {
-            let c = Camera::new(cam(&format!("c{k}"), yaw, 1920, 1080, 70.0));
+            let c = Camera::new(cam(&format!("c{k}"), yaw, 1920, 1080, 70.0)).expect("pinhole");
             let world_from_cam = ego * c.mount;
             let axis = world_from_cam * Vector::new(0.0, 0.0, 50.0);
             let [u, v] = c.project(&ego, axis).expect("in front");
@@ -956,7 +1082,7 @@ mod tests {
         }
     }
 
-    fn truck_ahead() -> Simulation {
+    fn truck_ahead(distortion: [f64; 5]) -> Simulation {
         let mut scn = Scenario::load("haul-road-short").expect("builtin");
         scn.traffic = TrafficSpec::default();
         for l in &mut scn.lidar {
@@ -967,26 +1093,57 @@ mod tests {
             s_m: 45.0,
             lateral_m: -7.0,
         }];
-        scn.camera = vec![cam("front", 0.0, 640, 360, 90.0)];
+        scn.camera = vec![CameraSpec {
+            distortion,
+            ..cam("front", 0.0, 640, 360, 90.0)
+        }];
         Simulation::new(scn, 3).expect("world")
     }
 
+    /// LiDAR points on a broken-down truck's parts that the camera sees
+    /// land on the truck's pixels (its red paint or its dark tyres, frame
+    /// and glass) at their depth: through a pinhole lens, a barrel lens
+    /// and a pincushion lens.
     #[test]
     fn lidar_points_on_a_truck_project_onto_its_pixels() {
-        let mut sim = truck_ahead();
+        for d in [
+            [0.0; 5],
+            [-0.25, 0.07, 0.001, -0.001, 0.0],
+            [0.12, 0.0, 0.0, 0.0, 0.0],
+        ] {
+            lidar_points_on_a_truck_project_onto_its_pixels_with(d);
+        }
+    }
+
+    fn lidar_points_on_a_truck_project_onto_its_pixels_with(distortion: [f64; 5]) {
+        let mut sim = truck_ahead(distortion);
         let frame = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         let sweeps = sim.initial_sweeps();
         let truck = sim.traffic.agents[0].clone();
-        let spec = truck.spec();
+        let parts = crate::traffic::machine_parts(truck.kind, truck.loaded);
+        let shape = crate::traffic::shape::compound(&parts);
         let ego = sim.ego_pose();
+        // The camera in the truck's frame.
+        let eye = truck.pose.inverse() * (ego * sim.cameras[0].mount).translation;
         let world_from_lidar = ego * sim.lidars[0].mount;
         let (mut on, mut red, mut deep) = (0, 0, 0);
         for (p, _) in crate::lidar::unpack(&sweeps[0].data) {
             let w = world_from_lidar * Vector::new(p[0], p[1], p[2]);
             let l = truck.pose.inverse() * w;
-            if l.x.abs() > spec.length_m as f32 / 2.0 + 0.05
-                || l.y.abs() > spec.width_m as f32 / 2.0 + 0.05
-                || l.z.abs() > spec.height_m as f32 / 2.0 + 0.05
+            // Points on the truck's parts (not on the ground under it).
+            let on_part = parts
+                .iter()
+                .any(|q| (0..3).all(|k| (l[k] - q.centre[k]).abs() <= q.half[k] + 0.05));
+            if !on_part {
+                continue;
+            }
+            // And that the camera sees: the LiDARs ride higher and see the
+            // tops of the dump body and canopy, which the cameras do not.
+            let to = l - eye;
+            let dist = to.length();
+            if shape
+                .cast_ray(&Pose::IDENTITY, &Ray::new(eye, to / dist), dist, true)
+                .is_some_and(|t| t < dist - 0.1)
             {
                 continue;
             }
@@ -1009,18 +1166,19 @@ mod tests {
                 frame.rgb[k + 1] as f32,
                 frame.rgb[k + 2] as f32,
             );
-            if r > 1.5 * g && r > 1.5 * b {
+            // The truck's red paint, or its dark tyres, frame and glass.
+            if (r > 1.5 * g && r > 1.5 * b) || r.max(g).max(b) < 70.0 {
                 red += 1;
             }
         }
-        assert!(on > 100, "{on} truck points in view");
+        assert!(on > 100, "{distortion:?}: {on} truck points in view");
         assert!(
             red as f32 >= 0.95 * on as f32,
-            "{red} of {on} on red pixels"
+            "{distortion:?}: {red} of {on} on the truck's pixels"
         );
         assert!(
             deep as f32 >= 0.95 * on as f32,
-            "{deep} of {on} at their depth"
+            "{distortion:?}: {deep} of {on} at their depth"
         );
     }
 
@@ -1083,7 +1241,7 @@ mod tests {
 
     #[test]
     fn fog_lowers_contrast_night_darkens_and_headlights_light_the_road() {
-        let mut sim = truck_ahead();
+        let mut sim = truck_ahead([0.0; 5]);
         let clear = sim.render_cameras(&[0], false).pop().expect("frame").frame;
         sim.scenario.weather = WeatherSpec {
             kind: WeatherKind::Fog,
@@ -1219,11 +1377,25 @@ mod tests {
             &WeatherSpec::default(),
             &[],
             &[],
+            &[],
         )
     }
 
+    /// The ridge scenes' camera: 320 x 180, 90 degrees, 3 m up on an ego
+    /// at x = 3 ([`RIDGE_EGO`]), looking east.
+    fn ridge_camera() -> Camera {
+        Camera::new(CameraSpec {
+            mount_xyz: [0.0, 0.0, 3.0],
+            ..cam("east", 0.0, 320, 180, 90.0)
+        })
+        .expect("pinhole")
+    }
+
+    const RIDGE_EGO: [f32; 3] = [3.0, 0.0, 0.0];
+
     /// A 320 x 180 camera 3 m up at x = 3, looking east over the ridge's
     /// plain.
+    #[allow(clippy::too_many_arguments)]
     fn ridge_scene(
         light: &LightSpec,
         sunlit: Option<&[u8]>,
@@ -1231,19 +1403,17 @@ mod tests {
         time_s: f64,
         weather: &WeatherSpec,
         boxes: &[DrawBox],
+        unseen: &[DrawBox],
         plumes: &[Plume],
     ) -> Frame {
         let t = ridge();
-        let camera = Camera::new(CameraSpec {
-            mount_xyz: [0.0, 0.0, 3.0],
-            ..cam("east", 0.0, 320, 180, 90.0)
-        });
-        camera.render(&Scene {
+        ridge_camera().render(&Scene {
             road: crate::scenario::RoadCondition::default(),
             terrain: &t,
             boxes,
+            unseen,
             weather,
-            world_from_ego: Pose::from_parts(Vector::new(3.0, 0.0, 0.0), Rotation::IDENTITY),
+            world_from_ego: Pose::from_translation(Vector::from_array(RIDGE_EGO)),
             noise_seed,
             light,
             sunlit,
@@ -1273,8 +1443,8 @@ mod tests {
             extinction: 0.25,
         }];
         let light = LightSpec::default();
-        let open = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &[]);
-        let veiled = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &plume);
+        let open = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &[], &[]);
+        let veiled = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &[], &plume);
         let px = |f: &Frame, i: usize, r: usize| {
             let k = (r * 320 + i) * 3;
             [f.rgb[k], f.rgb[k + 1], f.rgb[k + 2]].map(|v| v as f32)
@@ -1366,5 +1536,162 @@ mod tests {
             .filter(|&(&(x, y), &v)| (later.sun_at(x, y) - v).abs() > 0.2)
             .count();
         assert!(moved > 100, "{moved} of 1600 points changed");
+    }
+
+    fn pixel(f: &Frame, i: usize, r: usize) -> [f32; 3] {
+        let k = (r * f.width as usize + i) * 3;
+        [f.rgb[k], f.rgb[k + 1], f.rgb[k + 2]].map(|v| v as f32)
+    }
+
+    /// A machine 17 m ahead and 4 m to the left, the sun 30 degrees up in
+    /// the north: its shadow falls on the ground south of it, across the
+    /// line of sight, and darkens it; the ground beside the shadow is
+    /// untouched. The ego's box, not drawn, casts its shadow all the same.
+    #[test]
+    fn machines_cast_shadows_on_the_ground() {
+        let light = LightSpec {
+            sun_elevation_deg: 30.0,
+            sun_azimuth_deg: 0.0,
+            variation: 0.0,
+        };
+        let clear = WeatherSpec::default();
+        let machine = [DrawBox {
+            pose: Pose::from_translation(Vector::new(20.0, 4.0, 1.5)),
+            half: [1.5, 1.0, 1.5],
+            color: [0.6, 0.4, 0.05],
+        }];
+        let open = ridge_scene(&light, None, 1, 0.0, &clear, &[], &[], &[]);
+        let drawn = ridge_scene(&light, None, 1, 0.0, &clear, &machine, &[], &[]);
+        let unseen = ridge_scene(&light, None, 1, 0.0, &clear, &[], &machine, &[]);
+        let camera = ridge_camera();
+        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
+        let at = |x: f32, y: f32, z: f32| {
+            let [u, v] = camera.project(&ego, Vector::new(x, y, z)).expect("ahead");
+            (u.round() as usize, v.round() as usize)
+        };
+        // The shadow reaches 3 / tan(30) = 5.2 m south of the machine's
+        // south face (y 3): y 3 to -2.2 under its 3 m length.
+        let (si, sr) = at(20.0, 1.0, 0.0);
+        let (bi, br) = at(20.0, -4.0, 0.0);
+        let (mi, mr) = at(20.0, 4.0, 1.5);
+        for f in [&drawn, &unseen] {
+            let (s, o) = (pixel(f, si, sr), pixel(&open, si, sr));
+            assert!(s[1] < 0.8 * o[1], "the shadow {s:?} vs open ground {o:?}");
+            assert_eq!(pixel(f, bi, br), pixel(&open, bi, br), "beside the shadow");
+        }
+        // Drawn, the machine is there; unseen, it is not.
+        assert_ne!(pixel(&drawn, mi, mr), pixel(&open, mi, mr));
+        assert_eq!(pixel(&unseen, mi, mr), pixel(&open, mi, mr));
+        // With the sun behind the camera (in the west) the shadow falls
+        // east, behind the machine, off that ground.
+        let west = LightSpec {
+            sun_azimuth_deg: 270.0,
+            ..light
+        };
+        let open_w = ridge_scene(&west, None, 1, 0.0, &clear, &[], &[], &[]);
+        let drawn_w = ridge_scene(&west, None, 1, 0.0, &clear, &machine, &[], &[]);
+        assert_eq!(pixel(&drawn_w, si, sr), pixel(&open_w, si, sr));
+    }
+
+    /// One machine in the shadow of a taller one beside it: the faces the
+    /// sun would light are dark.
+    #[test]
+    fn a_machine_in_anothers_shadow_is_darker() {
+        let light = LightSpec {
+            sun_elevation_deg: 30.0,
+            sun_azimuth_deg: 0.0,
+            variation: 0.0,
+        };
+        let clear = WeatherSpec::default();
+        let small = DrawBox {
+            pose: Pose::from_translation(Vector::new(25.0, 0.0, 1.0)),
+            half: [1.0, 1.0, 1.0],
+            color: [0.6, 0.6, 0.6],
+        };
+        let tall = DrawBox {
+            pose: Pose::from_translation(Vector::new(25.0, 3.5, 5.0)),
+            half: [3.0, 1.0, 5.0],
+            color: [0.2, 0.2, 0.2],
+        };
+        let alone = ridge_scene(&light, None, 1, 0.0, &clear, &[small], &[], &[]);
+        let shaded = ridge_scene(&light, None, 1, 0.0, &clear, &[small, tall], &[], &[]);
+        let camera = ridge_camera();
+        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
+        // The small box's top face, seen from 3 m up.
+        let [u, v] = camera
+            .project(&ego, Vector::new(24.5, -0.3, 2.0))
+            .expect("ahead");
+        let (i, r) = (u.round() as usize, v.round() as usize);
+        let (a, b) = (pixel(&alone, i, r), pixel(&shaded, i, r));
+        assert!(b[1] < 0.8 * a[1], "in the shadow {b:?} vs in the sun {a:?}");
+    }
+
+    /// Looking east at a sun 10 degrees up in the east: its disc is white
+    /// where it projects and the sky around it brighter than where the sun
+    /// stands 90 degrees away; a sun on the horizon reddens the horizon
+    /// on its side; in fog the disc is gone but the haze glows towards it.
+    #[test]
+    fn the_sky_follows_the_sun() {
+        let sun = |elevation: f64, azimuth: f64| LightSpec {
+            sun_elevation_deg: elevation,
+            sun_azimuth_deg: azimuth,
+            variation: 0.0,
+        };
+        let clear = WeatherSpec::default();
+        let frame = |l: &LightSpec, w: &WeatherSpec| ridge_scene(l, None, 1, 0.0, w, &[], &[], &[]);
+        let east = frame(&sun(10.0, 90.0), &clear);
+        let north = frame(&sun(10.0, 0.0), &clear);
+        let camera = ridge_camera();
+        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
+        let eye = ego * camera.mount.translation;
+        let towards = Vector::from_array(sun(10.0, 90.0).sun_direction().map(|v| v as f32));
+        let [u, v] = camera.project(&ego, eye + towards * 1000.0).expect("ahead");
+        let (i, r) = (u.round() as usize, v.round() as usize);
+        assert!(
+            pixel(&east, i, r).iter().all(|&c| c > 245.0),
+            "{:?}",
+            pixel(&east, i, r)
+        );
+        assert!(
+            pixel(&north, i, r)[2] < 245.0,
+            "no sun there: {:?}",
+            pixel(&north, i, r)
+        );
+        // 8 degrees from the sun, and the same pixel with it 90 degrees off.
+        let (near, far) = (pixel(&east, i, r - 23), pixel(&north, i, r - 23));
+        assert!(
+            near[1] > far[1] + 20.0,
+            "beside the sun {near:?} vs away {far:?}"
+        );
+        // A low sun reddens the horizon on its side: red over blue just
+        // above the horizon, 30 degrees from the sun, against a high sun.
+        let low = frame(&sun(1.0, 90.0), &clear);
+        let high = frame(&sun(60.0, 90.0), &clear);
+        let ratio = |f: &Frame| {
+            let p = pixel(f, 60, 86);
+            p[0] / p[2]
+        };
+        assert!(
+            ratio(&low) > ratio(&high) + 0.1,
+            "{} vs {}",
+            ratio(&low),
+            ratio(&high)
+        );
+        // In fog: no disc, a brighter haze towards the sun than away.
+        let fog = WeatherSpec {
+            kind: WeatherKind::Fog,
+            intensity: 0.6,
+        };
+        let (f_east, f_north) = (frame(&sun(10.0, 90.0), &fog), frame(&sun(10.0, 0.0), &fog));
+        let (at_sun, beside) = (pixel(&f_east, i, r), pixel(&f_east, i, r - 5));
+        assert!(
+            (at_sun[1] - beside[1]).abs() < 6.0,
+            "a disc through the fog: {at_sun:?} against {beside:?} 2 degrees off"
+        );
+        let (near, far) = (pixel(&f_east, i, r - 23), pixel(&f_north, i, r - 23));
+        assert!(
+            near[1] > far[1] + 5.0,
+            "the haze beside the sun {near:?} vs away {far:?}"
+        );
     }
 }
