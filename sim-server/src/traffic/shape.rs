@@ -1,6 +1,6 @@
 //! What each kind of machine looks like: a handful of boxes inside its
 //! bounding box, in proportions taken from the real machines of the table
-//! in `docs/BENCHMARK.md` (a 793-class haul truck's 3.5 m tyres, dump body
+//! in `sim-server/README.md` (a 793-class haul truck's 3.5 m tyres, dump body
 //! and canopy over the cab; a pickup's cabin and buggy-whip flag; a face
 //! shovel's tracks, house, raised boom, stick and dipper; a wheel loader's
 //! articulated frame, cab and bucket). The cameras draw the parts, the
