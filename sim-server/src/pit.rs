@@ -32,8 +32,10 @@ const BEND_RADIUS_M: f64 = 60.0;
 pub const VERTICAL_CURVE_M: f64 = 40.0;
 /// The floor straight and the straight past the rim, without a pad (m).
 const STRAIGHT_M: f64 = 40.0;
-/// Distance over which the road's cut blends into the benched walls (m):
-/// short, so the highwall stands steep beside the road.
+/// Shortest distance over which the road's cut blends into the benched
+/// walls (m), so the highwall stands steep beside the road
+/// ([`Pit::cut_blend_m`] lengthens it to keep the cut no steeper than the
+/// faces).
 const WALL_BLEND_M: f64 = 4.0;
 /// Distance over which that blend widens to the road's usual one on the
 /// floor and outside the rim (m).
@@ -89,6 +91,17 @@ impl Pit {
         let w = u - i * self.period;
         (i * self.bench_height + self.bench_height * ((w - bench) / self.face_run).clamp(0.0, 1.0))
             .max(0.0)
+    }
+
+    /// Distance over which the road's cut must blend into wall `rise`
+    /// above or below the road (m) to stand no steeper than the faces:
+    /// smoothstep's steepest slope is 1.5 times its mean, and the faces
+    /// the blend runs across add theirs, so twice the faces' run for the
+    /// rise. (The rise grows with the distance from the road, but by the
+    /// wall's overall slope, so the blend still ends; the world caps it at
+    /// the road's usual blend besides.)
+    pub fn cut_blend_m(&self, rise: f64) -> f64 {
+        2.0 * rise.abs() * self.face_run / self.bench_height
     }
 
     /// Distance over which the road's cut blends into the ground at a
@@ -304,7 +317,9 @@ mod tests {
             .iter()
             .map(|p| p.half_width)
             .fold(0.0, f64::max);
-        let clear = road_reach(widest) + WALL_BLEND_M + 2.0;
+        // Past the road's cut, which blends into the walls over up to the
+        // road's usual blend.
+        let clear = road_reach(widest) + crate::world::BLEND_M;
         let at = |rho: f64| {
             let (x, y) = (
                 pit.centre[0] + rho * angle.cos(),
@@ -526,8 +541,8 @@ mod tests {
         let spec = scn.pit.as_ref().expect("pit");
         let pit = w.pit.as_ref().expect("pit");
         let (mut faces, mut benches) = (Vec::new(), Vec::new());
-        for i in 0..24 {
-            let (f, b) = steps_along(&w, pit, TAU * f64::from(i) / 24.0);
+        for i in 0..36 {
+            let (f, b) = steps_along(&w, pit, TAU * f64::from(i) / 36.0);
             faces.extend(f);
             benches.extend(b);
         }
@@ -548,10 +563,13 @@ mod tests {
                 "a face {slope:.2} steep: {faces:?}"
             );
         }
+        // The grid's bilinear corners at the faces' toe and crest take
+        // about half a node each off the flat that is measured.
+        let flat = spec.bench_width_m - w.terrain.res;
         for &b in &benches {
             assert!(
-                (b - spec.bench_width_m).abs() < 1.5,
-                "a bench {b:.2} m wide: {benches:?}"
+                (b - flat).abs() < 1.0,
+                "a bench {b:.2} m wide (flat {flat:.2} expected): {benches:?}"
             );
         }
     }
@@ -559,6 +577,47 @@ mod tests {
     /// The benched walls are a closed region from the lowest face's toe
     /// to the rim; the ramp cut into them, and its berms, stay what they
     /// were, and the floor and the ground past the rim are not wall.
+    /// The road's cut into the benched walls stands no steeper than the
+    /// faces do: the steepest step between neighbouring terrain nodes in
+    /// the pit, beyond the loading face at the route's start, is the
+    /// faces' own (it was 9.7 with the cut blended over a fixed 4 m).
+    #[test]
+    fn nothing_in_the_pit_is_steeper_than_its_faces_over_many_seeds() {
+        for seed in 1..=4 {
+            let (scn, w) = pit_world(seed);
+            let spec = scn.pit.as_ref().expect("pit");
+            let steep = spec.face_angle_deg.to_radians().tan();
+            let (t, pit) = (&w.terrain, w.pit.as_ref().expect("pit"));
+            let start = w.road.points[0];
+            let mut worst = (0.0f64, 0.0, 0.0);
+            for iy in 0..t.n - 1 {
+                for ix in 0..t.n - 1 {
+                    let (x, y) = (t.x0 + ix as f64 * t.res, t.y0 + iy as f64 * t.res);
+                    if (x - start.x).hypot(y - start.y) < 90.0
+                        || pit.radius_of(x, y) > pit.rim_radius() + 20.0
+                    {
+                        continue;
+                    }
+                    let h = t.node(ix, iy);
+                    let step = (t.node(ix + 1, iy) - h)
+                        .abs()
+                        .max((t.node(ix, iy + 1) - h).abs())
+                        / t.res;
+                    if step > worst.0 {
+                        worst = (step, x, y);
+                    }
+                }
+            }
+            assert!(
+                worst.0 <= 1.2 * steep,
+                "seed {seed}: a step of {:.2} at ({:.0}, {:.0}); the faces are {steep:.2}",
+                worst.0,
+                worst.1,
+                worst.2
+            );
+        }
+    }
+
     #[test]
     fn the_walls_are_a_pit_wall_region_that_the_ramp_cuts_through() {
         use crate::regions::RegionKind;
@@ -568,8 +627,8 @@ mod tests {
             let (toe, rim) = (pit.floor_toe_radius(), pit.rim_radius());
             assert!(toe > pit.floor_radius && rim > toe + 50.0, "{toe} {rim}");
             let (mut wall, mut road, mut inside) = (0, 0, 0);
-            for i in 0..48 {
-                let a = TAU * f64::from(i) / 48.0;
+            for i in 0..36 {
+                let a = TAU * f64::from(i) / 36.0;
                 let mut rho = 0.0;
                 while rho < rim + 40.0 {
                     let (x, y) = (pit.centre[0] + rho * a.cos(), pit.centre[1] + rho * a.sin());

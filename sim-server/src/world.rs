@@ -19,7 +19,7 @@ const SHOULDER_M: f64 = 1.0;
 /// Half of a berm's base width (m).
 const BERM_HALF_BASE_M: f64 = 2.5;
 /// Distance over which cut/fill blends into the natural terrain (m).
-const BLEND_M: f64 = 35.0;
+pub const BLEND_M: f64 = 35.0;
 
 /// A world that cannot be generated from its scenario.
 #[derive(Debug, thiserror::Error)]
@@ -953,7 +953,12 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         let (wx, wy) = (gx - p.x, gy - p.y);
         let along = wx * p.heading.cos() + wy * p.heading.sin();
         let across = -wx * p.heading.sin() + wy * p.heading.cos();
-        let blend_m = pit.as_ref().map_or(BLEND_M, |q| q.blend_m(gx, gy, BLEND_M));
+        // In a pit the cut into the benched walls stands no steeper than
+        // their faces.
+        let blend_m = pit.as_ref().map_or(BLEND_M, |q| {
+            q.blend_m(gx, gy, BLEND_M)
+                .max(q.cut_blend_m(natural[c] - road_z).min(BLEND_M))
+        });
         let blend = |h: f64, beyond: f64| {
             let t = smoothstep(beyond / blend_m);
             h * (1.0 - t) + natural[c] * t
