@@ -378,7 +378,26 @@ fn transforms(sim: &Simulation) -> fg::FrameTransforms {
             rotation: m.orientation,
         }
     };
-    let mut list = vec![tf("world", "ego", &sim.ego_pose())];
+    let mut list = Vec::new();
+    // A map in a named CRS, or simulated about a local origin, places
+    // `world` in the map's own coordinates (in f64: a UTM northing needs
+    // more than f32 keeps).
+    if let Some(frame) = crs_frame(&sim.world) {
+        let [x, y] = sim.world.origin_m;
+        list.push(fg::FrameTransform {
+            timestamp: Some(ts),
+            parent_frame_id: frame,
+            child_frame_id: "world".into(),
+            translation: Some(fg::Vector3 { x, y, z: 0.0 }),
+            rotation: Some(fg::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        });
+    }
+    list.push(tf("world", "ego", &sim.ego_pose()));
     for l in &sim.lidars {
         list.push(tf("ego", &l.spec.id, &l.mount));
     }
@@ -387,6 +406,16 @@ fn transforms(sim: &Simulation) -> fg::FrameTransforms {
         list.push(tf("ego", &c.spec.id, &c.mount));
     }
     fg::FrameTransforms { transforms: list }
+}
+
+/// The frame of a map's own coordinates, parent of `world`: `epsg_<code>`
+/// for a map in a named CRS, `map` for one without a code that is
+/// simulated about a local origin; `None` when `world` is the map's frame.
+fn crs_frame(world: &crate::world::World) -> Option<String> {
+    match world.epsg {
+        Some(code) => Some(format!("epsg_{code}")),
+        None => (world.origin_m != [0.0, 0.0]).then(|| "map".to_string()),
+    }
 }
 
 /// A camera's calibration: `plumb_bob` with the camera's distortion (none
@@ -585,7 +614,8 @@ pub fn serve(
     if sim.world.origin_m != [0.0, 0.0] {
         let [x, y] = sim.world.origin_m;
         tracing::info!(
-            "the map is simulated about a local origin: world (0, 0) is ({x:.0}, {y:.0}) in its own coordinates"
+            "the map is simulated about a local origin: world (0, 0) is ({x:.0}, {y:.0}) in its own coordinates (frame {} in sim/tf)",
+            crs_frame(&sim.world).unwrap_or_default()
         );
     }
 
@@ -964,4 +994,51 @@ pub fn serve(
         control_timeouts: stats.timeouts,
         round_trips_us,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+
+    /// `sim/tf` roots `world` in the map's CRS when it has one (exactly,
+    /// in f64), and a camera's calibration carries its distortion.
+    #[test]
+    fn world_is_placed_in_the_maps_crs_and_calibration_carries_the_lens() {
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        let mut camera = Scenario::load("haul-road-full-suite")
+            .expect("builtin")
+            .camera[0]
+            .clone();
+        camera.distortion = [-0.2, 0.05, 0.001, -0.001, 0.0];
+        scn.camera = vec![camera.clone()];
+        let mut sim = Simulation::new(scn, 1).expect("world");
+        let parent_of_world = |sim: &Simulation| {
+            transforms(sim)
+                .transforms
+                .into_iter()
+                .find(|t| t.child_frame_id == "world")
+        };
+        assert!(
+            parent_of_world(&sim).is_none(),
+            "a generated world is the root"
+        );
+        sim.world.origin_m = [499_000.0, 7_000_000.0];
+        sim.world.epsg = Some(32750);
+        let crs = parent_of_world(&sim).expect("the CRS frame");
+        assert_eq!(crs.parent_frame_id, "epsg_32750");
+        let v = crs.translation.expect("translation");
+        assert_eq!((v.x, v.y, v.z), (499_000.0, 7_000_000.0, 0.0));
+        sim.world.epsg = None;
+        assert_eq!(
+            parent_of_world(&sim)
+                .expect("the map frame")
+                .parent_frame_id,
+            "map"
+        );
+        let cal = calibration(&sim.cameras[0], 0);
+        assert_eq!(cal.distortion_model, "plumb_bob");
+        assert_eq!(cal.d, camera.distortion.to_vec());
+        assert_eq!((cal.width, cal.height), (camera.width, camera.height));
+    }
 }
