@@ -1,4 +1,5 @@
-//! Surround cameras: pinhole models and a CPU renderer.
+//! Surround cameras: pinhole models (with lens distortion where a camera
+//! sets it) and a CPU renderer.
 //!
 //! The renderer is a column renderer over the terrain heightfield (the
 //! "voxel space" technique): for each image column it marches the ground
@@ -6,8 +7,8 @@
 //! terrain sample exactly through the pinhole model and fills the column
 //! from the sample's row up to the highest row drawn so far. It is exact
 //! for level cameras (no pitch or roll) and approximate in proportion to
-//! the pitch otherwise. Machines are boxes, rasterised with a depth buffer
-//! after the terrain. On top come shading by slope and material with a sun,
+//! the pitch otherwise. Machines are boxes (a handful per machine, see
+//! `traffic::shape`), rasterised with a depth buffer after the terrain. On top come shading by slope and material with a sun,
 //! the shadows of the terrain and of the machines ([`shadow`]), a sky that
 //! follows the sun ([`sky`]), Koschmieder extinction and airlight for dust
 //! and fog, rain streaks, night with the truck's headlights and sensor
@@ -130,7 +131,7 @@ impl Frame {
     }
 }
 
-/// A pinhole camera on the ego truck.
+/// A camera on the ego truck: pinhole, or with lens distortion.
 #[derive(Clone, Debug)]
 pub struct Camera {
     /// Its configuration.
