@@ -606,32 +606,56 @@ impl Camera {
                 centre.z as f64 - ground,
                 night,
             );
-            for tri in [[0, 1, 2], [0, 2, 3]] {
-                let [a, bb, cc] = tri.map(|k| px[k]);
-                let (x0, x1) = (a[0].min(bb[0]).min(cc[0]), a[0].max(bb[0]).max(cc[0]));
-                let (y0, y1) = (a[1].min(bb[1]).min(cc[1]), a[1].max(bb[1]).max(cc[1]));
-                let area = (bb[0] - a[0]) * (cc[1] - a[1]) - (bb[1] - a[1]) * (cc[0] - a[0]);
-                if area.abs() < 1e-9 {
-                    continue;
-                }
-                for x in (x0.ceil().max(0.0) as i64)..=(x1.floor() as i64).min(w - 1) {
-                    for y in (y0.ceil().max(0.0) as i64)..=(y1.floor() as i64).min(h - 1) {
-                        let (fx, fy) = (x as f32, y as f32);
-                        let w0 = ((bb[0] - fx) * (cc[1] - fy) - (bb[1] - fy) * (cc[0] - fx)) / area;
-                        let w1 = ((cc[0] - fx) * (a[1] - fy) - (cc[1] - fy) * (a[0] - fx)) / area;
-                        let w2 = 1.0 - w0 - w1;
-                        if w0 < -1e-6 || w1 < -1e-6 || w2 < -1e-6 {
-                            continue;
-                        }
-                        let inv_z = w0 * a[2] + w1 * bb[2] + w2 * cc[2];
+            // The face as one convex quad: inside where all four edge
+            // functions are, 1 / z from the face's plane (affine on
+            // screen), both stepped down each pixel column.
+            let area = (px[1][0] - px[0][0]) * (px[2][1] - px[0][1])
+                - (px[1][1] - px[0][1]) * (px[2][0] - px[0][0]);
+            if area.abs() < 1e-9 {
+                continue;
+            }
+            let (d1, d2) = (
+                [0, 1, 2].map(|k| px[1][k] - px[0][k]),
+                [0, 1, 2].map(|k| px[2][k] - px[0][k]),
+            );
+            let dzx = (d1[2] * d2[1] - d2[2] * d1[1]) / area;
+            let dzy = (d1[0] * d2[2] - d2[0] * d1[2]) / area;
+            let z0 = px[0][2] - dzx * px[0][0] - dzy * px[0][1];
+            // Edge k from corner k to k + 1, signed so inside is positive:
+            // e = ex x + ey y + e0.
+            let sign = area.signum();
+            let edges: [[f32; 3]; 4] = std::array::from_fn(|k| {
+                let (a, b) = (px[k], px[(k + 1) % 4]);
+                let (ex, ey) = (-(b[1] - a[1]) * sign, (b[0] - a[0]) * sign);
+                [ex, ey, -(ex * a[0] + ey * a[1])]
+            });
+            let tol = -1e-6 * area.abs();
+            let (x0, x1) = px.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| {
+                (lo.min(p[0]), hi.max(p[0]))
+            });
+            let (y0, y1) = px.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| {
+                (lo.min(p[1]), hi.max(p[1]))
+            });
+            let (ya, yb) = (y0.ceil().max(0.0) as i64, (y1.floor() as i64).min(h - 1));
+            for x in (x0.ceil().max(0.0) as i64)..=(x1.floor() as i64).min(w - 1) {
+                let (fx, fy) = (x as f32, ya as f32);
+                let mut e = edges.map(|[ex, ey, e0]| ex * fx + ey * fy + e0);
+                let mut inv_z = z0 + dzx * fx + dzy * fy;
+                // Column-major, as in `render`.
+                let col = x as usize * h as usize;
+                for y in ya..=yb {
+                    if e.iter().all(|&v| v >= tol) {
                         let z = 1.0 / inv_z;
-                        // Column-major, as in `render`.
-                        let k = x as usize * h as usize + y as usize;
+                        let k = col + y as usize;
                         if z < depth[k] {
                             depth[k] = z;
                             rgb[k] = c;
                         }
                     }
+                    for (v, edge) in e.iter_mut().zip(&edges) {
+                        *v += edge[1];
+                    }
+                    inv_z += dzy;
                 }
             }
         }
