@@ -498,15 +498,7 @@ mod tests {
 
     /// A flat 400 m x 400 m world at z = 0.
     fn flat() -> Terrain {
-        let n = 401;
-        Terrain {
-            n,
-            res: 1.0,
-            x0: -200.0,
-            y0: -200.0,
-            heights: vec![0.0; n * n],
-            surface: vec![Surface::Rock; n * n],
-        }
+        Terrain::flat(200)
     }
 
     fn spec(beams: u32, columns: u32, z: f64) -> LidarSpec {

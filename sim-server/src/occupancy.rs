@@ -549,7 +549,7 @@ pub fn labels(sim: &crate::Simulation, spec: &OccupancySpec) -> OccupancyGrid {
     for a in sim.traffic.agents.iter().filter(|a| Traffic::is_on_road(a)) {
         for p in crate::traffic::machine_parts(a.kind, a.loaded) {
             g.fill_box(&WorldBox {
-                pose: a.pose * Pose::from_translation(Vector::from_array(p.centre)),
+                pose: p.pose_on(a.pose),
                 half: p.half.map(|v| v as f64),
                 class: class_of(a.kind),
             });

@@ -389,12 +389,7 @@ fn transforms(sim: &Simulation) -> fg::FrameTransforms {
             parent_frame_id: frame,
             child_frame_id: "world".into(),
             translation: Some(fg::Vector3 { x, y, z: 0.0 }),
-            rotation: Some(fg::Quaternion {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                w: 1.0,
-            }),
+            rotation: pose_msg(&rapier3d::prelude::Pose::IDENTITY).orientation,
         });
     }
     list.push(tf("world", "ego", &sim.ego_pose()));

@@ -380,7 +380,7 @@ impl Simulation {
                 crate::traffic::machine_parts(a.kind, a.loaded)
                     .into_iter()
                     .map(move |p| DrawBox {
-                        pose: a.pose * Pose::from_translation(Vector::from_array(p.centre)),
+                        pose: p.pose_on(a.pose),
                         half: p.half,
                         // The renderer shades in linear light.
                         color: p.look.color(paint).map(|v| v.powf(2.2)),

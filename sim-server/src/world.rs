@@ -215,6 +215,23 @@ pub enum Surface {
     Berm,
 }
 
+#[cfg(test)]
+impl Terrain {
+    /// A flat rock plain at z = 0 reaching `half_m` either side of the
+    /// origin on a 1 m grid, for tests.
+    pub(crate) fn flat(half_m: usize) -> Terrain {
+        let n = 2 * half_m + 1;
+        Terrain {
+            n,
+            res: 1.0,
+            x0: -(half_m as f64),
+            y0: -(half_m as f64),
+            heights: vec![0.0; n * n],
+            surface: vec![Surface::Rock; n * n],
+        }
+    }
+}
+
 impl Terrain {
     /// Side length (m).
     pub fn size(&self) -> f64 {

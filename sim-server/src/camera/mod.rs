@@ -8,11 +8,12 @@
 //! from the sample's row up to the highest row drawn so far. It is exact
 //! for level cameras (no pitch or roll) and approximate in proportion to
 //! the pitch otherwise. Machines are boxes (a handful per machine, see
-//! `traffic::shape`), rasterised with a depth buffer after the terrain. On top come shading by slope and material with a sun,
-//! the shadows of the terrain and of the machines ([`shadow`]), a sky that
-//! follows the sun ([`sky`]), Koschmieder extinction and airlight for dust
-//! and fog, rain streaks, night with the truck's headlights and sensor
-//! noise, and lens distortion where the camera has it ([`lens`]).
+//! `traffic::shape`), rasterised with a depth buffer after the terrain. On
+//! top come shading by slope and material with a sun, the shadows of the
+//! terrain and of the machines ([`shadow`]), a sky that follows the sun
+//! ([`sky`]), Koschmieder extinction and airlight for dust and fog, rain
+//! streaks, night with the truck's headlights and sensor noise, and lens
+//! distortion where the camera has it ([`lens`]).
 //!
 //! The image frame is the ROS optical frame (x right, y down, z forward);
 //! pixel (i, j) has its centre at (u, v) = (i, j), and `K` uses that
@@ -1470,14 +1471,10 @@ mod tests {
         let light = LightSpec::default();
         let open = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &[], &[]);
         let veiled = ridge_scene(&light, None, 1, 0.0, &dust, &machine, &[], &plume);
-        let px = |f: &Frame, i: usize, r: usize| {
-            let k = (r * 320 + i) * 3;
-            [f.rgb[k], f.rgb[k + 1], f.rgb[k + 2]].map(|v| v as f32)
-        };
         // Just above the horizon, through the plume's middle (a 16 m
         // chord: 2 % of the sky gets through).
         let air = airlight(&dust, false).map(|v| v.powf(1.0 / 2.2) * 255.0);
-        let (a, b) = (px(&open, 160, 80), px(&veiled, 160, 80));
+        let (a, b) = (pixel(&open, 160, 80), pixel(&veiled, 160, 80));
         for c in 0..3 {
             assert!(
                 (b[c] - air[c]).abs() < 10.0,
@@ -1490,10 +1487,10 @@ mod tests {
         );
         // The machine 10 m ahead, in front of the plume, and the left edge
         // of the image, far from it, are the same.
-        assert_eq!(px(&open, 160, 100), px(&veiled, 160, 100));
+        assert_eq!(pixel(&open, 160, 100), pixel(&veiled, 160, 100));
         for r in 0..180 {
             for i in 0..90 {
-                assert_eq!(px(&open, i, r), px(&veiled, i, r), "pixel {i}, {r}");
+                assert_eq!(pixel(&open, i, r), pixel(&veiled, i, r), "pixel {i}, {r}");
             }
         }
     }
@@ -1568,17 +1565,30 @@ mod tests {
         [f.rgb[k], f.rgb[k + 1], f.rgb[k + 2]].map(|v| v as f32)
     }
 
+    /// The pixel of the ridge scenes' camera ([`ridge_camera`]) nearest
+    /// where a world point projects.
+    fn ridge_pixel(p: Vector) -> (usize, usize) {
+        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
+        let [u, v] = ridge_camera().project(&ego, p).expect("ahead");
+        (u.round() as usize, v.round() as usize)
+    }
+
+    /// A sun 30 degrees up in the north.
+    fn northern_sun() -> LightSpec {
+        LightSpec {
+            sun_elevation_deg: 30.0,
+            sun_azimuth_deg: 0.0,
+            variation: 0.0,
+        }
+    }
+
     /// A machine 17 m ahead and 4 m to the left, the sun 30 degrees up in
     /// the north: its shadow falls on the ground south of it, across the
     /// line of sight, and darkens it; the ground beside the shadow is
     /// untouched. The ego's box, not drawn, casts its shadow all the same.
     #[test]
     fn machines_cast_shadows_on_the_ground() {
-        let light = LightSpec {
-            sun_elevation_deg: 30.0,
-            sun_azimuth_deg: 0.0,
-            variation: 0.0,
-        };
+        let light = northern_sun();
         let clear = WeatherSpec::default();
         let machine = [DrawBox {
             pose: Pose::from_translation(Vector::new(20.0, 4.0, 1.5)),
@@ -1588,12 +1598,7 @@ mod tests {
         let open = ridge_scene(&light, None, 1, 0.0, &clear, &[], &[], &[]);
         let drawn = ridge_scene(&light, None, 1, 0.0, &clear, &machine, &[], &[]);
         let unseen = ridge_scene(&light, None, 1, 0.0, &clear, &[], &machine, &[]);
-        let camera = ridge_camera();
-        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
-        let at = |x: f32, y: f32, z: f32| {
-            let [u, v] = camera.project(&ego, Vector::new(x, y, z)).expect("ahead");
-            (u.round() as usize, v.round() as usize)
-        };
+        let at = |x: f32, y: f32, z: f32| ridge_pixel(Vector::new(x, y, z));
         // The shadow reaches 3 / tan(30) = 5.2 m south of the machine's
         // south face (y 3): y 3 to -2.2 under its 3 m length.
         let (si, sr) = at(20.0, 1.0, 0.0);
@@ -1622,11 +1627,7 @@ mod tests {
     /// sun would light are dark.
     #[test]
     fn a_machine_in_anothers_shadow_is_darker() {
-        let light = LightSpec {
-            sun_elevation_deg: 30.0,
-            sun_azimuth_deg: 0.0,
-            variation: 0.0,
-        };
+        let light = northern_sun();
         let clear = WeatherSpec::default();
         let small = DrawBox {
             pose: Pose::from_translation(Vector::new(25.0, 0.0, 1.0)),
@@ -1640,13 +1641,8 @@ mod tests {
         };
         let alone = ridge_scene(&light, None, 1, 0.0, &clear, &[small], &[], &[]);
         let shaded = ridge_scene(&light, None, 1, 0.0, &clear, &[small, tall], &[], &[]);
-        let camera = ridge_camera();
-        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
         // The small box's top face, seen from 3 m up.
-        let [u, v] = camera
-            .project(&ego, Vector::new(24.5, -0.3, 2.0))
-            .expect("ahead");
-        let (i, r) = (u.round() as usize, v.round() as usize);
+        let (i, r) = ridge_pixel(Vector::new(24.5, -0.3, 2.0));
         let (a, b) = (pixel(&alone, i, r), pixel(&shaded, i, r));
         assert!(b[1] < 0.8 * a[1], "in the shadow {b:?} vs in the sun {a:?}");
     }
@@ -1666,12 +1662,9 @@ mod tests {
         let frame = |l: &LightSpec, w: &WeatherSpec| ridge_scene(l, None, 1, 0.0, w, &[], &[], &[]);
         let east = frame(&sun(10.0, 90.0), &clear);
         let north = frame(&sun(10.0, 0.0), &clear);
-        let camera = ridge_camera();
-        let ego = Pose::from_translation(Vector::from_array(RIDGE_EGO));
-        let eye = ego * camera.mount.translation;
+        let eye = Vector::from_array(RIDGE_EGO) + ridge_camera().mount.translation;
         let towards = Vector::from_array(sun(10.0, 90.0).sun_direction().map(|v| v as f32));
-        let [u, v] = camera.project(&ego, eye + towards * 1000.0).expect("ahead");
-        let (i, r) = (u.round() as usize, v.round() as usize);
+        let (i, r) = ridge_pixel(eye + towards * 1000.0);
         assert!(
             pixel(&east, i, r).iter().all(|&c| c > 245.0),
             "{:?}",

@@ -33,13 +33,13 @@ struct Caster {
     half: [f32; 3],
     /// The ground it can shade: min x, min y, max x, max y (world).
     reach: [f32; 4],
+    /// Towards the sun, in the box's frame.
+    sun: Vector,
 }
 
-/// The shadow casters of a frame and the sun they are cast by.
+/// The shadow casters of a frame.
 pub(super) struct Shadows {
     casters: Vec<Caster>,
-    /// The sun's direction in each caster's box frame.
-    sun_in_box: Vec<Vector>,
 }
 
 /// Where a column's line of sight crosses a caster's reach: the march
@@ -62,7 +62,6 @@ impl Shadows {
         let Some(sun) = sun.filter(|s| s.z >= MIN_SUN_Z) else {
             return Shadows {
                 casters: Vec::new(),
-                sun_in_box: Vec::new(),
             };
         };
         // Horizontal run of the shadow per metre of drop, capped.
@@ -86,18 +85,16 @@ impl Shadows {
                         reach[3] = reach[3].max(q[1]).max(p.y);
                     }
                 }
+                let inv = b.pose.inverse();
                 Caster {
-                    inv: b.pose.inverse(),
+                    inv,
                     half: b.half,
                     reach,
+                    sun: inv.rotation * sun,
                 }
             })
             .collect();
-        let sun_in_box = casters.iter().map(|c| c.inv.rotation * sun).collect();
-        Shadows {
-            casters,
-            sun_in_box,
-        }
+        Shadows { casters }
     }
 
     /// Fills `out` with the casters whose reach the horizontal line from
@@ -158,7 +155,7 @@ impl Shadows {
     /// (slabs in its box frame).
     fn blocks(&self, k: usize, p: Vector) -> bool {
         let c = &self.casters[k];
-        let (o, d) = ((c.inv * p).to_array(), self.sun_in_box[k].to_array());
+        let (o, d) = ((c.inv * p).to_array(), c.sun.to_array());
         let (mut lo, mut hi) = (0.0f32, f32::MAX);
         for axis in 0..3 {
             let h = c.half[axis];
@@ -184,15 +181,7 @@ mod tests {
     use super::*;
 
     fn flat() -> Terrain {
-        let n = 101;
-        Terrain {
-            n,
-            res: 1.0,
-            x0: -50.0,
-            y0: -50.0,
-            heights: vec![0.0; n * n],
-            surface: vec![crate::world::Surface::Rock; n * n],
-        }
+        Terrain::flat(50)
     }
 
     /// A 2 m cube standing on flat ground, the sun 45 degrees up in the

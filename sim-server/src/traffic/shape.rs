@@ -24,6 +24,14 @@ pub struct Part {
     pub look: Look,
 }
 
+impl Part {
+    /// The part's pose (its centre) on a machine whose box stands at
+    /// `machine` (world_from_box).
+    pub fn pose_on(&self, machine: Pose) -> Pose {
+        machine * Pose::from_translation(Vector::from_array(self.centre))
+    }
+}
+
 /// The colour class of a part.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Look {
