@@ -225,6 +225,11 @@ pub fn render(
             }
         }
     }
+    // A T-junction's turns, green.
+    for lane in world.lanes.iter().filter(|l| l.turn.is_some()) {
+        let pts: Vec<(f64, f64)> = lane.path.points.iter().map(|p| (p.x, p.y)).collect();
+        c.line(&pts, 0.5, [90, 210, 90]);
+    }
     let route: Vec<(f64, f64)> = world.route().points.iter().map(|p| (p.x, p.y)).collect();
     c.line(&route, 1.0, [240, 200, 40]);
     // The loading and dumping bays' paths: approach and exit cyan, the

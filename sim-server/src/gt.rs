@@ -42,8 +42,9 @@ fn region_color(kind: RegionKind) -> fg::Color {
     }
 }
 
-/// The regions' outlines and the road once per episode: carriageway edges, the lane divider, the
-/// ego's route (its lane's centreline) and the loading and dumping bays' paths.
+/// The regions' outlines and the road once per episode: carriageway edges,
+/// the lane divider, the ego's route (its lane's centreline), the loading
+/// and dumping bays' paths and a T-junction's turns.
 pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
     let road = &sim.world.road;
     let edge = |road: &crate::world::Route, side: f64| {
@@ -121,6 +122,14 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
                         };
                         line(along(&l.path), c)
                     }))
+                    // A T-junction's turns, green.
+                    .chain(
+                        sim.world
+                            .lanes
+                            .iter()
+                            .filter(|l| l.turn.is_some())
+                            .map(|l| line(along(&l.path), color(0.35, 0.8, 0.35))),
+                    )
                     .collect(),
                 texts: vec![],
             },

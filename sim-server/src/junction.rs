@@ -1,12 +1,18 @@
-//! Junctions: a straight crossing road over the route's haul road, the box
-//! where the two carriageways overlap, where every lane enters and leaves
-//! it, and the right-of-way rules of the machines crossing it.
+//! Junctions: a straight crossing road over the route's haul road (a
+//! crossroads), or one arm of it (a T-junction, whose traffic turns), the
+//! box where the two carriageways overlap, where every lane enters and
+//! leaves it, the turns through it, and the right-of-way rules of the
+//! machines crossing it.
 //!
-//! Right of way: the road without priority gives way to the one with it.
-//! Where neither road has priority, a light vehicle gives way to a haul
-//! truck, then an empty truck to a loaded one, then the later arrival to
-//! the earlier one. Lanes of the same road never conflict (traffic goes
-//! straight through). A machine that
+//! Right of way: the road without priority gives way to the one with it,
+//! then a machine turning to one going straight on. Where that does not
+//! decide, a light vehicle gives way to a haul truck, then an empty truck
+//! to a loaded one, then the later arrival to the earlier one. Only
+//! movements that conflict are ranked: two lanes conflict where their
+//! paths through the box come within a machine's width of each other and
+//! they do not arrive by the same lane (machines that arrive one behind the
+//! other keep their order; the lanes of a road, side by side, never
+//! conflict). A machine that
 //! gives way waits at a stop line short of the box until every machine it
 //! gives way to would reach the box only after it has cleared it, with a
 //! margin; and nobody enters a box that a crossing machine has claimed
@@ -24,17 +30,25 @@ pub const STOP_LINE_M: f64 = 3.0;
 /// at this deceleration (m/s^2), or is within a metre of it.
 pub const EGO_CLAIM_DECEL: f64 = 1.0;
 
+/// Two machines whose paths through a box pass closer than this conflict
+/// (m): the widest machine's width and a margin.
+pub const CONFLICT_M: f64 = 8.5;
+
 /// A lane through a junction box.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LaneCrossing {
     /// Index of the lane in `World::lanes`.
     pub lane: usize,
-    /// Which road the lane belongs to: 0 the route's, 1 the crossing road.
+    /// Which road the lane arrives on: 0 the route's, 1 the crossing road.
     pub road: usize,
+    /// It goes straight through (it is no turn).
+    pub straight: bool,
     /// Lane distance where the lane enters the box and leaves it (m).
     pub entry_s: f64,
     /// Lane distance where it leaves the box (m).
     pub exit_s: f64,
+    /// The lanes it conflicts with (bit `i` for lane `i`).
+    pub conflicts: u64,
 }
 
 /// A crossroads.
@@ -66,7 +80,7 @@ impl Junction {
         crate::regions::ring_contains(&self.ring, x, y)
     }
 
-    /// Where lane `lane` (its centreline `path`) crosses the box, if it
+    /// Where a lane (its centreline `path`) crosses the box, if it
     /// does: the first and last lane distance inside it.
     pub fn crossing_of(&self, path: &Route) -> Option<(f64, f64)> {
         let inside: Vec<f64> = path
@@ -82,15 +96,17 @@ impl Junction {
 /// The crossing road of a junction at road point `at`: a straight level
 /// line at `angle` (rad, counter-clockwise from the road's heading) through
 /// it, as wide as the road there and with its speed limit, `arm_m` to each
-/// side, each arm stopped where it would leave `bounds` (min x, min y, max
-/// x, max y) or come within `clearance` of `road` again away from the
-/// crossing. Points every metre, `s` from the end on the right of the
-/// road.
+/// side that `arms` keeps (right, left of the road), each arm stopped where
+/// it would leave `bounds` (min x, min y, max x, max y) or come within
+/// `clearance` of `road` again away from the crossing. Points every metre,
+/// `s` from the end on the right of the road (from `at` for a left arm
+/// alone).
 pub fn crossing_road(
     road: &Route,
     at: &RoutePoint,
     angle: f64,
     arm_m: f64,
+    arms: [bool; 2],
     bounds: [f64; 4],
     clearance: f64,
 ) -> Result<Route, String> {
@@ -120,8 +136,13 @@ pub fn crossing_road(
         }
         len
     };
-    let (back, ahead) = (arm(-1.0), arm(1.0));
-    let shortest = back.min(ahead);
+    let kept = |keep: bool, sign: f64| if keep { arm(sign) } else { 0.0 };
+    let (back, ahead) = (kept(arms[0], -1.0), kept(arms[1], 1.0));
+    let shortest = [(arms[0], back), (arms[1], ahead)]
+        .iter()
+        .filter(|a| a.0)
+        .map(|a| a.1)
+        .fold(f64::INFINITY, f64::min);
     if shortest < 100.0 {
         return Err(format!(
             "the crossing road at s = {:.0} m has an arm of only {shortest:.0} m before the terrain's edge or the road itself (at least 100 m): move junction.s_m or change junction.angle_deg",
@@ -144,6 +165,181 @@ pub fn crossing_road(
         })
         .collect();
     Ok(Route { points })
+}
+
+/// A lane that turns through a junction: it leaves lane `from` at
+/// `from_s` and joins lane `to` at `to_s`, its own end. Between them it is
+/// a circular arc of `radius` tangent to both lanes, with the lanes' own
+/// points before and after it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Turn {
+    /// The lane it leaves (index in `World::lanes`).
+    pub from: usize,
+    /// Where on that lane it starts (m).
+    pub from_s: f64,
+    /// The lane it joins.
+    pub to: usize,
+    /// Where on that lane its end lies (m).
+    pub to_s: f64,
+    /// Its arc's radius (m).
+    pub radius: f64,
+}
+
+/// How far short of the box a turn leaves its lane (m): a machine chooses
+/// its way there, before it could have claimed the box for going straight
+/// on at the road's limit.
+pub const TURN_LEAD_M: f64 = 90.0;
+/// How far past the box a turn joins its lane (m): more than the longest
+/// machine, so that a machine has left the box when it joins.
+pub const TURN_TAIL_M: f64 = 20.0;
+/// Sideways acceleration a machine keeps to on a turn's arc, and the
+/// deceleration it brakes at before it (m/s^2): the turn's speed limits.
+const TURN_LATERAL_ACCEL: f64 = 1.5;
+const TURN_BRAKE: f64 = 0.5;
+
+/// The path of a turn from lane `from` onto lane `to`: along `from` from
+/// [`TURN_LEAD_M`] short of `from_line_s`, a circular arc of `radius`
+/// tangent to the line of `from` at `from_line_s` and to that of `to` at
+/// `to_line_s`, then along `to` to [`TURN_TAIL_M`] past `to_line_s` (or
+/// the arc's end, if that is farther). The arc's speed limit holds the
+/// sideways acceleration to 1.5 m/s^2, and the stretch before it brakes
+/// to that at 0.5 m/s^2. Returns the path, where it starts on `from` and
+/// where it ends on `to`; `None` where the lanes do not turn into each
+/// other at that radius (parallel, or the arc would start before the path
+/// or end past `to`).
+pub fn turn_path(
+    from: &Route,
+    from_line_s: f64,
+    to: &Route,
+    to_line_s: f64,
+    radius: f64,
+) -> Option<(Route, f64, f64)> {
+    // The arc is tangent to each lane at its ends: take each lane's line
+    // where the arc last met it, until that stops moving (the road may
+    // bend gently through the junction).
+    let (mut s_a, mut s_b) = (from_line_s, to_line_s);
+    for _ in 0..30 {
+        let (p, q) = (from.at(s_a), to.at(s_b));
+        let (u, w) = (chord(from, s_a), chord(to, s_b));
+        let cross = u[0] * w[1] - u[1] * w[0];
+        let delta = cross.atan2(u[0] * w[0] + u[1] * w[1]);
+        if delta.abs() < 0.2 || delta.abs() > 2.9 {
+            return None;
+        }
+        // Where the lines meet: p + a u = q + b w.
+        let (dx, dy) = (q.x - p.x, q.y - p.y);
+        let a = (dx * w[1] - dy * w[0]) / cross;
+        let b = (dx * u[1] - dy * u[0]) / cross;
+        let tangent = radius * (delta.abs() / 2.0).tan();
+        let moved = (a - tangent).abs() + (b + tangent).abs();
+        (s_a, s_b) = (s_a + a - tangent, s_b + b + tangent);
+        if !(s_a.is_finite() && s_b.is_finite()) {
+            return None;
+        }
+        if moved < 1e-3 {
+            break;
+        }
+    }
+    let from_s = from_line_s - TURN_LEAD_M;
+    let to_s = to_line_s.max(s_b) + TURN_TAIL_M;
+    if from_s < 0.0 || s_a < from_s + 1.0 || s_b < 0.0 || to_s > to.length() {
+        return None;
+    }
+    let (mut start, end) = (from.at(s_a), to.at(s_b));
+    let (u, w) = (chord(from, s_a), chord(to, s_b));
+    let delta = (u[0] * w[1] - u[1] * w[0]).atan2(u[0] * w[0] + u[1] * w[1]);
+    start.heading = u[1].atan2(u[0]);
+    let sigma = delta.signum();
+    let centre = [
+        start.x - sigma * radius * start.heading.sin(),
+        start.y + sigma * radius * start.heading.cos(),
+    ];
+    let theta = start.heading + delta;
+    let arc_end = [
+        centre[0] + sigma * radius * theta.sin(),
+        centre[1] - sigma * radius * theta.cos(),
+    ];
+    if (arc_end[0] - end.x).hypot(arc_end[1] - end.y) > 0.05 {
+        return None;
+    }
+    let arc_len = radius * delta.abs();
+    let arc_limit = (TURN_LATERAL_ACCEL * radius)
+        .sqrt()
+        .min(start.speed_limit)
+        .min(end.speed_limit);
+    let mut points = Vec::new();
+    let mut d = from_s;
+    while d < s_a {
+        let mut pt = from.at(d);
+        let brake = (arc_limit * arc_limit + 2.0 * TURN_BRAKE * (s_a - d)).sqrt();
+        pt.speed_limit = pt.speed_limit.min(brake);
+        points.push(pt);
+        d += 1.0;
+    }
+    let steps = arc_len.ceil().max(1.0) as usize;
+    for k in 0..=steps {
+        let t = k as f64 / steps as f64;
+        let theta = start.heading + sigma * t * delta.abs();
+        points.push(RoutePoint {
+            x: centre[0] + sigma * radius * theta.sin(),
+            y: centre[1] - sigma * radius * theta.cos(),
+            z: start.z + t * (end.z - start.z),
+            heading: theta,
+            speed_limit: arc_limit,
+            half_width: start.half_width.min(end.half_width),
+            ..start
+        });
+    }
+    let mut d = s_b + 1.0;
+    while d <= to_s + 1e-9 {
+        points.push(to.at(d));
+        d += 1.0;
+    }
+    let path = Route {
+        points: crate::world::resample(&points),
+    };
+    Some((path, from_s, to_s))
+}
+
+/// The direction of `path` at `s`: along the chord from 2 m before to 2 m
+/// after it, which turns smoothly with `s` (a point's own heading is its
+/// segment's).
+fn chord(path: &Route, s: f64) -> [f64; 2] {
+    let (a, b) = (path.at(s - 2.0), path.at(s + 2.0));
+    let len = (b.x - a.x).hypot(b.y - a.y).max(1e-9);
+    [(b.x - a.x) / len, (b.y - a.y) / len]
+}
+
+/// Sets each crossing's conflicts (see the module's doc): `arrives_by[i]`
+/// is the lane by which lane `i`'s machines arrive (the lane a turn
+/// leaves, or `i` itself), `paths[i]` lane `i`'s centreline.
+pub fn set_conflicts(junction: &mut Junction, paths: &[&Route], arrives_by: &[usize]) {
+    let inside = |c: &LaneCrossing| -> Vec<[f64; 2]> {
+        paths[c.lane]
+            .points
+            .iter()
+            .filter(|p| p.s >= c.entry_s - 1e-9 && p.s <= c.exit_s + 1e-9)
+            .map(|p| [p.x, p.y])
+            .collect()
+    };
+    let pts: Vec<Vec<[f64; 2]>> = junction.crossings.iter().map(inside).collect();
+    let crossings = junction.crossings.clone();
+    for (i, c) in junction.crossings.iter_mut().enumerate() {
+        c.conflicts = 0;
+        for (j, o) in crossings.iter().enumerate() {
+            if arrives_by[c.lane] == arrives_by[o.lane] || o.lane >= 64 {
+                continue;
+            }
+            let near = pts[i].iter().any(|a| {
+                pts[j]
+                    .iter()
+                    .any(|b| (a[0] - b[0]).hypot(a[1] - b[1]) < CONFLICT_M)
+            });
+            if near {
+                c.conflicts |= 1 << o.lane;
+            }
+        }
+    }
 }
 
 /// The box where two carriageways overlap: centre `at`, the road's
@@ -186,6 +382,8 @@ pub fn junction_box(
 pub struct Rank {
     /// On the road with priority.
     pub priority_road: bool,
+    /// Going straight on, not turning.
+    pub straight: bool,
     /// A haul truck (heavy), not a light vehicle.
     pub heavy: bool,
     /// Carrying a payload.
@@ -197,8 +395,11 @@ pub struct Rank {
 pub struct Approach {
     /// Agent id (0 for the ego).
     pub id: u32,
-    /// Its road (0 the route's, 1 the crossing).
-    pub road: usize,
+    /// Its lane (index in `World::lanes`).
+    pub lane: usize,
+    /// The lanes its lane conflicts with in the box (bit `i` for lane
+    /// `i`).
+    pub conflicts: u64,
     /// Its rank.
     pub rank: Rank,
     /// From its front to the box (m); negative once its front is in.
@@ -245,9 +446,14 @@ impl Approach {
         )
     }
 
+    /// Whether its path through the box conflicts with `other`'s.
+    pub fn conflicts_with(&self, other: &Approach) -> bool {
+        other.lane < 64 && self.conflicts & (1 << other.lane) != 0
+    }
+
     /// Whether it gives way to `other` (the rules in the module's doc).
     pub fn gives_way_to(&self, other: &Approach) -> bool {
-        if self.road == other.road {
+        if !self.conflicts_with(other) {
             return false;
         }
         other.rank > self.rank
@@ -258,12 +464,12 @@ impl Approach {
 /// Whether `me`, not yet committed, must wait short of the box: the id of
 /// a crossing machine that has claimed the box or is in it, or one it gives
 /// way to that would arrive before `me` had cleared the box with the
-/// margin. `others` may hold `me` and its road's machines: only the other
-/// road's count.
+/// margin. `others` may hold `me` and machines it does not conflict with:
+/// only conflicting ones count.
 pub fn must_wait(me: &Approach, others: &[Approach]) -> Option<u32> {
     others
         .iter()
-        .filter(|o| o.road != me.road && !o.past())
+        .filter(|o| me.conflicts_with(o) && !o.past())
         .find(|o| {
             o.claimed
                 || o.in_box()
@@ -275,11 +481,11 @@ pub fn must_wait(me: &Approach, others: &[Approach]) -> Option<u32> {
 /// Whether `ego`, its front entering the box now, fails to yield: the id
 /// of a crossing machine with the right of way over it that is in the box,
 /// or that would reach the box before the ego had cleared it. `others` may
-/// hold the ego itself: only the other road's machines count.
+/// hold the ego itself: only conflicting machines count.
 pub fn failed_to_yield(ego: &Approach, others: &[Approach]) -> Option<u32> {
     others
         .iter()
-        .filter(|o| o.road != ego.road && !o.past() && o.rank > ego.rank)
+        .filter(|o| ego.conflicts_with(o) && !o.past() && o.rank > ego.rank)
         .find(|o| o.in_box() || o.eta() < ego.clear_time())
         .map(|o| o.id)
 }
@@ -290,14 +496,18 @@ mod tests {
 
     const TRUCK: Rank = Rank {
         priority_road: false,
+        straight: true,
         heavy: true,
         loaded: false,
     };
 
+    /// A machine on road `road`'s lane (lane 0 or 1), which conflicts with
+    /// the other road's.
     fn approach(id: u32, road: usize, rank: Rank, dist: f64, v: f64) -> Approach {
         Approach {
             id,
-            road,
+            lane: road,
+            conflicts: 1 << (1 - road),
             rank,
             dist,
             box_len: 28.0,
@@ -325,6 +535,7 @@ mod tests {
     fn the_rules_rank_priority_road_then_weight_then_load_then_arrival() {
         let light_priority = Rank {
             priority_road: true,
+            straight: true,
             heavy: false,
             loaded: false,
         };
@@ -337,6 +548,14 @@ mod tests {
             ..TRUCK
         };
         assert!(light_priority > loaded, "the priority road comes first");
+        let turning = Rank {
+            straight: false,
+            ..loaded
+        };
+        assert!(
+            light > turning,
+            "going straight on before turning, then weight and load"
+        );
         assert!(TRUCK > light, "a haul truck over a light vehicle");
         assert!(loaded > TRUCK, "loaded over empty");
         let a = approach(1, 0, TRUCK, 50.0, 8.0);

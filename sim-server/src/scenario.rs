@@ -26,6 +26,10 @@ const BUILTIN: &[(&str, &str)] = &[
         "haul-road-junction",
         include_str!("../scenarios/haul-road-junction.toml"),
     ),
+    (
+        "haul-road-t-junction",
+        include_str!("../scenarios/haul-road-t-junction.toml"),
+    ),
     ("haul-cycle", include_str!("../scenarios/haul-cycle.toml")),
     ("open-pit", include_str!("../scenarios/open-pit.toml")),
 ];
@@ -423,12 +427,30 @@ pub enum JunctionPriority {
     None,
 }
 
-/// `[junction]`: a crossroads on a generated road. A straight two-lane haul
-/// road as wide as the route's crosses it on the level, with berms along
-/// both; its traffic drives straight through. Who gives way: the road
-/// without priority to the one with it; at a junction without priority
-/// (`priority = "none"`), light vehicles to haul trucks, then empty trucks
-/// to loaded ones, then the later arrival.
+/// Which arms of a junction's crossing road there are, seen along the
+/// route.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum JunctionArms {
+    /// Both: a crossroads, whose traffic drives straight through.
+    #[default]
+    Both,
+    /// The arm on the route's left only: a T-junction.
+    Left,
+    /// The arm on the route's right only: a T-junction.
+    Right,
+}
+
+/// `[junction]`: a crossroads or a T-junction on a generated road. A
+/// straight two-lane haul road as wide as the route's crosses it on the
+/// level (`arms = "both"`), with berms along both, and its traffic drives
+/// straight through; or one arm of it meets the route's road (`arms =
+/// "left"` or `"right"`), and its traffic turns onto the road either way,
+/// while `turn_share` of the road's traffic turns into it. Who gives way:
+/// the road without priority to the one with it, then a turning machine
+/// to one going straight on; at a junction without priority (`priority =
+/// "none"`), light vehicles to haul trucks, then empty trucks to loaded
+/// ones, then the later arrival.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct JunctionSpec {
@@ -449,6 +471,15 @@ pub struct JunctionSpec {
     /// Speed limit in the junction box (km/h).
     #[serde(default = "default_junction_limit")]
     pub speed_limit_kmh: f64,
+    /// Which arms the crossing road has: `both` (a crossroads), `left` or
+    /// `right` (a T-junction).
+    #[serde(default)]
+    pub arms: JunctionArms,
+    /// At a T-junction, the share of the route road's machines that turn
+    /// into its arm (0 to 1); the arm's own machines turn onto the road,
+    /// half each way.
+    #[serde(default = "default_turn_share")]
+    pub turn_share: f64,
 }
 
 impl JunctionSpec {
@@ -460,8 +491,14 @@ impl JunctionSpec {
             arm_m: default_junction_arm(),
             priority: JunctionPriority::default(),
             speed_limit_kmh: default_junction_limit(),
+            arms: JunctionArms::default(),
+            turn_share: default_turn_share(),
         }
     }
+}
+
+fn default_turn_share() -> f64 {
+    0.3
 }
 
 fn default_junction_angle() -> f64 {
@@ -908,6 +945,19 @@ impl Scenario {
             if !(j.speed_limit_kmh.is_finite() && j.speed_limit_kmh > 0.0) {
                 return Err(bad("junction.speed_limit_kmh", "must be a positive number"));
             }
+            if !(j.turn_share.is_finite() && (0.0..=1.0).contains(&j.turn_share)) {
+                return Err(bad("junction.turn_share", "must be between 0 and 1"));
+            }
+            if j.arms != JunctionArms::Both
+                && self.loading_area.is_some()
+                && self.dumping_area.is_some()
+            {
+                return Err(bad(
+                    "junction.arms",
+                    "a T-junction's turning traffic does not take part in the load-haul-dump \
+                     cycle yet: with both a loading_area and a dumping_area, use arms = \"both\"",
+                ));
+            }
         } else if t.crossing_per_km > 0.0 {
             return Err(bad(
                 "traffic.crossing_per_km",
@@ -1344,6 +1394,11 @@ mod tests {
                 "junction.speed_limit_kmh",
             ),
             ("s_m = 250.0\npriority = \"left\"", "priority"),
+            ("s_m = 250.0\narms = \"up\"", "arms"),
+            (
+                "s_m = 250.0\narms = \"left\"\nturn_share = 1.5",
+                "junction.turn_share",
+            ),
         ] {
             let text = format!("{head}\n[junction]\n{junction}\n");
             let e = Scenario::parse(&text, "t.toml")

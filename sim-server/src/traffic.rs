@@ -31,6 +31,7 @@ use rapier3d::prelude::*;
 mod cycle;
 mod pass;
 pub mod shape;
+mod turn;
 
 pub use cycle::{BayStage, InBay};
 pub use pass::{LATERAL_SPEED, PASS_CLEARANCE_M, Pass, PassPhase};
@@ -354,6 +355,8 @@ pub struct Traffic {
     /// Per lane, which side of it the road's centre line is (+1 left, -1
     /// right, 0 where nobody passes).
     sides: Vec<f64>,
+    /// A T-junction's turns.
+    turns: turn::Turns,
 }
 
 /// A face shovel's load cycle (s): it swings from the face to a truck
@@ -482,8 +485,10 @@ impl Traffic {
         let mut agents = Vec::new();
         let t = &scn.traffic;
         let ego_len = crate::vehicle::TruckSpec::default().length_m as f64;
+        let turns = turn::Turns::new(world, scn.junction.as_ref().map_or(0.0, |j| j.turn_share));
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             let per_km = match (lane.road, lane_ix) {
+                _ if lane.turn.is_some() => 0.0,
                 (0, 0) => t.same_direction_per_km,
                 (0, _) => t.oncoming_per_km,
                 _ => t.crossing_per_km,
@@ -493,8 +498,9 @@ impl Traffic {
             }
             let len = lane.path.length();
             let mean_gap = 1000.0 / per_km;
-            // Where bays turn off and join, machines start between them.
-            let (lo, hi) = cycle::lane_span(world, lane_ix, len);
+            // Where bays turn off and join, machines start between them;
+            // on a T-junction's arm, short of its turns.
+            let (lo, hi) = turns.spawn_span(world, lane_ix, cycle::lane_span(world, lane_ix, len));
             // Same-direction traffic starts ahead of the ego. On a crossing
             // road, the first machine of one lane is timed to reach the
             // junction when the ego would at its limit: the ego meets the
@@ -641,6 +647,7 @@ impl Traffic {
             bay_lanes: Vec::new(),
             overtaking: t.overtaking,
             sides: Traffic::pass_sides(world),
+            turns,
         };
         traffic.swings = swings;
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
@@ -715,6 +722,15 @@ impl Traffic {
         let ego_lanes = self.ego_in_lanes(world, ego);
         let obstacles = std::mem::take(&mut self.lane_obstacles);
         let approaches = self.approaches(world, ego);
+        let turn_blockers = self.turns.blockers(world, &self.agents);
+        // Machines being passed (they keep to their lane), and those that
+        // took a turn this step (they have moved).
+        let passed: Vec<u32> = self
+            .agents
+            .iter()
+            .filter_map(|a| a.pass.map(|p| p.passing))
+            .collect();
+        let mut turned = vec![false; self.agents.len()];
         let mut bay_free: Vec<bool> = world
             .bays
             .iter()
@@ -724,7 +740,7 @@ impl Traffic {
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             // Agents of this lane, front first.
             let mut order: Vec<usize> = (0..self.agents.len())
-                .filter(|&i| self.agents[i].lane == Some(lane_ix))
+                .filter(|&i| self.agents[i].lane == Some(lane_ix) && !turned[i])
                 .collect();
             order.sort_by(|&a, &b| {
                 let (x, y) = (&self.agents[a], &self.agents[b]);
@@ -739,8 +755,10 @@ impl Traffic {
                 .iter()
                 .map(|&(s, l)| (s - l / 2.0, 0.0))
                 .collect();
-            // Trucks turning off into a bay or joining from one.
+            // Trucks turning off into a bay or joining from one, and
+            // machines on lanes that lie on this one (a T-junction's turns).
             blockers.extend(self.bay_blockers(lane_ix));
+            blockers.extend_from_slice(&turn_blockers[lane_ix]);
             if let Some(e) = ego_lanes[lane_ix] {
                 blockers.push((e.s - ego.length_m / 2.0, e.speed));
                 // Yield at a single-lane stretch the ego is driving through:
@@ -874,6 +892,7 @@ impl Traffic {
                     let d = world.bays[b].branch_s - agent.s;
                     acc = acc.min(cycle::stop_accel(agent.v, d, spec.decel));
                 }
+                let being_passed = passed.contains(&self.agents[i].id);
                 let a = &mut self.agents[i];
                 let (v_new, ds) = cycle::advance(a.v, acc, dt);
                 a.s += ds;
@@ -923,11 +942,35 @@ impl Traffic {
                     front_ix = None;
                     continue;
                 }
-                if a.s + spec.length_m / 2.0 >= len {
-                    // Leave the road; re-enter at the start when clear.
+                // At a turn's end a machine joins the lane it leads to;
+                // where turns leave its lane, it may take one.
+                let s_here = a.s;
+                let mut on = lane_ix;
+                if let Some((next, s)) = self.turns.next(
+                    world,
+                    lane_ix,
+                    (s_here - ds, s_here),
+                    spec.length_m,
+                    being_passed,
+                    &mut self.rng,
+                ) {
+                    if lane.turn.is_none() {
+                        // It claims the box again for the turn.
+                        a.claim = None;
+                    }
+                    a.lane = Some(next);
+                    a.s = s;
+                    turned[i] = true;
+                    on = next;
+                }
+                if on == lane_ix && a.s + spec.length_m / 2.0 >= len {
+                    // Leave the road; re-enter at the start when clear (a
+                    // T-junction's arm: leave by one lane, come back by the
+                    // other).
                     a.activity = Activity::Waiting;
                     a.claim = None;
                     a.pass = None;
+                    a.lane = Some(self.turns.reenter[lane_ix]);
                     if lane.road != 0 {
                         let draw: f64 = self.rng.random_range(1e-6..1.0);
                         self.hold_until
@@ -938,18 +981,18 @@ impl Traffic {
                     sync_body(physics, a, ego, false);
                     continue;
                 }
-                let mut p = lane.path.at(a.s);
+                let mut p = world.lanes[on].path.at(a.s);
                 if let Some(pass) = a.pass {
                     [p.x, p.y] = p.beside(self.sides[lane_ix] * pass.lateral);
                 }
                 let (dx, dy) = (p.x - ego.x, p.y - ego.y);
                 let near = dx * dx + dy * dy < PHYSICS_RADIUS_M * PHYSICS_RADIUS_M;
                 if near || all_poses || physics.bodies[a.body].is_enabled() {
-                    a.pose = body_pose(&p, grade_at(&self.grades[lane_ix], a.s), &spec);
+                    a.pose = body_pose(&p, grade_at(&self.grades[on], a.s), &spec);
                     sync_body(physics, a, ego, false);
                 }
                 if !a.pass.is_some_and(|p| p.beside()) {
-                    front = Some((a.s - spec.length_m / 2.0, a.v));
+                    front = Some((s_here - spec.length_m / 2.0, a.v));
                     front_ix = Some(i);
                     if self.overtaking {
                         ahead.push(i);
@@ -988,9 +1031,11 @@ impl Traffic {
                         let spec = a.spec();
                         let ap = Approach {
                             id: a.id,
-                            road: c.road,
+                            lane: l,
+                            conflicts: c.conflicts,
                             rank: Rank {
                                 priority_road: junction.priority_road == Some(c.road),
+                                straight: c.straight,
                                 heavy: a.kind == MachineKind::HaulTruck,
                                 loaded: a.loaded,
                             },
@@ -1012,9 +1057,11 @@ impl Traffic {
                 if let Some(c) = junction.crossings.iter().find(|c| c.lane == 0) {
                     let mut ap = Approach {
                         id: 0,
-                        road: 0,
+                        lane: 0,
+                        conflicts: c.conflicts,
                         rank: Rank {
                             priority_road: junction.priority_road == Some(0),
+                            straight: true,
                             heavy: true,
                             loaded: ego.loaded,
                         },
@@ -1221,7 +1268,7 @@ fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad) -> Option<f64> {
 /// dump (loaded) and the reverse lane returns.
 fn lane_loaded(lane: &Lane, cycle: bool) -> bool {
     if lane.road != 0 {
-        return lane.id == "crossing-a";
+        return lane.id == "crossing-a" || lane.id == "stem-in";
     }
     if cycle {
         return lane.id == "forward";
@@ -1552,12 +1599,22 @@ mod tests {
     }
 
     fn junction_scenario(priority: crate::scenario::JunctionPriority) -> Scenario {
-        let mut scn = Scenario::load("haul-road-junction").expect("builtin");
+        dense_junction("haul-road-junction", priority, [2.0, 2.0, 3.0])
+    }
+
+    /// Built-in scenario `base` without LiDARs, with junction `priority`
+    /// and machines per km `[same direction, oncoming, crossing]`.
+    fn dense_junction(
+        base: &str,
+        priority: crate::scenario::JunctionPriority,
+        per_km: [f64; 3],
+    ) -> Scenario {
+        let mut scn = Scenario::load(base).expect("builtin");
         scn.lidar.clear();
         scn.traffic = TrafficSpec {
-            same_direction_per_km: 2.0,
-            oncoming_per_km: 2.0,
-            crossing_per_km: 3.0,
+            same_direction_per_km: per_km[0],
+            oncoming_per_km: per_km[1],
+            crossing_per_km: per_km[2],
             light_vehicle_share: 0.3,
             ..TrafficSpec::default()
         };
@@ -1572,10 +1629,86 @@ mod tests {
         let mut out = [Vec::new(), Vec::new()];
         for a in &sim.traffic.approaches(&sim.world, ego)[0] {
             if a.id != 0 && a.in_box() {
-                out[a.road].push(a.id);
+                out[sim.world.lanes[a.lane].road].push(a.id);
             }
         }
         out
+    }
+
+    #[test]
+    fn t_junction_traffic_turns_every_way_gives_way_and_never_touches() {
+        use crate::scenario::{JunctionArms, JunctionPriority, TrafficSide};
+        for (side, arms, priority) in [
+            (
+                TrafficSide::Right,
+                JunctionArms::Right,
+                JunctionPriority::HaulRoad,
+            ),
+            (
+                TrafficSide::Left,
+                JunctionArms::Right,
+                JunctionPriority::None,
+            ),
+        ] {
+            let ctx = format!("{side:?} {arms:?} {priority:?}");
+            let mut scn = dense_junction("haul-road-t-junction", priority, [3.0, 3.0, 4.0]);
+            scn.road.traffic_side = side;
+            if let Some(j) = scn.junction.as_mut() {
+                (j.arms, j.turn_share) = (arms, 0.4);
+            }
+            let mut sim = Simulation::new(scn, 2).expect("world");
+            let ego = far_ego();
+            let lanes: Vec<&str> = sim.world.lanes.iter().map(|l| l.id).collect();
+            let mut taken = vec![0usize; lanes.len()];
+            let mut was: Vec<Option<usize>> = sim.traffic.agents.iter().map(|a| a.lane).collect();
+            for step in 0..(500.0 / 0.02) as usize {
+                sim.traffic
+                    .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+                for (a, w) in sim.traffic.agents.iter().zip(was.iter_mut()) {
+                    if a.lane != *w {
+                        if let Some(l) = a.lane
+                            && sim.world.lanes[l].turn.is_some()
+                        {
+                            taken[l] += 1;
+                        }
+                        *w = a.lane;
+                    }
+                }
+                if step % 5 == 0 {
+                    // Never two machines in the box on paths that conflict.
+                    let aps = &sim.traffic.approaches(&sim.world, &ego)[0];
+                    for a in aps.iter().filter(|a| a.in_box()) {
+                        for b in aps.iter().filter(|b| b.in_box() && b.id != a.id) {
+                            assert!(
+                                !a.conflicts_with(b),
+                                "{ctx} step {step}: {} on {} and {} on {} in the box",
+                                a.id,
+                                lanes[a.lane],
+                                b.id,
+                                lanes[b.lane]
+                            );
+                        }
+                    }
+                }
+                if step % 25 == 0 {
+                    assert_none_touch(&sim.traffic.agents, step as f64 * 0.02, |a| {
+                        format!("{ctx}: {} on {}", a.id, Traffic::place(&sim.world, a))
+                    });
+                }
+            }
+            // Every turn is taken, again and again: nothing deadlocks.
+            for (l, id) in lanes
+                .iter()
+                .enumerate()
+                .filter(|(l, _)| sim.world.lanes[*l].turn.is_some())
+            {
+                assert!(
+                    taken[l] >= 3,
+                    "{ctx}: {id} taken {} times ({taken:?})",
+                    taken[l]
+                );
+            }
+        }
     }
 
     #[test]

@@ -279,19 +279,25 @@ pub enum LaneDirection {
 
 /// One lane of a haul road: its centreline (uniformly resampled, `s` from
 /// the lane's own start), width and direction. A lane is a node of the lane
-/// graph: every road has two, and lanes of different roads meet in the
-/// junctions' boxes (traffic goes straight through them).
+/// graph: every road has two, lanes of different roads meet in the
+/// junctions' boxes (traffic goes straight through a crossroads), and at a
+/// T-junction turns link the arm's lanes with the road's.
 #[derive(Clone, Debug)]
 pub struct Lane {
     /// `forward` or `reverse` on the route's road; `crossing-a` or
-    /// `crossing-b` on a junction's crossing road.
+    /// `crossing-b` on a crossroads' crossing road; `stem-in` and
+    /// `stem-out` on a T-junction's arm, and its turns `turn-stem-forward`,
+    /// `turn-stem-reverse`, `turn-forward-stem` and `turn-reverse-stem`.
     pub id: &'static str,
-    /// The road it is on: 0 the route's, 1 a junction's crossing road.
+    /// The road it is on (a turn: the one it leaves): 0 the route's, 1 a
+    /// junction's crossing road.
     pub road: usize,
     /// Direction relative to its road.
     pub direction: LaneDirection,
     /// Lane centreline; `half_width` is half the lane width.
     pub path: Route,
+    /// Where it leaves one lane and joins another, for a turn.
+    pub turn: Option<crate::junction::Turn>,
 }
 
 impl Lane {
@@ -443,6 +449,7 @@ pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
             path: Route {
                 points: resample(&fwd),
             },
+            turn: None,
         },
         Lane {
             id: "reverse",
@@ -451,6 +458,7 @@ pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
             path: Route {
                 points: resample(&rev),
             },
+            turn: None,
         },
     ]
 }
@@ -1091,12 +1099,18 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     )
     .map_err(err)?;
     // The route's berms stop where the crossing road's flat passes, on
-    // each side (at an angle, the two sides' gaps are shifted along).
+    // each side it has an arm (at an angle, the two sides' gaps are
+    // shifted along).
     let junction_at = scn.junction.as_ref().map(|j| route.at(j.s_m));
     let mut berm_gaps: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
-    if let (Some(x), Some(at)) = (&crossing, &junction_at) {
+    if let (Some(x), Some(at), Some(j)) = (&crossing, &junction_at, &scn.junction) {
         let theta = x.points[0].heading - at.heading;
-        for (side, sign) in [(0, 1.0), (1, -1.0)] {
+        let sides: &[(usize, f64)] = match j.arms {
+            crate::scenario::JunctionArms::Both => &[(0, 1.0), (1, -1.0)],
+            crate::scenario::JunctionArms::Left => &[(0, 1.0)],
+            crate::scenario::JunctionArms::Right => &[(1, -1.0)],
+        };
+        for &(side, sign) in sides {
             let (lo, hi) = berm_gap(
                 sign,
                 at.half_width + SHOULDER_M,
@@ -1247,7 +1261,17 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     if let (Some(x), Some((ring, half, at)), Some(j)) = (crossing, junction_box, &scn.junction) {
         let [mut a, mut b] = lanes_of(&x, road.traffic_side);
         (a.id, a.road, b.id, b.road) = ("crossing-a", 1, "crossing-b", 1);
-        lanes.extend([a, b]);
+        let tee = j.arms != crate::scenario::JunctionArms::Both;
+        if tee {
+            let flat = |x: f64, y: f64| {
+                let r = road_line.project(x, y, None);
+                r.lateral.abs() <= road_line.points[r.index].half_width + SHOULDER_M
+            };
+            let stem = tee_lanes(&ring, [a, b], &lanes, &x, &flat).map_err(err)?;
+            lanes.extend(stem);
+        } else {
+            lanes.extend([a, b]);
+        }
         let mut junction = crate::junction::Junction {
             id: "junction-1".into(),
             centre: [at.x, at.y, at.z],
@@ -1270,11 +1294,18 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
                 Some(crate::junction::LaneCrossing {
                     lane: i,
                     road: l.road,
+                    straight: l.turn.is_none(),
                     entry_s,
                     exit_s,
+                    conflicts: 0,
                 })
             })
             .collect();
+        let paths: Vec<&Route> = lanes.iter().map(|l| &l.path).collect();
+        let arrives_by: Vec<usize> = (0..lanes.len())
+            .map(|i| lanes[i].turn.map_or(i, |t| t.from))
+            .collect();
+        crate::junction::set_conflicts(&mut junction, &paths, &arrives_by);
         junctions.push(junction);
     }
     let mut world = World {
@@ -1657,14 +1688,188 @@ fn crossing_of(
         ));
     }
     let clearance = at.half_width + 2.0 * (SHOULDER_M + 2.0 * BERM_HALF_BASE_M) + 20.0;
+    let arms = match spec.arms {
+        crate::scenario::JunctionArms::Both => [true, true],
+        crate::scenario::JunctionArms::Left => [false, true],
+        crate::scenario::JunctionArms::Right => [true, false],
+    };
     crate::junction::crossing_road(
         road,
         &at,
         spec.angle_deg.to_radians(),
         spec.arm_m,
+        arms,
         bounds,
         clearance,
     )
+}
+
+/// Radii a T-junction's turns try, widest first (m); the last is the
+/// tightest a haul truck turns with a margin (`bay::MIN_RADIUS_M`).
+const TURN_RADII_M: [f64; 6] = [30.0, 26.0, 22.0, 19.0, 16.0, crate::bay::MIN_RADIUS_M];
+
+/// The lanes of a T-junction's arm and its turns, to go after the route
+/// road's `road_lanes` (`forward`, `reverse`): `stem-in` (towards the road)
+/// and `stem-out`, both stopped at the box (`ring`), then the turns from
+/// `stem-in` onto each road lane and from each road lane into `stem-out`.
+/// Each turn takes the widest radius in [`TURN_RADII_M`] at which a haul
+/// truck on it keeps its wheels on flat ground: on the arm's flat
+/// (around its centreline `stem`) or the road's (`on_road_flat`).
+fn tee_lanes(
+    ring: &[[f64; 2]],
+    crossing_lanes: [Lane; 2],
+    road_lanes: &[Lane],
+    stem: &Route,
+    on_road_flat: &dyn Fn(f64, f64) -> bool,
+) -> Result<Vec<Lane>, String> {
+    let inside = |p: &RoutePoint| crate::regions::ring_contains(ring, p.x, p.y);
+    let centre = stem
+        .points
+        .iter()
+        .fold([0.0, 0.0], |c, p| if inside(p) { [p.x, p.y] } else { c });
+    let towards = |l: &Lane| {
+        let (a, b) = (l.path.points[0], l.path.points[l.path.points.len() - 1]);
+        (b.x - centre[0]).hypot(b.y - centre[1]) < (a.x - centre[0]).hypot(a.y - centre[1])
+    };
+    let [a, b] = crossing_lanes;
+    let (mut stem_in, mut stem_out) = if towards(&a) { (a, b) } else { (b, a) };
+    // The arm's lanes stop where they enter the box, and start where they
+    // leave it.
+    let keep = |path: &Route, before_box: bool| -> Route {
+        let pts: Vec<RoutePoint> = if before_box {
+            path.points
+                .iter()
+                .take_while(|p| !inside(p))
+                .copied()
+                .collect()
+        } else {
+            let mut v: Vec<RoutePoint> = path
+                .points
+                .iter()
+                .rev()
+                .take_while(|p| !inside(p))
+                .copied()
+                .collect();
+            v.reverse();
+            v
+        };
+        Route {
+            points: resample(&pts),
+        }
+    };
+    stem_in.path = keep(&stem_in.path, true);
+    stem_out.path = keep(&stem_out.path, false);
+    (stem_in.id, stem_out.id) = ("stem-in", "stem-out");
+    let (ax, ay) = (stem.points[0].x, stem.points[0].y);
+    let end = stem.points[stem.points.len() - 1];
+    let len = stem.length().max(1e-9);
+    let (ux, uy) = ((end.x - ax) / len, (end.y - ay) / len);
+    let stem_flat = stem.points[0].half_width + SHOULDER_M;
+    let on_flat = |x: f64, y: f64| {
+        let t = ((x - ax) * ux + (y - ay) * uy).clamp(0.0, len);
+        (x - ax - t * ux).hypot(y - ay - t * uy) <= stem_flat || on_road_flat(x, y)
+    };
+    let truck = crate::traffic::MachineKind::HaulTruck.spec();
+    let (hl, hw) = (truck.length_m / 2.0, truck.width_m / 2.0 + 0.3);
+    let fits = |path: &Route| {
+        path.points.iter().all(|p| {
+            let (c, s) = (p.heading.cos(), p.heading.sin());
+            [
+                (hl, hw),
+                (hl, -hw),
+                (-hl, hw),
+                (-hl, -hw),
+                (0.0, hw),
+                (0.0, -hw),
+            ]
+            .iter()
+            .all(|&(f, l)| on_flat(p.x + f * c - l * s, p.y + f * s + l * c))
+        })
+    };
+    let box_s = |path: &Route| {
+        let s: Vec<f64> = path
+            .points
+            .iter()
+            .filter(|p| inside(p))
+            .map(|p| p.s)
+            .collect();
+        (
+            s.first().copied().unwrap_or(0.0),
+            s.last().copied().unwrap_or(0.0),
+        )
+    };
+    let n = road_lanes.len();
+    let (fwd, rev) = (&road_lanes[0], &road_lanes[1]);
+    let (fwd_box, rev_box) = (box_s(&fwd.path), box_s(&rev.path));
+    // (id, from lane index, from, its line's s, to lane index, to, its s)
+    let turns: [(&'static str, usize, &Lane, f64, usize, &Lane, f64); 4] = [
+        (
+            "turn-stem-forward",
+            n,
+            &stem_in,
+            stem_in.path.length(),
+            0,
+            fwd,
+            fwd_box.1,
+        ),
+        (
+            "turn-stem-reverse",
+            n,
+            &stem_in,
+            stem_in.path.length(),
+            1,
+            rev,
+            rev_box.1,
+        ),
+        (
+            "turn-forward-stem",
+            0,
+            fwd,
+            fwd_box.0,
+            n + 1,
+            &stem_out,
+            0.0,
+        ),
+        (
+            "turn-reverse-stem",
+            1,
+            rev,
+            rev_box.0,
+            n + 1,
+            &stem_out,
+            0.0,
+        ),
+    ];
+    let mut out = Vec::new();
+    for (id, from_ix, from, from_line, to_ix, to, to_line) in turns {
+        let built = TURN_RADII_M.iter().find_map(|&r| {
+            let (path, from_s, to_s) =
+                crate::junction::turn_path(&from.path, from_line, &to.path, to_line, r)?;
+            fits(&path).then_some((path, from_s, to_s, r))
+        });
+        let Some((path, from_s, to_s, radius)) = built else {
+            return Err(format!(
+                "junction.arms: the T-junction's {id} does not fit a haul truck turning on {} m or more on the roads' flat ground: widen road.half_width_m or change junction.angle_deg",
+                crate::bay::MIN_RADIUS_M
+            ));
+        };
+        out.push(Lane {
+            id,
+            road: from.road,
+            direction: from.direction,
+            path,
+            turn: Some(crate::junction::Turn {
+                from: from_ix,
+                from_s,
+                to: to_ix,
+                to_s,
+                radius,
+            }),
+        });
+    }
+    let mut lanes = vec![stem_in, stem_out];
+    lanes.extend(out);
+    Ok(lanes)
 }
 
 /// Where a road's berm on side `sign` (+1 left, -1 right; it stands from
@@ -2385,6 +2590,206 @@ mod tests {
         ramp.road.max_grade = 0.08;
         let e = generate(&ramp, 1).expect_err("on the ramp");
         assert!(e.to_string().contains("junction.s_m"), "{e}");
+    }
+
+    #[test]
+    fn a_t_junction_has_one_arm_and_turns_a_truck_can_take_on_the_flat() {
+        use crate::scenario::JunctionArms;
+        let mut scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        for side in [TrafficSide::Right, TrafficSide::Left] {
+            for arms in [JunctionArms::Right, JunctionArms::Left] {
+                scn.road.traffic_side = side;
+                scn.junction.as_mut().expect("junction").arms = arms;
+                for seed in 0..4 {
+                    let w = generate(&scn, seed).expect("world");
+                    let ctx = format!("{side:?} {arms:?} seed {seed}");
+                    let ids: Vec<&str> = w.lanes.iter().map(|l| l.id).collect();
+                    assert_eq!(
+                        ids,
+                        [
+                            "forward",
+                            "reverse",
+                            "stem-in",
+                            "stem-out",
+                            "turn-stem-forward",
+                            "turn-stem-reverse",
+                            "turn-forward-stem",
+                            "turn-reverse-stem"
+                        ],
+                        "{ctx}"
+                    );
+                    let j = &w.junctions[0];
+                    let at = w.road.at(w.road.project(j.centre[0], j.centre[1], None).s);
+                    let left = [-at.heading.sin(), at.heading.cos()];
+                    let sign = if arms == JunctionArms::Left {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    // The arm runs off on its side only.
+                    let end = j.crossing.points[j.crossing.points.len() - 1];
+                    let far = if sign > 0.0 {
+                        end
+                    } else {
+                        j.crossing.points[0]
+                    };
+                    let lateral = (far.x - at.x) * left[0] + (far.y - at.y) * left[1];
+                    assert!(
+                        lateral * sign > 100.0,
+                        "{ctx}: the arm ends at {lateral:.0} m"
+                    );
+                    let point = |d: f64| [at.x + d * left[0], at.y + d * left[1]];
+                    let berm = 14.0 + SHOULDER_M + BERM_HALF_BASE_M;
+                    let [bx, by] = point(-sign * berm);
+                    assert_eq!(
+                        w.regions.at(bx, by).map(|r| r.kind),
+                        Some(RegionKind::Berm),
+                        "{ctx}: the road's berm stands across from the arm"
+                    );
+                    let crest = (0..=12)
+                        .map(|k| {
+                            let [x, y] = point(-sign * (15.0 + 0.5 * f64::from(k)));
+                            w.terrain.height_at(x, y)
+                        })
+                        .fold(f64::MIN, f64::max);
+                    assert!(crest > j.centre[2] + 1.2, "{ctx}: the berm's crest {crest}");
+                    let [ox, oy] = point(sign * berm);
+                    assert!(
+                        w.regions.at(ox, oy).is_some_and(|r| r.kind.traversable()),
+                        "{ctx}: open into the arm"
+                    );
+                    let [fx, fy] = point(-sign * 60.0);
+                    assert_ne!(w.terrain.surface_at(fx, fy), Surface::Road, "{ctx}");
+                    // The arm's lanes stop at the box; every turn passes
+                    // through it, the road's lanes too.
+                    let crossing_lanes: Vec<usize> = j.crossings.iter().map(|c| c.lane).collect();
+                    assert_eq!(crossing_lanes, [0, 1, 4, 5, 6, 7], "{ctx}");
+                    for l in &w.lanes[2..4] {
+                        assert!(l.path.length() > 80.0, "{ctx} {}", l.id);
+                    }
+                    for (i, l) in w.lanes.iter().enumerate().skip(4) {
+                        let t = l.turn.expect("a turn");
+                        let ctx = format!("{ctx} {}", l.id);
+                        let (a, b) = (l.path.points[0], l.path.points[l.path.points.len() - 1]);
+                        let (from, to) = (
+                            w.lanes[t.from].path.at(t.from_s),
+                            w.lanes[t.to].path.at(t.to_s),
+                        );
+                        assert!(
+                            (a.x - from.x).hypot(a.y - from.y) < 0.2,
+                            "{ctx}: leaves its lane"
+                        );
+                        assert!(
+                            (b.x - to.x).hypot(b.y - to.y) < 0.2,
+                            "{ctx}: joins its lane"
+                        );
+                        assert!((a.heading - from.heading).sin().abs() < 0.02, "{ctx}");
+                        assert!((b.heading - to.heading).sin().abs() < 0.02, "{ctx}");
+                        assert!(t.radius >= crate::bay::MIN_RADIUS_M, "{ctx}");
+                        // No tighter than its radius: the circle through
+                        // points 3 m either side.
+                        let pts = &l.path.points;
+                        for k in 3..pts.len() - 3 {
+                            let (p, q, r) = (pts[k - 3], pts[k], pts[k + 3]);
+                            let (ab, bc, ca) = (
+                                (q.x - p.x).hypot(q.y - p.y),
+                                (r.x - q.x).hypot(r.y - q.y),
+                                (p.x - r.x).hypot(p.y - r.y),
+                            );
+                            let area2 =
+                                ((q.x - p.x) * (r.y - p.y) - (q.y - p.y) * (r.x - p.x)).abs();
+                            if area2 > 1e-6 {
+                                let radius = ab * bc * ca / (2.0 * area2);
+                                assert!(radius > t.radius - 0.5, "{ctx} s={}: {radius:.1} m", q.s);
+                            }
+                            // Level, on the road's surface, slow on the arc.
+                            assert_eq!(
+                                w.terrain.surface_at(q.x, q.y),
+                                Surface::Road,
+                                "{ctx} s={}",
+                                q.s
+                            );
+                            let z = w.terrain.height_at(q.x, q.y);
+                            assert!((z - j.centre[2]).abs() < 0.05, "{ctx} s={}: {z}", q.s);
+                            assert!(
+                                q.speed_limit
+                                    <= (1.5 * t.radius).sqrt() + 1.5f64.sqrt() * 9.0 + 1e-9,
+                                "{ctx}"
+                            );
+                        }
+                        let slowest = pts
+                            .iter()
+                            .map(|p| p.speed_limit)
+                            .fold(f64::INFINITY, f64::min);
+                        assert!(
+                            (slowest - (1.5 * t.radius).sqrt()).abs() < 1e-9,
+                            "{ctx}: {slowest}"
+                        );
+                        let c = j
+                            .crossings
+                            .iter()
+                            .find(|c| c.lane == i)
+                            .expect("in the box");
+                        assert!(!c.straight, "{ctx}");
+                    }
+                    // Conflicts: symmetric; the road's lanes never; a turn
+                    // from the arm with the lane it joins; two turns from
+                    // one lane never (they keep their queue's order).
+                    let conflicts = |a: usize, b: usize| {
+                        j.crossings
+                            .iter()
+                            .find(|c| c.lane == a)
+                            .expect("crossing")
+                            .conflicts
+                            & (1 << b)
+                            != 0
+                    };
+                    for &a in &crossing_lanes {
+                        for &b in &crossing_lanes {
+                            assert_eq!(conflicts(a, b), conflicts(b, a), "{ctx} {a} {b}");
+                        }
+                    }
+                    assert!(
+                        !conflicts(0, 1)
+                            && !conflicts(4, 5)
+                            && !conflicts(0, 6)
+                            && !conflicts(1, 7),
+                        "{ctx}"
+                    );
+                    assert!(
+                        conflicts(4, 0) && conflicts(5, 1) && conflicts(6, 7),
+                        "{ctx}"
+                    );
+                    // The turns across the road: from the arm onto the far
+                    // lane, and from the far lane into the arm, meet the
+                    // near lane's traffic.
+                    let near_is_forward =
+                        (side == TrafficSide::Right) == (arms == JunctionArms::Right);
+                    let (near, across_from_arm, across_into_arm) = if near_is_forward {
+                        (0, 5, 7)
+                    } else {
+                        (1, 4, 6)
+                    };
+                    assert!(
+                        conflicts(across_from_arm, near) && conflicts(across_into_arm, near),
+                        "{ctx}"
+                    );
+                    let other = 1 - near;
+                    assert!(
+                        !conflicts(if near_is_forward { 4 } else { 5 }, other),
+                        "{ctx}: the near turn keeps to its side"
+                    );
+                }
+            }
+        }
+        // A T-junction keeps out of the load-haul-dump cycle, naming the field.
+        let mut cycle = Scenario::load("haul-road-t-junction").expect("builtin");
+        cycle.loading_area = Some(crate::scenario::AreaSpec::default());
+        cycle.dumping_area = Some(crate::scenario::AreaSpec::default());
+        let e = Scenario::parse(&cycle.to_toml(), "t.toml")
+            .expect_err("refused")
+            .to_string();
+        assert!(e.contains("junction.arms"), "{e}");
     }
 
     #[test]

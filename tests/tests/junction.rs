@@ -3,13 +3,25 @@
 //! with the ego): the expert gives way and scores 100, the route follower,
 //! which does not look, runs into the junction ahead of that machine and
 //! is charged for failing to yield. The log carries the junction in the
-//! route and the crossing road's machines in the ground truth.
+//! route and the crossing road's machines in the ground truth. At a
+//! T-junction (`haul-road-t-junction`) the arm's machines turn onto the
+//! road, in the log as a user replays it, and the expert still scores
+//! 100.
 
 use std::path::Path;
 use std::time::Duration;
 
 use mineloop_protocol::v1;
 use mineloop_tests::{Run, infraction_kinds, score_log};
+
+/// The route the simulator published (`sim/route`).
+fn route_of(messages: &[mineloop_recorder::LoggedMessage]) -> v1::Route {
+    messages
+        .iter()
+        .find(|m| m.topic == "/sim/route")
+        .map(|m| mineloop_protocol::decode(&m.data).expect("route"))
+        .expect("a route")
+}
 
 fn events(log: &Path) -> Vec<v1::EpisodeEvent> {
     mineloop_recorder::read_messages(log)
@@ -30,11 +42,7 @@ fn the_expert_gives_way_at_the_junction_and_the_route_follower_fails_to_yield() 
     );
     let messages = mineloop_recorder::read_messages(&run.log).expect("log");
     // The route names the junction and who gives way there.
-    let route: v1::Route = messages
-        .iter()
-        .find(|m| m.topic == "/sim/route")
-        .map(|m| mineloop_protocol::decode(&m.data).expect("route"))
-        .expect("a route");
+    let route = route_of(&messages);
     assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
     let j = &route.junctions[0];
     assert!(j.give_way && j.id == "junction-1", "{j:?}");
@@ -88,4 +96,40 @@ fn the_expert_gives_way_at_the_junction_and_the_route_follower_fails_to_yield() 
         "{s}"
     );
     assert!(s["driving_score"].as_f64().expect("ds") <= 70.0, "{s}");
+}
+
+#[test]
+fn at_the_t_junction_the_arms_machines_turn_onto_the_road_and_the_expert_scores_100() {
+    let run = Run::expert_completes("tee-expert", "haul-road-t-junction");
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let route = route_of(&messages);
+    // The haul road has the right of way: the ego does not give way.
+    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
+    assert!(!route.junctions[0].give_way, "{:?}", route.junctions);
+    // Per machine, the lanes it was on, in order.
+    let mut lanes: std::collections::BTreeMap<u32, Vec<String>> = Default::default();
+    for m in messages.iter().filter(|m| m.topic == "/gt/agents") {
+        let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
+        for a in &a.agents {
+            let seen = lanes.entry(a.id).or_default();
+            if seen.last() != Some(&a.lane) {
+                seen.push(a.lane.clone());
+            }
+        }
+    }
+    let turned_onto_the_road = lanes.values().any(|l| {
+        let at = |id: &str| l.iter().position(|x| x == id);
+        let turn = at("turn-stem-forward").or(at("turn-stem-reverse"));
+        let road = at("forward").or(at("reverse"));
+        matches!((at("stem-in"), turn, road), (Some(a), Some(b), Some(c)) if a < b && b < c)
+    });
+    assert!(
+        turned_onto_the_road,
+        "no machine went from stem-in through a turn onto the road: {lanes:?}"
+    );
+    assert!(
+        events(&run.log)
+            .iter()
+            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+    );
 }

@@ -12,14 +12,15 @@
 //!
 //! A pass starts only where nothing else is going on along the stretch it
 //! needs (its zone, the distance the light vehicle covers in the time the
-//! pass takes, with margin): no junction, no single-lane stretch of a work
-//! zone, no static obstacle, no bay's branch or merge, not near a lane's
-//! end, no other pass in either lane, the ego neither in the zone of the
-//! same lane nor coming the other way within reach of it, and a gap ahead
-//! of the truck to merge into. The light vehicle then moves out (at
-//! [`LATERAL_SPEED`]), drives past, moves back in once it is a following
-//! gap ahead of the truck, and gives the pass up, dropping back behind the
-//! truck, where it would not be ahead before its zone ends.
+//! pass takes, with margin): no junction or the start of a turn, no
+//! single-lane stretch of a work zone, no static obstacle, no bay's branch
+//! or merge, not near a lane's end, no other pass in either lane, the ego
+//! neither in the zone of the same lane nor coming the other way within
+//! reach of it, and a gap ahead of the truck to merge into. The light
+//! vehicle then moves out (at [`LATERAL_SPEED`]), drives past, moves back
+//! in once it is a following gap ahead of the truck, and gives the pass
+//! up, dropping back behind the truck, where it would not be ahead before
+//! its zone ends.
 
 use super::{Activity, Agent, EgoInLane, MachineKind, Traffic, adjusted};
 use crate::world::World;
@@ -114,7 +115,7 @@ impl Traffic {
             .lanes
             .iter()
             .map(|lane| {
-                if lane.road != 0 {
+                if lane.road != 0 || lane.turn.is_some() {
                     return 0.0;
                 }
                 let p = lane.path.at(lane.path.length() / 2.0);
@@ -225,7 +226,12 @@ impl Traffic {
                 .iter()
                 .flat_map(|j| &j.crossings)
                 .filter(|c| c.lane == l)
-                .any(|c| in_zone(l, c.entry_s) || in_zone(l, c.exit_s));
+                .any(|c| in_zone(l, c.entry_s) || in_zone(l, c.exit_s))
+                || world
+                    .lanes
+                    .iter()
+                    .filter_map(|t| t.turn)
+                    .any(|t| t.from == l && in_zone(l, t.from_s));
             if shared || blocked || junction {
                 return None;
             }
