@@ -201,7 +201,8 @@ const TURN_BRAKE: f64 = 0.5;
 /// [`TURN_LEAD_M`] short of `from_line_s`, a circular arc of `radius`
 /// tangent to the line of `from` at `from_line_s` and to that of `to` at
 /// `to_line_s`, then along `to` to [`TURN_TAIL_M`] past `to_line_s` (or
-/// the arc's end, if that is farther). The arc's speed limit holds the
+/// the arc's end, if that is farther), either lane continued straight past
+/// its end if the arc lies beyond it. The arc's speed limit holds the
 /// sideways acceleration to 1.5 m/s^2, and the stretch before it brakes
 /// to that at 0.5 m/s^2. Returns the path, where it starts on `from` and
 /// where it ends on `to`; `None` where the lanes do not turn into each
@@ -219,7 +220,7 @@ pub fn turn_path(
     // bend gently through the junction).
     let (mut s_a, mut s_b) = (from_line_s, to_line_s);
     for _ in 0..30 {
-        let (p, q) = (from.at(s_a), to.at(s_b));
+        let (p, q) = (beyond(from, s_a), beyond(to, s_b));
         let (u, w) = (chord(from, s_a), chord(to, s_b));
         let cross = u[0] * w[1] - u[1] * w[0];
         let delta = cross.atan2(u[0] * w[0] + u[1] * w[1]);
@@ -242,10 +243,10 @@ pub fn turn_path(
     }
     let from_s = from_line_s - TURN_LEAD_M;
     let to_s = to_line_s.max(s_b) + TURN_TAIL_M;
-    if from_s < 0.0 || s_a < from_s + 1.0 || s_b < 0.0 || to_s > to.length() {
+    if from_s < 0.0 || s_a < from_s + 1.0 || to_s > to.length() {
         return None;
     }
-    let (mut start, end) = (from.at(s_a), to.at(s_b));
+    let (mut start, end) = (beyond(from, s_a), beyond(to, s_b));
     let (u, w) = (chord(from, s_a), chord(to, s_b));
     let delta = (u[0] * w[1] - u[1] * w[0]).atan2(u[0] * w[0] + u[1] * w[1]);
     start.heading = u[1].atan2(u[0]);
@@ -270,10 +271,7 @@ pub fn turn_path(
     let mut points = Vec::new();
     let mut d = from_s;
     while d < s_a {
-        let mut pt = from.at(d);
-        let brake = (arc_limit * arc_limit + 2.0 * TURN_BRAKE * (s_a - d)).sqrt();
-        pt.speed_limit = pt.speed_limit.min(brake);
-        points.push(pt);
+        points.push(beyond(from, d));
         d += 1.0;
     }
     let steps = arc_len.ceil().max(1.0) as usize;
@@ -292,20 +290,47 @@ pub fn turn_path(
     }
     let mut d = s_b + 1.0;
     while d <= to_s + 1e-9 {
-        points.push(to.at(d));
+        points.push(beyond(to, d));
         d += 1.0;
     }
-    let path = Route {
+    let mut path = Route {
         points: crate::world::resample(&points),
     };
+    // Braking to the arc's limit before it.
+    let arc_at = s_a - from_s;
+    for p in path.points.iter_mut().take_while(|p| p.s < arc_at) {
+        let brake = (arc_limit * arc_limit + 2.0 * TURN_BRAKE * (arc_at - p.s)).sqrt();
+        p.speed_limit = p.speed_limit.min(brake);
+    }
     Some((path, from_s, to_s))
 }
 
+/// The point of `path` at `s`, continued straight on past its ends (a
+/// T-junction's arm stops at the box, where a turn may begin or end).
+fn beyond(path: &Route, s: f64) -> RoutePoint {
+    let len = path.length();
+    let (at, past) = if s < 0.0 {
+        (0.0, s)
+    } else if s > len {
+        (len, s - len)
+    } else {
+        return path.at(s);
+    };
+    let mut p = path.at(at);
+    let [ux, uy] = chord(path, at);
+    p.x += past * ux;
+    p.y += past * uy;
+    p.s = s;
+    p
+}
+
 /// The direction of `path` at `s`: along the chord from 2 m before to 2 m
-/// after it, which turns smoothly with `s` (a point's own heading is its
-/// segment's).
+/// after it (within the path), which turns smoothly with `s` (a point's
+/// own heading is its segment's).
 fn chord(path: &Route, s: f64) -> [f64; 2] {
-    let (a, b) = (path.at(s - 2.0), path.at(s + 2.0));
+    // The 4 m window, kept on the path (past its ends: its end chord).
+    let lo = (s - 2.0).clamp(0.0, (path.length() - 4.0).max(0.0));
+    let (a, b) = (path.at(lo), path.at(lo + 4.0));
     let len = (b.x - a.x).hypot(b.y - a.y).max(1e-9);
     [(b.x - a.x) / len, (b.y - a.y) / len]
 }

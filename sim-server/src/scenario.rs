@@ -444,9 +444,10 @@ pub enum JunctionArms {
 /// `[junction]`: a crossroads or a T-junction on a generated road. A
 /// straight two-lane haul road as wide as the route's crosses it on the
 /// level (`arms = "both"`), with berms along both, and its traffic drives
-/// straight through; or one arm of it meets the route's road (`arms =
-/// "left"` or `"right"`), and its traffic turns onto the road either way,
-/// while `turn_share` of the road's traffic turns into it. Who gives way:
+/// straight through (or `turn_share` of it turns); or one arm of it meets
+/// the route's road (`arms = "left"` or `"right"`), and its traffic turns
+/// onto the road either way, while `turn_share` of the road's traffic
+/// turns into it. Who gives way:
 /// the road without priority to the one with it, then a turning machine
 /// to one going straight on; at a junction without priority (`priority =
 /// "none"`), light vehicles to haul trucks, then empty trucks to loaded
@@ -475,11 +476,14 @@ pub struct JunctionSpec {
     /// `right` (a T-junction).
     #[serde(default)]
     pub arms: JunctionArms,
-    /// At a T-junction, the share of the route road's machines that turn
-    /// into its arm (0 to 1); the arm's own machines turn onto the road,
-    /// half each way.
-    #[serde(default = "default_turn_share")]
-    pub turn_share: f64,
+    /// The share of the machines arriving on a lane that goes on through
+    /// the box that turn instead (0 to 1): at a T-junction the route
+    /// road's machines turning into the arm (0.3 when not given; the arm's
+    /// own machines all turn, half each way); at a crossroads those of
+    /// every lane turning onto the other road, half each way (none when not
+    /// given: its traffic goes straight on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn_share: Option<f64>,
 }
 
 impl JunctionSpec {
@@ -492,13 +496,19 @@ impl JunctionSpec {
             priority: JunctionPriority::default(),
             speed_limit_kmh: default_junction_limit(),
             arms: JunctionArms::default(),
-            turn_share: default_turn_share(),
+            turn_share: None,
         }
     }
-}
 
-fn default_turn_share() -> f64 {
-    0.3
+    /// The share of machines that turn (see `turn_share`), defaults
+    /// resolved.
+    pub fn turn_share(&self) -> f64 {
+        match (self.turn_share, self.arms) {
+            (Some(t), _) => t,
+            (None, JunctionArms::Both) => 0.0,
+            (None, _) => 0.3,
+        }
+    }
 }
 
 fn default_junction_angle() -> f64 {
@@ -945,7 +955,9 @@ impl Scenario {
             if !(j.speed_limit_kmh.is_finite() && j.speed_limit_kmh > 0.0) {
                 return Err(bad("junction.speed_limit_kmh", "must be a positive number"));
             }
-            if !(j.turn_share.is_finite() && (0.0..=1.0).contains(&j.turn_share)) {
+            if j.turn_share
+                .is_some_and(|t| !(t.is_finite() && (0.0..=1.0).contains(&t)))
+            {
                 return Err(bad("junction.turn_share", "must be between 0 and 1"));
             }
             if j.arms != JunctionArms::Both

@@ -1261,17 +1261,14 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     if let (Some(x), Some((ring, half, at)), Some(j)) = (crossing, junction_box, &scn.junction) {
         let [mut a, mut b] = lanes_of(&x, road.traffic_side);
         (a.id, a.road, b.id, b.road) = ("crossing-a", 1, "crossing-b", 1);
+        let flat = |x: f64, y: f64| {
+            let r = road_line.project(x, y, None);
+            r.lateral.abs() <= road_line.points[r.index].half_width + SHOULDER_M
+        };
         let tee = j.arms != crate::scenario::JunctionArms::Both;
-        if tee {
-            let flat = |x: f64, y: f64| {
-                let r = road_line.project(x, y, None);
-                r.lateral.abs() <= road_line.points[r.index].half_width + SHOULDER_M
-            };
-            let stem = tee_lanes(&ring, [a, b], &lanes, &x, &flat).map_err(err)?;
-            lanes.extend(stem);
-        } else {
-            lanes.extend([a, b]);
-        }
+        let turns = tee || j.turn_share.is_some_and(|t| t > 0.0);
+        let more = junction_lanes(&ring, [a, b], &lanes, &x, &flat, (tee, turns)).map_err(err)?;
+        lanes.extend(more);
         let mut junction = crate::junction::Junction {
             id: "junction-1".into(),
             centre: [at.x, at.y, at.z],
@@ -1704,70 +1701,107 @@ fn crossing_of(
     )
 }
 
-/// Radii a T-junction's turns try, widest first (m); the last is the
+/// Radii a junction's turns try, widest first (m); the last is the
 /// tightest a haul truck turns with a margin (`bay::MIN_RADIUS_M`).
 const TURN_RADII_M: [f64; 6] = [30.0, 26.0, 22.0, 19.0, 16.0, crate::bay::MIN_RADIUS_M];
 
-/// The lanes of a T-junction's arm and its turns, to go after the route
-/// road's `road_lanes` (`forward`, `reverse`): `stem-in` (towards the road)
-/// and `stem-out`, both stopped at the box (`ring`), then the turns from
+/// Ids of a crossroads' turns, by the lane they leave and the lane they
+/// join (`forward`, `reverse`, `crossing-a`, `crossing-b`).
+const CROSSROADS_TURNS: [(&str, usize, usize); 8] = [
+    ("turn-forward-crossing-a", 0, 2),
+    ("turn-forward-crossing-b", 0, 3),
+    ("turn-reverse-crossing-a", 1, 2),
+    ("turn-reverse-crossing-b", 1, 3),
+    ("turn-crossing-a-forward", 2, 0),
+    ("turn-crossing-a-reverse", 2, 1),
+    ("turn-crossing-b-forward", 3, 0),
+    ("turn-crossing-b-reverse", 3, 1),
+];
+
+/// A T-junction's turns, the same way.
+const TEE_TURNS: [(&str, usize, usize); 4] = [
+    ("turn-stem-forward", 2, 0),
+    ("turn-stem-reverse", 2, 1),
+    ("turn-forward-stem", 0, 3),
+    ("turn-reverse-stem", 1, 3),
+];
+
+/// The lanes of a junction's crossing road and its turns, to go after the
+/// route road's `road_lanes` (`forward`, `reverse`). At a crossroads
+/// (`tee` false) they are `crossing-a` and `crossing-b`, through the box,
+/// then, with `turns`, the turns from each lane onto the other road's
+/// lanes. At a T-junction they are `stem-in` (towards the road) and
+/// `stem-out`, both stopped at the box (`ring`), then the turns from
 /// `stem-in` onto each road lane and from each road lane into `stem-out`.
 /// Each turn takes the widest radius in [`TURN_RADII_M`] at which a haul
-/// truck on it keeps its wheels on flat ground: on the arm's flat
-/// (around its centreline `stem`) or the road's (`on_road_flat`).
-fn tee_lanes(
+/// truck on it keeps its wheels on flat ground: on the crossing road's
+/// flat (around its centreline `crossing`) or the road's
+/// (`on_road_flat`).
+fn junction_lanes(
     ring: &[[f64; 2]],
     crossing_lanes: [Lane; 2],
     road_lanes: &[Lane],
-    stem: &Route,
+    crossing: &Route,
     on_road_flat: &dyn Fn(f64, f64) -> bool,
+    (tee, turns): (bool, bool),
 ) -> Result<Vec<Lane>, String> {
     let inside = |p: &RoutePoint| crate::regions::ring_contains(ring, p.x, p.y);
-    let centre = stem
-        .points
-        .iter()
-        .fold([0.0, 0.0], |c, p| if inside(p) { [p.x, p.y] } else { c });
-    let towards = |l: &Lane| {
-        let (a, b) = (l.path.points[0], l.path.points[l.path.points.len() - 1]);
-        (b.x - centre[0]).hypot(b.y - centre[1]) < (a.x - centre[0]).hypot(a.y - centre[1])
-    };
     let [a, b] = crossing_lanes;
-    let (mut stem_in, mut stem_out) = if towards(&a) { (a, b) } else { (b, a) };
-    // The arm's lanes stop where they enter the box, and start where they
-    // leave it.
-    let keep = |path: &Route, before_box: bool| -> Route {
-        let pts: Vec<RoutePoint> = if before_box {
-            path.points
-                .iter()
-                .take_while(|p| !inside(p))
-                .copied()
-                .collect()
-        } else {
-            let mut v: Vec<RoutePoint> = path
-                .points
-                .iter()
-                .rev()
-                .take_while(|p| !inside(p))
-                .copied()
-                .collect();
-            v.reverse();
-            v
+    let (mut first, mut second) = (a, b);
+    if tee {
+        let centre = crossing
+            .points
+            .iter()
+            .fold([0.0, 0.0], |c, p| if inside(p) { [p.x, p.y] } else { c });
+        let towards = |l: &Lane| {
+            let (a, b) = (l.path.points[0], l.path.points[l.path.points.len() - 1]);
+            (b.x - centre[0]).hypot(b.y - centre[1]) < (a.x - centre[0]).hypot(a.y - centre[1])
         };
-        Route {
-            points: resample(&pts),
+        if !towards(&first) {
+            std::mem::swap(&mut first, &mut second);
         }
-    };
-    stem_in.path = keep(&stem_in.path, true);
-    stem_out.path = keep(&stem_out.path, false);
-    (stem_in.id, stem_out.id) = ("stem-in", "stem-out");
-    let (ax, ay) = (stem.points[0].x, stem.points[0].y);
-    let end = stem.points[stem.points.len() - 1];
-    let len = stem.length().max(1e-9);
+        // The arm's lanes stop where they enter the box, and start where
+        // they leave it.
+        let keep = |path: &Route, before_box: bool| -> Route {
+            let pts: Vec<RoutePoint> = if before_box {
+                path.points
+                    .iter()
+                    .take_while(|p| !inside(p))
+                    .copied()
+                    .collect()
+            } else {
+                let mut v: Vec<RoutePoint> = path
+                    .points
+                    .iter()
+                    .rev()
+                    .take_while(|p| !inside(p))
+                    .copied()
+                    .collect();
+                v.reverse();
+                v
+            };
+            Route {
+                points: resample(&pts),
+            }
+        };
+        first.path = keep(&first.path, true);
+        second.path = keep(&second.path, false);
+        (first.id, second.id) = ("stem-in", "stem-out");
+    }
+    let mut lanes: Vec<Lane> = road_lanes[..2].to_vec();
+    lanes.extend([first, second]);
+    let mut out: Vec<Lane> = lanes[2..].to_vec();
+    if !turns {
+        return Ok(out);
+    }
+    let (ax, ay) = (crossing.points[0].x, crossing.points[0].y);
+    let end = crossing.points[crossing.points.len() - 1];
+    let len = crossing.length().max(1e-9);
     let (ux, uy) = ((end.x - ax) / len, (end.y - ay) / len);
-    let stem_flat = stem.points[0].half_width + SHOULDER_M;
+    let crossing_flat = crossing.points[0].half_width + SHOULDER_M;
     let on_flat = |x: f64, y: f64| {
         let t = ((x - ax) * ux + (y - ay) * uy).clamp(0.0, len);
-        (x - ax - t * ux).hypot(y - ay - t * uy) <= stem_flat || on_road_flat(x, y)
+        (x - ax - t * ux).hypot(y - ay - t * uy) <= crossing_flat || on_road_flat(x, y)
     };
     let truck = crate::traffic::MachineKind::HaulTruck.spec();
     let (hl, hw) = (truck.length_m / 2.0, truck.width_m / 2.0 + 0.3);
@@ -1786,90 +1820,64 @@ fn tee_lanes(
             .all(|&(f, l)| on_flat(p.x + f * c - l * s, p.y + f * s + l * c))
         })
     };
-    let box_s = |path: &Route| {
-        let s: Vec<f64> = path
+    // Where each lane enters the box and leaves it (a T's arm: its end,
+    // its start).
+    let box_s = |l: &Lane| {
+        let s: Vec<f64> = l
+            .path
             .points
             .iter()
             .filter(|p| inside(p))
             .map(|p| p.s)
             .collect();
-        (
-            s.first().copied().unwrap_or(0.0),
-            s.last().copied().unwrap_or(0.0),
-        )
+        match (s.first(), s.last()) {
+            (Some(&a), Some(&b)) => (a, b),
+            _ => (l.path.length(), 0.0),
+        }
     };
+    let spans: Vec<(f64, f64)> = lanes.iter().map(box_s).collect();
     let n = road_lanes.len();
-    let (fwd, rev) = (&road_lanes[0], &road_lanes[1]);
-    let (fwd_box, rev_box) = (box_s(&fwd.path), box_s(&rev.path));
-    // (id, from lane index, from, its line's s, to lane index, to, its s)
-    let turns: [(&'static str, usize, &Lane, f64, usize, &Lane, f64); 4] = [
-        (
-            "turn-stem-forward",
-            n,
-            &stem_in,
-            stem_in.path.length(),
-            0,
-            fwd,
-            fwd_box.1,
-        ),
-        (
-            "turn-stem-reverse",
-            n,
-            &stem_in,
-            stem_in.path.length(),
-            1,
-            rev,
-            rev_box.1,
-        ),
-        (
-            "turn-forward-stem",
-            0,
-            fwd,
-            fwd_box.0,
-            n + 1,
-            &stem_out,
-            0.0,
-        ),
-        (
-            "turn-reverse-stem",
-            1,
-            rev,
-            rev_box.0,
-            n + 1,
-            &stem_out,
-            0.0,
-        ),
-    ];
-    let mut out = Vec::new();
-    for (id, from_ix, from, from_line, to_ix, to, to_line) in turns {
+    let table: &[(&'static str, usize, usize)] = if tee { &TEE_TURNS } else { &CROSSROADS_TURNS };
+    for &(id, from_ix, to_ix) in table {
+        let (from, to) = (&lanes[from_ix], &lanes[to_ix]);
         let built = TURN_RADII_M.iter().find_map(|&r| {
-            let (path, from_s, to_s) =
-                crate::junction::turn_path(&from.path, from_line, &to.path, to_line, r)?;
+            let (path, from_s, to_s) = crate::junction::turn_path(
+                &from.path,
+                spans[from_ix].0,
+                &to.path,
+                spans[to_ix].1,
+                r,
+            )?;
             fits(&path).then_some((path, from_s, to_s, r))
         });
         let Some((path, from_s, to_s, radius)) = built else {
+            let field = if tee {
+                "junction.arms"
+            } else {
+                "junction.turn_share"
+            };
             return Err(format!(
-                "junction.arms: the T-junction's {id} does not fit a haul truck turning on {} m or more on the roads' flat ground: widen road.half_width_m or change junction.angle_deg",
+                "{field}: the junction's {id} does not fit a haul truck turning on {} m or more on the roads' flat ground: widen road.half_width_m or change junction.angle_deg",
                 crate::bay::MIN_RADIUS_M
             ));
         };
+        // Lanes past the road's two are numbered from `n`.
+        let index = |i: usize| if i < 2 { i } else { n + i - 2 };
         out.push(Lane {
             id,
             road: from.road,
             direction: from.direction,
             path,
             turn: Some(crate::junction::Turn {
-                from: from_ix,
+                from: index(from_ix),
                 from_s,
-                to: to_ix,
+                to: index(to_ix),
                 to_s,
                 radius,
             }),
         });
     }
-    let mut lanes = vec![stem_in, stem_out];
-    lanes.extend(out);
-    Ok(lanes)
+    Ok(out)
 }
 
 /// Where a road's berm on side `sign` (+1 left, -1 right; it stands from
@@ -2592,6 +2600,79 @@ mod tests {
         assert!(e.to_string().contains("junction.s_m"), "{e}");
     }
 
+    /// Every turn of `w`'s junction starts on the lane it leaves and ends
+    /// on the one it joins, tangent to both; bends no tighter than its
+    /// radius (at least a haul truck's, with a margin); lies level on the
+    /// road's surface; passes through the box; and slows to its arc's limit
+    /// braking at no more than 0.5 m/s^2.
+    fn assert_turns_drivable(w: &World, ctx: &str) {
+        let j = &w.junctions[0];
+        for (i, l) in w.lanes.iter().enumerate().filter(|(_, l)| l.turn.is_some()) {
+            let t = l.turn.expect("a turn");
+            let ctx = format!("{ctx} {}", l.id);
+            let pts = &l.path.points;
+            let (a, b) = (pts[0], pts[pts.len() - 1]);
+            let (from, to) = (
+                w.lanes[t.from].path.at(t.from_s),
+                w.lanes[t.to].path.at(t.to_s),
+            );
+            assert!(
+                (a.x - from.x).hypot(a.y - from.y) < 0.2,
+                "{ctx}: leaves its lane"
+            );
+            assert!(
+                (b.x - to.x).hypot(b.y - to.y) < 0.2,
+                "{ctx}: joins its lane"
+            );
+            assert!((a.heading - from.heading).sin().abs() < 0.02, "{ctx}");
+            assert!((b.heading - to.heading).sin().abs() < 0.02, "{ctx}");
+            assert!(t.radius >= crate::bay::MIN_RADIUS_M, "{ctx}");
+            for k in 3..pts.len() - 3 {
+                // No tighter than its radius: the circle through points 3 m
+                // either side.
+                let (p, q, r) = (pts[k - 3], pts[k], pts[k + 3]);
+                let (ab, bc, ca) = (
+                    (q.x - p.x).hypot(q.y - p.y),
+                    (r.x - q.x).hypot(r.y - q.y),
+                    (p.x - r.x).hypot(p.y - r.y),
+                );
+                let area2 = ((q.x - p.x) * (r.y - p.y) - (q.y - p.y) * (r.x - p.x)).abs();
+                if area2 > 1e-6 {
+                    let radius = ab * bc * ca / (2.0 * area2);
+                    assert!(radius > t.radius - 0.5, "{ctx} s={}: {radius:.1} m", q.s);
+                }
+                assert_eq!(
+                    w.terrain.surface_at(q.x, q.y),
+                    Surface::Road,
+                    "{ctx} s={}",
+                    q.s
+                );
+                let z = w.terrain.height_at(q.x, q.y);
+                assert!((z - j.centre[2]).abs() < 0.05, "{ctx} s={}: {z}", q.s);
+            }
+            let v: Vec<f64> = pts.iter().map(|p| p.speed_limit).collect();
+            let slowest = v.iter().copied().fold(f64::INFINITY, f64::min);
+            assert!(
+                (slowest - (1.5 * t.radius).sqrt()).abs() < 1e-9,
+                "{ctx}: {slowest}"
+            );
+            let arc = v.iter().position(|&x| x == slowest).expect("slowest");
+            for k in 0..arc {
+                assert!(
+                    v[k] * v[k] <= v[k + 1] * v[k + 1] + 1.0 + 1e-6,
+                    "{ctx}: brakes harder at s={}",
+                    pts[k].s
+                );
+            }
+            let c = j
+                .crossings
+                .iter()
+                .find(|c| c.lane == i)
+                .expect("in the box");
+            assert!(!c.straight, "{ctx}");
+        }
+    }
+
     #[test]
     fn a_t_junction_has_one_arm_and_turns_a_truck_can_take_on_the_flat() {
         use crate::scenario::JunctionArms;
@@ -2667,71 +2748,7 @@ mod tests {
                     for l in &w.lanes[2..4] {
                         assert!(l.path.length() > 80.0, "{ctx} {}", l.id);
                     }
-                    for (i, l) in w.lanes.iter().enumerate().skip(4) {
-                        let t = l.turn.expect("a turn");
-                        let ctx = format!("{ctx} {}", l.id);
-                        let (a, b) = (l.path.points[0], l.path.points[l.path.points.len() - 1]);
-                        let (from, to) = (
-                            w.lanes[t.from].path.at(t.from_s),
-                            w.lanes[t.to].path.at(t.to_s),
-                        );
-                        assert!(
-                            (a.x - from.x).hypot(a.y - from.y) < 0.2,
-                            "{ctx}: leaves its lane"
-                        );
-                        assert!(
-                            (b.x - to.x).hypot(b.y - to.y) < 0.2,
-                            "{ctx}: joins its lane"
-                        );
-                        assert!((a.heading - from.heading).sin().abs() < 0.02, "{ctx}");
-                        assert!((b.heading - to.heading).sin().abs() < 0.02, "{ctx}");
-                        assert!(t.radius >= crate::bay::MIN_RADIUS_M, "{ctx}");
-                        // No tighter than its radius: the circle through
-                        // points 3 m either side.
-                        let pts = &l.path.points;
-                        for k in 3..pts.len() - 3 {
-                            let (p, q, r) = (pts[k - 3], pts[k], pts[k + 3]);
-                            let (ab, bc, ca) = (
-                                (q.x - p.x).hypot(q.y - p.y),
-                                (r.x - q.x).hypot(r.y - q.y),
-                                (p.x - r.x).hypot(p.y - r.y),
-                            );
-                            let area2 =
-                                ((q.x - p.x) * (r.y - p.y) - (q.y - p.y) * (r.x - p.x)).abs();
-                            if area2 > 1e-6 {
-                                let radius = ab * bc * ca / (2.0 * area2);
-                                assert!(radius > t.radius - 0.5, "{ctx} s={}: {radius:.1} m", q.s);
-                            }
-                            // Level, on the road's surface, slow on the arc.
-                            assert_eq!(
-                                w.terrain.surface_at(q.x, q.y),
-                                Surface::Road,
-                                "{ctx} s={}",
-                                q.s
-                            );
-                            let z = w.terrain.height_at(q.x, q.y);
-                            assert!((z - j.centre[2]).abs() < 0.05, "{ctx} s={}: {z}", q.s);
-                            assert!(
-                                q.speed_limit
-                                    <= (1.5 * t.radius).sqrt() + 1.5f64.sqrt() * 9.0 + 1e-9,
-                                "{ctx}"
-                            );
-                        }
-                        let slowest = pts
-                            .iter()
-                            .map(|p| p.speed_limit)
-                            .fold(f64::INFINITY, f64::min);
-                        assert!(
-                            (slowest - (1.5 * t.radius).sqrt()).abs() < 1e-9,
-                            "{ctx}: {slowest}"
-                        );
-                        let c = j
-                            .crossings
-                            .iter()
-                            .find(|c| c.lane == i)
-                            .expect("in the box");
-                        assert!(!c.straight, "{ctx}");
-                    }
+                    assert_turns_drivable(&w, &ctx);
                     // Conflicts: symmetric; the road's lanes never; a turn
                     // from the arm with the lane it joins; two turns from
                     // one lane never (they keep their queue's order).
@@ -2781,6 +2798,41 @@ mod tests {
                     );
                 }
             }
+        }
+        // At other angles, and at a crossroads whose traffic turns.
+        for (arms, angle) in [(JunctionArms::Right, 70.0), (JunctionArms::Left, 100.0)] {
+            let mut scn = Scenario::load("haul-road-t-junction").expect("builtin");
+            let j = scn.junction.as_mut().expect("junction");
+            (j.arms, j.angle_deg) = (arms, angle);
+            let w = generate(&scn, 1).expect("world");
+            assert_turns_drivable(&w, &format!("{arms:?} at {angle} degrees"));
+            // Sharper, the tight turn at the acute corner runs off the
+            // flat: refused, naming the field.
+            let j = scn.junction.as_mut().expect("junction");
+            j.angle_deg = if angle < 90.0 { 60.0 } else { 120.0 };
+            let e = generate(&scn, 1).expect_err("too sharp").to_string();
+            assert!(
+                e.contains("junction.arms") && e.contains("does not fit"),
+                "{e}"
+            );
+        }
+        let mut cross = Scenario::load("haul-road-junction").expect("builtin");
+        cross.junction.as_mut().expect("junction").turn_share = Some(0.2);
+        for seed in 0..3 {
+            let w = generate(&cross, seed).expect("world");
+            let turns: Vec<&str> = w
+                .lanes
+                .iter()
+                .filter(|l| l.turn.is_some())
+                .map(|l| l.id)
+                .collect();
+            assert_eq!(turns.len(), 8, "{turns:?}");
+            assert_turns_drivable(&w, &format!("crossroads seed {seed}"));
+            assert_eq!(
+                w.junctions[0].crossings.len(),
+                12,
+                "every lane and turn through the box"
+            );
         }
         // A T-junction keeps out of the load-haul-dump cycle, naming the field.
         let mut cycle = Scenario::load("haul-road-t-junction").expect("builtin");
