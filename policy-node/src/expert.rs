@@ -8,7 +8,10 @@
 //! junction where its road gives way it waits at the line until the
 //! crossing traffic leaves a gap it can clear the box in with a margin;
 //! where it has the right of way it still waits for a machine in the box or
-//! committed to it.
+//! committed to it. It ranks machines as the simulator does: the road with
+//! priority, then going straight on over turning (a machine whose lane is
+//! a turn, `turn-...`), then haul trucks over light vehicles and loaded
+//! over empty.
 //!
 //! It is both the teacher for the dataset and the upper reference of the
 //! benchmark. It is a policy process like any other: only the node's
@@ -407,8 +410,11 @@ impl Expert {
         let accel = (JUNCTION_ACCEL_KG / ego.mass_kg.max(1.0)).clamp(0.2, 0.8);
         let t_clear = time_to_cover(dist + box_len + EGO_LENGTH_M, v, limit, accel);
         let t_arrive = time_to_cover(dist, v, limit, accel);
-        // (heavy, loaded): the ego is a haul truck.
-        let ego_rank = (true, ego.payload_kg > 0.0);
+        // The simulator's ranks (`junction::Rank`): on the road with
+        // priority, going straight on, heavy, loaded. The ego is a haul
+        // truck going straight on along its road.
+        let priority = |on_crossing: bool| !j.uncontrolled && on_crossing == j.give_way;
+        let ego_rank = (priority(false), true, true, ego.payload_kg > 0.0);
         let ring: Vec<(f64, f64)> = j.corners.iter().map(|c| (c.x, c.y)).collect();
         agents.iter().any(|a| {
             let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
@@ -422,8 +428,13 @@ impl Expert {
             };
             let p = pose.position.unwrap_or_default();
             let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
-            // On the crossing road: heading along it.
-            if (yaw - j.crossing_heading).cos().abs() < 0.9 {
+            // A machine on a turn (its lane `turn-<from>-<to>`) meets the
+            // box whichever way it heads; any other, on the crossing road,
+            // heads along it.
+            let turn = a.lane.strip_prefix("turn-");
+            let on_crossing =
+                turn.is_none_or(|t| t.starts_with("stem-") || t.starts_with("crossing-"));
+            if turn.is_none() && (yaw - j.crossing_heading).cos().abs() < 0.9 {
                 return false;
             }
             // Where its path along its heading enters and leaves the box.
@@ -441,12 +452,13 @@ impl Expert {
                 return true;
             }
             let eta = time_to_cover(d_in, speed, CROSSING_TOP_SPEED.max(speed), accel);
-            let has_way = if j.uncontrolled {
-                let rank = (kind == AgentKind::HaulTruck, a.loaded);
-                rank > ego_rank || (rank == ego_rank && eta < t_arrive)
-            } else {
-                j.give_way
-            };
+            let rank = (
+                priority(on_crossing),
+                turn.is_none(),
+                kind == AgentKind::HaulTruck,
+                a.loaded,
+            );
+            let has_way = rank > ego_rank || (rank == ego_rank && eta < t_arrive);
             has_way && eta < t_clear + JUNCTION_MARGIN_S
         })
     }
@@ -882,6 +894,32 @@ mod tests {
         uncontrolled(&mut e);
         let c = e.act(&obs(180.0, 3.0, vec![empty]));
         assert!(c.throttle > 0.0, "arrives first: {c:?}");
+    }
+
+    #[test]
+    fn a_turning_machine_gives_way_to_the_ego_going_straight_on() {
+        // At an uncontrolled junction a loaded truck outranks the empty
+        // ego, unless it is turning; where the ego's road gives way, a
+        // turning machine on the crossing road still has the way.
+        for (lane, uncontrolled, give_way, waits) in [
+            ("crossing-a", true, false, true),
+            ("turn-stem-forward", true, false, false),
+            ("turn-stem-reverse", false, true, true),
+            ("turn-stem-reverse", false, false, false),
+        ] {
+            let (mut e, mut truck) = junction_case(give_way, 100.0);
+            for j in &mut e.junctions {
+                j.uncontrolled = uncontrolled;
+            }
+            truck.loaded = true;
+            truck.lane = lane.into();
+            let c = e.act(&obs(180.0, 3.0, vec![truck]));
+            assert_eq!(
+                c.brake > 0.0 && c.throttle == 0.0,
+                waits,
+                "{lane}, uncontrolled {uncontrolled}, give way {give_way}: {c:?}"
+            );
+        }
     }
 
     #[test]

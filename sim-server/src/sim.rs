@@ -217,6 +217,7 @@ impl Simulation {
                 speed: 0.0,
                 length_m: truck.spec.length_m as f64,
                 width_m: truck.spec.width_m as f64,
+                heading: yaw_of(&spawn),
                 route_s: world
                     .route()
                     .project(ego_centre.x as f64, ego_centre.y as f64, None)
@@ -285,6 +286,7 @@ impl Simulation {
             speed: self.truck.speed(&self.physics) as f64,
             length_m: self.truck.spec.length_m as f64,
             width_m: self.truck.spec.width_m as f64,
+            heading: yaw_of(&self.ego_pose()),
             // Only junctions need it: no projection on roads without one.
             route_s: if self.world.junctions.is_empty() {
                 0.0
@@ -702,6 +704,12 @@ impl Simulation {
         }
         (report, sweeps)
     }
+}
+
+/// The heading of a pose's x axis in the ground plane (rad).
+fn yaw_of(pose: &Pose) -> f64 {
+    let x = pose.rotation * Vector::X;
+    f64::from(x.y).atan2(f64::from(x.x))
 }
 
 #[cfg(test)]

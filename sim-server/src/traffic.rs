@@ -288,6 +288,8 @@ pub struct EgoOnRoad {
     pub length_m: f64,
     /// Width (m).
     pub width_m: f64,
+    /// Heading (rad).
+    pub heading: f64,
     /// Route distance of its box's centre (m); only read at junctions (0
     /// where the world has none).
     pub route_s: f64,
@@ -672,8 +674,12 @@ impl Traffic {
                 // The ego moves well under a metre per physics step.
                 let pr = lane.path.project_within(ego.x, ego.y, *hint, 4, 8);
                 *hint = Some(pr.index);
-                // Across a crossing road's lane, the ego spans its length.
-                let across = if lane.road == 0 {
+                // Across a crossing road's lane, the ego spans its length;
+                // across a turn, what its box spans across the turn there.
+                let across = if lane.turn.is_some() {
+                    let d = ego.heading - lane.path.points[pr.index].heading;
+                    ego.width_m * d.cos().abs() + ego.length_m * d.sin().abs()
+                } else if lane.road == 0 {
                     ego.width_m
                 } else {
                     ego.length_m
@@ -1386,6 +1392,7 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            heading: 0.0,
             route_s: -1e6,
             loaded: false,
         }
@@ -1530,6 +1537,7 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            heading: e.heading,
             route_s: 600.0,
             loaded: false,
         };
@@ -1787,6 +1795,7 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            heading: p.heading,
             route_s: s,
             loaded: false,
         };
@@ -1969,6 +1978,7 @@ mod tests {
             speed: 0.0,
             length_m: 13.0,
             width_m: 7.6,
+            heading: mid.heading,
             route_s: 640.0,
             loaded: false,
         };

@@ -6,16 +6,16 @@
 use std::path::Path;
 
 use mineloop_sim::scenario::{
-    AreaSpec, JunctionPriority, JunctionSpec, ObstacleKind, ObstacleSpec, RampDirection,
-    RoadCondition, Scenario, WorkZoneSpec,
+    AreaSpec, JunctionArms, JunctionPriority, JunctionSpec, ObstacleKind, ObstacleSpec,
+    RampDirection, RoadCondition, Scenario, WorkZoneSpec,
 };
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v4.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v5.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v4.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v5.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -80,6 +80,10 @@ pub struct RouteSpec {
     /// scenario's when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub junction_priority: Option<String>,
+    /// Which arms the junction's crossing road has: `both` (a crossroads),
+    /// `left` or `right` (a T-junction); the base scenario's when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub junction_arms: Option<String>,
     /// Machines per km in each lane of the crossing road.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crossing_per_km: f64,
@@ -298,13 +302,25 @@ impl RouteSpec {
                     ));
                 }
             };
+            let arms = match self.junction_arms.as_deref() {
+                None => base.arms,
+                Some("both") => JunctionArms::Both,
+                Some("left") => JunctionArms::Left,
+                Some("right") => JunctionArms::Right,
+                Some(other) => {
+                    return Err(format!(
+                        "junction_arms: {other:?} is not both, left or right"
+                    ));
+                }
+            };
             s.junction = Some(JunctionSpec {
                 s_m: at * s.road.length_m,
                 priority,
+                arms,
                 ..base
             });
-        } else if self.junction_priority.is_some() {
-            return Err("junction_priority: needs junction_at".into());
+        } else if self.junction_priority.is_some() || self.junction_arms.is_some() {
+            return Err("junction_priority and junction_arms: need junction_at".into());
         }
         match (self.work_zone_at, self.work_zone_m) {
             (Some(at), Some(length_m)) => s.work_zone.push(WorkZoneSpec {
