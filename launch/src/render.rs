@@ -225,7 +225,7 @@ pub fn render(
             }
         }
     }
-    // A T-junction's turns, green.
+    // The junctions' turns, green.
     for lane in world.lanes.iter().filter(|l| l.turn.is_some()) {
         let pts: Vec<(f64, f64)> = lane.path.points.iter().map(|p| (p.x, p.y)).collect();
         c.line(&pts, 0.5, [90, 210, 90]);

@@ -429,14 +429,21 @@ impl Expert {
             let p = pose.position.unwrap_or_default();
             let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
             // A machine on a turn (its lane `turn-<from>-<to>`) meets the
-            // box whichever way it heads; any other, on the crossing road,
-            // heads along it.
+            // box whichever way it heads, but for one turning off the
+            // ego's own lane (it is ahead of the ego or behind it, never
+            // across its path); any other, on the crossing road, heads
+            // along it.
             let turn = a.lane.strip_prefix("turn-");
+            if turn.is_some_and(|t| t.starts_with("forward-")) {
+                return false;
+            }
             let on_crossing =
                 turn.is_none_or(|t| t.starts_with("stem-") || t.starts_with("crossing-"));
             if turn.is_none() && (yaw - j.crossing_heading).cos().abs() < 0.9 {
                 return false;
             }
+            // A T-junction's arm ends at the box: its machines all turn.
+            let straight = turn.is_none() && a.lane != "stem-in";
             // Where its path along its heading enters and leaves the box.
             let Some((t_in, t_out)) = box_span(&ring, j, (p.x, p.y), yaw) else {
                 return false;
@@ -454,7 +461,7 @@ impl Expert {
             let eta = time_to_cover(d_in, speed, CROSSING_TOP_SPEED.max(speed), accel);
             let rank = (
                 priority(on_crossing),
-                turn.is_none(),
+                straight,
                 kind == AgentKind::HaulTruck,
                 a.loaded,
             );
@@ -906,6 +913,10 @@ mod tests {
             ("turn-stem-forward", true, false, false),
             ("turn-stem-reverse", false, true, true),
             ("turn-stem-reverse", false, false, false),
+            // Every machine of a T's arm turns.
+            ("stem-in", true, false, false),
+            // Turning off the ego's own lane: never across its path.
+            ("turn-forward-crossing-b", false, true, false),
         ] {
             let (mut e, mut truck) = junction_case(give_way, 100.0);
             for j in &mut e.junctions {

@@ -44,7 +44,7 @@ fn region_color(kind: RegionKind) -> fg::Color {
 
 /// The regions' outlines and the road once per episode: carriageway edges,
 /// the lane divider, the ego's route (its lane's centreline), the loading
-/// and dumping bays' paths and a T-junction's turns.
+/// and dumping bays' paths and the junctions' turns.
 pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
     let road = &sim.world.road;
     let edge = |road: &crate::world::Route, side: f64| {
@@ -122,7 +122,7 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
                         };
                         line(along(&l.path), c)
                     }))
-                    // A T-junction's turns, green.
+                    // The junctions' turns, green.
                     .chain(
                         sim.world
                             .lanes

@@ -185,9 +185,8 @@ pub struct Turn {
     pub radius: f64,
 }
 
-/// How far short of the box a turn leaves its lane (m): a machine chooses
-/// its way there, before it could have claimed the box for going straight
-/// on at the road's limit.
+/// How far short of the box a turn leaves its lane at least (m): a
+/// machine chooses its way there ([`turn_lead`]).
 pub const TURN_LEAD_M: f64 = 90.0;
 /// How far past the box a turn joins its lane (m): more than the longest
 /// machine, so that a machine has left the box when it joins.
@@ -195,26 +194,58 @@ pub const TURN_TAIL_M: f64 = 20.0;
 /// Sideways acceleration a machine keeps to on a turn's arc, and the
 /// deceleration it brakes at before it (m/s^2): the turn's speed limits.
 const TURN_LATERAL_ACCEL: f64 = 1.5;
-const TURN_BRAKE: f64 = 0.5;
+const TURN_BRAKE: f64 = 1.0;
+
+/// How far short of the box a turn leaves a lane whose machines arrive at
+/// up to `v` (m/s) at least, where a haul truck brakes comfortably at
+/// `truck_decel` (m/s^2, the road's grip included): [`TURN_LEAD_M`], or
+/// farther than a truck claims the box from (its braking distance, the
+/// stop line and 2 m; see `Traffic::junction_stop`) with 10 m to spare, so
+/// that a machine chooses its way before it could have claimed the box for
+/// going straight on. [`turn_path`] lengthens it where braking to the arc
+/// needs more.
+pub fn claim_lead(v: f64, truck_decel: f64) -> f64 {
+    let claim = v * v / (2.0 * truck_decel.max(0.1)) + STOP_LINE_M + 2.0 + 10.0;
+    TURN_LEAD_M.max(claim)
+}
+
+/// Why a turn could not be built.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TurnMiss {
+    /// The lanes do not turn into each other at that radius.
+    NoArc,
+    /// The lane it leaves is too short before the box: it needs this much
+    /// (m).
+    NoRoom(f64),
+}
+
+/// The speed limit on the arc of a turn of `radius` (m/s): 1.5 m/s^2
+/// sideways.
+pub fn arc_speed(radius: f64) -> f64 {
+    (TURN_LATERAL_ACCEL * radius).sqrt()
+}
 
 /// The path of a turn from lane `from` onto lane `to`: along `from` from
-/// [`TURN_LEAD_M`] short of `from_line_s`, a circular arc of `radius`
+/// `lead` short of `from_line_s` ([`claim_lead`]), or farther if braking
+/// from `v_from` to the arc at 1 m/s^2 (with 10 m to spare) needs it, a
+/// circular arc of `radius`
 /// tangent to the line of `from` at `from_line_s` and to that of `to` at
 /// `to_line_s`, then along `to` to [`TURN_TAIL_M`] past `to_line_s` (or
 /// the arc's end, if that is farther), either lane continued straight past
 /// its end if the arc lies beyond it. The arc's speed limit holds the
 /// sideways acceleration to 1.5 m/s^2, and the stretch before it brakes
-/// to that at 0.5 m/s^2. Returns the path, where it starts on `from` and
-/// where it ends on `to`; `None` where the lanes do not turn into each
-/// other at that radius (parallel, or the arc would start before the path
-/// or end past `to`).
+/// to that at 1 m/s^2. Returns the path, where it starts on `from` and
+/// where it ends on `to`; [`TurnMiss::NoArc`] where the lanes do not
+/// turn into each other at that radius (parallel, or the arc would end
+/// past `to`), [`TurnMiss::NoRoom`] where `from` is too short before the
+/// box for the lead.
 pub fn turn_path(
     from: &Route,
-    from_line_s: f64,
+    (from_line_s, lead, v_from): (f64, f64, f64),
     to: &Route,
     to_line_s: f64,
     radius: f64,
-) -> Option<(Route, f64, f64)> {
+) -> Result<(Route, f64, f64), TurnMiss> {
     // The arc is tangent to each lane at its ends: take each lane's line
     // where the arc last met it, until that stops moving (the road may
     // bend gently through the junction).
@@ -225,7 +256,7 @@ pub fn turn_path(
         let cross = u[0] * w[1] - u[1] * w[0];
         let delta = cross.atan2(u[0] * w[0] + u[1] * w[1]);
         if delta.abs() < 0.2 || delta.abs() > 2.9 {
-            return None;
+            return Err(TurnMiss::NoArc);
         }
         // Where the lines meet: p + a u = q + b w.
         let (dx, dy) = (q.x - p.x, q.y - p.y);
@@ -235,18 +266,25 @@ pub fn turn_path(
         let moved = (a - tangent).abs() + (b + tangent).abs();
         (s_a, s_b) = (s_a + a - tangent, s_b + b + tangent);
         if !(s_a.is_finite() && s_b.is_finite()) {
-            return None;
+            return Err(TurnMiss::NoArc);
         }
         if moved < 1e-3 {
             break;
         }
     }
-    let from_s = from_line_s - TURN_LEAD_M;
-    let to_s = to_line_s.max(s_b) + TURN_TAIL_M;
-    if from_s < 0.0 || s_a < from_s + 1.0 || to_s > to.length() {
-        return None;
-    }
     let (mut start, end) = (beyond(from, s_a), beyond(to, s_b));
+    let arc_limit = arc_speed(radius)
+        .min(start.speed_limit)
+        .min(end.speed_limit);
+    let braking = (v_from * v_from - arc_limit * arc_limit).max(0.0) / (2.0 * TURN_BRAKE) + 10.0;
+    let from_s = (from_line_s - lead).min(s_a - braking);
+    let to_s = to_line_s.max(s_b) + TURN_TAIL_M;
+    if to_s > to.length() {
+        return Err(TurnMiss::NoArc);
+    }
+    if from_s < 0.0 {
+        return Err(TurnMiss::NoRoom(from_line_s - from_s));
+    }
     let (u, w) = (chord(from, s_a), chord(to, s_b));
     let delta = (u[0] * w[1] - u[1] * w[0]).atan2(u[0] * w[0] + u[1] * w[1]);
     start.heading = u[1].atan2(u[0]);
@@ -261,13 +299,9 @@ pub fn turn_path(
         centre[1] - sigma * radius * theta.cos(),
     ];
     if (arc_end[0] - end.x).hypot(arc_end[1] - end.y) > 0.05 {
-        return None;
+        return Err(TurnMiss::NoArc);
     }
     let arc_len = radius * delta.abs();
-    let arc_limit = (TURN_LATERAL_ACCEL * radius)
-        .sqrt()
-        .min(start.speed_limit)
-        .min(end.speed_limit);
     let mut points = Vec::new();
     let mut d = from_s;
     while d < s_a {
@@ -289,10 +323,12 @@ pub fn turn_path(
         });
     }
     let mut d = s_b + 1.0;
-    while d <= to_s + 1e-9 {
+    while d < to_s - 1e-6 {
         points.push(beyond(to, d));
         d += 1.0;
     }
+    // It ends exactly where it joins.
+    points.push(beyond(to, to_s));
     let mut path = Route {
         points: crate::world::resample(&points),
     };
@@ -302,7 +338,7 @@ pub fn turn_path(
         let brake = (arc_limit * arc_limit + 2.0 * TURN_BRAKE * (arc_at - p.s)).sqrt();
         p.speed_limit = p.speed_limit.min(brake);
     }
-    Some((path, from_s, to_s))
+    Ok((path, from_s, to_s))
 }
 
 /// The point of `path` at `s`, continued straight on past its ends (a

@@ -960,15 +960,20 @@ impl Scenario {
             {
                 return Err(bad("junction.turn_share", "must be between 0 and 1"));
             }
-            if j.arms != JunctionArms::Both
-                && self.loading_area.is_some()
-                && self.dumping_area.is_some()
-            {
-                return Err(bad(
-                    "junction.arms",
-                    "a T-junction's turning traffic does not take part in the load-haul-dump \
-                     cycle yet: with both a loading_area and a dumping_area, use arms = \"both\"",
-                ));
+            if self.loading_area.is_some() && self.dumping_area.is_some() {
+                let turning = j.turn_share.is_some_and(|t| t > 0.0);
+                if j.arms != JunctionArms::Both || turning {
+                    return Err(bad(
+                        if j.arms != JunctionArms::Both {
+                            "junction.arms"
+                        } else {
+                            "junction.turn_share"
+                        },
+                        "a junction's turning traffic does not take part in the load-haul-dump \
+                         cycle yet: with both a loading_area and a dumping_area, use a crossroads \
+                         (arms = \"both\") whose traffic goes straight on (no turn_share)",
+                    ));
+                }
             }
         } else if t.crossing_per_km > 0.0 {
             return Err(bad(

@@ -357,7 +357,7 @@ pub struct Traffic {
     /// Per lane, which side of it the road's centre line is (+1 left, -1
     /// right, 0 where nobody passes).
     sides: Vec<f64>,
-    /// A T-junction's turns.
+    /// The junctions' turns.
     turns: turn::Turns,
 }
 
@@ -501,7 +501,7 @@ impl Traffic {
             let len = lane.path.length();
             let mean_gap = 1000.0 / per_km;
             // Where bays turn off and join, machines start between them;
-            // on a T-junction's arm, short of its turns.
+            // on a T-junction's arm, clear of its turns.
             let (lo, hi) = turns.spawn_span(world, lane_ix, cycle::lane_span(world, lane_ix, len));
             // Same-direction traffic starts ahead of the ego. On a crossing
             // road, the first machine of one lane is timed to reach the
@@ -762,7 +762,7 @@ impl Traffic {
                 .map(|&(s, l)| (s - l / 2.0, 0.0))
                 .collect();
             // Trucks turning off into a bay or joining from one, and
-            // machines on lanes that lie on this one (a T-junction's turns).
+            // machines on lanes that lie on this one (a junction's turns).
             blockers.extend(self.bay_blockers(lane_ix));
             blockers.extend_from_slice(&turn_blockers[lane_ix]);
             if let Some(e) = ego_lanes[lane_ix] {
@@ -1666,8 +1666,10 @@ mod tests {
             let ctx = format!("{side:?} {arms:?} {priority:?}");
             let mut scn = dense_junction("haul-road-t-junction", priority, [3.0, 3.0, 4.0]);
             scn.road.traffic_side = side;
+            // At a crossroads every lane's share splits over two turns.
+            let share = if arms == JunctionArms::Both { 0.6 } else { 0.4 };
             if let Some(j) = scn.junction.as_mut() {
-                (j.arms, j.turn_share) = (arms, Some(0.4));
+                (j.arms, j.turn_share) = (arms, Some(share));
             }
             let mut sim = Simulation::new(scn, 2).expect("world");
             let ego = far_ego();

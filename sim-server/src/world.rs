@@ -280,14 +280,14 @@ pub enum LaneDirection {
 /// One lane of a haul road: its centreline (uniformly resampled, `s` from
 /// the lane's own start), width and direction. A lane is a node of the lane
 /// graph: every road has two, lanes of different roads meet in the
-/// junctions' boxes (traffic goes straight through a crossroads), and at a
-/// T-junction turns link the arm's lanes with the road's.
+/// junctions' boxes, and turns (lanes of their own) link the lanes of a
+/// T-junction, or of a crossroads whose traffic turns.
 #[derive(Clone, Debug)]
 pub struct Lane {
     /// `forward` or `reverse` on the route's road; `crossing-a` or
     /// `crossing-b` on a crossroads' crossing road; `stem-in` and
-    /// `stem-out` on a T-junction's arm, and its turns `turn-stem-forward`,
-    /// `turn-stem-reverse`, `turn-forward-stem` and `turn-reverse-stem`.
+    /// `stem-out` on a T-junction's arm; a turn is `turn-<from>-<to>`
+    /// (`turn-stem-forward`, ..., `turn-forward-crossing-a`, ...).
     pub id: &'static str,
     /// The road it is on (a turn: the one it leaves): 0 the route's, 1 a
     /// junction's crossing road.
@@ -1267,7 +1267,14 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         };
         let tee = j.arms != crate::scenario::JunctionArms::Both;
         let turns = tee || j.turn_share.is_some_and(|t| t > 0.0);
-        let more = junction_lanes(&ring, [a, b], &lanes, &x, &flat, (tee, turns)).map_err(err)?;
+        // A haul truck's comfortable braking on this road (the traffic's
+        // `adjusted`): how far short of the box turns must start.
+        let grip = |c: crate::scenario::RoadCondition| f64::from(c.grip(Surface::Road).0);
+        let ratio =
+            (grip(road.condition) / grip(crate::scenario::RoadCondition::Dry)).clamp(0.2, 1.0);
+        let truck_decel = crate::traffic::MachineKind::HaulTruck.spec().decel * ratio;
+        let more = junction_lanes(&ring, [a, b], &lanes, &x, &flat, (tee, turns, truck_decel))
+            .map_err(err)?;
         lanes.extend(more);
         let mut junction = crate::junction::Junction {
             id: "junction-1".into(),
@@ -1743,7 +1750,7 @@ fn junction_lanes(
     road_lanes: &[Lane],
     crossing: &Route,
     on_road_flat: &dyn Fn(f64, f64) -> bool,
-    (tee, turns): (bool, bool),
+    (tee, turns, truck_decel): (bool, bool, f64),
 ) -> Result<Vec<Lane>, String> {
     let inside = |p: &RoutePoint| crate::regions::ring_contains(ring, p.x, p.y);
     let [a, b] = crossing_lanes;
@@ -1840,17 +1847,41 @@ fn junction_lanes(
     let table: &[(&'static str, usize, usize)] = if tee { &TEE_TURNS } else { &CROSSROADS_TURNS };
     for &(id, from_ix, to_ix) in table {
         let (from, to) = (&lanes[from_ix], &lanes[to_ix]);
+        let from_line = spans[from_ix].0;
+        // The fastest a machine arrives at, over the 200 m before the box.
+        let v_from = (0..=20)
+            .map(|k| from.path.at(from_line - 10.0 * f64::from(k)).speed_limit)
+            .fold(0.0, f64::max);
+        let lead = crate::junction::claim_lead(v_from, truck_decel);
+        let mut short = None;
         let built = TURN_RADII_M.iter().find_map(|&r| {
-            let (path, from_s, to_s) = crate::junction::turn_path(
+            match crate::junction::turn_path(
                 &from.path,
-                spans[from_ix].0,
+                (from_line, lead, v_from),
                 &to.path,
                 spans[to_ix].1,
                 r,
-            )?;
-            fits(&path).then_some((path, from_s, to_s, r))
+            ) {
+                Ok((path, from_s, to_s)) => fits(&path).then_some((path, from_s, to_s, r)),
+                Err(crate::junction::TurnMiss::NoRoom(need)) => {
+                    short = Some(need);
+                    None
+                }
+                Err(crate::junction::TurnMiss::NoArc) => None,
+            }
         });
         let Some((path, from_s, to_s, radius)) = built else {
+            if let Some(lead) = short {
+                let field = if from.road == 0 {
+                    "junction.s_m"
+                } else {
+                    "junction.arm_m"
+                };
+                return Err(format!(
+                    "{field}: the junction's {id} needs {lead:.0} m of {} before the box to choose its way and slow for the turn, and it has {from_line:.0} m: move the junction farther from the road's ends or lengthen the arm",
+                    from.id
+                ));
+            }
             let field = if tee {
                 "junction.arms"
             } else {
@@ -2604,7 +2635,7 @@ mod tests {
     /// on the one it joins, tangent to both; bends no tighter than its
     /// radius (at least a haul truck's, with a margin); lies level on the
     /// road's surface; passes through the box; and slows to its arc's limit
-    /// braking at no more than 0.5 m/s^2.
+    /// braking at no more than 1 m/s^2.
     fn assert_turns_drivable(w: &World, ctx: &str) {
         let j = &w.junctions[0];
         for (i, l) in w.lanes.iter().enumerate().filter(|(_, l)| l.turn.is_some()) {
@@ -2656,10 +2687,18 @@ mod tests {
                 (slowest - (1.5 * t.radius).sqrt()).abs() < 1e-9,
                 "{ctx}: {slowest}"
             );
+            // No step down where it leaves its lane: it starts far enough
+            // out to brake to its arc gently.
+            let leaving = w.lanes[t.from].path.at(t.from_s).speed_limit;
+            assert!(
+                (v[0] - leaving).abs() < 1e-6,
+                "{ctx}: {} after {leaving}",
+                v[0]
+            );
             let arc = v.iter().position(|&x| x == slowest).expect("slowest");
             for k in 0..arc {
                 assert!(
-                    v[k] * v[k] <= v[k + 1] * v[k + 1] + 1.0 + 1e-6,
+                    v[k] * v[k] <= v[k + 1] * v[k + 1] + 2.0 + 1e-6,
                     "{ctx}: brakes harder at s={}",
                     pts[k].s
                 );
@@ -2834,6 +2873,33 @@ mod tests {
                 "every lane and turn through the box"
             );
         }
+        // On a faster road the turns start farther out; too near the
+        // road's start for that, the junction is refused, naming the field.
+        let mut fast = Scenario::load("haul-road-t-junction").expect("builtin");
+        fast.road.speed_limit_kmh = 60.0;
+        let w = generate(&fast, 1).expect("world");
+        assert_turns_drivable(&w, "60 km/h");
+        let lead = w.lanes.iter().filter_map(|l| l.turn).map(|t| {
+            let l = &w.lanes[t.from].path;
+            let entry = w.junctions[0]
+                .crossings
+                .iter()
+                .find(|c| c.lane == t.from)
+                .map_or(l.length(), |c| c.entry_s);
+            entry - t.from_s
+        });
+        assert!(
+            lead.clone().all(|d| d > 120.0),
+            "{:?}",
+            lead.collect::<Vec<_>>()
+        );
+        let mut near = Scenario::load("haul-road-t-junction").expect("builtin");
+        near.junction.as_mut().expect("junction").s_m = 100.0;
+        let e = generate(&near, 1).expect_err("no room").to_string();
+        assert!(
+            e.contains("junction.s_m") && e.contains("before the box"),
+            "{e}"
+        );
         // A T-junction keeps out of the load-haul-dump cycle, naming the field.
         let mut cycle = Scenario::load("haul-road-t-junction").expect("builtin");
         cycle.loading_area = Some(crate::scenario::AreaSpec::default());
@@ -2842,6 +2908,15 @@ mod tests {
             .expect_err("refused")
             .to_string();
         assert!(e.contains("junction.arms"), "{e}");
+        // So does a crossroads whose traffic turns.
+        let mut cycle = Scenario::load("haul-road-junction").expect("builtin");
+        cycle.loading_area = Some(crate::scenario::AreaSpec::default());
+        cycle.dumping_area = Some(crate::scenario::AreaSpec::default());
+        cycle.junction.as_mut().expect("junction").turn_share = Some(0.2);
+        let e = Scenario::parse(&cycle.to_toml(), "t.toml")
+            .expect_err("refused")
+            .to_string();
+        assert!(e.contains("junction.turn_share"), "{e}");
     }
 
     #[test]

@@ -1,9 +1,9 @@
-//! Turns at a T-junction, for the traffic: where a machine leaves its lane
-//! for a turn (every machine of the arm's `stem-in`, which ends at the
-//! box, and a share of the road's), where it joins the lane the turn leads
-//! to, and what machines on lanes that lie on top of each other (a turn's
-//! first and last stretch are the lanes it leaves and joins) see of each
-//! other as leaders.
+//! Turns at junctions, for the traffic: where a machine leaves its lane
+//! for a turn (every machine of a T-junction's `stem-in`, which ends at the
+//! box, and a share of those on lanes that go through it), where it joins
+//! the lane the turn leads to, and what machines on lanes that lie on top
+//! of each other (a turn's first and last stretch are the lanes it leaves
+//! and joins) see of each other as leaders.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
