@@ -482,11 +482,10 @@ impl Simulation {
         }
         let ego = self.ego_on_road();
         let pose = self.ego_pose();
-        let fwd = pose.rotation * Vector::X;
         let mut out: Vec<_> = w
             .plume_behind(
                 [ego.x, ego.y, pose.translation.z as f64 + 2.0],
-                (fwd.y as f64).atan2(fwd.x as f64),
+                ego.heading,
                 ego.speed.abs(),
             )
             .into_iter()
@@ -497,10 +496,9 @@ impl Simulation {
             let near =
                 (p.x as f64 - ego.x).hypot(p.y as f64 - ego.y) < crate::traffic::PHYSICS_RADIUS_M;
             if near && a.kind == crate::traffic::MachineKind::HaulTruck {
-                let f = a.pose.rotation * Vector::X;
                 out.extend(w.plume_behind(
                     [p.x as f64, p.y as f64, p.z as f64],
-                    (f.y as f64).atan2(f.x as f64),
+                    yaw_of(&a.pose),
                     a.v,
                 ));
             }

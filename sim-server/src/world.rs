@@ -1811,20 +1811,13 @@ fn junction_lanes(
         (x - ax - t * ux).hypot(y - ay - t * uy) <= crossing_flat || on_road_flat(x, y)
     };
     let truck = crate::traffic::MachineKind::HaulTruck.spec();
-    let (hl, hw) = (truck.length_m / 2.0, truck.width_m / 2.0 + 0.3);
+    // The truck's corners and the middles of its sides, 0.3 m out.
+    let (length, width) = (truck.length_m, truck.width_m + 0.6);
     let fits = |path: &Route| {
         path.points.iter().all(|p| {
-            let (c, s) = (p.heading.cos(), p.heading.sin());
-            [
-                (hl, hw),
-                (hl, -hw),
-                (-hl, hw),
-                (-hl, -hw),
-                (0.0, hw),
-                (0.0, -hw),
-            ]
-            .iter()
-            .all(|&(f, l)| on_flat(p.x + f * c - l * s, p.y + f * s + l * c))
+            let corners = crate::bay::footprint(p.x, p.y, p.heading, length, width);
+            let sides = crate::bay::footprint(p.x, p.y, p.heading, 0.0, width);
+            corners.iter().chain(&sides).all(|&[x, y]| on_flat(x, y))
         })
     };
     // Where each lane enters the box and leaves it (a T's arm: its end,

@@ -19,6 +19,8 @@ pub(super) struct Turns {
     overlaps: Vec<Vec<Vec<(usize, f64)>>>,
     /// Per lane, the turns that leave it.
     leaving: Vec<Vec<usize>>,
+    /// Per lane, the turns that join it.
+    joining: Vec<Vec<usize>>,
     /// Per lane, whether every machine on it turns (it ends at the box).
     must_turn: Vec<bool>,
     /// Per lane, the lane on which a machine that drove off its end comes
@@ -33,10 +35,11 @@ impl Turns {
     /// The turns of `world`; `share` of the road's machines turn.
     pub(super) fn new(world: &World, share: f64) -> Turns {
         let n = world.lanes.len();
-        let mut leaving = vec![Vec::new(); n];
+        let (mut leaving, mut joining) = (vec![Vec::new(); n], vec![Vec::new(); n]);
         for (i, l) in world.lanes.iter().enumerate() {
             if let Some(t) = l.turn {
                 leaving[t.from].push(i);
+                joining[t.to].push(i);
             }
         }
         let crosses = |l: usize| {
@@ -50,12 +53,8 @@ impl Turns {
             .collect();
         let reenter = (0..n)
             .map(|l| {
-                let joined = world
-                    .lanes
-                    .iter()
-                    .any(|t| t.turn.is_some_and(|t| t.to == l));
                 let road = world.lanes[l].road;
-                if joined && leaving[l].is_empty() && !crosses(l) {
+                if !joining[l].is_empty() && leaving[l].is_empty() && !crosses(l) {
                     (0..n)
                         .find(|&k| must_turn[k] && world.lanes[k].road == road)
                         .unwrap_or(l)
@@ -67,6 +66,7 @@ impl Turns {
         Turns {
             overlaps: overlaps(world),
             leaving,
+            joining,
             must_turn,
             reenter,
             share,
@@ -92,11 +92,9 @@ impl Turns {
             hi
         };
         let lo = if self.reenter[lane] != lane {
-            world
-                .lanes
+            self.joining[lane]
                 .iter()
-                .filter_map(|t| t.turn)
-                .filter(|t| t.to == lane)
+                .filter_map(|&t| world.lanes[t].turn)
                 .map(|t| t.to_s + 10.0)
                 .fold(lo, f64::max)
         } else {
@@ -154,9 +152,9 @@ impl Turns {
             for &(b, b_s) in &points[i] {
                 out[b].push((b_s - half, a.v));
             }
-            for (t, lane) in world.lanes.iter().enumerate() {
+            for &t in &self.joining[l] {
+                let lane = &world.lanes[t];
                 if let Some(turn) = lane.turn
-                    && turn.to == l
                     && a.s >= turn.to_s
                 {
                     out[t].push((lane.path.length() + a.s - turn.to_s - half, a.v));
