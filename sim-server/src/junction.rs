@@ -65,6 +65,10 @@ pub struct Junction {
     /// The road with the right of way (0 the route's, 1 the crossing);
     /// `None` where neither has it.
     pub priority_road: Option<usize>,
+    /// The share of the machines arriving on a lane that goes on through
+    /// the box that turn instead (see `JunctionSpec::turn_share`; an arm's
+    /// own machines all turn).
+    pub turn_share: f64,
     /// The crossing road's centreline; `half_width` is half its
     /// carriageway.
     pub crossing: Route,

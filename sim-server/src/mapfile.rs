@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use crate::regions::{Region, RegionKind, Regions};
-use crate::scenario::{MapSpec, Scenario, TrafficSide};
+use crate::scenario::{JunctionPriority, MapSpec, RoadCondition, Scenario, TrafficSide};
 use crate::world::{Lane, Route, RoutePoint, Surface, Terrain, World, lanes_of, resample};
 
 /// The manifest's `format` value.
@@ -175,6 +175,22 @@ impl Centreline {
     }
 }
 
+/// A junction's crossing road, as its file gives it: a straight
+/// `LineString` of kind `crossing_centreline` that crosses the road
+/// centreline (a crossroads) or ends on it (a T-junction).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Crossing {
+    /// Its index in the file's `features` (errors name it).
+    pub feature: usize,
+    /// Its vertices, width and speed limit.
+    pub line: Centreline,
+    /// The road with the right of way.
+    pub priority: JunctionPriority,
+    /// The share of machines that turn (`JunctionSpec::turn_share`);
+    /// `None` for the default (0.3 at a T-junction, none at a crossroads).
+    pub turn_share: Option<f64>,
+}
+
 /// A map read from its files.
 #[derive(Clone, Debug)]
 pub struct Map {
@@ -187,6 +203,10 @@ pub struct Map {
     pub regions: Regions,
     /// The road the route follows.
     pub centreline: Centreline,
+    /// The road crossing it at a junction, where the map has one.
+    pub crossing: Option<Crossing>,
+    /// The regions file (errors about the junction name it).
+    pub regions_file: PathBuf,
     /// Where the simulator's origin lies in the map's own coordinates:
     /// the terrain, regions and centreline above are the map's less this
     /// ([`local_origin`]).
@@ -352,6 +372,42 @@ pub fn write(
             "coordinates": road.iter().map(|p| [mm(p.x + ox), mm(p.y + oy), mm(p.z)]).collect::<Vec<_>>(),
         },
     }));
+    // A junction's crossing road: straight, so its two ends.
+    if let Some(j) = world.junctions.first() {
+        let x = &j.crossing.points;
+        let ends = [x[0], x[x.len() - 1]];
+        // Its limit outside the box (its fastest point's): the region's
+        // there, as the road's, or its own.
+        let fastest = x
+            .iter()
+            .max_by(|p, q| p.speed_limit.total_cmp(&q.speed_limit))
+            .expect("points");
+        let limit = world
+            .regions
+            .at(fastest.x, fastest.y)
+            .and_then(|r| r.speed_limit_kmh)
+            .unwrap_or_else(|| (fastest.speed_limit * 3.6 * 1e6).round() / 1e6);
+        let priority = match j.priority_road {
+            Some(0) => "haul_road",
+            Some(_) => "crossing",
+            None => "none",
+        };
+        features.push(json!({
+            "type": "Feature",
+            "properties": {
+                "id": "crossing",
+                "kind": "crossing_centreline",
+                "half_width_m": mm(ends[0].half_width),
+                "speed_limit_kmh": limit,
+                "priority": priority,
+                "turn_share": j.turn_share,
+            },
+            "geometry": {
+                "type": "LineString",
+                "coordinates": ends.iter().map(|p| [mm(p.x + ox), mm(p.y + oy), mm(p.z)]).collect::<Vec<_>>(),
+            },
+        }));
+    }
     let mut geo = json!({"type": "FeatureCollection", "name": name, "features": features});
     // Where the map came in a named CRS, say so as GDAL does, so that a GIS
     // places the layer without being told.
@@ -382,12 +438,6 @@ pub fn export(
 ) -> Result<PathBuf, MapError> {
     // The map is the mine without the scenario's work zones: the exported
     // scenario keeps them, and adds them (cones and regions) on the map.
-    if scn.junction.is_some() {
-        return Err(fail(
-            dir,
-            "the scenario has a [junction]: the map format has one road centreline and no lane graph yet, so a crossing road cannot be exported",
-        ));
-    }
     let mut bare = scn.clone();
     bare.work_zone.clear();
     let world = crate::world::generate(&bare, seed).map_err(|e| fail(dir, e.to_string()))?;
@@ -405,8 +455,11 @@ pub fn export(
     // regions, and the route as its centreline.
     on_map.loading_area = None;
     on_map.dumping_area = None;
-    // And the pit as its terrain and its walls' region.
+    // And the pit as its terrain and its walls' region, and the junction
+    // as its crossing road's centreline (with its priority and share of
+    // turns) and regions.
     on_map.pit = None;
+    on_map.junction = None;
     on_map.name = name;
     on_map.seed = seed;
     on_map.map = Some(MapSpec {
@@ -519,6 +572,8 @@ pub struct Outline {
     pub regions: Vec<Region>,
     /// The road the route follows.
     pub centreline: Centreline,
+    /// The road crossing it at a junction, where the map has one.
+    pub crossing: Option<Crossing>,
 }
 
 impl Outline {
@@ -531,6 +586,17 @@ impl Outline {
     pub fn terrain_size_m(&self) -> f64 {
         self.placement.resolution_m * (self.terrain_nodes() - 1) as f64
     }
+
+    /// Every vertex of the road centreline and of the crossing road: its
+    /// feature's kind, its index and the vertex.
+    fn vertices(&self) -> impl Iterator<Item = (&'static str, usize, &[f64; 3])> {
+        let lines = std::iter::once(("road_centreline", &self.centreline)).chain(
+            self.crossing
+                .as_ref()
+                .map(|c| ("crossing_centreline", &c.line)),
+        );
+        lines.flat_map(|(name, l)| l.points.iter().enumerate().map(move |(i, p)| (name, i, p)))
+    }
 }
 
 /// Reads a map's manifest, its DEM's header and its regions, and checks
@@ -539,7 +605,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
     let manifest = read_manifest(path)?;
     let (_, dem_pixels, placement) = open_dem(path, &manifest.dem)?;
     let geo_path = beside(path, &manifest.regions.file);
-    let (regions, centreline, geo_crs) = read_regions(&geo_path)?;
+    let (regions, centreline, crossing, geo_crs) = read_regions(&geo_path)?;
     match (geo_crs, placement.epsg) {
         (Some(GeoCrs::Degrees(name)), _) => {
             return Err(fail(
@@ -567,9 +633,10 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
         dem_pixels,
         regions,
         centreline,
+        crossing,
     };
     let (x0, y0, size) = (o.placement.west_m, o.placement.south_m, o.terrain_size_m());
-    for (i, p) in o.centreline.points.iter().enumerate() {
+    for (line, i, p) in o.vertices() {
         let inside = (x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1]);
         if !inside {
             let degrees = if looks_like_degrees(p[0], p[1]) {
@@ -580,7 +647,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
             return Err(fail(
                 &geo_path,
                 format!(
-                    "road_centreline vertex {i} ({:.1}, {:.1}) lies outside the DEM{degrees}",
+                    "{line} vertex {i} ({:.1}, {:.1}) lies outside the DEM{degrees}",
                     p[0], p[1]
                 ),
             ));
@@ -596,7 +663,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
     let dem_path = beside(path, &o.manifest.dem.file);
     // A survey's no-data pixels may lie around the site, never under the
     // road the route follows.
-    for (i, p) in o.centreline.points.iter().enumerate() {
+    for (line, i, p) in o.vertices() {
         let (ix, iy) = (
             ((p[0] - terrain.x0) / terrain.res).round() as usize,
             ((p[1] - terrain.y0) / terrain.res).round() as usize,
@@ -605,7 +672,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
             return Err(fail(
                 &dem_path,
                 format!(
-                    "has no data under road_centreline vertex {i} ({:.1}, {:.1})",
+                    "has no data under {line} vertex {i} ({:.1}, {:.1})",
                     p[0], p[1]
                 ),
             ));
@@ -625,15 +692,19 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
         p[1] -= origin[1];
     }
     let mut centreline = o.centreline;
-    for p in &mut centreline.points {
+    let mut crossing = o.crossing;
+    let lines = std::iter::once(&mut centreline).chain(crossing.as_mut().map(|c| &mut c.line));
+    for p in lines.flat_map(|l| l.points.iter_mut()) {
         p[0] -= origin[0];
         p[1] -= origin[1];
     }
     Ok(Map {
+        regions_file: beside(path, &o.manifest.regions.file),
         manifest: o.manifest,
         terrain,
         regions: Regions::new(regions),
         centreline,
+        crossing,
         origin_m: origin,
         epsg: o.placement.epsg,
     })
@@ -873,7 +944,11 @@ fn geo_crs(geo: &Value) -> Option<GeoCrs> {
     }
 }
 
-fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>), MapError> {
+/// What a regions file holds: its regions, the road centreline, the
+/// junction's crossing road if any, and its CRS.
+type RegionsFile = (Vec<Region>, Centreline, Option<Crossing>, Option<GeoCrs>);
+
+fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
     let text =
         std::fs::read_to_string(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
     let geo: Value =
@@ -887,6 +962,7 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>)
         .ok_or_else(|| fail(path, "has no \"features\" array"))?;
     let mut regions: Vec<Region> = Vec::new();
     let mut centreline: Option<Centreline> = None;
+    let mut crossing: Option<Crossing> = None;
     for (i, f) in features.iter().enumerate() {
         let at = |what: &str| format!("features[{i}].{what}");
         let bad = |what: &str, msg: &str| fail(path, format!("{} {msg}", at(what)));
@@ -916,17 +992,11 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>)
                 },
             }
         };
-        if kind == "road_centreline" {
+        if kind == "road_centreline" || kind == "crossing_centreline" {
             if gtype != "LineString" {
                 return Err(bad(
                     "geometry.type",
-                    "must be LineString for a road_centreline",
-                ));
-            }
-            if centreline.is_some() {
-                return Err(bad(
-                    "properties.kind",
-                    "is a second road_centreline; a map has one",
+                    &format!("must be LineString for a {kind}"),
                 ));
             }
             let points = positions(coords)
@@ -936,6 +1006,12 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>)
             }
             let half_widths_m = match props.get("half_widths_m") {
                 None | Some(Value::Null) => None,
+                Some(_) if kind == "crossing_centreline" => {
+                    return Err(bad(
+                        "properties.half_widths_m",
+                        "is for the road_centreline; a crossing road has one half_width_m",
+                    ));
+                }
                 Some(v) => {
                     let widths: Option<Vec<f64>> = v.as_array().and_then(|a| {
                         a.iter()
@@ -975,7 +1051,56 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>)
                     },
                 ));
             }
-            centreline = Some(c);
+            if kind == "road_centreline" {
+                if centreline.is_some() {
+                    return Err(bad(
+                        "properties.kind",
+                        "is a second road_centreline; a map has one",
+                    ));
+                }
+                centreline = Some(c);
+                continue;
+            }
+            if crossing.is_some() {
+                return Err(bad(
+                    "properties.kind",
+                    "is a second crossing_centreline; a map has one junction",
+                ));
+            }
+            let priority = match props.get("priority") {
+                None | Some(Value::Null) => JunctionPriority::HaulRoad,
+                Some(v) => match v.as_str() {
+                    Some("haul_road") => JunctionPriority::HaulRoad,
+                    Some("crossing") => JunctionPriority::Crossing,
+                    Some("none") => JunctionPriority::None,
+                    _ => {
+                        return Err(bad(
+                            "properties.priority",
+                            &format!(
+                                "is {v}; it is one of \"haul_road\", \"crossing\" or \"none\""
+                            ),
+                        ));
+                    }
+                },
+            };
+            let turn_share = match props.get("turn_share") {
+                None | Some(Value::Null) => None,
+                Some(v) => match v.as_f64() {
+                    Some(t) if (0.0..=1.0).contains(&t) => Some(t),
+                    _ => {
+                        return Err(bad(
+                            "properties.turn_share",
+                            "must be a number between 0 and 1",
+                        ));
+                    }
+                },
+            };
+            crossing = Some(Crossing {
+                feature: i,
+                line: c,
+                priority,
+                turn_share,
+            });
             continue;
         }
         let kind = RegionKind::from_name(kind).ok_or_else(|| {
@@ -983,7 +1108,7 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>)
             bad(
                 "properties.kind",
                 &format!(
-                    "{kind:?} is not road_centreline or a region kind ({})",
+                    "{kind:?} is not road_centreline, crossing_centreline or a region kind ({})",
                     names.join(", ")
                 ),
             )
@@ -1048,7 +1173,7 @@ fn read_regions(path: &Path) -> Result<(Vec<Region>, Centreline, Option<GeoCrs>)
             "has no LineString feature of kind road_centreline; the route follows one",
         )
     })?;
-    Ok((regions, centreline, geo_crs(&geo)))
+    Ok((regions, centreline, crossing, geo_crs(&geo)))
 }
 
 /// `[[x, y(, z)], ...]` as `[x, y, z]` (z NaN where absent).
@@ -1069,8 +1194,12 @@ fn positions(v: &Value) -> Option<Vec<[f64; 3]>> {
 /// where a truck may drive, berm on berms, rock elsewhere), the route along
 /// the centreline at its own heights (the DEM's where a vertex has none)
 /// with each point's limit from the region it is in, and the two lanes on
-/// the map's traffic side.
-pub fn world_of(map: &Map) -> World {
+/// the map's traffic side; where the map has a crossing road, the junction
+/// with its lanes and turns (built as a generated one is, for a road in
+/// `condition`). Refuses a crossing road that is not straight, does not meet
+/// the road once at 60 to 120 degrees 80 m or more from its ends, or whose
+/// turns do not fit, naming its feature.
+pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> {
     let mut terrain = map.terrain.clone();
     let n = terrain.n;
     for iy in 0..n {
@@ -1127,12 +1256,26 @@ pub fn world_of(map: &Map) -> World {
         p.speed_limit = kmh / 3.6;
     }
     let road = Route { points };
-    let lanes: Vec<Lane> = lanes_of(&road, map.manifest.traffic_side).to_vec();
-    World {
+    let side = map.manifest.traffic_side;
+    let mut lanes: Vec<Lane> = lanes_of(&road, side).to_vec();
+    let mut junctions = Vec::new();
+    if let Some(c) = &map.crossing {
+        let at_feature = |m: String| {
+            fail(
+                &map.regions_file,
+                format!("features[{}] (crossing_centreline): {m}", c.feature),
+            )
+        };
+        let plan = crossing_plan(map, c, &road, &terrain, condition).map_err(at_feature)?;
+        let junction =
+            crate::world::add_junction(&mut lanes, &road, side, plan).map_err(at_feature)?;
+        junctions.push(junction);
+    }
+    Ok(World {
         terrain,
         road,
         lanes,
-        junctions: Vec::new(),
+        junctions,
         regions: map.regions.clone(),
         fixtures: Vec::new(),
         bays: Vec::new(),
@@ -1140,7 +1283,193 @@ pub fn world_of(map: &Map) -> World {
         pit: None,
         origin_m: map.origin_m,
         epsg: map.epsg,
+    })
+}
+
+/// How far a crossing road's vertices may lie off the straight line from
+/// its first to its last (m).
+pub const CROSSING_STRAIGHT_M: f64 = 0.5;
+
+/// The shortest arm of a crossing road (m past the road's centreline), as
+/// on a generated one.
+pub const CROSSING_ARM_MIN_M: f64 = 100.0;
+
+/// What a map's junction names when it does not fit.
+const MAP_NAMING: crate::world::JunctionNaming = crate::world::JunctionNaming {
+    road_room: "road_centreline",
+    arm_room: "crossing_centreline",
+    room_hint: "the crossing road must meet the road farther from the road's ends, or its arm be longer",
+    fit: "crossing_centreline",
+    fit_hint: "widen the roads (half_width_m) or have them meet nearer a right angle",
+};
+
+/// The junction of a map's crossing road `c` on its route's `road`: where
+/// the straight crossing meets the road's centreline, its arms (a part of
+/// it that ends on the road's carriageway is no arm, so a line drawn to
+/// the road or a little across it is a T-junction) and its points every
+/// metre at the file's heights (the DEM's where a vertex has none), each
+/// with the limit of the region it is in.
+fn crossing_plan(
+    map: &Map,
+    c: &Crossing,
+    road: &Route,
+    terrain: &Terrain,
+    condition: RoadCondition,
+) -> Result<crate::world::JunctionPlan, String> {
+    let pts = &c.line.points;
+    let (a, b) = (pts[0], pts[pts.len() - 1]);
+    let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+    let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+    // Each vertex's distance along the line, and its height.
+    let mut along: Vec<(f64, f64)> = Vec::with_capacity(pts.len());
+    for (k, p) in pts.iter().enumerate() {
+        let (ex, ey) = (p[0] - a[0], p[1] - a[1]);
+        let off = (ey * u[0] - ex * u[1]).abs();
+        if off > CROSSING_STRAIGHT_M {
+            return Err(format!(
+                "vertex {k} lies {off:.1} m off the straight line from its first position to its last; a crossing road is straight (within {CROSSING_STRAIGHT_M} m)"
+            ));
+        }
+        let z = if p[2].is_finite() {
+            p[2]
+        } else {
+            terrain.height_at(p[0], p[1])
+        };
+        along.push((ex * u[0] + ey * u[1], z));
     }
+    if along.windows(2).any(|w| w[1].0 < w[0].0) {
+        return Err("turns back on itself: its vertices run from one end to the other".into());
+    }
+    // Where it meets the road's centreline: (along the crossing, along the
+    // road). It may stop on the carriageway short of the centreline.
+    let mut meets: Vec<(f64, f64)> = Vec::new();
+    for w in road.points.windows(2) {
+        let (p, q) = (w[0], w[1]);
+        let d = [q.x - p.x, q.y - p.y];
+        let den = u[0] * d[1] - u[1] * d[0];
+        if den.abs() < 1e-12 {
+            continue;
+        }
+        let e = [p.x - a[0], p.y - a[1]];
+        let t = (e[0] * d[1] - e[1] * d[0]) / den;
+        let r = (e[0] * u[1] - e[1] * u[0]) / den;
+        let reach = p.half_width;
+        if (0.0..=1.0).contains(&r) && (-reach..=len + reach).contains(&t) {
+            let s = p.s + r * (q.s - p.s);
+            if meets.last().is_none_or(|m| (s - m.1).abs() > 0.5) {
+                meets.push((t, s));
+            }
+        }
+    }
+    let (t, s) = match meets[..] {
+        [] => {
+            return Err(
+                "does not meet the road_centreline: a crossing road crosses it, or ends on its carriageway"
+                    .into(),
+            );
+        }
+        [m] => m,
+        _ => {
+            return Err(format!(
+                "meets the road_centreline {} times; a map has one junction, where its crossing road meets the road once",
+                meets.len()
+            ));
+        }
+    };
+    // To the millimetre of the file's coordinates: a road point takes its
+    // heading from the vertex it follows, so a crossing drawn through a
+    // vertex takes that vertex's.
+    let s = (s * 1000.0).round() / 1000.0;
+    let total = road.length();
+    if !(80.0..=total - 80.0).contains(&s) {
+        return Err(format!(
+            "meets the road_centreline at s = {s:.0} m; a junction lies 80 m or more from the road's ends (80 to {:.0} m)",
+            total - 80.0
+        ));
+    }
+    // Its heading and width between its vertices' (`Route::at` keeps the
+    // one before), so the box does not change with where the road's
+    // vertices happen to lie.
+    let mut at = road.at(s);
+    let next = road.at(s + crate::world::ROUTE_SPACING_M);
+    let f = (s / crate::world::ROUTE_SPACING_M).fract();
+    at.heading += f * crate::pit::wrap(next.heading - at.heading);
+    at.half_width += f * (next.half_width - at.half_width);
+    let heading = u[1].atan2(u[0]);
+    let sin = (heading - at.heading).sin().abs();
+    if sin < 60f64.to_radians().sin() - 1e-9 {
+        return Err(format!(
+            "meets the road_centreline at {:.0} degrees; 60 to 120 are supported",
+            sin.asin().to_degrees()
+        ));
+    }
+    // A part of the line that ends on the road's carriageway is no arm.
+    let stub = at.half_width + 20.0;
+    let arm = |l: f64| if l > stub { l } else { 0.0 };
+    let (back, ahead) = (arm(t), arm(len - t));
+    for l in [back, ahead] {
+        if l > 0.0 && l < CROSSING_ARM_MIN_M {
+            return Err(format!(
+                "has an arm of {l:.0} m past the road_centreline; an arm runs {CROSSING_ARM_MIN_M} m or more (a line that ends within {stub:.0} m of the centreline ends on the road: a T-junction)"
+            ));
+        }
+    }
+    if back == 0.0 && ahead == 0.0 {
+        return Err(format!(
+            "has no arm: it reaches no more than {stub:.0} m past the road_centreline either way"
+        ));
+    }
+    let z_at = |d: f64| {
+        let k = along
+            .partition_point(|v| v.0 <= d)
+            .clamp(1, along.len() - 1);
+        let ((d0, z0), (d1, z1)) = (along[k - 1], along[k]);
+        if d1 > d0 {
+            z0 + (z1 - z0) * ((d - d0) / (d1 - d0)).clamp(0.0, 1.0)
+        } else {
+            z1
+        }
+    };
+    // Every metre from its first vertex (where that starts an arm).
+    let (first, n) = (t - back, (back + ahead).round() as usize);
+    let points = (0..=n)
+        .map(|i| {
+            let d = first + i as f64;
+            let (x, y) = (a[0] + d * u[0], a[1] + d * u[1]);
+            let kmh = map
+                .regions
+                .at(x, y)
+                .and_then(|r| r.speed_limit_kmh)
+                .unwrap_or(c.line.speed_limit_kmh);
+            RoutePoint {
+                x,
+                y,
+                z: z_at(d),
+                s: i as f64,
+                heading,
+                speed_limit: kmh / 3.6,
+                half_width: c.line.half_width_m,
+            }
+        })
+        .collect();
+    let tee = back == 0.0 || ahead == 0.0;
+    let id = map
+        .regions
+        .at(at.x, at.y)
+        .filter(|r| r.kind == RegionKind::Intersection)
+        .map_or_else(|| "junction-1".to_string(), |r| r.id.clone());
+    Ok(crate::world::JunctionPlan {
+        id,
+        at,
+        crossing: Route { points },
+        tee,
+        turn_share: c
+            .turn_share
+            .unwrap_or(crate::scenario::default_turn_share(tee)),
+        priority_road: c.priority.road(),
+        condition,
+        naming: &MAP_NAMING,
+    })
 }
 
 #[cfg(test)]
@@ -1250,7 +1579,7 @@ mod tests {
     fn round_trip(scenario: &str, seed: u64, name: &str) -> World {
         let (generated, dir, manifest) = written_from(scenario, seed, name, DemFormat::Png);
         let map = read(&manifest).expect("read");
-        let imported = world_of(&map);
+        let imported = world_of(&map, RoadCondition::Dry).expect("world");
 
         same_regions(&generated, &imported);
         assert!(
@@ -1426,7 +1755,7 @@ mod tests {
             t.x0,
             t.y0
         );
-        let imported = world_of(&map);
+        let imported = world_of(&map, RoadCondition::Dry).expect("world");
         for (p, q) in generated
             .route()
             .points
@@ -1533,7 +1862,7 @@ mod tests {
         let (a, b) = (&generated.terrain, &map.terrain);
         assert_eq!((a.n, a.res, a.x0, a.y0), (b.n, b.res, b.x0, b.y0));
         assert!(a.heights == b.heights, "float32 heights are stored exactly");
-        let imported = world_of(&map);
+        let imported = world_of(&map, RoadCondition::Dry).expect("world");
         assert!((imported.route().length() - generated.route().length()).abs() < 0.05);
 
         // Placement given in the manifest as well must agree with the tags.
@@ -1584,13 +1913,322 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// The worlds of `scn` under `seed`, generated and from its exported
+    /// map (through the exported scenario), and the map's directory.
+    fn exported(scn: &Scenario, seed: u64, name: &str) -> (World, World, PathBuf) {
+        let dir = tmp(name);
+        let path = export(scn, seed, &dir, DemFormat::Png).expect("export");
+        let on_map = Scenario::from_file(&path).expect("the exported scenario loads");
+        assert!(on_map.junction.is_none());
+        let generated = crate::world::generate(scn, seed).expect("world");
+        let imported = crate::world::generate(&on_map, seed).expect("map world");
+        (generated, imported, dir)
+    }
+
+    /// The same junction in both worlds: its box, priority and share of
+    /// turns, the same lanes in the same order (positions to 2 cm), the
+    /// same turns (radius, where they leave and join) and the same
+    /// crossings of the box with the same conflicts.
+    fn same_junction(a: &World, b: &World) {
+        let (ja, jb) = (&a.junctions[0], &b.junctions[0]);
+        assert_eq!(
+            (&ja.id, ja.priority_road, ja.turn_share),
+            (&jb.id, jb.priority_road, jb.turn_share)
+        );
+        let near = |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]).hypot(p[1] - q[1]) < 0.02;
+        assert!(near(
+            [ja.centre[0], ja.centre[1]],
+            [jb.centre[0], jb.centre[1]]
+        ));
+        assert!((ja.centre[2] - jb.centre[2]).abs() < 0.01);
+        assert!(
+            ja.ring.iter().zip(&jb.ring).all(|(p, q)| near(*p, *q)),
+            "{:?} vs {:?}; {:?} vs {:?}",
+            ja.ring,
+            jb.ring,
+            ja.centre,
+            jb.centre
+        );
+        let ids = |w: &World| w.lanes.iter().map(|l| l.id).collect::<Vec<_>>();
+        assert_eq!(ids(a), ids(b));
+        for (la, lb) in a.lanes.iter().zip(&b.lanes) {
+            let (pa, pb) = (&la.path, &lb.path);
+            assert!(
+                (pa.length() - pb.length()).abs() < 0.1,
+                "{}: {} vs {} m",
+                la.id,
+                pa.length(),
+                pb.length()
+            );
+            for s in (0..pa.length() as usize).step_by(5) {
+                let (p, q) = (pa.at(s as f64), pb.at(s as f64));
+                assert!(near([p.x, p.y], [q.x, q.y]), "{} at s = {s}", la.id);
+                // A point on a region's edge (the box's) may fall either side
+                // of it after the millimetre rounding.
+                let on_edge =
+                    pa.at(s as f64 - 1.0).speed_limit != pa.at(s as f64 + 1.0).speed_limit;
+                assert!(
+                    on_edge || (p.speed_limit - q.speed_limit).abs() < 1e-6,
+                    "{} at {s}: {} vs {} m/s",
+                    la.id,
+                    p.speed_limit,
+                    q.speed_limit
+                );
+            }
+            match (la.turn, lb.turn) {
+                (None, None) => {}
+                (Some(t), Some(u)) => {
+                    assert_eq!(
+                        (t.from, t.to, t.radius),
+                        (u.from, u.to, u.radius),
+                        "{}",
+                        la.id
+                    );
+                    assert!((t.from_s - u.from_s).abs() < 0.1 && (t.to_s - u.to_s).abs() < 0.1);
+                }
+                other => panic!("{}: {other:?}", la.id),
+            }
+        }
+        assert_eq!(ja.crossings.len(), jb.crossings.len());
+        for (ca, cb) in ja.crossings.iter().zip(&jb.crossings) {
+            assert_eq!(
+                (ca.lane, ca.road, ca.straight, ca.conflicts),
+                (cb.lane, cb.road, cb.straight, cb.conflicts)
+            );
+            assert!((ca.entry_s - cb.entry_s).abs() < 1.1 && (ca.exit_s - cb.exit_s).abs() < 1.1);
+        }
+    }
+
     #[test]
-    fn a_scene_with_a_junction_is_not_exported_and_nothing_is_written() {
-        let scn = Scenario::load("haul-road-junction").expect("builtin");
-        let dir = tmp("junction");
-        let e = export(&scn, scn.seed, &dir, DemFormat::Png).expect_err("no lane graph in maps");
-        assert!(e.to_string().contains("[junction]"), "{e}");
-        assert!(!dir.exists(), "nothing written");
+    fn a_junction_written_and_read_back_is_the_same_junction() {
+        use crate::scenario::{JunctionArms, JunctionPriority};
+        let cross = Scenario::load("haul-road-junction").expect("builtin");
+        let tee = Scenario::load("haul-road-t-junction").expect("builtin");
+        // A turning crossroads, and a T on the other side on a left-hand
+        // road without priority.
+        let mut turning = cross.clone();
+        turning.junction.as_mut().expect("junction").turn_share = Some(0.4);
+        let mut left = tee.clone();
+        left.road.traffic_side = TrafficSide::Left;
+        let j = left.junction.as_mut().expect("junction");
+        (j.arms, j.priority) = (JunctionArms::Left, JunctionPriority::None);
+        for (k, scn) in [cross, tee, turning, left].iter().enumerate() {
+            let (generated, imported, dir) = exported(scn, scn.seed, &format!("junction-{k}"));
+            assert_eq!(imported.junctions.len(), 1, "{}", scn.name);
+            same_regions(&generated, &imported);
+            same_junction(&generated, &imported);
+            let turns = imported.lanes.iter().filter(|l| l.turn.is_some()).count();
+            assert_eq!(turns, [0, 4, 8, 4][k], "{}", scn.name);
+            // Written again and read back, the same junction again.
+            let again = tmp(&format!("junction-{k}-again"));
+            let name = format!("{}-map", scn.name);
+            let side = scn.road.traffic_side;
+            let manifest =
+                write(&imported, &name, side, 1.8, &again, DemFormat::Png).expect("write");
+            let map = read(&manifest).expect("read again");
+            let twice = world_of(&map, scn.road.condition).expect("world again");
+            same_junction(&imported, &twice);
+            let _ = std::fs::remove_dir_all(&dir);
+            let _ = std::fs::remove_dir_all(&again);
+        }
+    }
+
+    /// The exported T-junction's map with its crossing feature edited by
+    /// `edit` (its properties and coordinates): the world read from it, or
+    /// the error.
+    fn tee_edited(name: &str, edit: impl Fn(&mut Value)) -> Result<World, String> {
+        let scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        let dir = tmp(name);
+        export(&scn, scn.seed, &dir, DemFormat::Png).expect("export");
+        let geo_path = dir.join("regions.geojson");
+        let mut v: Value =
+            serde_json::from_str(&std::fs::read_to_string(&geo_path).expect("geojson"))
+                .expect("json");
+        let features = v["features"].as_array_mut().expect("features");
+        let crossing = features
+            .iter_mut()
+            .find(|f| f["properties"]["kind"] == "crossing_centreline")
+            .expect("the crossing road is written");
+        edit(crossing);
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        let out = read(&dir.join("map.toml"))
+            .map_err(|e| e.to_string())
+            .and_then(|m| world_of(&m, RoadCondition::Dry).map_err(|e| e.to_string()));
+        let _ = std::fs::remove_dir_all(&dir);
+        out
+    }
+
+    #[test]
+    fn a_crossing_road_drawn_the_other_way_or_a_little_across_the_road_is_the_same_t() {
+        let scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        let generated = crate::world::generate(&scn, scn.seed).expect("world");
+        // From the road outwards, starting 4 m past the centreline.
+        let imported = tee_edited("tee-reversed", |f| {
+            let c = f["geometry"]["coordinates"].as_array_mut().expect("coords");
+            c.reverse();
+            let (a, b) = (c[0].clone(), c[1].clone());
+            let at = |p: &Value, i: usize| p[i].as_f64().expect("number");
+            let len = (at(&b, 0) - at(&a, 0)).hypot(at(&b, 1) - at(&a, 1));
+            let start = [0, 1].map(|i| at(&a, i) - 4.0 * (at(&b, i) - at(&a, i)) / len);
+            c[0] = json!([start[0], start[1], at(&a, 2)]);
+        })
+        .expect("a T drawn from the road");
+        let ids = |w: &World| w.lanes.iter().map(|l| l.id).collect::<Vec<_>>();
+        assert_eq!(ids(&generated), ids(&imported));
+        let radii = |w: &World| {
+            w.lanes
+                .iter()
+                .filter_map(|l| l.turn.map(|t| t.radius))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(radii(&generated), radii(&imported));
+        let (ja, jb) = (&generated.junctions[0], &imported.junctions[0]);
+        assert!((ja.centre[0] - jb.centre[0]).hypot(ja.centre[1] - jb.centre[1]) < 0.05);
+        let conflicts = |w: &World| {
+            w.junctions[0]
+                .crossings
+                .iter()
+                .map(|c| c.conflicts)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(conflicts(&generated), conflicts(&imported));
+    }
+
+    #[test]
+    fn a_crossing_road_that_cannot_be_a_junction_is_refused_naming_its_feature() {
+        let coord = |f: &Value, k: usize, i: usize| {
+            f["geometry"]["coordinates"][k][i].as_f64().expect("number")
+        };
+        let expect = |name: &str, needle: &str, edit: &dyn Fn(&mut Value)| {
+            let e = tee_edited(name, edit)
+                .err()
+                .unwrap_or_else(|| panic!("{name} must fail"));
+            assert!(
+                e.contains("regions.geojson") && e.contains(needle),
+                "{e:?} lacks {needle:?}"
+            );
+        };
+        // Bent: a middle vertex 3 m off its line.
+        expect(
+            "tee-bent",
+            "vertex 1 lies 3.0 m off the straight line",
+            &|f| {
+                let mid: Vec<f64> = (0..3)
+                    .map(|i| (coord(f, 0, i) + coord(f, 1, i)) / 2.0)
+                    .collect();
+                let (dx, dy) = (
+                    coord(f, 1, 0) - coord(f, 0, 0),
+                    coord(f, 1, 1) - coord(f, 0, 1),
+                );
+                let l = dx.hypot(dy);
+                let m = json!([mid[0] - 3.0 * dy / l, mid[1] + 3.0 * dx / l, mid[2]]);
+                f["geometry"]["coordinates"]
+                    .as_array_mut()
+                    .expect("coords")
+                    .insert(1, m);
+            },
+        );
+        // Short of the road by 40 m.
+        expect("tee-short", "does not meet the road_centreline", &|f| {
+            let (dx, dy) = (
+                coord(f, 1, 0) - coord(f, 0, 0),
+                coord(f, 1, 1) - coord(f, 0, 1),
+            );
+            let l = dx.hypot(dy);
+            for i in 0..2 {
+                let d = [dx, dy][i];
+                f["geometry"]["coordinates"][1][i] = json!(coord(f, 1, i) - 40.0 * d / l);
+            }
+        });
+        // At 40 degrees to the road: its far end swung round its end on
+        // the road.
+        expect("tee-skew", "at 40 degrees; 60 to 120", &|f| {
+            let (ex, ey) = (coord(f, 1, 0), coord(f, 1, 1));
+            let (dx, dy) = (coord(f, 0, 0) - ex, coord(f, 0, 1) - ey);
+            let l = dx.hypot(dy);
+            let (c, s) = (50f64.to_radians().cos(), 50f64.to_radians().sin());
+            let (rx, ry) = ((c * dx - s * dy) / l, (s * dx + c * dy) / l);
+            f["geometry"]["coordinates"][0][0] = json!(ex + 150.0 * rx);
+            f["geometry"]["coordinates"][0][1] = json!(ey + 150.0 * ry);
+        });
+        // An arm of 60 m.
+        expect("tee-stub", "has an arm of 60 m", &|f| {
+            let (dx, dy) = (
+                coord(f, 0, 0) - coord(f, 1, 0),
+                coord(f, 0, 1) - coord(f, 1, 1),
+            );
+            let l = dx.hypot(dy);
+            for (i, d) in [dx, dy].into_iter().enumerate() {
+                f["geometry"]["coordinates"][0][i] = json!(coord(f, 1, i) + 60.0 * d / l);
+            }
+        });
+        expect("tee-priority", "properties.priority is \"left\"", &|f| {
+            f["properties"]["priority"] = json!("left");
+        });
+        expect(
+            "tee-share",
+            "properties.turn_share must be a number between 0 and 1",
+            &|f| {
+                f["properties"]["turn_share"] = json!(1.5);
+            },
+        );
+        expect(
+            "tee-widths",
+            "properties.half_widths_m is for the road_centreline",
+            &|f| {
+                f["properties"]["half_widths_m"] = json!([9.0, 9.0]);
+            },
+        );
+        expect(
+            "tee-kind",
+            "must be LineString for a crossing_centreline",
+            &|f| {
+                f["geometry"]["type"] = json!("Point");
+            },
+        );
+    }
+
+    #[test]
+    fn a_second_crossing_road_or_crossing_traffic_without_one_is_refused() {
+        let scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        let dir = tmp("tee-two");
+        let path = export(&scn, scn.seed, &dir, DemFormat::Png).expect("export");
+        let geo_path = dir.join("regions.geojson");
+        let text = std::fs::read_to_string(&geo_path).expect("geojson");
+        let mut v: Value = serde_json::from_str(&text).expect("json");
+        let features = v["features"].as_array_mut().expect("features");
+        let crossing = features
+            .iter()
+            .find(|f| f["properties"]["kind"] == "crossing_centreline")
+            .cloned()
+            .expect("crossing");
+        features.push(crossing);
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        let e = read(&dir.join("map.toml"))
+            .expect_err("two crossings")
+            .to_string();
+        assert!(
+            e.contains("is a second crossing_centreline; a map has one junction"),
+            "{e}"
+        );
+        // Without its crossing road, the exported scenario's crossing
+        // traffic has nowhere to drive.
+        let mut v: Value = serde_json::from_str(&text).expect("json");
+        v["features"]
+            .as_array_mut()
+            .expect("features")
+            .retain(|f| f["properties"]["kind"] != "crossing_centreline");
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        let on_map = Scenario::from_file(&path).expect("scenario");
+        assert!(on_map.traffic.crossing_per_km > 0.0);
+        let e = crate::world::generate(&on_map, scn.seed)
+            .expect_err("no crossing road")
+            .to_string();
+        assert!(
+            e.contains("traffic.crossing_per_km: the map has no crossing road"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -1611,7 +2249,7 @@ mod tests {
         )
         .expect("edit");
         expect_err("features[");
-        expect_err("\"windrow\" is not road_centreline or a region kind");
+        expect_err("\"windrow\" is not road_centreline, crossing_centreline or a region kind");
         let mut v: Value = serde_json::from_str(&geo).expect("json");
         v["features"].as_array_mut().expect("features").pop();
         std::fs::write(&geo_path, v.to_string()).expect("edit");

@@ -427,6 +427,24 @@ pub enum JunctionPriority {
     None,
 }
 
+impl JunctionPriority {
+    /// The road with the right of way: 0 the route's, 1 the crossing;
+    /// `None` where neither has it.
+    pub fn road(self) -> Option<usize> {
+        match self {
+            JunctionPriority::HaulRoad => Some(0),
+            JunctionPriority::Crossing => Some(1),
+            JunctionPriority::None => None,
+        }
+    }
+}
+
+/// The share of machines that turn at a junction where none is given:
+/// 0.3 of the road's at a T-junction (`tee`), none at a crossroads.
+pub fn default_turn_share(tee: bool) -> f64 {
+    if tee { 0.3 } else { 0.0 }
+}
+
 /// Which arms of a junction's crossing road there are, seen along the
 /// route.
 #[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
@@ -503,11 +521,8 @@ impl JunctionSpec {
     /// The share of machines that turn (see `turn_share`), defaults
     /// resolved.
     pub fn turn_share(&self) -> f64 {
-        match (self.turn_share, self.arms) {
-            (Some(t), _) => t,
-            (None, JunctionArms::Both) => 0.0,
-            (None, _) => 0.3,
-        }
+        self.turn_share
+            .unwrap_or(default_turn_share(self.arms != JunctionArms::Both))
     }
 }
 
@@ -929,7 +944,7 @@ impl Scenario {
             if self.map.is_some() {
                 return Err(bad(
                     "junction",
-                    "is for generated roads; maps have no junctions yet",
+                    "is for generated roads; a map gives its junction as a crossing_centreline feature (docs/MAPS.md)",
                 ));
             }
             let room = 80.0..=(self.road.length_m - 80.0);
@@ -975,7 +990,7 @@ impl Scenario {
                     ));
                 }
             }
-        } else if t.crossing_per_km > 0.0 {
+        } else if t.crossing_per_km > 0.0 && self.map.is_none() {
             return Err(bad(
                 "traffic.crossing_per_km",
                 "needs a [junction] (there is no crossing road)",

@@ -487,7 +487,7 @@ impl Traffic {
         let mut agents = Vec::new();
         let t = &scn.traffic;
         let ego_len = crate::vehicle::TruckSpec::default().length_m as f64;
-        let turns = turn::Turns::new(world, scn.junction.as_ref().map_or(0.0, |j| j.turn_share()));
+        let turns = turn::Turns::new(world, world.junctions.first().map_or(0.0, |j| j.turn_share));
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             let per_km = match (lane.road, lane_ix) {
                 _ if lane.turn.is_some() => 0.0,

@@ -797,7 +797,13 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     if let Some(m) = &scn.map {
         let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
-        let mut world = crate::mapfile::world_of(&map);
+        let mut world =
+            crate::mapfile::world_of(&map, m.condition).map_err(|e| err(e.to_string()))?;
+        if scn.traffic.crossing_per_km > 0.0 && world.junctions.is_empty() {
+            return Err(err(
+                "traffic.crossing_per_km: the map has no crossing road (no crossing_centreline feature)".into(),
+            ));
+        }
         add_work_zones(&mut world, scn);
         return Ok(world);
     }
@@ -1130,32 +1136,22 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             .map(|k| k.min(road.speed_limit_kmh)),
     );
     regions.extend(stockpiles);
-    let junction_box = match (&crossing, &scn.junction, junction_at) {
-        (Some(x), Some(j), Some(at)) => {
-            let (ring, half) = crate::junction::junction_box(
-                [at.x, at.y],
-                at.heading,
-                at.half_width,
-                x.points[0].heading,
-                x.points[0].half_width,
-            );
-            regions.extend(crossing_regions(
-                x,
-                &at,
-                at.half_width,
-                road.speed_limit_kmh,
-                road.berm_height_m > 0.0,
-            ));
-            regions.push(Region {
-                id: "junction-1".into(),
-                kind: RegionKind::Intersection,
-                rings: vec![ring.clone()],
-                speed_limit_kmh: Some(j.speed_limit_kmh.min(road.speed_limit_kmh)),
-            });
-            Some((ring, half, at))
-        }
-        _ => None,
-    };
+    if let (Some(x), Some(j), Some(at)) = (&crossing, &scn.junction, junction_at) {
+        let (ring, _) = box_of(&at, x);
+        regions.extend(crossing_regions(
+            x,
+            &at,
+            at.half_width,
+            road.speed_limit_kmh,
+            road.berm_height_m > 0.0,
+        ));
+        regions.push(Region {
+            id: "junction-1".into(),
+            kind: RegionKind::Intersection,
+            rings: vec![ring],
+            speed_limit_kmh: Some(j.speed_limit_kmh.min(road.speed_limit_kmh)),
+        });
+    }
     let mut fixtures = Vec::new();
     let ego_side = match road.traffic_side {
         TrafficSide::Right => -1.0,
@@ -1258,59 +1254,22 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     }
     let mut lanes = lanes_of(&road_line, road.traffic_side).to_vec();
     let mut junctions = Vec::new();
-    if let (Some(x), Some((ring, half, at)), Some(j)) = (crossing, junction_box, &scn.junction) {
-        let [mut a, mut b] = lanes_of(&x, road.traffic_side);
-        (a.id, a.road, b.id, b.road) = ("crossing-a", 1, "crossing-b", 1);
-        let flat = |x: f64, y: f64| {
-            let r = road_line.project(x, y, None);
-            r.lateral.abs() <= road_line.points[r.index].half_width + SHOULDER_M
-        };
-        let tee = j.arms != crate::scenario::JunctionArms::Both;
-        let turns = tee || j.turn_share.is_some_and(|t| t > 0.0);
-        // A haul truck's comfortable braking on this road (the traffic's
-        // `adjusted`): how far short of the box turns must start.
-        let grip = |c: crate::scenario::RoadCondition| f64::from(c.grip(Surface::Road).0);
-        let ratio =
-            (grip(road.condition) / grip(crate::scenario::RoadCondition::Dry)).clamp(0.2, 1.0);
-        let truck_decel = crate::traffic::MachineKind::HaulTruck.spec().decel * ratio;
-        let more = junction_lanes(&ring, [a, b], &lanes, &x, &flat, (tee, turns, truck_decel))
-            .map_err(err)?;
-        lanes.extend(more);
-        let mut junction = crate::junction::Junction {
+    if let (Some(x), Some(at), Some(j)) = (crossing, junction_at, &scn.junction) {
+        let plan = JunctionPlan {
             id: "junction-1".into(),
-            centre: [at.x, at.y, at.z],
-            crossing_heading: x.points[0].heading,
-            half_along_crossing: half,
-            priority_road: match j.priority {
-                crate::scenario::JunctionPriority::HaulRoad => Some(0),
-                crate::scenario::JunctionPriority::Crossing => Some(1),
-                crate::scenario::JunctionPriority::None => None,
-            },
+            at,
             crossing: x,
-            ring,
-            crossings: Vec::new(),
+            tee: j.arms != crate::scenario::JunctionArms::Both,
+            turn_share: j.turn_share(),
+            priority_road: j.priority.road(),
+            condition: road.condition,
+            naming: if j.arms == crate::scenario::JunctionArms::Both {
+                &SCENARIO_CROSSROADS
+            } else {
+                &SCENARIO_TEE
+            },
         };
-        junction.crossings = lanes
-            .iter()
-            .enumerate()
-            .filter_map(|(i, l)| {
-                let (entry_s, exit_s) = junction.crossing_of(&l.path)?;
-                Some(crate::junction::LaneCrossing {
-                    lane: i,
-                    road: l.road,
-                    straight: l.turn.is_none(),
-                    entry_s,
-                    exit_s,
-                    conflicts: 0,
-                })
-            })
-            .collect();
-        let paths: Vec<&Route> = lanes.iter().map(|l| &l.path).collect();
-        let arrives_by: Vec<usize> = (0..lanes.len())
-            .map(|i| lanes[i].turn.map_or(i, |t| t.from))
-            .collect();
-        crate::junction::set_conflicts(&mut junction, &paths, &arrives_by);
-        junctions.push(junction);
+        junctions.push(add_junction(&mut lanes, &road_line, road.traffic_side, plan).map_err(err)?);
     }
     let mut world = World {
         regions,
@@ -1751,6 +1710,7 @@ fn junction_lanes(
     crossing: &Route,
     on_road_flat: &dyn Fn(f64, f64) -> bool,
     (tee, turns, truck_decel): (bool, bool, f64),
+    naming: &JunctionNaming,
 ) -> Result<Vec<Lane>, String> {
     let inside = |p: &RoutePoint| crate::regions::ring_contains(ring, p.x, p.y);
     let [a, b] = crossing_lanes;
@@ -1866,23 +1826,20 @@ fn junction_lanes(
         let Some((path, from_s, to_s, radius)) = built else {
             if let Some(lead) = short {
                 let field = if from.road == 0 {
-                    "junction.s_m"
+                    naming.road_room
                 } else {
-                    "junction.arm_m"
+                    naming.arm_room
                 };
                 return Err(format!(
-                    "{field}: the junction's {id} needs {lead:.0} m of {} before the box to choose its way and slow for the turn, and it has {from_line:.0} m: move the junction farther from the road's ends or lengthen the arm",
-                    from.id
+                    "{field}: the junction's {id} needs {lead:.0} m of {} before the box to choose its way and slow for the turn, and it has {from_line:.0} m: {}",
+                    from.id, naming.room_hint
                 ));
             }
-            let field = if tee {
-                "junction.arms"
-            } else {
-                "junction.turn_share"
-            };
             return Err(format!(
-                "{field}: the junction's {id} does not fit a haul truck turning on {} m or more on the roads' flat ground: widen road.half_width_m or change junction.angle_deg",
-                crate::bay::MIN_RADIUS_M
+                "{}: the junction's {id} does not fit a haul truck turning on {} m or more on the roads' flat ground: {}",
+                naming.fit,
+                crate::bay::MIN_RADIUS_M,
+                naming.fit_hint
             ));
         };
         // Lanes past the road's two are numbered from `n`.
@@ -1902,6 +1859,145 @@ fn junction_lanes(
         });
     }
     Ok(out)
+}
+
+/// A junction to build on a route's road: generated from a scenario's
+/// `[junction]` or read from a map's `crossing_centreline`.
+pub(crate) struct JunctionPlan {
+    /// Its id (its intersection region's).
+    pub id: String,
+    /// The route's road point where the centrelines cross.
+    pub at: RoutePoint,
+    /// The crossing road's straight centreline (its speed limits set);
+    /// a T-junction's ends at `at`.
+    pub crossing: Route,
+    /// A T-junction (one arm) rather than a crossroads.
+    pub tee: bool,
+    /// The share of a lane's machines that turn (see
+    /// [`crate::junction::Junction::turn_share`]).
+    pub turn_share: f64,
+    /// The road with the right of way (0 the route's, 1 the crossing).
+    pub priority_road: Option<usize>,
+    /// The road's condition: how far short of the box turns start.
+    pub condition: crate::scenario::RoadCondition,
+    /// What a junction that does not fit names.
+    pub naming: &'static JunctionNaming,
+}
+
+/// What an error about a junction's room names: the field (or map
+/// feature) to change and how.
+pub(crate) struct JunctionNaming {
+    /// Too little of the route's road before the box.
+    pub road_room: &'static str,
+    /// Too little of the crossing road before the box.
+    pub arm_room: &'static str,
+    /// How to make room.
+    pub room_hint: &'static str,
+    /// A turn that fits no radius.
+    pub fit: &'static str,
+    /// How to make it fit.
+    pub fit_hint: &'static str,
+}
+
+const SCENARIO_ROOM_HINT: &str =
+    "move the junction farther from the road's ends or lengthen the arm";
+const SCENARIO_FIT_HINT: &str = "widen road.half_width_m or change junction.angle_deg";
+
+/// A generated crossroads' naming.
+pub(crate) const SCENARIO_CROSSROADS: JunctionNaming = JunctionNaming {
+    road_room: "junction.s_m",
+    arm_room: "junction.arm_m",
+    room_hint: SCENARIO_ROOM_HINT,
+    fit: "junction.turn_share",
+    fit_hint: SCENARIO_FIT_HINT,
+};
+
+/// A generated T-junction's naming.
+pub(crate) const SCENARIO_TEE: JunctionNaming = JunctionNaming {
+    fit: "junction.arms",
+    ..SCENARIO_CROSSROADS
+};
+
+/// The box of a junction at the route's road point `at` with the crossing
+/// road `x` (`junction::junction_box`).
+fn box_of(at: &RoutePoint, x: &Route) -> (Vec<[f64; 2]>, f64) {
+    crate::junction::junction_box(
+        [at.x, at.y],
+        at.heading,
+        at.half_width,
+        x.points[0].heading,
+        x.points[0].half_width,
+    )
+}
+
+/// Builds the junction of `plan` on `road` (the route's road, whose lanes
+/// `lanes` begins with): adds the crossing road's lanes and the turns to
+/// `lanes`, and returns the junction with its box, its lanes' crossings and
+/// their conflicts.
+pub(crate) fn add_junction(
+    lanes: &mut Vec<Lane>,
+    road: &Route,
+    side: TrafficSide,
+    plan: JunctionPlan,
+) -> Result<crate::junction::Junction, String> {
+    let JunctionPlan {
+        at, crossing: x, ..
+    } = plan;
+    let (ring, half) = box_of(&at, &x);
+    let [mut a, mut b] = lanes_of(&x, side);
+    (a.id, a.road, b.id, b.road) = ("crossing-a", 1, "crossing-b", 1);
+    let flat = |px: f64, py: f64| {
+        let r = road.project(px, py, None);
+        r.lateral.abs() <= road.points[r.index].half_width + SHOULDER_M
+    };
+    let turns = plan.tee || plan.turn_share > 0.0;
+    // A haul truck's comfortable braking on this road (the traffic's
+    // `adjusted`): how far short of the box turns must start.
+    let grip = |c: crate::scenario::RoadCondition| f64::from(c.grip(Surface::Road).0);
+    let ratio = (grip(plan.condition) / grip(crate::scenario::RoadCondition::Dry)).clamp(0.2, 1.0);
+    let truck_decel = crate::traffic::MachineKind::HaulTruck.spec().decel * ratio;
+    let more = junction_lanes(
+        &ring,
+        [a, b],
+        lanes,
+        &x,
+        &flat,
+        (plan.tee, turns, truck_decel),
+        plan.naming,
+    )?;
+    lanes.extend(more);
+    let mut junction = crate::junction::Junction {
+        id: plan.id,
+        centre: [at.x, at.y, at.z],
+        crossing_heading: x.points[0].heading,
+        half_along_crossing: half,
+        priority_road: plan.priority_road,
+        turn_share: plan.turn_share,
+        crossing: x,
+        ring,
+        crossings: Vec::new(),
+    };
+    junction.crossings = lanes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, l)| {
+            let (entry_s, exit_s) = junction.crossing_of(&l.path)?;
+            Some(crate::junction::LaneCrossing {
+                lane: i,
+                road: l.road,
+                straight: l.turn.is_none(),
+                entry_s,
+                exit_s,
+                conflicts: 0,
+            })
+        })
+        .collect();
+    let paths: Vec<&Route> = lanes.iter().map(|l| &l.path).collect();
+    let arrives_by: Vec<usize> = (0..lanes.len())
+        .map(|i| lanes[i].turn.map_or(i, |t| t.from))
+        .collect();
+    crate::junction::set_conflicts(&mut junction, &paths, &arrives_by);
+    Ok(junction)
 }
 
 /// Where a road's berm on side `sign` (+1 left, -1 right; it stands from

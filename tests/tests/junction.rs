@@ -6,7 +6,7 @@
 //! route and the crossing road's machines in the ground truth. At a
 //! T-junction (`haul-road-t-junction`) the arm's machines turn onto the
 //! road, in the log as a user replays it, and the expert still scores
-//! 100.
+//! 100, also on the T-junction exported as a map.
 
 use std::path::Path;
 use std::time::Duration;
@@ -106,6 +106,17 @@ fn at_the_t_junction_the_arms_machines_turn_onto_the_road_and_the_expert_scores_
     // The haul road has the right of way: the ego does not give way.
     assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
     assert!(!route.junctions[0].give_way, "{:?}", route.junctions);
+    a_machine_turned_onto_the_road(&messages);
+    assert!(
+        events(&run.log)
+            .iter()
+            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+    );
+}
+
+/// Asserts that a machine in the log went from a T-junction's arm
+/// (`stem-in`) through a turn onto the road.
+fn a_machine_turned_onto_the_road(messages: &[mineloop_recorder::LoggedMessage]) {
     // Per machine, the lanes it was on, in order.
     let mut lanes: std::collections::BTreeMap<u32, Vec<String>> = Default::default();
     for m in messages.iter().filter(|m| m.topic == "/gt/agents") {
@@ -127,9 +138,38 @@ fn at_the_t_junction_the_arms_machines_turn_onto_the_road_and_the_expert_scores_
         turned_onto_the_road,
         "no machine went from stem-in through a turn onto the road: {lanes:?}"
     );
+}
+
+/// The T-junction as a user takes it to a map: `mineloop scene export`
+/// writes its crossing road as a `crossing_centreline`, and the exported
+/// scenario on that map has the same junction: the route names it, the
+/// arm's machines turn onto the road, and the expert scores 100.
+#[test]
+fn the_t_junction_exported_as_a_map_is_driven_as_the_generated_one() {
+    let dir = std::env::temp_dir().join(mineloop_tests::unique_session("tee-map"));
+    let out = std::process::Command::new(mineloop_tests::bin("mineloop"))
+        .args([
+            "scene",
+            "export",
+            "--scenario",
+            "haul-road-t-junction",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("mineloop runs");
+    mineloop_tests::stdout_of_success(&out);
+    let geo = std::fs::read_to_string(dir.join("regions.geojson")).expect("regions");
     assert!(
-        events(&run.log)
-            .iter()
-            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+        geo.contains("\"kind\":\"crossing_centreline\""),
+        "no crossing road written"
     );
+    let scenario = dir.join("scenario.toml").display().to_string();
+    let run = Run::expert_completes("tee-map-expert", &scenario);
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let route = route_of(&messages);
+    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
+    assert!(!route.junctions[0].give_way, "{:?}", route.junctions);
+    a_machine_turned_onto_the_road(&messages);
+    let _ = std::fs::remove_dir_all(&dir);
 }
