@@ -165,6 +165,18 @@ fn region_tint(kind: RegionKind) -> ([f64; 3], f64) {
     }
 }
 
+/// The colour a stretch of road in `condition` is tinted with: wet dark
+/// blue-grey, muddy brown, loose gravel pale, dry as the road.
+fn condition_tint(condition: mineloop_sim::scenario::RoadCondition) -> [f64; 3] {
+    use mineloop_sim::scenario::RoadCondition;
+    match condition {
+        RoadCondition::Dry => [96.0, 96.0, 100.0],
+        RoadCondition::Wet => [45.0, 50.0, 70.0],
+        RoadCondition::Muddy => [110.0, 70.0, 35.0],
+        RoadCondition::LooseGravel => [170.0, 160.0, 140.0],
+    }
+}
+
 /// Renders `world` with `agents` (and the ego trajectory of `log`, if
 /// given, and rings at `marks`: where infractions happened) to `out`.
 pub fn render(
@@ -211,6 +223,13 @@ pub fn render(
             if let Some((tint, a)) = world.regions.at(x, y).map(|r| region_tint(r.kind)) {
                 for (v, t) in rgb.iter_mut().zip(tint) {
                     *v = *v * (1.0 - a) + t * a * (0.6 + 0.4 * shade);
+                }
+            }
+            // A stretch of road in another condition, in the cameras'
+            // colours of it.
+            if let Some(tint) = t.condition_at(x, y).map(condition_tint) {
+                for (v, t) in rgb.iter_mut().zip(tint) {
+                    *v = *v * 0.3 + t * 0.7 * (0.6 + 0.4 * shade);
                 }
             }
             c.px[py * side + px] = rgb.map(|v| v.clamp(0.0, 255.0) as u8);

@@ -904,6 +904,7 @@ fn read_dem(manifest: &Path, spec: &DemSpec) -> Result<(Terrain, Vec<bool>), Map
             y0: p.south_m,
             heights,
             surface: vec![Surface::Rock; n * n],
+            condition: Vec::new(),
         },
         missing,
     ))

@@ -106,6 +106,10 @@ pub struct Scenario {
     /// Temporary work zones closing the ego's lane, marked with cones.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub work_zone: Vec<WorkZoneSpec>,
+    /// Stretches of the road in another condition than `road.condition`
+    /// (a wet patch behind the water cart, mud on the pit floor).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub road_patch: Vec<RoadPatchSpec>,
     /// A loading area at the route's start: the ego departs from the face,
     /// beside the excavator.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -373,6 +377,22 @@ pub struct WorkZoneSpec {
     pub length_m: f64,
 }
 
+/// A stretch of the road, across its carriageway and shoulders, whose
+/// surface is in another condition than the rest: the tyres' friction and
+/// rolling resistance, the machines' braking and gaps, and the road's look
+/// follow it there.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RoadPatchSpec {
+    /// Distance along the road centreline from the route start to where
+    /// the stretch begins (m).
+    pub s_m: f64,
+    /// Length of the stretch (m).
+    pub length_m: f64,
+    /// Its condition.
+    pub condition: RoadCondition,
+}
+
 /// A loading or dumping area: a flat pad wider than the road at one of its
 /// ends, with its own speed limit.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -607,6 +627,25 @@ pub enum RoadCondition {
     Muddy,
     /// Loose gravel over the running surface.
     LooseGravel,
+}
+
+impl RoadCondition {
+    /// The slipperiest of `conditions` (the lowest friction on the road).
+    pub fn slipperiest(conditions: impl IntoIterator<Item = RoadCondition>) -> RoadCondition {
+        conditions
+            .into_iter()
+            .min_by(|a, b| {
+                let mu = |c: &RoadCondition| c.grip(crate::world::Surface::Road).0;
+                mu(a).total_cmp(&mu(b))
+            })
+            .unwrap_or_default()
+    }
+
+    /// Its friction on the road as a share of the dry road's.
+    pub fn grip_ratio(self) -> f64 {
+        let mu = |c: RoadCondition| f64::from(c.grip(crate::world::Surface::Road).0);
+        mu(self) / mu(RoadCondition::Dry)
+    }
 }
 
 impl RoadSpec {
@@ -1014,6 +1053,29 @@ impl Scenario {
                 ));
             }
         }
+        for (i, z) in self.road_patch.iter().enumerate() {
+            let f = |name: &str| format!("road_patch[{i}].{name}");
+            if !(z.length_m.is_finite() && (5.0..=self.road.length_m).contains(&z.length_m)) {
+                return Err(bad(
+                    &f("length_m"),
+                    &format!(
+                        "must be between 5 m and the road's {:.0} m",
+                        self.road.length_m
+                    ),
+                ));
+            }
+            let room = 0.0..=(self.road.length_m - z.length_m);
+            if !(z.s_m.is_finite() && room.contains(&z.s_m)) {
+                return Err(bad(
+                    &f("s_m"),
+                    &format!(
+                        "must keep the stretch on the road ({:.0} to {:.0} m)",
+                        room.start(),
+                        room.end()
+                    ),
+                ));
+            }
+        }
         if let Some(p) = &self.pit {
             if self.map.is_some() {
                 return Err(bad("pit", "is for generated terrain; a map brings its own"));
@@ -1405,6 +1467,47 @@ mod tests {
         }
         let ok = format!("{base}\n[[work_zone]]\ns_m = 200.0\nlength_m = 60.0\n");
         let s = Scenario::parse(&ok, "t.toml").expect("valid");
+        assert_eq!(
+            Scenario::parse(&s.to_toml(), "again").expect("round trip"),
+            s
+        );
+    }
+
+    #[test]
+    fn road_patch_errors_name_the_field() {
+        let base = Scenario::load("haul-road-short")
+            .expect("builtin")
+            .to_toml();
+        for (patch, field) in [
+            (
+                "s_m = -1.0\nlength_m = 60.0\ncondition = \"wet\"",
+                "road_patch[0].s_m",
+            ),
+            (
+                "s_m = 480.0\nlength_m = 60.0\ncondition = \"wet\"",
+                "road_patch[0].s_m",
+            ),
+            (
+                "s_m = 200.0\nlength_m = 2.0\ncondition = \"wet\"",
+                "road_patch[0].length_m",
+            ),
+            (
+                "s_m = 200.0\nlength_m = 60.0\ncondition = \"icy\"",
+                "unknown variant `icy`",
+            ),
+            ("s_m = 200.0\nlength_m = 60.0", "condition"),
+        ] {
+            let text = format!("{base}\n[[road_patch]]\n{patch}\n");
+            let e = Scenario::parse(&text, "t.toml")
+                .expect_err("invalid")
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        let ok = format!(
+            "{base}\n[[road_patch]]\ns_m = 200.0\nlength_m = 60.0\ncondition = \"muddy\"\n"
+        );
+        let s = Scenario::parse(&ok, "t.toml").expect("valid");
+        assert_eq!(s.road_patch[0].condition, RoadCondition::Muddy);
         assert_eq!(
             Scenario::parse(&s.to_toml(), "again").expect("round trip"),
             s

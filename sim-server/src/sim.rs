@@ -627,9 +627,11 @@ impl Simulation {
             let wheels = self.truck.wheel_positions(&self.physics);
             let condition = self.scenario.road.condition;
             let terrain = &self.world.terrain;
-            self.truck.set_grip(
-                wheels.map(|p| condition.grip(terrain.surface_at(p.x as f64, p.y as f64))),
-            );
+            self.truck.set_grip(wheels.map(|p| {
+                let (x, y) = (p.x as f64, p.y as f64);
+                let here = terrain.condition_at(x, y).unwrap_or(condition);
+                here.grip(terrain.surface_at(x, y))
+            }));
             self.truck.step(&mut self.physics, act, dt);
             if contact.is_none() {
                 contact = self.contact();
@@ -966,38 +968,85 @@ mod tests {
         assert!(z_min < -5.0 && z_min > -12.0, "lowest point z {z_min}");
     }
 
+    /// The short road without LiDAR or traffic in `condition`, with
+    /// `patches`: the truck accelerates to 9 m/s at full throttle, then
+    /// brakes fully to a stop. Returns where its front wheels were when it
+    /// began to brake (road s), the distance it took, and the tick it began
+    /// at.
+    fn braking(
+        condition: crate::scenario::RoadCondition,
+        patches: Vec<crate::scenario::RoadPatchSpec>,
+    ) -> (f64, f32, u64) {
+        let mut scn = short();
+        scn.lidar.clear();
+        scn.traffic = Default::default();
+        scn.road.condition = condition;
+        scn.road_patch = patches;
+        let mut sim = Simulation::new(scn, 3).expect("world");
+        let go = Actuation {
+            throttle: 1.0,
+            ..Default::default()
+        };
+        while sim.truck.speed(&sim.physics) < 9.0 {
+            sim.step(go);
+            assert!(sim.tick < 400, "{condition:?}: never reached 9 m/s");
+        }
+        let (start, tick) = (sim.ego_pose().translation, sim.tick);
+        let s = sim
+            .truck
+            .wheel_positions(&sim.physics)
+            .iter()
+            .map(|p| sim.world.road.project(p.x as f64, p.y as f64, None).s)
+            .fold(0.0, f64::max);
+        let stop = Actuation {
+            brake: 1.0,
+            ..Default::default()
+        };
+        while sim.truck.speed(&sim.physics) > 0.2 {
+            sim.step(stop);
+            assert!(sim.tick < 800, "{condition:?}: never stopped");
+        }
+        (s, (sim.ego_pose().translation - start).length(), tick)
+    }
+
     #[test]
     fn a_slippery_road_lengthens_the_braking_distance() {
         use crate::scenario::RoadCondition;
-        let mut distances = Vec::new();
-        for condition in [RoadCondition::Dry, RoadCondition::Wet, RoadCondition::Muddy] {
-            let mut scn = short();
-            scn.lidar.clear();
-            scn.traffic = Default::default();
-            scn.road.condition = condition;
-            let mut sim = Simulation::new(scn, 3).expect("world");
-            let go = Actuation {
-                throttle: 1.0,
-                ..Default::default()
-            };
-            while sim.truck.speed(&sim.physics) < 9.0 {
-                sim.step(go);
-                assert!(sim.tick < 400, "{condition:?}: never reached 9 m/s");
-            }
-            let start = sim.ego_pose().translation;
-            let stop = Actuation {
-                brake: 1.0,
-                ..Default::default()
-            };
-            while sim.truck.speed(&sim.physics) > 0.2 {
-                sim.step(stop);
-                assert!(sim.tick < 800, "{condition:?}: never stopped");
-            }
-            distances.push((sim.ego_pose().translation - start).length());
-        }
+        let distances: Vec<f32> = [RoadCondition::Dry, RoadCondition::Wet, RoadCondition::Muddy]
+            .into_iter()
+            .map(|c| braking(c, Vec::new()).1)
+            .collect();
         assert!(
             distances[0] < distances[1] && distances[1] < distances[2],
             "dry, wet, muddy: {distances:?}"
         );
+    }
+
+    /// A dry road with a muddy stretch where the truck brakes: the braking
+    /// distance is the muddy road's; braking short of the stretch, it is the
+    /// dry road's.
+    #[test]
+    fn a_muddy_stretch_of_a_dry_road_lengthens_the_braking_distance_on_it() {
+        use crate::scenario::{RoadCondition, RoadPatchSpec};
+        let mud_from = |s: f64| {
+            vec![RoadPatchSpec {
+                s_m: s,
+                length_m: 150.0,
+                condition: RoadCondition::Muddy,
+            }]
+        };
+        let (s, dry, tick) = braking(RoadCondition::Dry, Vec::new());
+        let (_, muddy, _) = braking(RoadCondition::Muddy, Vec::new());
+        // The stretch begins 20 m before the front wheels where the truck
+        // brakes, so that it brakes on the stretch; and 20 m after them, so
+        // that it brakes before it.
+        let (_, on, _) = braking(RoadCondition::Dry, mud_from(s - 20.0));
+        let (_, before, tick2) = braking(RoadCondition::Dry, mud_from(s + 20.0));
+        assert_eq!(tick2, tick, "the dry road before the stretch is dry");
+        assert!(
+            (on - muddy).abs() < 0.02 * muddy && (before - dry).abs() < 0.02 * dry,
+            "dry {dry}, all muddy {muddy}; on the muddy stretch {on}, before it {before}"
+        );
+        assert!(muddy > dry * 1.05, "dry {dry}, muddy {muddy}");
     }
 }

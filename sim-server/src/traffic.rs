@@ -333,6 +333,12 @@ pub struct Traffic {
     /// Road friction over the dry value: drivers brake more gently and
     /// keep longer gaps on a slippery road.
     grip_ratio: f64,
+    /// Each lane point's grip ratio where the road has stretches in
+    /// another condition (empty where it has none): the slipperiest ground
+    /// of the lane from [`GRIP_BEHIND_M`] behind the point to
+    /// [`GRIP_AHEAD_M`] ahead, so a machine slows and keeps its gaps for a
+    /// muddy stretch before it reaches it and until it is off it.
+    grips: Vec<Vec<f64>>,
     /// Engine time (s).
     clock: f64,
     /// Per agent id, when a machine that left a crossing road's lane may
@@ -631,10 +637,8 @@ impl Traffic {
             ego_hints: vec![None; world.lanes.len()],
             lane_obstacles: Vec::new(),
             grades,
-            grip_ratio: scn.road.condition.grip(crate::world::Surface::Road).0 as f64
-                / crate::scenario::RoadCondition::Dry
-                    .grip(crate::world::Surface::Road)
-                    .0 as f64,
+            grip_ratio: scn.road.condition.grip_ratio(),
+            grips: lane_grips(world, scn.road.condition),
             agents,
             clock: 0.0,
             hold_until: Default::default(),
@@ -784,7 +788,8 @@ impl Traffic {
             let mut ahead: Vec<usize> = Vec::new();
             for &i in &order {
                 let agent = &self.agents[i];
-                let spec = adjusted(agent.spec(), self.grip_ratio);
+                let grip = self.grip_of(world, agent);
+                let spec = adjusted(agent.spec(), grip);
                 if agent.activity == Activity::Waiting {
                     // Enter once the lane's entry is clear of everything: the
                     // entering machine spans [entry, entry + length],
@@ -921,7 +926,7 @@ impl Traffic {
                         spec.length_m,
                         MachineKind::HaulTruck.spec().min_gap_m,
                         truck,
-                        adjusted(MachineKind::HaulTruck.spec(), self.grip_ratio).headway_s,
+                        adjusted(MachineKind::HaulTruck.spec(), grip).headway_s,
                         dt,
                     );
                     a.pass = on.then_some(p);
@@ -1297,6 +1302,65 @@ fn overlaps(lane: &Lane, pr: &crate::world::Projection, width: f64) -> bool {
     pr.lateral.abs() < lane.path.points[pr.index].half_width + width / 2.0
 }
 
+/// How far ahead of a machine on its lane the ground's grip decides its
+/// braking and gaps (m): its braking distance from the road's limit on mud
+/// and a margin.
+pub const GRIP_AHEAD_M: f64 = 100.0;
+/// How far behind it (m): more than its length.
+pub const GRIP_BEHIND_M: f64 = 20.0;
+
+/// [`Traffic::grips`] for `world`, whose road is otherwise in `base`.
+fn lane_grips(world: &World, base: crate::scenario::RoadCondition) -> Vec<Vec<f64>> {
+    let t = &world.terrain;
+    if t.condition.is_empty() {
+        return Vec::new();
+    }
+    world
+        .lanes
+        .iter()
+        .map(|l| {
+            let here: Vec<f64> = l
+                .path
+                .points
+                .iter()
+                .map(|p| t.condition_at(p.x, p.y).unwrap_or(base).grip_ratio())
+                .collect();
+            let (behind, ahead) = (
+                (GRIP_BEHIND_M / crate::world::ROUTE_SPACING_M) as usize,
+                (GRIP_AHEAD_M / crate::world::ROUTE_SPACING_M) as usize,
+            );
+            (0..here.len())
+                .map(|k| {
+                    let window = &here[k.saturating_sub(behind)..(k + ahead + 1).min(here.len())];
+                    window.iter().copied().fold(1.0, f64::min)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+impl Traffic {
+    /// The grip ratio that sets `agent`'s braking and gaps: its lane's
+    /// around it, or the ground's under it off a lane (in a bay).
+    fn grip_of(&self, world: &World, agent: &Agent) -> f64 {
+        if self.grips.is_empty() {
+            return self.grip_ratio;
+        }
+        match agent.lane {
+            Some(l) => {
+                let g = &self.grips[l];
+                let k = (agent.s.max(0.0) / crate::world::ROUTE_SPACING_M) as usize;
+                g[k.min(g.len() - 1)]
+            }
+            None => {
+                let p = agent.pose.translation;
+                let here = world.terrain.condition_at(p.x as f64, p.y as f64);
+                here.map_or(self.grip_ratio, |c| c.grip_ratio())
+            }
+        }
+    }
+}
+
 /// A machine's IDM parameters on a road with `grip_ratio` of the dry
 /// friction: comfortable deceleration scaled down, headway stretched.
 fn adjusted(mut spec: MachineSpec, grip_ratio: f64) -> MachineSpec {
@@ -1364,6 +1428,63 @@ fn add_agent(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each lane point's grip is the slipperiest of its lane from 20 m
+    /// behind to 100 m ahead: a machine brakes and keeps its gaps for mud
+    /// before it reaches it and until it is past it.
+    #[test]
+    fn machines_take_the_grip_of_a_muddy_stretch_ahead_of_it_and_on_it() {
+        use crate::scenario::{RoadCondition, RoadPatchSpec};
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        scn.road.condition = RoadCondition::Wet;
+        assert!(
+            lane_grips(
+                &crate::world::generate(&scn, 2).expect("world"),
+                scn.road.condition
+            )
+            .is_empty()
+        );
+        scn.road_patch = vec![RoadPatchSpec {
+            s_m: 200.0,
+            length_m: 60.0,
+            condition: RoadCondition::Muddy,
+        }];
+        let world = crate::world::generate(&scn, 2).expect("world");
+        let grips = lane_grips(&world, scn.road.condition);
+        let (wet, mud) = (
+            RoadCondition::Wet.grip_ratio(),
+            RoadCondition::Muddy.grip_ratio(),
+        );
+        assert!(mud < wet && wet < 1.0);
+        // The forward lane runs with the road: the stretch lies at lane s
+        // 200 to 260 (lane s within a few metres of the road s on curves).
+        let forward = &grips[0];
+        for (s, want) in [
+            (50, wet),
+            (88, wet),
+            (112, mud),
+            (230, mud),
+            (270, mud),
+            (292, wet),
+            (400, wet),
+        ] {
+            assert!(
+                (forward[s] - want).abs() < 1e-9,
+                "forward lane at s = {s}: {}",
+                forward[s]
+            );
+        }
+        // The reverse lane meets it from the other end.
+        let reverse = &grips[1];
+        let len = reverse.len() as f64;
+        let at = |road_s: f64| reverse[(len - 1.0 - road_s) as usize];
+        assert!((at(380.0) - wet).abs() < 1e-9 && (at(350.0) - mud).abs() < 1e-9);
+        assert!((at(230.0) - mud).abs() < 1e-9 && (at(150.0) - wet).abs() < 1e-9);
+        // Slower to brake and longer gaps there.
+        let truck = MachineKind::HaulTruck.spec();
+        let (a, b) = (adjusted(truck, wet), adjusted(truck, mud));
+        assert!(b.decel < a.decel && b.headway_s > a.headway_s);
+    }
     use crate::scenario::{ObstacleSpec, TrafficSpec};
     use crate::sim::{Ending, Simulation};
     use crate::vehicle::Actuation;

@@ -201,6 +201,10 @@ pub struct Terrain {
     pub heights: Vec<f32>,
     /// Surface material per grid node, row-major by y (see [`Surface`]).
     pub surface: Vec<Surface>,
+    /// The road's condition per grid node where a stretch of it is in
+    /// another than the scenario's (`[[road_patch]]`), row-major by y;
+    /// empty where there is none.
+    pub condition: Vec<Option<crate::scenario::RoadCondition>>,
 }
 
 /// What the ground is made of at a terrain node: it sets the LiDAR
@@ -228,6 +232,7 @@ impl Terrain {
             y0: -(half_m as f64),
             heights: vec![0.0; n * n],
             surface: vec![Surface::Rock; n * n],
+            condition: Vec::new(),
         }
     }
 }
@@ -243,15 +248,31 @@ impl Terrain {
         self.heights[iy.min(self.n - 1) * self.n + ix.min(self.n - 1)] as f64
     }
 
-    /// The surface at the grid node nearest a world position.
-    pub fn surface_at(&self, x: f64, y: f64) -> Surface {
+    /// The index of the grid node nearest a world position (clamped to
+    /// the grid).
+    fn nearest_node(&self, x: f64, y: f64) -> usize {
         let ix = ((x - self.x0) / self.res)
             .round()
             .clamp(0.0, (self.n - 1) as f64) as usize;
         let iy = ((y - self.y0) / self.res)
             .round()
             .clamp(0.0, (self.n - 1) as f64) as usize;
-        self.surface[iy * self.n + ix]
+        iy * self.n + ix
+    }
+
+    /// The surface at the grid node nearest a world position.
+    pub fn surface_at(&self, x: f64, y: f64) -> Surface {
+        self.surface[self.nearest_node(x, y)]
+    }
+
+    /// The road's condition at the grid node nearest a world position,
+    /// where a stretch of road in another condition than the scenario's
+    /// lies there.
+    pub fn condition_at(&self, x: f64, y: f64) -> Option<crate::scenario::RoadCondition> {
+        if self.condition.is_empty() {
+            return None;
+        }
+        self.condition[self.nearest_node(x, y)]
     }
 
     /// Bilinear height at a world position (clamped to the grid).
@@ -797,14 +818,20 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     if let Some(m) = &scn.map {
         let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
-        let mut world =
-            crate::mapfile::world_of(&map, m.condition).map_err(|e| err(e.to_string()))?;
+        let mut world = crate::mapfile::world_of(
+            &map,
+            crate::scenario::RoadCondition::slipperiest(
+                std::iter::once(m.condition).chain(scn.road_patch.iter().map(|z| z.condition)),
+            ),
+        )
+        .map_err(|e| err(e.to_string()))?;
         if scn.traffic.crossing_per_km > 0.0 && world.junctions.is_empty() {
             return Err(err(
                 "traffic.crossing_per_km: the map has no crossing road (no crossing_centreline feature)".into(),
             ));
         }
         add_work_zones(&mut world, scn);
+        add_road_patches(&mut world, scn);
         return Ok(world);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -1262,7 +1289,11 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             tee: j.arms != crate::scenario::JunctionArms::Both,
             turn_share: j.turn_share(),
             priority_road: j.priority.road(),
-            condition: road.condition,
+            // Turns start where a truck can brake for the box on the
+            // slipperiest stretch of the road.
+            condition: crate::scenario::RoadCondition::slipperiest(
+                std::iter::once(road.condition).chain(scn.road_patch.iter().map(|z| z.condition)),
+            ),
             naming: if j.arms == crate::scenario::JunctionArms::Both {
                 &SCENARIO_CROSSROADS
             } else {
@@ -1282,6 +1313,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             y0,
             heights,
             surface,
+            condition: Vec::new(),
         },
         lanes,
         road: road_line,
@@ -1295,7 +1327,54 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);
     }
     add_work_zones(&mut world, scn);
+    add_road_patches(&mut world, scn);
     Ok(world)
+}
+
+/// The scenario's stretches of road in another condition
+/// (`[[road_patch]]`): every road node whose nearest centreline point lies
+/// in a stretch, within the carriageway and its shoulders there.
+fn add_road_patches(world: &mut World, scn: &Scenario) {
+    if scn.road_patch.is_empty() {
+        return;
+    }
+    let t = &mut world.terrain;
+    let road = &world.road;
+    t.condition = vec![None; t.n * t.n];
+    for z in &scn.road_patch {
+        let (a, b) = (z.s_m, (z.s_m + z.length_m).min(road.length()));
+        // The nodes round the stretch's centreline points.
+        let reach = road.points.iter().map(|p| p.half_width).fold(0.0, f64::max) + SHOULDER_M;
+        // Points `reach / 2` apart: a node of the stretch lies within 1.2
+        // `reach` of one of them.
+        let mut s = a;
+        while s <= b + reach / 2.0 {
+            let p = road.at(s.min(b));
+            let at = (s.min(b) / ROUTE_SPACING_M) as usize;
+            let r = (1.2 * reach / t.res).ceil() as i64;
+            let (cx, cy) = (
+                ((p.x - t.x0) / t.res).round() as i64,
+                ((p.y - t.y0) / t.res).round() as i64,
+            );
+            for iy in (cy - r).max(0)..=(cy + r).min(t.n as i64 - 1) {
+                for ix in (cx - r).max(0)..=(cx + r).min(t.n as i64 - 1) {
+                    let k = iy as usize * t.n + ix as usize;
+                    if t.surface[k] != Surface::Road || t.condition[k].is_some() {
+                        continue;
+                    }
+                    let (x, y) = (t.x0 + ix as f64 * t.res, t.y0 + iy as f64 * t.res);
+                    // Within 1.2 `reach` of the stretch's point `p`.
+                    let window = (1.2 * reach / ROUTE_SPACING_M).ceil() as usize + 2;
+                    let pr = road.project_within(x, y, Some(at), window, window);
+                    let edge = road.points[pr.index].half_width + SHOULDER_M;
+                    if (a..=b).contains(&pr.s) && pr.lateral.abs() <= edge {
+                        t.condition[k] = Some(z.condition);
+                    }
+                }
+            }
+            s += reach / 2.0;
+        }
+    }
 }
 
 /// The loading and dumping bays of a road with both pads (`bay.rs`): the
@@ -1953,8 +2032,7 @@ pub(crate) fn add_junction(
     let turns = plan.tee || plan.turn_share > 0.0;
     // A haul truck's comfortable braking on this road (the traffic's
     // `adjusted`): how far short of the box turns must start.
-    let grip = |c: crate::scenario::RoadCondition| f64::from(c.grip(Surface::Road).0);
-    let ratio = (grip(plan.condition) / grip(crate::scenario::RoadCondition::Dry)).clamp(0.2, 1.0);
+    let ratio = plan.condition.grip_ratio().clamp(0.2, 1.0);
     let truck_decel = crate::traffic::MachineKind::HaulTruck.spec().decel * ratio;
     let more = junction_lanes(
         &ring,
@@ -2069,6 +2147,47 @@ mod tests {
     fn world() -> World {
         let scn = Scenario::load("haul-road-short").expect("builtin");
         generate(&scn, scn.seed).expect("fits")
+    }
+
+    #[test]
+    fn a_road_patch_sets_the_condition_across_its_stretch_of_road_only() {
+        use crate::scenario::{RoadCondition, RoadPatchSpec};
+        let mut scn = Scenario::load("haul-road-short").expect("builtin");
+        let plain = generate(&scn, 4).expect("world");
+        assert!(plain.terrain.condition.is_empty());
+        scn.road_patch = vec![
+            RoadPatchSpec {
+                s_m: 100.0,
+                length_m: 50.0,
+                condition: RoadCondition::Muddy,
+            },
+            RoadPatchSpec {
+                s_m: 300.0,
+                length_m: 20.0,
+                condition: RoadCondition::Wet,
+            },
+        ];
+        let w = generate(&scn, 4).expect("world");
+        assert_eq!(w.terrain.heights, plain.terrain.heights);
+        let t = &w.terrain;
+        for p in w.road.points.iter() {
+            let want = |s: f64| match s {
+                s if (101.0..=149.0).contains(&s) => Some(RoadCondition::Muddy),
+                s if (301.0..=319.0).contains(&s) => Some(RoadCondition::Wet),
+                s if (98.0..=152.0).contains(&s) || (298.0..=322.0).contains(&s) => None,
+                _ => Some(RoadCondition::Dry),
+            };
+            let Some(want) = want(p.s) else { continue };
+            // Across the carriageway, to a metre inside its edges.
+            for lateral in [-(p.half_width - 1.0), 0.0, p.half_width - 1.0] {
+                let [x, y] = p.beside(lateral);
+                let got = t.condition_at(x, y).unwrap_or(RoadCondition::Dry);
+                assert_eq!(got, want, "s = {}, lateral {lateral}", p.s);
+            }
+            // Never on the berms or the ground beyond them.
+            let [x, y] = p.beside(p.half_width + SHOULDER_M + 2.0);
+            assert_eq!(t.condition_at(x, y), None, "s = {}", p.s);
+        }
     }
 
     #[test]

@@ -366,7 +366,8 @@ impl Camera {
                     };
                     if row < top {
                         let n = ground_grid.normal(&g);
-                        let base = surface_color(ground_grid.surface(&g), z, scene.road);
+                        let (surface, condition) = ground_grid.surface(&g, scene.road);
+                        let base = surface_color(surface, z, condition);
                         let dist = rel.length();
                         let hit_h = z as f64 - ground;
                         let mut lit = ground_grid.sunlit(&g, scene.sunlit);
@@ -957,10 +958,16 @@ impl<'a> Ground<'a> {
             / 255.0
     }
 
-    /// The surface at the grid node nearest a sample.
-    fn surface(&self, g: &GroundSample) -> Surface {
+    /// The surface at the grid node nearest a sample, and the road's
+    /// condition there (`road` where no stretch in another lies).
+    fn surface(
+        &self,
+        g: &GroundSample,
+        road: crate::scenario::RoadCondition,
+    ) -> (Surface, crate::scenario::RoadCondition) {
         let k = g.cell + usize::from(g.tx >= 0.5) + self.t.n * usize::from(g.ty >= 0.5);
-        self.t.surface[k]
+        let condition = self.t.condition.get(k).copied().flatten().unwrap_or(road);
+        (self.t.surface[k], condition)
     }
 }
 
@@ -1330,6 +1337,7 @@ mod tests {
             y0: -100.0,
             heights,
             surface: vec![Surface::Rock; n * n],
+            condition: Vec::new(),
         }
     }
 
@@ -1491,6 +1499,57 @@ mod tests {
         for r in 0..180 {
             for i in 0..90 {
                 assert_eq!(pixel(&open, i, r), pixel(&veiled, i, r), "pixel {i}, {r}");
+            }
+        }
+    }
+
+    /// A stretch of muddy road (`Terrain::condition`) renders browner than
+    /// the same road dry, and the dry road before it is untouched.
+    #[test]
+    fn a_muddy_stretch_of_road_renders_browner_than_the_dry_road() {
+        use crate::scenario::RoadCondition;
+        let mut t = ridge();
+        t.surface = vec![Surface::Road; t.n * t.n];
+        let light = LightSpec::default();
+        let weather = WeatherSpec::default();
+        let render = |t: &Terrain| {
+            ridge_camera().render(&Scene {
+                road: RoadCondition::Dry,
+                terrain: t,
+                boxes: &[],
+                unseen: &[],
+                weather: &weather,
+                world_from_ego: Pose::from_translation(Vector::from_array(RIDGE_EGO)),
+                noise_seed: 1,
+                light: &light,
+                sunlit: None,
+                episode_seed: 5,
+                time_s: 0.0,
+                plumes: &[],
+            })
+        };
+        let dry = render(&t);
+        // Mud from 25 m ahead of the camera on.
+        t.condition = (0..t.n * t.n)
+            .map(|k| (t.x0 + (k % t.n) as f64 * t.res >= 28.0).then_some(RoadCondition::Muddy))
+            .collect();
+        let mud = render(&t);
+        // Red over blue in rows 95..100 (30 to 60 m ahead), on the mud.
+        let ratio = |f: &Frame, rows: std::ops::Range<usize>| {
+            let (mut r, mut b) = (0.0, 0.0);
+            for row in rows {
+                for i in 0..320 {
+                    let p = pixel(f, i, row);
+                    (r, b) = (r + p[0], b + p[2]);
+                }
+            }
+            r / b
+        };
+        let (far_dry, far_mud) = (ratio(&dry, 95..100), ratio(&mud, 95..100));
+        assert!(far_mud > 1.3 * far_dry, "mud {far_mud} vs dry {far_dry}");
+        for r in 170..180 {
+            for i in 0..320 {
+                assert_eq!(pixel(&dry, i, r), pixel(&mud, i, r), "pixel {i}, {r}");
             }
         }
     }

@@ -150,7 +150,7 @@ impl Traffic {
             let mut front: Option<(usize, f64, f64)> = None; // leg, rear s, speed
             for i in order {
                 let agent = &self.agents[i];
-                let spec = super::adjusted(agent.spec(), self.grip_ratio);
+                let spec = super::adjusted(agent.spec(), self.grip_of(world, agent));
                 let Some(InBay { stage, .. }) = agent.bay else {
                     continue;
                 };

@@ -153,10 +153,9 @@ impl Traffic {
             return None;
         }
         let lane = &world.lanes[lane_ix];
-        let (sa, st) = (
-            adjusted(a.spec(), self.grip_ratio),
-            adjusted(t.spec(), self.grip_ratio),
-        );
+        // Both on the slipperier ground of the two.
+        let grip = self.grip_of(world, a).min(self.grip_of(world, t));
+        let (sa, st) = (adjusted(a.spec(), grip), adjusted(t.spec(), grip));
         let gap = (t.s - st.length_m / 2.0) - (a.s + sa.length_m / 2.0);
         if !(0.0..HELD_UP_GAP_M).contains(&gap) {
             return None;
