@@ -205,6 +205,9 @@ pub struct Map {
     pub centreline: Centreline,
     /// The road crossing it at a junction, where the map has one.
     pub crossing: Option<Crossing>,
+    /// The drivable regions whose road is in a condition of its own (by
+    /// id).
+    pub conditions: Vec<(String, RoadCondition)>,
     /// The regions file (errors about the junction name it).
     pub regions_file: PathBuf,
     /// Where the simulator's origin lies in the map's own coordinates:
@@ -574,6 +577,9 @@ pub struct Outline {
     pub centreline: Centreline,
     /// The road crossing it at a junction, where the map has one.
     pub crossing: Option<Crossing>,
+    /// The drivable regions whose road is in a condition of its own (by
+    /// id), over the scenario's `[map] condition`.
+    pub conditions: Vec<(String, RoadCondition)>,
 }
 
 impl Outline {
@@ -605,8 +611,14 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
     let manifest = read_manifest(path)?;
     let (_, dem_pixels, placement) = open_dem(path, &manifest.dem)?;
     let geo_path = beside(path, &manifest.regions.file);
-    let (regions, centreline, crossing, geo_crs) = read_regions(&geo_path)?;
-    match (geo_crs, placement.epsg) {
+    let RegionsFile {
+        regions,
+        centreline,
+        crossing,
+        crs,
+        conditions,
+    } = read_regions(&geo_path)?;
+    match (crs, placement.epsg) {
         (Some(GeoCrs::Degrees(name)), _) => {
             return Err(fail(
                 &geo_path,
@@ -634,6 +646,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
         regions,
         centreline,
         crossing,
+        conditions,
     };
     let (x0, y0, size) = (o.placement.west_m, o.placement.south_m, o.terrain_size_m());
     for (line, i, p) in o.vertices() {
@@ -705,6 +718,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
         regions: Regions::new(regions),
         centreline,
         crossing,
+        conditions: o.conditions,
         origin_m: origin,
         epsg: o.placement.epsg,
     })
@@ -947,7 +961,13 @@ fn geo_crs(geo: &Value) -> Option<GeoCrs> {
 
 /// What a regions file holds: its regions, the road centreline, the
 /// junction's crossing road if any, and its CRS.
-type RegionsFile = (Vec<Region>, Centreline, Option<Crossing>, Option<GeoCrs>);
+struct RegionsFile {
+    regions: Vec<Region>,
+    centreline: Centreline,
+    crossing: Option<Crossing>,
+    crs: Option<GeoCrs>,
+    conditions: Vec<(String, RoadCondition)>,
+}
 
 fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
     let text =
@@ -964,6 +984,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
     let mut regions: Vec<Region> = Vec::new();
     let mut centreline: Option<Centreline> = None;
     let mut crossing: Option<Crossing> = None;
+    let mut conditions: Vec<(String, RoadCondition)> = Vec::new();
     for (i, f) in features.iter().enumerate() {
         let at = |what: &str| format!("features[{i}].{what}");
         let bad = |what: &str, msg: &str| fail(path, format!("{} {msg}", at(what)));
@@ -1161,6 +1182,27 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
                 rings.push(pts);
             }
         }
+        match props.get("condition") {
+            None | Some(Value::Null) => {}
+            Some(v) => {
+                let c = v
+                    .as_str()
+                    .and_then(|c| RoadCondition::deserialize(serde_json::Value::from(c)).ok())
+                    .ok_or_else(|| {
+                        bad(
+                            "properties.condition",
+                            &format!("is {v}; it is one of \"dry\", \"wet\", \"muddy\" or \"loose-gravel\""),
+                        )
+                    })?;
+                if !kind.traversable() {
+                    return Err(bad(
+                        "properties.condition",
+                        &format!("is for drivable regions; a {} is not one", kind.name()),
+                    ));
+                }
+                conditions.push((id.clone(), c));
+            }
+        }
         regions.push(Region {
             id,
             kind,
@@ -1174,7 +1216,13 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
             "has no LineString feature of kind road_centreline; the route follows one",
         )
     })?;
-    Ok((regions, centreline, crossing, geo_crs(&geo)))
+    Ok(RegionsFile {
+        regions,
+        centreline,
+        crossing,
+        crs: geo_crs(&geo),
+        conditions,
+    })
 }
 
 /// `[[x, y(, z)], ...]` as `[x, y, z]` (z NaN where absent).
@@ -1209,11 +1257,18 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
                 terrain.x0 + ix as f64 * terrain.res,
                 terrain.y0 + iy as f64 * terrain.res,
             );
-            terrain.surface[iy * n + ix] = match map.regions.at(x, y) {
+            let region = map.regions.at(x, y);
+            terrain.surface[iy * n + ix] = match region {
                 Some(r) if r.kind.traversable() => Surface::Road,
                 Some(r) if r.kind == RegionKind::Berm => Surface::Berm,
                 _ => Surface::Rock,
             };
+            // The deciding region's own condition, where it has one.
+            let own = region.and_then(|r| map.conditions.iter().find(|(id, _)| *id == r.id));
+            if let Some((_, c)) = own {
+                terrain.condition.resize(n * n, None);
+                terrain.condition[iy * n + ix] = Some(*c);
+            }
         }
     }
     let c = &map.centreline;
@@ -1267,6 +1322,10 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
                 format!("features[{}] (crossing_centreline): {m}", c.feature),
             )
         };
+        // Turns start where a truck can brake on the slipperiest region.
+        let condition = RoadCondition::slipperiest(
+            std::iter::once(condition).chain(map.conditions.iter().map(|(_, c)| *c)),
+        );
         let plan = crossing_plan(map, c, &road, &terrain, condition).map_err(at_feature)?;
         let junction =
             crate::world::add_junction(&mut lanes, &road, side, plan).map_err(at_feature)?;
@@ -2227,6 +2286,89 @@ mod tests {
             .to_string();
         assert!(
             e.contains("traffic.crossing_per_km: the map has no crossing road"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A drivable region's `condition` sets the road's there (the deciding
+    /// region's), a scenario's `[[road_patch]]` goes over it, and a bad one
+    /// is refused naming it.
+    #[test]
+    fn a_region_in_a_condition_of_its_own_sets_the_road_there() {
+        let dir = tmp("condition");
+        let scn = Scenario::load("haul-road-short").expect("builtin");
+        let path = export(&scn, 11, &dir, DemFormat::Png).expect("export");
+        let manifest = dir.join("map.toml");
+        let geo_path = dir.join("regions.geojson");
+        let geo = std::fs::read_to_string(&geo_path).expect("geojson");
+        let with = |kind: &str, condition: Value| {
+            let mut v: Value = serde_json::from_str(&geo).expect("json");
+            let f = v["features"]
+                .as_array_mut()
+                .expect("features")
+                .iter_mut()
+                .find(|f| f["properties"]["kind"] == kind)
+                .expect("the region");
+            f["properties"]["condition"] = condition;
+            std::fs::write(&geo_path, v.to_string()).expect("edit");
+        };
+        with("ramp", json!("muddy"));
+        let map = read(&manifest).expect("read");
+        let w = world_of(&map, RoadCondition::Dry).expect("world");
+        let ramp = map
+            .regions
+            .all()
+            .iter()
+            .find(|r| r.kind == RegionKind::Ramp)
+            .expect("ramp")
+            .id
+            .clone();
+        let (mut on, mut off) = (0, 0);
+        for p in w.road.points.iter() {
+            let deciding = map.regions.at(p.x, p.y).map(|r| r.id.clone());
+            let c = w.terrain.condition_at(p.x, p.y);
+            if deciding.as_ref() == Some(&ramp) {
+                on += usize::from(c == Some(RoadCondition::Muddy));
+            } else {
+                off += usize::from(c.is_some());
+            }
+        }
+        assert!(
+            on > 20 && off == 0,
+            "{on} ramp points muddy, {off} others not dry"
+        );
+        // On the map, a patch in the scenario goes over the region's.
+        let mut scn = Scenario::from_file(&path).expect("the exported scenario");
+        let first = w
+            .road
+            .points
+            .iter()
+            .find(|p| map.regions.at(p.x, p.y).is_some_and(|r| r.id == ramp))
+            .expect("on the ramp");
+        scn.road_patch = vec![crate::scenario::RoadPatchSpec {
+            s_m: first.s + 5.0,
+            length_m: 10.0,
+            condition: RoadCondition::Wet,
+        }];
+        let patched = crate::world::generate(&scn, 1).expect("map world");
+        let mid = patched.road.at(first.s + 10.0);
+        assert_eq!(
+            patched.terrain.condition_at(mid.x, mid.y),
+            Some(RoadCondition::Wet)
+        );
+        let later = patched.road.at(first.s + 25.0);
+        assert_eq!(
+            patched.terrain.condition_at(later.x, later.y),
+            Some(RoadCondition::Muddy)
+        );
+        with("ramp", json!("icy"));
+        let e = read(&manifest).expect_err("icy").to_string();
+        assert!(e.contains("properties.condition is \"icy\""), "{e}");
+        with("berm", json!("wet"));
+        let e = read(&manifest).expect_err("a wet berm").to_string();
+        assert!(
+            e.contains("properties.condition is for drivable regions; a berm"),
             "{e}"
         );
         let _ = std::fs::remove_dir_all(&dir);

@@ -1340,7 +1340,8 @@ fn add_road_patches(world: &mut World, scn: &Scenario) {
     }
     let t = &mut world.terrain;
     let road = &world.road;
-    t.condition = vec![None; t.n * t.n];
+    // Over a map's regions' own conditions.
+    t.condition.resize(t.n * t.n, None);
     for z in &scn.road_patch {
         let (a, b) = (z.s_m, (z.s_m + z.length_m).min(road.length()));
         // The nodes round the stretch's centreline points.
@@ -1359,7 +1360,7 @@ fn add_road_patches(world: &mut World, scn: &Scenario) {
             for iy in (cy - r).max(0)..=(cy + r).min(t.n as i64 - 1) {
                 for ix in (cx - r).max(0)..=(cx + r).min(t.n as i64 - 1) {
                     let k = iy as usize * t.n + ix as usize;
-                    if t.surface[k] != Surface::Road || t.condition[k].is_some() {
+                    if t.surface[k] != Surface::Road || t.condition[k] == Some(z.condition) {
                         continue;
                     }
                     let (x, y) = (t.x0 + ix as f64 * t.res, t.y0 + iy as f64 * t.res);
