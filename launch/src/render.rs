@@ -225,8 +225,7 @@ pub fn render(
                     *v = *v * (1.0 - a) + t * a * (0.6 + 0.4 * shade);
                 }
             }
-            // A stretch of road in another condition, in the cameras'
-            // colours of it.
+            // A stretch of road in another condition, tinted by it.
             if let Some(tint) = t.condition_at(x, y).map(condition_tint) {
                 for (v, t) in rgb.iter_mut().zip(tint) {
                     *v = *v * 0.3 + t * 0.7 * (0.6 + 0.4 * shade);

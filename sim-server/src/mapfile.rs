@@ -338,6 +338,9 @@ pub fn write(
             if let Some(k) = r.speed_limit_kmh {
                 props["speed_limit_kmh"] = json!(k);
             }
+            if let Some((_, c)) = world.region_conditions.iter().find(|(id, _)| *id == r.id) {
+                props["condition"] = serde_json::to_value(c).unwrap_or(Value::Null);
+            }
             json!({
                 "type": "Feature",
                 "properties": props,
@@ -1336,6 +1339,7 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
         road,
         lanes,
         junctions,
+        region_conditions: map.conditions.clone(),
         regions: map.regions.clone(),
         fixtures: Vec::new(),
         bays: Vec::new(),
@@ -1353,6 +1357,9 @@ pub const CROSSING_STRAIGHT_M: f64 = 0.5;
 /// The shortest arm of a crossing road (m past the road's centreline), as
 /// on a generated one.
 pub const CROSSING_ARM_MIN_M: f64 = 100.0;
+
+/// The least distance of a map's junction from its road's ends (m).
+pub const CROSSING_END_MIN_M: f64 = 50.0;
 
 /// What a map's junction names when it does not fit.
 const MAP_NAMING: crate::world::JunctionNaming = crate::world::JunctionNaming {
@@ -1441,10 +1448,14 @@ fn crossing_plan(
     // vertex takes that vertex's.
     let s = (s * 1000.0).round() / 1000.0;
     let total = road.length();
-    if !(80.0..=total - 80.0).contains(&s) {
+    // A generated junction lies 80 m from its road's ends, and the route
+    // exported as the centreline is cut short by pads' stand-offs (up to
+    // 20 m): 50 m leaves room for both (and the turns' leads are checked
+    // where they are built).
+    if !(CROSSING_END_MIN_M..=total - CROSSING_END_MIN_M).contains(&s) {
         return Err(format!(
-            "meets the road_centreline at s = {s:.0} m; a junction lies 80 m or more from the road's ends (80 to {:.0} m)",
-            total - 80.0
+            "meets the road_centreline at s = {s:.0} m; a junction lies {CROSSING_END_MIN_M} m or more from the road's ends ({CROSSING_END_MIN_M} to {:.0} m)",
+            total - CROSSING_END_MIN_M
         ));
     }
     // Its heading and width between its vertices' (`Route::at` keeps the
@@ -1457,7 +1468,9 @@ fn crossing_plan(
     at.half_width += f * (next.half_width - at.half_width);
     let heading = u[1].atan2(u[0]);
     let sin = (heading - at.heading).sin().abs();
-    if sin < 60f64.to_radians().sin() - 1e-9 {
+    // A hundredth of a degree for the millimetres a map's positions are
+    // rounded to.
+    if sin < (60f64 - 0.01).to_radians().sin() {
         return Err(format!(
             "meets the road_centreline at {:.0} degrees; 60 to 120 are supported",
             sin.asin().to_degrees()
@@ -1468,7 +1481,7 @@ fn crossing_plan(
     let arm = |l: f64| if l > stub { l } else { 0.0 };
     let (back, ahead) = (arm(t), arm(len - t));
     for l in [back, ahead] {
-        if l > 0.0 && l < CROSSING_ARM_MIN_M {
+        if l > 0.0 && l < CROSSING_ARM_MIN_M - 0.01 {
             return Err(format!(
                 "has an arm of {l:.0} m past the road_centreline; an arm runs {CROSSING_ARM_MIN_M} m or more (a line that ends within {stub:.0} m of the centreline ends on the road: a T-junction)"
             ));
@@ -2338,6 +2351,12 @@ mod tests {
             on > 20 && off == 0,
             "{on} ramp points muddy, {off} others not dry"
         );
+        // Written back, the region keeps its condition.
+        let again = tmp("condition-again");
+        let m2 = write(&w, "t", TrafficSide::Right, 1.8, &again, DemFormat::Png).expect("write");
+        let back = read(&m2).expect("read again");
+        assert_eq!(back.conditions, vec![(ramp.clone(), RoadCondition::Muddy)]);
+        let _ = std::fs::remove_dir_all(&again);
         // On the map, a patch in the scenario goes over the region's.
         let mut scn = Scenario::from_file(&path).expect("the exported scenario");
         let first = w

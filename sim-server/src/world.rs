@@ -354,6 +354,9 @@ pub struct World {
     /// cones of work zones, the excavator at the loading face and the truck
     /// queued for it.
     pub fixtures: Vec<Fixture>,
+    /// The drivable regions whose road is in a condition of their own (a
+    /// map's, by region id; written back when the map is).
+    pub region_conditions: Vec<(String, crate::scenario::RoadCondition)>,
     /// Loading and dumping bays, where the machines' load-haul-dump cycle
     /// turns at the pads: present when the road has both pads.
     pub bays: Vec<crate::bay::Bay>,
@@ -821,7 +824,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         let mut world = crate::mapfile::world_of(
             &map,
             crate::scenario::RoadCondition::slipperiest(
-                std::iter::once(m.condition).chain(scn.road_patch.iter().map(|z| z.condition)),
+                std::iter::once(scn.road.condition)
+                    .chain(scn.road_patch.iter().map(|z| z.condition)),
             ),
         )
         .map_err(|e| err(e.to_string()))?;
@@ -831,7 +835,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             ));
         }
         add_work_zones(&mut world, scn);
-        add_road_patches(&mut world, scn);
+        add_road_patches(&mut world, scn).map_err(err)?;
         return Ok(world);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -1317,6 +1321,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         },
         lanes,
         road: road_line,
+        region_conditions: Vec::new(),
         bays: Vec::new(),
         bay_error: None,
         pit,
@@ -1327,19 +1332,29 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);
     }
     add_work_zones(&mut world, scn);
-    add_road_patches(&mut world, scn);
+    add_road_patches(&mut world, scn).map_err(err)?;
     Ok(world)
 }
 
 /// The scenario's stretches of road in another condition
 /// (`[[road_patch]]`): every road node whose nearest centreline point lies
 /// in a stretch, within the carriageway and its shoulders there.
-fn add_road_patches(world: &mut World, scn: &Scenario) {
+fn add_road_patches(world: &mut World, scn: &Scenario) -> Result<(), String> {
     if scn.road_patch.is_empty() {
-        return;
+        return Ok(());
     }
     let t = &mut world.terrain;
     let road = &world.road;
+    // The route is shorter than the road where pads' stand-offs cut it.
+    for (i, z) in scn.road_patch.iter().enumerate() {
+        if z.s_m + 5.0 > road.length() {
+            return Err(format!(
+                "road_patch[{i}].s_m = {}: the route is {:.0} m long (the loading and dumping pads' stand-offs shorten the road), so the stretch would not lie on it",
+                z.s_m,
+                road.length()
+            ));
+        }
+    }
     // Over a map's regions' own conditions.
     t.condition.resize(t.n * t.n, None);
     for z in &scn.road_patch {
@@ -1376,6 +1391,7 @@ fn add_road_patches(world: &mut World, scn: &Scenario) {
             s += reach / 2.0;
         }
     }
+    Ok(())
 }
 
 /// The loading and dumping bays of a road with both pads (`bay.rs`): the
@@ -1828,11 +1844,17 @@ fn junction_lanes(
                 v
             };
             Route {
-                points: resample(&pts),
+                points: if pts.len() < 2 { pts } else { resample(&pts) },
             }
         };
         first.path = keep(&first.path, true);
         second.path = keep(&second.path, false);
+        if first.path.points.len() < 2 || second.path.points.len() < 2 {
+            return Err(format!(
+                "{}: the crossing road's arm lies within the junction's box: {}",
+                naming.arm_room, naming.room_hint
+            ));
+        }
         (first.id, second.id) = ("stem-in", "stem-out");
     }
     let mut lanes: Vec<Lane> = road_lanes[..2].to_vec();
@@ -1949,7 +1971,7 @@ pub(crate) struct JunctionPlan {
     /// The route's road point where the centrelines cross.
     pub at: RoutePoint,
     /// The crossing road's straight centreline (its speed limits set);
-    /// a T-junction's ends at `at`.
+    /// a T-junction's ends at `at` or within half a metre of it.
     pub crossing: Route,
     /// A T-junction (one arm) rather than a crossroads.
     pub tee: bool,
@@ -2189,6 +2211,19 @@ mod tests {
             let [x, y] = p.beside(p.half_width + SHOULDER_M + 2.0);
             assert_eq!(t.condition_at(x, y), None, "s = {}", p.s);
         }
+        // Past the route's end where a pad's stand-off shortens it: refused.
+        scn.loading_area = Some(crate::scenario::AreaSpec {
+            length_m: 60.0,
+            half_width_m: 30.0,
+            speed_limit_kmh: 15.0,
+        });
+        scn.road_patch[1].s_m = scn.road.length_m - 10.0;
+        scn.road_patch[1].length_m = 5.0;
+        let e = generate(&scn, 4).expect_err("past the route").to_string();
+        assert!(
+            e.contains("road_patch[1].s_m") && e.contains("stand-offs"),
+            "{e}"
+        );
     }
 
     #[test]

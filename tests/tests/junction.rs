@@ -171,5 +171,10 @@ fn the_t_junction_exported_as_a_map_is_driven_as_the_generated_one() {
     assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
     assert!(!route.junctions[0].give_way, "{:?}", route.junctions);
     a_machine_turned_onto_the_road(&messages);
+    assert!(
+        events(&run.log)
+            .iter()
+            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
