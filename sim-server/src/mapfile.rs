@@ -2259,6 +2259,25 @@ mod tests {
                 f["geometry"]["type"] = json!("Point");
             },
         );
+        // 30 m across the road's end of it: no arm either way.
+        expect("tee-no-arm", "has no arm", &|f| {
+            let (ex, ey) = (coord(f, 1, 0), coord(f, 1, 1));
+            let (dx, dy) = (coord(f, 0, 0) - ex, coord(f, 0, 1) - ey);
+            let l = dx.hypot(dy);
+            let z = coord(f, 1, 2);
+            f["geometry"]["coordinates"] = json!([
+                [ex + 15.0 * dx / l, ey + 15.0 * dy / l, z],
+                [ex - 15.0 * dx / l, ey - 15.0 * dy / l, z]
+            ]);
+        });
+        // Along its line, but out to its far end and back to the middle.
+        expect("tee-back", "turns back on itself", &|f| {
+            let mid: Vec<f64> = (0..3)
+                .map(|i| (coord(f, 0, i) + coord(f, 1, i)) / 2.0)
+                .collect();
+            let c = f["geometry"]["coordinates"].as_array_mut().expect("coords");
+            c.push(json!(mid));
+        });
     }
 
     #[test]
