@@ -1249,11 +1249,15 @@ fn positions(v: &Value) -> Option<Vec<[f64; 3]>> {
 /// the map's traffic side; where the map has a crossing road, the junction
 /// with its lanes and turns (built as a generated one is, for a road in
 /// `condition`). Refuses a crossing road that is not straight, does not meet
-/// the road once at 60 to 120 degrees 80 m or more from its ends, or whose
+/// the road once at 60 to 120 degrees [`CROSSING_END_MIN_M`] or more from
+/// its ends, or whose
 /// turns do not fit, naming its feature.
 pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> {
     let mut terrain = map.terrain.clone();
     let n = terrain.n;
+    if !map.conditions.is_empty() {
+        terrain.condition = vec![None; n * n];
+    }
     for iy in 0..n {
         for ix in 0..n {
             let (x, y) = (
@@ -1269,7 +1273,6 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
             // The deciding region's own condition, where it has one.
             let own = region.and_then(|r| map.conditions.iter().find(|(id, _)| *id == r.id));
             if let Some((_, c)) = own {
-                terrain.condition.resize(n * n, None);
                 terrain.condition[iy * n + ix] = Some(*c);
             }
         }
@@ -1285,11 +1288,7 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
         raw.push(RoutePoint {
             x: p[0],
             y: p[1],
-            z: if p[2].is_finite() {
-                p[2]
-            } else {
-                terrain.height_at(p[0], p[1])
-            },
+            z: vertex_z(p, &terrain),
             s,
             heading: 0.0,
             speed_limit: 0.0,
@@ -1307,11 +1306,7 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
         .collect();
     for (p, h) in points.iter_mut().zip(headings) {
         p.heading = h;
-        let kmh = map
-            .regions
-            .at(p.x, p.y)
-            .and_then(|r| r.speed_limit_kmh)
-            .unwrap_or(c.speed_limit_kmh);
+        let kmh = limit_kmh(&map.regions, p.x, p.y, c.speed_limit_kmh);
         p.speed_limit = kmh / 3.6;
     }
     let road = Route { points };
@@ -1348,6 +1343,24 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
         origin_m: map.origin_m,
         epsg: map.epsg,
     })
+}
+
+/// A centreline vertex's height: its own, or the DEM's where it has none.
+fn vertex_z(p: &[f64; 3], terrain: &Terrain) -> f64 {
+    if p[2].is_finite() {
+        p[2]
+    } else {
+        terrain.height_at(p[0], p[1])
+    }
+}
+
+/// The speed limit at `(x, y)` (km/h): the region's deciding there, or
+/// the centreline's `default` where it sets none.
+fn limit_kmh(regions: &Regions, x: f64, y: f64, default: f64) -> f64 {
+    regions
+        .at(x, y)
+        .and_then(|r| r.speed_limit_kmh)
+        .unwrap_or(default)
 }
 
 /// How far a crossing road's vertices may lie off the straight line from
@@ -1397,12 +1410,7 @@ fn crossing_plan(
                 "vertex {k} lies {off:.1} m off the straight line from its first position to its last; a crossing road is straight (within {CROSSING_STRAIGHT_M} m)"
             ));
         }
-        let z = if p[2].is_finite() {
-            p[2]
-        } else {
-            terrain.height_at(p[0], p[1])
-        };
-        along.push((ex * u[0] + ey * u[1], z));
+        along.push((ex * u[0] + ey * u[1], vertex_z(p, terrain)));
     }
     if along.windows(2).any(|w| w[1].0 < w[0].0) {
         return Err("turns back on itself: its vertices run from one end to the other".into());
@@ -1476,20 +1484,21 @@ fn crossing_plan(
             sin.asin().to_degrees()
         ));
     }
-    // A part of the line that ends on the road's carriageway is no arm.
-    let stub = at.half_width + 20.0;
-    let arm = |l: f64| if l > stub { l } else { 0.0 };
+    // A part of the line that ends on the road's carriageway (within its
+    // half width and 20 m past the centreline) is no arm.
+    let on_road_m = at.half_width + 20.0;
+    let arm = |l: f64| if l > on_road_m { l } else { 0.0 };
     let (back, ahead) = (arm(t), arm(len - t));
     for l in [back, ahead] {
         if l > 0.0 && l < CROSSING_ARM_MIN_M - 0.01 {
             return Err(format!(
-                "has an arm of {l:.0} m past the road_centreline; an arm runs {CROSSING_ARM_MIN_M} m or more (a line that ends within {stub:.0} m of the centreline ends on the road: a T-junction)"
+                "has an arm of {l:.0} m past the road_centreline; an arm runs {CROSSING_ARM_MIN_M} m or more (a line that ends within {on_road_m:.0} m of the centreline ends on the road: a T-junction)"
             ));
         }
     }
     if back == 0.0 && ahead == 0.0 {
         return Err(format!(
-            "has no arm: it reaches no more than {stub:.0} m past the road_centreline either way"
+            "has no arm: it reaches no more than {on_road_m:.0} m past the road_centreline either way"
         ));
     }
     let z_at = |d: f64| {
@@ -1509,11 +1518,7 @@ fn crossing_plan(
         .map(|i| {
             let d = first + i as f64;
             let (x, y) = (a[0] + d * u[0], a[1] + d * u[1]);
-            let kmh = map
-                .regions
-                .at(x, y)
-                .and_then(|r| r.speed_limit_kmh)
-                .unwrap_or(c.line.speed_limit_kmh);
+            let kmh = limit_kmh(&map.regions, x, y, c.line.speed_limit_kmh);
             RoutePoint {
                 x,
                 y,
@@ -2225,7 +2230,7 @@ mod tests {
             f["geometry"]["coordinates"][0][1] = json!(ey + 150.0 * ry);
         });
         // An arm of 60 m.
-        expect("tee-stub", "has an arm of 60 m", &|f| {
+        expect("tee-short-arm", "has an arm of 60 m", &|f| {
             let (dx, dy) = (
                 coord(f, 0, 0) - coord(f, 1, 0),
                 coord(f, 0, 1) - coord(f, 1, 1),

@@ -648,6 +648,16 @@ impl RoadCondition {
     }
 }
 
+impl Scenario {
+    /// The slipperiest condition of its road: `road.condition` or a
+    /// `[[road_patch]]`'s.
+    pub fn slipperiest_condition(&self) -> RoadCondition {
+        RoadCondition::slipperiest(
+            std::iter::once(self.road.condition).chain(self.road_patch.iter().map(|z| z.condition)),
+        )
+    }
+}
+
 impl RoadSpec {
     /// Lateral offset of the ego's lane centre from the road's centreline
     /// (m, positive left): a quarter of the carriageway to the traffic side.

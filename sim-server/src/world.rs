@@ -821,14 +821,8 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     if let Some(m) = &scn.map {
         let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
-        let mut world = crate::mapfile::world_of(
-            &map,
-            crate::scenario::RoadCondition::slipperiest(
-                std::iter::once(scn.road.condition)
-                    .chain(scn.road_patch.iter().map(|z| z.condition)),
-            ),
-        )
-        .map_err(|e| err(e.to_string()))?;
+        let mut world = crate::mapfile::world_of(&map, scn.slipperiest_condition())
+            .map_err(|e| err(e.to_string()))?;
         if scn.traffic.crossing_per_km > 0.0 && world.junctions.is_empty() {
             return Err(err(
                 "traffic.crossing_per_km: the map has no crossing road (no crossing_centreline feature)".into(),
@@ -1295,9 +1289,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             priority_road: j.priority.road(),
             // Turns start where a truck can brake for the box on the
             // slipperiest stretch of the road.
-            condition: crate::scenario::RoadCondition::slipperiest(
-                std::iter::once(road.condition).chain(scn.road_patch.iter().map(|z| z.condition)),
-            ),
+            condition: scn.slipperiest_condition(),
             naming: if j.arms == crate::scenario::JunctionArms::Both {
                 &SCENARIO_CROSSROADS
             } else {
