@@ -412,9 +412,11 @@ impl Expert {
         let t_arrive = time_to_cover(dist, v, limit, accel);
         // The simulator's ranks (`junction::Rank`): on the road with
         // priority, going straight on, heavy, loaded. The ego is a haul
-        // truck going straight on along its road.
+        // truck on its road, going straight on or turning off it.
         let priority = |on_crossing: bool| !j.uncontrolled && on_crossing == j.give_way;
-        let ego_rank = (priority(false), true, true, ego.payload_kg > 0.0);
+        let ego_rank = (priority(false), !j.turns, true, ego.payload_kg > 0.0);
+        // The lanes of the crossing road (a T-junction's arm is `stem-`).
+        let crossing_lane = |l: &str| l.starts_with("stem-") || l.starts_with("crossing-");
         let ring: Vec<(f64, f64)> = j.corners.iter().map(|c| (c.x, c.y)).collect();
         agents.iter().any(|a| {
             let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
@@ -428,20 +430,28 @@ impl Expert {
             };
             let p = pose.position.unwrap_or_default();
             let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
-            // A machine on a turn (its lane `turn-<from>-<to>`) meets the
-            // box whichever way it heads, but for one turning off the
-            // ego's own lane (it is ahead of the ego or behind it, never
-            // across its path); any other, on the crossing road, heads
-            // along it.
             let turn = a.lane.strip_prefix("turn-");
-            if turn.is_some_and(|t| t.starts_with("forward-")) {
-                return false;
-            }
-            let on_crossing =
-                turn.is_none_or(|t| t.starts_with("stem-") || t.starts_with("crossing-"));
-            if turn.is_none() && (yaw - j.crossing_heading).cos().abs() < 0.9 {
-                return false;
-            }
+            let on_crossing = if j.conflicting_lanes.is_empty() {
+                // A route that does not list the lanes it meets (an older
+                // simulator's): a machine on a turn (its lane
+                // `turn-<from>-<to>`) meets the box whichever way it
+                // heads, but for one turning off the ego's own lane (it is
+                // ahead of the ego or behind it, never across its path);
+                // any other, on the crossing road, heads along it.
+                if turn.is_some_and(|t| t.starts_with("forward-")) {
+                    return false;
+                }
+                if turn.is_none() && (yaw - j.crossing_heading).cos().abs() < 0.9 {
+                    return false;
+                }
+                turn.is_none_or(crossing_lane)
+            } else {
+                // Only the lanes whose paths meet the route's in the box.
+                if !j.conflicting_lanes.contains(&a.lane) {
+                    return false;
+                }
+                crossing_lane(turn.unwrap_or(&a.lane))
+            };
             // A T-junction's arm ends at the box: its machines all turn.
             let straight = turn.is_none() && a.lane != "stem-in";
             // Where its path along its heading enters and leaves the box.
@@ -817,6 +827,7 @@ mod tests {
                 .map(|(x, y)| fg::Point3 { x, y, z: 0.0 })
                 .to_vec(),
             uncontrolled: false,
+            ..Default::default()
         });
         let mut e = Expert::default();
         e.reset(&route);
@@ -869,6 +880,61 @@ mod tests {
         let (mut e, close) = junction_case(false, 40.0);
         let c = e.act(&obs(180.0, 3.0, vec![close]));
         assert!(c.brake > 0.0 && c.throttle == 0.0, "waits for it: {c:?}");
+    }
+
+    #[test]
+    fn turning_across_the_oncoming_lane_it_gives_way_to_the_machines_coming_straight_on() {
+        // A haul truck coming the other way in the oncoming lane (`reverse`,
+        // 12 m left of the route), 72 m past the box at 9 m/s.
+        let mut oncoming = agent(7, AgentKind::HaulTruck, 300.0, 12.0, -9.0, (13.0, 7.6));
+        if let Some(p) = oncoming.pose.as_mut() {
+            p.orientation = Some(fg::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 1.0,
+                w: 0.0,
+            });
+        }
+        oncoming.lane = "reverse".into();
+        let set = |e: &mut Expert, lane: &str, conflicting: &[&str]| {
+            for j in &mut e.junctions {
+                j.lane = lane.into();
+                j.turns = lane.starts_with("turn-");
+                j.conflicting_lanes = conflicting.iter().map(|l| l.to_string()).collect();
+            }
+        };
+        // The ego's road has priority, but its left turn crosses the
+        // oncoming lane: a machine going straight on there outranks it.
+        let (mut e, _) = junction_case(false, 100.0);
+        set(
+            &mut e,
+            "turn-forward-crossing-a",
+            &["reverse", "crossing-b"],
+        );
+        let c = e.act(&obs(180.0, 3.0, vec![oncoming.clone()]));
+        assert!(c.brake > 0.0 && c.throttle == 0.0, "gives way: {c:?}");
+        // Going straight on, the oncoming lane is not in its way.
+        let (mut e, _) = junction_case(false, 100.0);
+        set(&mut e, "forward", &["crossing-a", "crossing-b"]);
+        let c = e.act(&obs(180.0, 3.0, vec![oncoming.clone()]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
+        // Nor, turning, is a lane the route's path does not meet.
+        let (mut e, _) = junction_case(false, 100.0);
+        set(&mut e, "turn-forward-stem", &["stem-in"]);
+        let c = e.act(&obs(180.0, 3.0, vec![oncoming.clone()]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
+        // A crossing machine that would stop for the ego on its road with
+        // priority: the ego turns ahead of it.
+        let (mut e, crossing) = junction_case(false, 100.0);
+        set(
+            &mut e,
+            "turn-forward-crossing-a",
+            &["reverse", "crossing-b"],
+        );
+        let mut crossing = crossing;
+        crossing.lane = "crossing-b".into();
+        let c = e.act(&obs(180.0, 3.0, vec![crossing]));
+        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
     }
 
     #[test]

@@ -27,7 +27,7 @@ pub const YIELD_MARGIN_S: f64 = 3.0;
 /// box (m).
 pub const STOP_LINE_M: f64 = 3.0;
 /// The ego claims a box once it could no longer stop short of it braking
-/// at this deceleration (m/s^2), or is within a metre of it.
+/// at this deceleration (m/s^2), or is moving within a metre of it.
 pub const EGO_CLAIM_DECEL: f64 = 1.0;
 
 /// Two machines whose paths through a box pass closer than this conflict

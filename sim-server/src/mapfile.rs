@@ -1253,6 +1253,17 @@ fn positions(v: &Value) -> Option<Vec<[f64; 3]>> {
 /// its ends, or whose
 /// turns do not fit, naming its feature.
 pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> {
+    world_for_route(map, condition, false)
+}
+
+/// [`world_of`], with the junction's turns built where the ego's route
+/// turns there (`ego_turns`) even if no machine does. The ego's route is
+/// the forward lane; [`crate::world::generate`] sets the scenario's.
+pub(crate) fn world_for_route(
+    map: &Map,
+    condition: RoadCondition,
+    ego_turns: bool,
+) -> Result<World, MapError> {
     let mut terrain = map.terrain.clone();
     let n = terrain.n;
     if !map.conditions.is_empty() {
@@ -1324,12 +1335,18 @@ pub fn world_of(map: &Map, condition: RoadCondition) -> Result<World, MapError> 
         let condition = RoadCondition::slipperiest(
             std::iter::once(condition).chain(map.conditions.iter().map(|(_, c)| *c)),
         );
-        let plan = crossing_plan(map, c, &road, &terrain, condition).map_err(at_feature)?;
+        let mut plan = crossing_plan(map, c, &road, &terrain, condition).map_err(at_feature)?;
+        plan.ego_turns = ego_turns;
         let junction =
             crate::world::add_junction(&mut lanes, &road, side, plan).map_err(at_feature)?;
         junctions.push(junction);
     }
+    let (ego_route, ego_legs) =
+        crate::world::ego_route(&lanes, crate::scenario::RouteTurn::Straight)
+            .map_err(|m| fail(&map.regions_file, m))?;
     Ok(World {
+        ego_route,
+        ego_legs,
         terrain,
         road,
         lanes,
@@ -1547,6 +1564,7 @@ fn crossing_plan(
         priority_road: c.priority.road(),
         condition,
         naming: &MAP_NAMING,
+        ego_turns: false,
     })
 }
 
@@ -1989,6 +2007,55 @@ mod tests {
             "{e}"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A route that turns at the junction, exported as a map: the exported
+    /// scenario keeps its `[route]`, and on the map the ego takes the same
+    /// way (the same lanes, its points to 2 cm) through the same junction,
+    /// whose turns are built for it where no machine turns (a crossroads
+    /// without `turn_share`).
+    #[test]
+    fn a_route_that_turns_exported_as_a_map_takes_the_same_way() {
+        use crate::scenario::RouteTurn;
+        let left = Scenario::load("haul-road-left-turn").expect("builtin");
+        let mut tee = Scenario::load("haul-road-t-junction").expect("builtin");
+        tee.route.turn = RouteTurn::Right;
+        for (k, scn) in [left, tee].iter().enumerate() {
+            let (generated, imported, dir) = exported(scn, scn.seed, &format!("turning-{k}"));
+            let on_map = Scenario::from_file(&dir.join("scenario.toml")).expect("loads");
+            assert_eq!(on_map.route, scn.route, "{}", scn.name);
+            let ids = |w: &World| -> Vec<&str> {
+                w.ego_legs.iter().map(|l| w.lanes[l.lane].id).collect()
+            };
+            assert_eq!(ids(&generated), ids(&imported), "{}", scn.name);
+            assert_eq!(ids(&generated).len(), 3, "{}", scn.name);
+            let (a, b) = (generated.route(), imported.route());
+            assert!((a.length() - b.length()).abs() < 0.05, "{}", scn.name);
+            for (p, q) in a.points.iter().zip(&b.points) {
+                assert!(
+                    (p.x - q.x).hypot(p.y - q.y) < 0.02,
+                    "{}: {p:?} {q:?}",
+                    scn.name
+                );
+            }
+            // The same turn, through the same box.
+            let turn = |w: &World| w.lanes[w.ego_legs[1].lane].turn.expect("a turn");
+            let (ta, tb) = (turn(&generated), turn(&imported));
+            assert_eq!(ta.radius, tb.radius, "{}", scn.name);
+            assert!((ta.from_s - tb.from_s).abs() < 0.1 && (ta.to_s - tb.to_s).abs() < 0.1);
+            let (ja, jb) = (&generated.junctions[0], &imported.junctions[0]);
+            for (p, q) in ja.ring.iter().zip(&jb.ring) {
+                assert!((p[0] - q[0]).hypot(p[1] - q[1]) < 0.02, "{}", scn.name);
+            }
+            let (ca, cb) = (generated.ego_crossing(0), imported.ego_crossing(0));
+            let ((_, ea, xa), (_, eb, xb)) = (ca.expect("crosses"), cb.expect("crosses"));
+            assert!(
+                (ea - eb).abs() < 0.1 && (xa - xb).abs() < 0.1,
+                "{}",
+                scn.name
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+        }
     }
 
     /// The worlds of `scn` under `seed`, generated and from its exported

@@ -30,6 +30,10 @@ const BUILTIN: &[(&str, &str)] = &[
         "haul-road-t-junction",
         include_str!("../scenarios/haul-road-t-junction.toml"),
     ),
+    (
+        "haul-road-left-turn",
+        include_str!("../scenarios/haul-road-left-turn.toml"),
+    ),
     ("haul-cycle", include_str!("../scenarios/haul-cycle.toml")),
     ("open-pit", include_str!("../scenarios/open-pit.toml")),
 ];
@@ -122,6 +126,10 @@ pub struct Scenario {
     /// traffic (`traffic.crossing_per_km`) and a right-of-way rule.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub junction: Option<JunctionSpec>,
+    /// The ego's way through the junction: straight on along the road (the
+    /// default), or turning left or right onto the crossing road there.
+    #[serde(default, skip_serializing_if = "RouteSpec::is_default")]
+    pub route: RouteSpec,
     /// An open pit with benched walls that the road climbs out of on a
     /// spiral ramp, instead of a winding road with one ramp (`pit.rs`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -194,6 +202,37 @@ impl LightSpec {
         );
         [e.cos() * a.sin(), e.cos() * a.cos(), e.sin()]
     }
+}
+
+/// `[route]`: which way the ego takes at the junction of its road (a
+/// generated `[junction]` or a map's `crossing_centreline`).
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RouteSpec {
+    /// `straight` (on along its road, the default), `left` or `right`
+    /// (onto the crossing road's arm on that side of the road, to its end:
+    /// the route's goal).
+    #[serde(default)]
+    pub turn: RouteTurn,
+}
+
+impl RouteSpec {
+    fn is_default(&self) -> bool {
+        *self == RouteSpec::default()
+    }
+}
+
+/// Which way the ego's route takes at a junction.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum RouteTurn {
+    /// On along the route's road.
+    #[default]
+    Straight,
+    /// Onto the crossing road's arm on the route's left.
+    Left,
+    /// Onto its arm on the route's right.
+    Right,
 }
 
 /// `[map]`: the map a scenario is driven on.
@@ -1039,7 +1078,20 @@ impl Scenario {
                     ));
                 }
             }
-        } else if t.crossing_per_km > 0.0 && self.map.is_none() {
+        } else if self.map.is_none() && self.route.turn != RouteTurn::Straight {
+            return Err(bad(
+                "route.turn",
+                "needs a [junction] to turn at (the road has no crossing road)",
+            ));
+        }
+        if self.route.turn != RouteTurn::Straight && self.dumping_area.is_some() {
+            return Err(bad(
+                "route.turn",
+                "a route that turns at the junction ends on the crossing road's arm, not at the \
+                 dumping area at the road's end: drop the dumping_area or go straight on",
+            ));
+        }
+        if self.junction.is_none() && t.crossing_per_km > 0.0 && self.map.is_none() {
             return Err(bad(
                 "traffic.crossing_per_km",
                 "needs a [junction] (there is no crossing road)",
@@ -1556,6 +1608,33 @@ mod tests {
             .expect_err("no junction")
             .to_string();
         assert!(e.contains("traffic.crossing_per_km"), "{e}");
+        // So does a route that turns; and it ends on the crossing road,
+        // not at a dumping area.
+        let straight_road = head.replace("crossing_per_km = 2.0", "crossing_per_km = 0.0");
+        let e = Scenario::parse(
+            &format!("{straight_road}\n[route]\nturn = \"left\"\n"),
+            "t.toml",
+        )
+        .expect_err("nothing to turn onto")
+        .to_string();
+        assert!(e.contains("route.turn") && e.contains("[junction]"), "{e}");
+        let e = Scenario::parse(
+            &format!("{base}\n[dumping_area]\nlength_m = 60.0\n\n[route]\nturn = \"left\"\n"),
+            "t.toml",
+        )
+        .expect_err("a turn away from the dump")
+        .to_string();
+        assert!(e.contains("route.turn") && e.contains("dumping"), "{e}");
+        let e = Scenario::parse(&format!("{base}\n[route]\nturn = \"back\"\n"), "t.toml")
+            .expect_err("no such turn")
+            .to_string();
+        assert!(e.contains("turn"), "{e}");
+        let turning = Scenario::load("haul-road-left-turn").expect("builtin");
+        assert_eq!(turning.route.turn, RouteTurn::Left);
+        assert_eq!(
+            Scenario::parse(&turning.to_toml(), "again").expect("round trip"),
+            turning
+        );
         let s = Scenario::parse(&base, "t.toml").expect("valid");
         assert_eq!(
             Scenario::parse(&s.to_toml(), "again").expect("round trip"),

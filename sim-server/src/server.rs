@@ -318,12 +318,20 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
             .world
             .junctions
             .iter()
-            .filter_map(|j| {
-                let c = j.crossings.iter().find(|c| c.lane == 0)?;
+            .enumerate()
+            .filter_map(|(i, j)| {
+                let (c, s_entry, s_exit) = sim.world.ego_crossing(i)?;
+                let lanes = &sim.world.lanes;
                 Some(v1::RouteJunction {
                     id: j.id.clone(),
-                    s_entry: c.entry_s,
-                    s_exit: c.exit_s,
+                    s_entry,
+                    s_exit,
+                    lane: lanes[c.lane].id.to_string(),
+                    turns: !c.straight,
+                    conflicting_lanes: (0..lanes.len().min(64))
+                        .filter(|&l| c.conflicts & (1 << l) != 0)
+                        .map(|l| lanes[l].id.to_string())
+                        .collect(),
                     give_way: j.priority_road == Some(1),
                     centre: Some(point(j.centre[0], j.centre[1], j.centre[2])),
                     crossing_heading: j.crossing_heading,

@@ -654,8 +654,8 @@ impl Simulation {
                 .road
                 .project(p.x as f64, p.y as f64, Some(self.road_projection.index));
         let half_width = self.world.road.points[self.road_projection.index].half_width;
-        // Off the carriageway (other than on a loading or dumping pad, or in
-        // an intersection), or inside a region closed to trucks (a berm, a
+        // Off the carriageways (other than on a loading or dumping pad, or
+        // in an intersection), or inside a region closed to trucks (a berm, a
         // work zone, a no-go area) even where that is on the road.
         let region = self.world.regions.at(p.x as f64, p.y as f64);
         let closed = region.filter(|r| !r.kind.traversable());
@@ -665,8 +665,11 @@ impl Simulation {
                 RegionKind::Loading | RegionKind::Dumping | RegionKind::Intersection
             )
         });
-        let off_road =
-            (self.road_projection.lateral.abs() > half_width && !on_pad) || closed.is_some();
+        // A route that turns at a junction drives on its crossing road.
+        let off_road = (self.road_projection.lateral.abs() > half_width
+            && !on_pad
+            && !self.world.on_crossing_road(p.x as f64, p.y as f64))
+            || closed.is_some();
         if off_road {
             if self.off_road_s == 0.0 {
                 report.left_road = true;

@@ -301,6 +301,10 @@ pub struct EgoOnRoad {
 /// stop for one that crosses first.
 const SPAWN_CLEAR_M: f64 = 60.0;
 
+/// Below this speed (m/s) the ego stands: at a junction's line it waits
+/// and claims nothing.
+const EGO_STANDING_MPS: f64 = 0.3;
+
 /// How fast the ego is taken to pull away at a junction (m/s^2).
 const EGO_JUNCTION_ACCEL: f64 = 0.5;
 
@@ -509,9 +513,10 @@ impl Traffic {
             // Where bays turn off and join, machines start between them;
             // on a T-junction's arm, clear of its turns.
             let (lo, hi) = turns.spawn_span(world, lane_ix, cycle::lane_span(world, lane_ix, len));
-            // Same-direction traffic starts ahead of the ego. On a crossing
-            // road, the first machine of one lane is timed to reach the
-            // junction when the ego would at its limit: the ego meets the
+            // Same-direction traffic starts ahead of the ego. At a
+            // junction, the first machine of one lane (a crossing road's,
+            // or the oncoming lane the ego turns across) is timed to reach
+            // the box when the ego would at its limit: the ego meets the
             // right of way whatever the draw.
             let mut s = (if lane_ix == 0 {
                 ego_len / 2.0 + t.ego_clearance_m
@@ -1065,27 +1070,32 @@ impl Traffic {
                         (!ap.past()).then_some(ap)
                     })
                     .collect();
-                if let Some(c) = junction.crossings.iter().find(|c| c.lane == 0) {
+                // The ego on the lane it takes through the box (its road's
+                // own, or a turn), in route distances.
+                if let Some((c, entry_s, exit_s)) = world.ego_crossing(j) {
                     let mut ap = Approach {
                         id: 0,
-                        lane: 0,
+                        lane: c.lane,
                         conflicts: c.conflicts,
                         rank: Rank {
-                            priority_road: junction.priority_road == Some(0),
-                            straight: true,
+                            priority_road: junction.priority_road == Some(c.road),
+                            straight: c.straight,
                             heavy: true,
                             loaded: ego.loaded,
                         },
-                        dist: c.entry_s - (ego.route_s + ego.length_m / 2.0),
-                        box_len: c.exit_s - c.entry_s,
+                        dist: entry_s - (ego.route_s + ego.length_m / 2.0),
+                        box_len: exit_s - entry_s,
                         length: ego.length_m,
                         v: ego.speed,
-                        v_max: world.route().at(c.entry_s).speed_limit,
+                        v_max: world.route().at(entry_s).speed_limit,
                         accel: EGO_JUNCTION_ACCEL,
                         claimed: false,
                     };
-                    ap.claimed =
-                        ap.in_box() || ap.dist <= ap.v * ap.v / (2.0 * EGO_CLAIM_DECEL) + 1.0;
+                    // Standing at its line, it waits: it claims the box only
+                    // once it moves off (or could no longer stop).
+                    ap.claimed = ap.in_box()
+                        || (ap.v > EGO_STANDING_MPS
+                            && ap.dist <= ap.v * ap.v / (2.0 * EGO_CLAIM_DECEL) + 1.0);
                     if !ap.past() {
                         out.push(ap);
                     }
@@ -1247,23 +1257,35 @@ fn single_lane_sections(world: &World) -> Vec<Vec<(f64, f64)>> {
         .collect()
 }
 
-/// Where the first machine of crossing lane `lane_ix` starts (its rear, m
-/// along the lane) so that it reaches the junction box just before the ego
-/// would, driving at its limit from where it stands; `None` for lanes that
-/// are not timed (all but `crossing-a`) and where the lane is too short.
+/// The lane whose first machine is timed to meet the ego at the junction:
+/// `crossing-a`, or, where the ego turns across its road's oncoming lane
+/// (`reverse`), that lane, whose straight-on traffic it gives way to.
+fn timed_lane(world: &World) -> Option<usize> {
+    let crossing_a = || world.lanes.iter().position(|l| l.id == "crossing-a");
+    match world.ego_crossing(0) {
+        Some((c, ..)) if !c.straight && c.conflicts & (1 << 1) != 0 => Some(1),
+        _ => crossing_a(),
+    }
+}
+
+/// Where the first machine of lane `lane_ix` starts (its rear, m along the
+/// lane) so that it reaches the junction box just before the ego would,
+/// driving at its limit from where it stands; `None` for lanes that are
+/// not timed (all but [`timed_lane`]'s) and where the lane is too short.
 fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad) -> Option<f64> {
     let lane = &world.lanes[lane_ix];
-    if lane.id != "crossing-a" {
+    if timed_lane(world) != Some(lane_ix) {
         return None;
     }
     let (j, mine) = world
         .junctions
         .iter()
-        .find_map(|j| Some((j, j.crossings.iter().find(|c| c.lane == lane_ix)?)))?;
-    let route = j.crossings.iter().find(|c| c.lane == 0)?;
-    let ego_dist = route.entry_s - (ego.route_s + ego.length_m / 2.0);
+        .enumerate()
+        .find_map(|(j, x)| Some((j, x.crossings.iter().find(|c| c.lane == lane_ix)?)))?;
+    let (_, entry_s, _) = world.ego_crossing(j)?;
+    let ego_dist = entry_s - (ego.route_s + ego.length_m / 2.0);
     // The limit on the approach, not the junction's own.
-    let limit = world.route().at(route.entry_s - 60.0).speed_limit;
+    let limit = world.route().at(entry_s - 60.0).speed_limit;
     // The ego pulls away from rest: about two seconds more than at its
     // limit; the machine arrives a second before.
     let t = ego_dist.max(0.0) / limit + 1.0;
@@ -1954,6 +1976,54 @@ mod tests {
                 c.lane
             );
         }
+    }
+
+    /// The ego standing at its line to turn left across the oncoming lane
+    /// waits: it claims nothing, and the oncoming machines with the right
+    /// of way go through the box. Moving off there, it claims the box.
+    #[test]
+    fn oncoming_traffic_goes_while_the_ego_stands_at_its_line_to_turn_across_it() {
+        let mut scn = Scenario::load("haul-road-left-turn").expect("builtin");
+        scn.lidar.clear();
+        let mut sim = Simulation::new(scn, 3).expect("world");
+        let (c, entry_s, _) = sim.world.ego_crossing(0).expect("turns through the box");
+        assert!(!c.straight && c.conflicts & (1 << 1) != 0, "{c:?}");
+        // Its front half a metre short of the box, on its turn.
+        let s = entry_s - 0.5 - 6.5;
+        let p = sim.world.route().at(s);
+        let mut ego = EgoOnRoad {
+            x: p.x,
+            y: p.y,
+            speed: 0.0,
+            length_m: 13.0,
+            width_m: 7.6,
+            heading: p.heading,
+            route_s: s,
+            loaded: false,
+        };
+        let me = |sim: &Simulation, ego: &EgoOnRoad| {
+            sim.traffic.approaches(&sim.world, ego)[0]
+                .iter()
+                .find(|a| a.id == 0)
+                .copied()
+                .expect("the ego approaches")
+        };
+        let standing = me(&sim, &ego);
+        assert!(!standing.claimed && standing.lane == c.lane, "{standing:?}");
+        assert!(!standing.rank.straight, "{standing:?}");
+        let mut through = false;
+        for step in 0..(90.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+            if step % 10 == 0 {
+                through |= sim.traffic.approaches(&sim.world, &ego)[0]
+                    .iter()
+                    .any(|a| a.id != 0 && a.lane == 1 && a.in_box());
+            }
+        }
+        assert!(through, "no oncoming machine went through the box");
+        ego.speed = 1.0;
+        assert!(me(&sim, &ego).claimed, "moving off, it claims the box");
     }
 
     #[test]

@@ -372,6 +372,24 @@ pub struct World {
     /// The EPSG code of its map's projected CRS, where the map's GeoTIFF
     /// named one (written back when the world is exported).
     pub epsg: Option<u16>,
+    /// The ego's route ([`World::route`]): the forward lane, or the lanes
+    /// it takes turning at the junction (`[route] turn`).
+    pub ego_route: Route,
+    /// The lanes the ego's route runs along, in order.
+    pub ego_legs: Vec<Leg>,
+}
+
+/// A stretch of the ego's route along one lane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Leg {
+    /// The lane (index in [`World::lanes`]).
+    pub lane: usize,
+    /// Route distance where the stretch starts (m).
+    pub start_s: f64,
+    /// Route distance where it ends (m).
+    pub end_s: f64,
+    /// The lane's own distance at the stretch's start (m).
+    pub lane_s: f64,
 }
 
 /// A machine or marker placed by the scene, not driving.
@@ -387,10 +405,135 @@ pub struct Fixture {
 
 impl World {
     /// The ego's route: the forward lane's centreline, on the mine's
-    /// traffic side.
+    /// traffic side; or, where it turns at the junction, the forward lane
+    /// to the turn, the turn, and the lane it joins to that lane's end.
     pub fn route(&self) -> &Route {
-        &self.lanes[0].path
+        &self.ego_route
     }
+
+    /// Where the ego's route crosses junction `j`'s box: the crossing of
+    /// the lane it takes through the box, and its entry and exit as route
+    /// distances (m).
+    pub fn ego_crossing(&self, j: usize) -> Option<(crate::junction::LaneCrossing, f64, f64)> {
+        let junction = self.junctions.get(j)?;
+        self.ego_legs.iter().find_map(|leg| {
+            let c = junction.crossings.iter().find(|c| c.lane == leg.lane)?;
+            let entry = leg.start_s + c.entry_s - leg.lane_s;
+            (c.entry_s >= leg.lane_s - 1e-6 && entry <= leg.end_s + 1e-6).then_some((
+                *c,
+                entry,
+                leg.start_s + c.exit_s - leg.lane_s,
+            ))
+        })
+    }
+
+    /// Sets the ego's route: straight on along the forward lane, or
+    /// turning `turn` at the junction ([`ego_route`]).
+    pub(crate) fn set_ego_route(&mut self, turn: crate::scenario::RouteTurn) -> Result<(), String> {
+        (self.ego_route, self.ego_legs) = ego_route(&self.lanes, turn)?;
+        Ok(())
+    }
+
+    /// Whether `(x, y)` lies on a junction's crossing road, within its
+    /// carriageway.
+    pub fn on_crossing_road(&self, x: f64, y: f64) -> bool {
+        self.junctions.iter().any(|j| {
+            let r = j.crossing.project(x, y, None);
+            r.lateral.abs() <= j.crossing.points[r.index].half_width
+        })
+    }
+}
+
+/// The ego's route through `lanes` (the route road's `forward` lane
+/// first) and the lanes it runs along: the forward lane; or, turning left
+/// or right, the forward lane to where its turn that way leaves it, the
+/// turn, and the lane the turn joins, to that lane's end.
+pub(crate) fn ego_route(
+    lanes: &[Lane],
+    turn: crate::scenario::RouteTurn,
+) -> Result<(Route, Vec<Leg>), String> {
+    use crate::scenario::RouteTurn;
+    let forward = &lanes[0];
+    let whole = |lane: usize, path: &Route| Leg {
+        lane,
+        start_s: 0.0,
+        end_s: path.length(),
+        lane_s: 0.0,
+    };
+    let (want, side) = match turn {
+        RouteTurn::Straight => return Ok((forward.path.clone(), vec![whole(0, &forward.path)])),
+        RouteTurn::Left => (1.0, "left"),
+        RouteTurn::Right => (-1.0, "right"),
+    };
+    let (ti, t) = lanes
+        .iter()
+        .enumerate()
+        .find_map(|(i, l)| {
+            let t = l.turn?;
+            let pts = &l.path.points;
+            let (a, b) = (pts.first()?, pts.last()?);
+            let d = (b.heading - a.heading).sin();
+            (t.from == 0 && d * want > 0.0).then_some((i, t))
+        })
+        .ok_or_else(|| {
+            format!(
+                "route.turn = \"{side}\": the road's junction has no arm on the route's {side} to turn onto"
+            )
+        })?;
+    // Points of the three lanes, each stretch starting where the last
+    // ended (the turn leaves the forward lane on its line and joins its
+    // lane on that lane's).
+    let stretches: [(usize, Vec<RoutePoint>); 3] = [
+        (
+            0,
+            forward
+                .path
+                .points
+                .iter()
+                .filter(|p| p.s < t.from_s - 0.5)
+                .copied()
+                .collect(),
+        ),
+        (ti, lanes[ti].path.points.clone()),
+        (
+            t.to,
+            lanes[t.to]
+                .path
+                .points
+                .iter()
+                .filter(|p| p.s > t.to_s + 0.5)
+                .copied()
+                .collect(),
+        ),
+    ];
+    let mut raw: Vec<RoutePoint> = Vec::new();
+    let mut legs = Vec::new();
+    let mut acc = 0.0;
+    for (lane, pts) in stretches {
+        let Some(first) = pts.first() else {
+            continue;
+        };
+        if let Some(last) = raw.last() {
+            acc += (first.x - last.x).hypot(first.y - last.y);
+        }
+        let start_s = acc;
+        for w in pts.windows(2) {
+            acc += (w[1].x - w[0].x).hypot(w[1].y - w[0].y);
+        }
+        legs.push(Leg {
+            lane,
+            start_s,
+            end_s: acc,
+            lane_s: first.s,
+        });
+        raw.extend(pts);
+    }
+    Ok((
+        Route {
+            points: resample(&raw),
+        },
+        legs,
+    ))
 }
 
 /// Resamples a polyline to `ROUTE_SPACING_M` steps (the last point kept),
@@ -821,15 +964,23 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     };
     if let Some(m) = &scn.map {
         let map = crate::mapfile::read(Path::new(&m.file)).map_err(|e| err(e.to_string()))?;
-        let mut world = crate::mapfile::world_of(&map, scn.slipperiest_condition())
-            .map_err(|e| err(e.to_string()))?;
+        let ego_turns = scn.route.turn != crate::scenario::RouteTurn::Straight;
+        let mut world =
+            crate::mapfile::world_for_route(&map, scn.slipperiest_condition(), ego_turns)
+                .map_err(|e| err(e.to_string()))?;
         if scn.traffic.crossing_per_km > 0.0 && world.junctions.is_empty() {
             return Err(err(
                 "traffic.crossing_per_km: the map has no crossing road (no crossing_centreline feature)".into(),
             ));
         }
+        if ego_turns && world.junctions.is_empty() {
+            return Err(err(
+                "route.turn: the map has no crossing road to turn onto (no crossing_centreline feature)".into(),
+            ));
+        }
         add_work_zones(&mut world, scn);
         add_road_patches(&mut world, scn).map_err(err)?;
+        world.set_ego_route(scn.route.turn).map_err(err)?;
         return Ok(world);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -1295,6 +1446,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             } else {
                 &SCENARIO_TEE
             },
+            ego_turns: scn.route.turn != crate::scenario::RouteTurn::Straight,
         };
         junctions.push(add_junction(&mut lanes, &road_line, road.traffic_side, plan).map_err(err)?);
     }
@@ -1319,12 +1471,15 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         pit,
         origin_m: [0.0, 0.0],
         epsg: None,
+        ego_route: Route { points: Vec::new() },
+        ego_legs: Vec::new(),
     };
     if let (Some(a), Some(_)) = (load, dump) {
         add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);
     }
     add_work_zones(&mut world, scn);
     add_road_patches(&mut world, scn).map_err(err)?;
+    world.set_ego_route(scn.route.turn).map_err(err)?;
     Ok(world)
 }
 
@@ -1976,6 +2131,9 @@ pub(crate) struct JunctionPlan {
     pub condition: crate::scenario::RoadCondition,
     /// What a junction that does not fit names.
     pub naming: &'static JunctionNaming,
+    /// Whether the ego's route turns there: its turns are built even
+    /// where no machine turns.
+    pub ego_turns: bool,
 }
 
 /// What an error about a junction's room names: the field (or map
@@ -2044,7 +2202,7 @@ pub(crate) fn add_junction(
         let r = road.project(px, py, None);
         r.lateral.abs() <= road.points[r.index].half_width + SHOULDER_M
     };
-    let turns = plan.tee || plan.turn_share > 0.0;
+    let turns = plan.tee || plan.turn_share > 0.0 || plan.ego_turns;
     // A haul truck's comfortable braking on this road (the traffic's
     // `adjusted`): how far short of the box turns must start.
     let ratio = plan.condition.grip_ratio().clamp(0.2, 1.0);
@@ -2865,6 +3023,111 @@ mod tests {
         ramp.road.max_grade = 0.08;
         let e = generate(&ramp, 1).expect_err("on the ramp");
         assert!(e.to_string().contains("junction.s_m"), "{e}");
+    }
+
+    /// A route that turns at the junction runs along the forward lane, the
+    /// turn that way off it and the lane the turn joins, to that lane's end:
+    /// evenly spaced, no tighter than the turn's radius, on a carriageway
+    /// (the road's, the crossing road's or the box) all the way, and it
+    /// crosses the box on the turn. At a crossroads both ways and at a
+    /// T-junction into its arm, on both traffic sides.
+    #[test]
+    fn a_route_that_turns_takes_the_forward_lane_the_turn_and_the_lane_it_joins() {
+        use crate::scenario::{RouteTurn, TrafficSide};
+        let cases = [
+            ("haul-road-left-turn", RouteTurn::Left),
+            ("haul-road-left-turn", RouteTurn::Right),
+            ("haul-road-t-junction", RouteTurn::Right),
+        ];
+        for side in [TrafficSide::Right, TrafficSide::Left] {
+            for (name, turn) in cases {
+                let ctx = format!("{name} {turn:?} {side:?}");
+                let mut scn = Scenario::load(name).expect("builtin");
+                scn.road.traffic_side = side;
+                scn.route.turn = turn;
+                let w = generate(&scn, scn.seed).expect(&ctx);
+                let [a, b, c] = w.ego_legs[..] else {
+                    panic!("{ctx}: legs {:?}", w.ego_legs);
+                };
+                let t = w.lanes[b.lane].turn.expect("the middle leg is a turn");
+                assert_eq!((a.lane, t.from, c.lane), (0, 0, t.to), "{ctx}");
+                assert_eq!(w.lanes[c.lane].road, 1, "{ctx}: ends on the crossing road");
+                assert!(a.end_s < b.start_s && b.end_s < c.start_s, "{ctx}");
+                let r = w.route();
+                let end = *w.lanes[c.lane].path.points.last().expect("lane");
+                let goal = *r.points.last().expect("route");
+                assert!((goal.x - end.x).hypot(goal.y - end.y) < 1e-6, "{ctx}");
+                assert!((r.length() - c.end_s).abs() < 1e-6, "{ctx}");
+                let j = &w.junctions[0];
+                for (k, p) in r.points.iter().enumerate() {
+                    if k > 0 {
+                        let q = r.points[k - 1];
+                        let d = (p.x - q.x).hypot(p.y - q.y);
+                        // Every metre; the last step is what is left.
+                        let last = k + 1 == r.points.len();
+                        assert!(
+                            (d > ROUTE_SPACING_M - 1e-3 || last) && d <= ROUTE_SPACING_M + 1e-6,
+                            "{ctx}: step {d} at {k}"
+                        );
+                        assert!((p.s - q.s - d).abs() < 1e-3, "{ctx}: s at {k}");
+                    }
+                    let on_road = {
+                        let pr = w.road.project(p.x, p.y, None);
+                        pr.lateral.abs() <= w.road.points[pr.index].half_width
+                    };
+                    assert!(
+                        on_road || w.on_crossing_road(p.x, p.y) || j.contains(p.x, p.y),
+                        "{ctx}: route point {k} off the carriageways"
+                    );
+                }
+                // It turns the way asked, by the junction's angle.
+                let at = w.road.project(j.centre[0], j.centre[1], None);
+                let (h0, h1) = (w.road.points[at.index].heading, goal.heading);
+                let want = if turn == RouteTurn::Left { 1.0 } else { -1.0 };
+                assert!((h1 - h0).sin() * want > 0.99, "{ctx}: {h0} to {h1}");
+                assert!((h1 - j.crossing_heading).sin().abs() < 1e-6, "{ctx}");
+                // No tighter than the turn's radius: the circle through
+                // points 3 m either side.
+                for k in 3..r.points.len() - 3 {
+                    let (p, q, o) = (r.points[k - 3], r.points[k], r.points[k + 3]);
+                    let cross = (q.x - p.x) * (o.y - p.y) - (q.y - p.y) * (o.x - p.x);
+                    let sides = (q.x - p.x).hypot(q.y - p.y)
+                        * (o.x - q.x).hypot(o.y - q.y)
+                        * (p.x - o.x).hypot(p.y - o.y);
+                    let radius = sides / (2.0 * cross.abs()).max(1e-12);
+                    assert!(radius > t.radius * 0.97, "{ctx}: radius {radius} at {k}");
+                }
+                // Through the box on the turn, entering and leaving where
+                // the route does.
+                let (cr, entry, exit) = w.ego_crossing(0).expect("crosses the box");
+                assert_eq!(cr.lane, b.lane, "{ctx}");
+                assert!(!cr.straight, "{ctx}");
+                let inside = |s: f64| {
+                    let p = r.at(s);
+                    j.contains(p.x, p.y)
+                };
+                assert!(inside(entry + 0.5) && inside(exit - 0.5), "{ctx}");
+                assert!(!inside(entry - 1.5) && !inside(exit + 1.5), "{ctx}");
+            }
+        }
+        // Straight on, it is the forward lane, through the box on it.
+        let scn = Scenario::load("haul-road-junction").expect("builtin");
+        let w = generate(&scn, scn.seed).expect("world");
+        assert_eq!(w.route().points, w.lanes[0].path.points);
+        let (cr, entry, exit) = w.ego_crossing(0).expect("crosses the box");
+        let own = w.junctions[0]
+            .crossings
+            .iter()
+            .find(|c| c.lane == 0)
+            .expect("lane 0");
+        assert_eq!((cr, entry, exit), (*own, own.entry_s, own.exit_s));
+        // A turn to the side without an arm is refused, naming the field.
+        let mut scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        scn.route.turn = RouteTurn::Left;
+        let e = generate(&scn, scn.seed)
+            .expect_err("no arm on the left")
+            .to_string();
+        assert!(e.contains("route.turn") && e.contains("left"), "{e}");
     }
 
     /// Every turn of `w`'s junction starts on the lane it leaves and ends

@@ -6,7 +6,10 @@
 //! route and the crossing road's machines in the ground truth. At a
 //! T-junction (`haul-road-t-junction`) the arm's machines turn onto the
 //! road, in the log as a user replays it, and the expert still scores
-//! 100, also on the T-junction exported as a map.
+//! 100, also on the T-junction exported as a map. Turning left across the
+//! oncoming lane (`haul-road-left-turn`, an oncoming machine timed to meet
+//! the ego), the expert waits for it and turns onto the crossing road; the
+//! route follower turns in front of it.
 
 use std::path::Path;
 use std::time::Duration;
@@ -34,17 +37,8 @@ fn events(log: &Path) -> Vec<v1::EpisodeEvent> {
 
 #[test]
 fn the_expert_gives_way_at_the_junction_and_the_route_follower_fails_to_yield() {
-    let run = Run::expert_completes("junction-expert", "haul-road-junction");
-    assert!(
-        events(&run.log)
-            .iter()
-            .all(|e| e.kind() != v1::EventKind::FailedToYield)
-    );
-    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let (_run, messages, j) = expert_yields("junction-expert", "haul-road-junction");
     // The route names the junction and who gives way there.
-    let route = route_of(&messages);
-    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
-    let j = &route.junctions[0];
     assert!(j.give_way && j.id == "junction-1", "{j:?}");
     assert!(j.s_entry > 200.0 && j.s_exit - j.s_entry > 25.0, "{j:?}");
     // The crossing road's machines are in the ground truth, and the ego
@@ -73,17 +67,7 @@ fn the_expert_gives_way_at_the_junction_and_the_route_follower_fails_to_yield() 
     );
 
     // The route follower drives through at its cruise speed.
-    let mut run = Run::start(
-        "junction-follower",
-        &["--scenario", "haul-road-junction", "--no-lidar"],
-    );
-    run.finish(Duration::from_secs(300));
-    let failed: Vec<v1::EpisodeEvent> = events(&run.log)
-        .into_iter()
-        .filter(|e| e.kind() == v1::EventKind::FailedToYield)
-        .collect();
-    assert_eq!(failed.len(), 1, "{failed:?}");
-    let e = &failed[0];
+    let (run, e) = follower_fails_to_yield_once("junction-follower", "haul-road-junction");
     assert!(e.agent_id > 0, "{e:?}");
     assert!(
         e.subject == "haul-truck" || e.subject == "light-vehicle",
@@ -177,4 +161,121 @@ fn the_t_junction_exported_as_a_map_is_driven_as_the_generated_one() {
             .all(|e| e.kind() != v1::EventKind::FailedToYield)
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The ego turns left at a crossroads whose road has the right of way, and
+/// gives way to the oncoming machine going straight on: the route turns
+/// through the box onto the crossing road, the expert stands short of the
+/// box while that machine goes through and completes the route on the
+/// crossing road with a score of 100, and the route follower, which does
+/// not look, fails to yield to it.
+#[test]
+fn turning_left_the_expert_gives_way_to_oncoming_traffic_and_the_route_follower_does_not() {
+    let (_run, messages, j) = expert_yields("left-turn-expert", "haul-road-left-turn");
+    let route = route_of(&messages);
+    assert!(j.turns && !j.give_way, "{j:?}");
+    assert!(j.lane.starts_with("turn-forward-crossing-"), "{j:?}");
+    assert!(j.conflicting_lanes.iter().any(|l| l == "reverse"), "{j:?}");
+    // The route ends on the crossing road: its last point is far from the
+    // line of its first stretch.
+    let pos = |p: &v1::RoutePoint| p.position.expect("position");
+    let (a, b, goal) = (
+        pos(&route.points[0]),
+        pos(&route.points[50]),
+        pos(route.points.last().expect("points")),
+    );
+    let (ux, uy) = ((b.x - a.x) / 50.0, (b.y - a.y) / 50.0);
+    let off_line = (-(goal.x - a.x) * uy + (goal.y - a.y) * ux).abs();
+    assert!(off_line > 150.0, "the route does not turn: {off_line} m");
+    // It stood short of the box while a machine of the oncoming lane went
+    // through it, then drove on.
+    let mut waited = false;
+    let ego = messages.iter().filter(|m| m.topic == "/sim/navigation");
+    let agents = messages.iter().filter(|m| m.topic == "/gt/agents");
+    for ((n, e), g) in ego
+        .zip(messages.iter().filter(|m| m.topic == "/sim/ego"))
+        .zip(agents)
+    {
+        let n: v1::NavigationCommand = mineloop_protocol::decode(&n.data).expect("nav");
+        let e: v1::EgoState = mineloop_protocol::decode(&e.data).expect("ego");
+        let g: v1::AgentStates = mineloop_protocol::decode(&g.data).expect("agents");
+        let standing = e.speed < 0.3 && n.progress_m > j.s_entry - 40.0 && n.progress_m < j.s_entry;
+        let oncoming_in_box = g.agents.iter().any(|a| {
+            let p = a.pose.as_ref().and_then(|p| p.position).unwrap_or_default();
+            a.lane == "reverse" && in_ring(&j.corners, p.x, p.y)
+        });
+        waited |= standing && oncoming_in_box;
+    }
+    assert!(
+        waited,
+        "the expert never stood at its line while an oncoming machine crossed"
+    );
+
+    let (run, failed) = follower_fails_to_yield_once("left-turn-follower", "haul-road-left-turn");
+    // The machine it turned in front of is the oncoming lane's first.
+    let agents_at_start: v1::AgentStates = mineloop_recorder::read_messages(&run.log)
+        .expect("log")
+        .iter()
+        .find(|m| m.topic == "/gt/agents")
+        .map(|m| mineloop_protocol::decode(&m.data).expect("agents"))
+        .expect("agents");
+    let lane_of = |id: u32| {
+        agents_at_start
+            .agents
+            .iter()
+            .find(|a| a.id == id)
+            .map(|a| a.lane.clone())
+    };
+    assert_eq!(
+        lane_of(failed.agent_id).as_deref(),
+        Some("reverse"),
+        "{failed:?}"
+    );
+}
+
+/// Runs the expert on `scenario`, which must complete it with a score of
+/// 100 and never fail to yield; returns the run, its log's messages and the
+/// one junction on its route.
+fn expert_yields(
+    name: &str,
+    scenario: &str,
+) -> (
+    Run,
+    Vec<mineloop_recorder::LoggedMessage>,
+    v1::RouteJunction,
+) {
+    let run = Run::expert_completes(name, scenario);
+    assert!(
+        events(&run.log)
+            .iter()
+            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+    );
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let mut route = route_of(&messages);
+    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
+    let j = route.junctions.remove(0);
+    (run, messages, j)
+}
+
+/// Runs the route follower (which does not look) on `scenario` and returns
+/// the run and its one failed-to-yield event.
+fn follower_fails_to_yield_once(name: &str, scenario: &str) -> (Run, v1::EpisodeEvent) {
+    let mut run = Run::start(name, &["--scenario", scenario, "--no-lidar"]);
+    run.finish(Duration::from_secs(300));
+    let mut failed: Vec<v1::EpisodeEvent> = events(&run.log)
+        .into_iter()
+        .filter(|e| e.kind() == v1::EventKind::FailedToYield)
+        .collect();
+    assert_eq!(failed.len(), 1, "{failed:?}");
+    (run, failed.remove(0))
+}
+
+/// Whether `(x, y)` lies inside the convex polygon `ring`.
+fn in_ring(ring: &[mineloop_protocol::foxglove::Point3], x: f64, y: f64) -> bool {
+    let n = ring.len();
+    let side = |i: usize| {
+        let (a, b) = (&ring[i], &ring[(i + 1) % n]);
+        (b.x - a.x) * (y - a.y) - (b.y - a.y) * (x - a.x)
+    };
+    n >= 3 && ((0..n).all(|i| side(i) >= 0.0) || (0..n).all(|i| side(i) <= 0.0))
 }

@@ -204,6 +204,8 @@ pub struct Trace {
     pub route_length: f64,
     /// The route's points.
     pub route: Vec<RoutePt>,
+    /// The corners of the junction boxes on the route.
+    pub junctions: Vec<Vec<[f64; 2]>>,
     /// Per tick, in order.
     pub samples: Vec<Sample>,
     /// Simulator events, in order.
@@ -269,14 +271,21 @@ pub struct RoutePt {
     pub s: f64,
 }
 
+/// In a junction box, a machine heading more than this (rad) off the
+/// route's direction either way crosses the route: 20 degrees (where a
+/// route turns across a lane, that lane's machines cross it at 30 degrees
+/// or more).
+const JUNCTION_ALONG_MAX: f64 = std::f64::consts::PI / 9.0;
+
 /// Time-to-collision of the ego with `a` at sample `s`, along the route:
 /// `a` must be in the ego's path (its footprint across the route overlaps
 /// the ego's, wherever the ego drives, its own lane or the other while
 /// passing) and ahead, and they must be closing in. Measured along the
 /// route, so machines in the other lane on a bend do not count, as a
 /// straight-line prediction would have them; nor do machines moving across
-/// the route (more across it than along it).
-fn ttc(route: &[RoutePt], s: &Sample, a: &AgentBox) -> Option<f64> {
+/// the route (more across it than along it; in one of its `junctions`'
+/// boxes, more than [`JUNCTION_ALONG_MAX`] off it).
+fn ttc(route: &[RoutePt], junctions: &[Vec<[f64; 2]>], s: &Sample, a: &AgentBox) -> Option<f64> {
     let (len, width, centre) = EGO_BOX;
     if route.len() < 2 {
         return None;
@@ -310,9 +319,19 @@ fn ttc(route: &[RoutePt], s: &Sample, a: &AgentBox) -> Option<f64> {
     }
     let gap = along - half_long - (s.progress + centre + len / 2.0);
     // A machine moving across the route (a junction's crossing traffic) is
-    // not on a course along it: the junction's right of way judges it.
+    // not on a course along it: the junction's right of way judges it. So
+    // is one in a junction box heading more than `JUNCTION_ALONG_MAX` off
+    // the route (where the route turns across its lane).
     let (v_along, v_across) = (c * a.v.0 + sn * a.v.1, -sn * a.v.0 + c * a.v.1);
-    if v_across.abs() > v_along.abs() {
+    let in_box = junctions
+        .iter()
+        .any(|ring| mineloop_sim::regions::ring_contains(ring, a.x, a.y));
+    let along = if in_box {
+        JUNCTION_ALONG_MAX.tan()
+    } else {
+        1.0
+    };
+    if v_across.abs() > v_along.abs() * along {
         return None;
     }
     let closing = s.speed - v_along;
@@ -456,7 +475,7 @@ pub fn score(trace: &Trace) -> EpisodeScore {
         }
         // Time-to-collision.
         for a in &s.agents {
-            if let Some(t) = ttc(&trace.route, s, a)
+            if let Some(t) = ttc(&trace.route, &trace.junctions, s, a)
                 && min_ttc.is_none_or(|(m, _)| t < m)
             {
                 min_ttc = Some((t, i));
@@ -568,6 +587,11 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
             "/sim/route" => {
                 if let Ok(r) = decode::<v1::Route>(&m.data) {
                     trace.route_length = r.length_m;
+                    trace.junctions = r
+                        .junctions
+                        .iter()
+                        .map(|j| j.corners.iter().map(|c| [c.x, c.y]).collect())
+                        .collect();
                     trace.route = r
                         .points
                         .iter()
@@ -733,6 +757,7 @@ mod tests {
             })
             .collect();
         Trace {
+            junctions: Vec::new(),
             route_length: len,
             route: (0..=len as usize)
                 .map(|i| RoutePt {
@@ -994,6 +1019,25 @@ mod tests {
                 a.v = (9.7 * heading.cos(), 9.7 * heading.sin());
             }
         }
+        assert!(score(&t).min_ttc_s.is_none());
+        // Coming the other way 30 degrees off the route's line: along it
+        // on the road, but in a junction's box across it (a lane the route
+        // turns across there).
+        let heading = (180.0f64 + 30.0).to_radians();
+        for s in &mut t.samples {
+            for a in &mut s.agents {
+                a.yaw = heading;
+                a.v = (5.0 * heading.cos(), 5.0 * heading.sin());
+            }
+        }
+        assert!(score(&t).min_ttc_s.is_some());
+        let x = t.samples[0].agents[0].x;
+        t.junctions = vec![vec![
+            [x - 15.0, -15.0],
+            [x + 15.0, -15.0],
+            [x + 15.0, 15.0],
+            [x - 15.0, 15.0],
+        ]];
         assert!(score(&t).min_ttc_s.is_none());
     }
 
