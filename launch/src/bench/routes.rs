@@ -7,15 +7,15 @@ use std::path::Path;
 
 use mineloop_sim::scenario::{
     AreaSpec, JunctionArms, JunctionPriority, JunctionSpec, ObstacleKind, ObstacleSpec,
-    RampDirection, RoadCondition, Scenario, WorkZoneSpec,
+    RampDirection, RoadCondition, RouteTurn, Scenario, WorkZoneSpec,
 };
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v5.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v6.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v5.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v6.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -84,6 +84,10 @@ pub struct RouteSpec {
     /// `left` or `right` (a T-junction); the base scenario's when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub junction_arms: Option<String>,
+    /// Which way the ego takes at the junction: `straight`, `left` or
+    /// `right` (onto the crossing road); the base scenario's when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub route_turn: Option<String>,
     /// Machines per km in each lane of the crossing road.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crossing_per_km: f64,
@@ -322,6 +326,17 @@ impl RouteSpec {
         } else if self.junction_priority.is_some() || self.junction_arms.is_some() {
             return Err("junction_priority and junction_arms: need junction_at".into());
         }
+        s.route.turn = match self.route_turn.as_deref() {
+            None => s.route.turn,
+            Some("straight") => RouteTurn::Straight,
+            Some("left") => RouteTurn::Left,
+            Some("right") => RouteTurn::Right,
+            Some(other) => {
+                return Err(format!(
+                    "route_turn: {other:?} is not straight, left or right"
+                ));
+            }
+        };
         match (self.work_zone_at, self.work_zone_m) {
             (Some(at), Some(length_m)) => s.work_zone.push(WorkZoneSpec {
                 s_m: at * s.road.length_m,
@@ -390,6 +405,18 @@ mod tests {
         assert_eq!(s.obstacle.len(), 1);
         assert!((s.obstacle[0].s_m - r.obstacle_at * s.road.length_m).abs() < 1e-9);
         assert_eq!(s.episode.time_limit_s, r.time_limit_s);
+        // The junction-turn task's routes turn both ways.
+        let turns: std::collections::BTreeSet<String> = set
+            .route
+            .iter()
+            .filter(|r| r.task == "junction-turn")
+            .map(|r| format!("{:?}", r.scenario().expect("scenario").route.turn))
+            .collect();
+        assert_eq!(
+            turns,
+            ["Left", "Right"].map(String::from).into(),
+            "{turns:?}"
+        );
     }
 
     #[test]
@@ -414,6 +441,9 @@ time_limit_s = 100.0
             ("time_limit_s = 100.0", "time_limit_s = -1.0", "time_limit"),
             ("seed = 1", "seed = 1\nobstacle = \"cow\"", "obstacle"),
             ("seed = 1", "seed = 1\ncolour = 3", "colour"),
+            ("seed = 1", "seed = 1\nroute_turn = \"back\"", "route_turn"),
+            // A turn needs a junction to turn at.
+            ("seed = 1", "seed = 1\nroute_turn = \"left\"", "route.turn"),
         ] {
             let err = RouteSet::parse(&base.replace(from, to), "t.toml").expect_err(field);
             let msg = err.to_string();
