@@ -26,8 +26,9 @@ pub const YIELD_MARGIN_S: f64 = 3.0;
 /// Where a machine waiting to enter stops: its front this far short of the
 /// box (m).
 pub const STOP_LINE_M: f64 = 3.0;
-/// The ego claims a box once it could no longer stop short of it braking
-/// at this deceleration (m/s^2), or is moving within a metre of it.
+/// The ego claims a box once it is in it, or, moving (a standing ego waits
+/// at its line), could no longer stop short of it braking at this
+/// deceleration (m/s^2) with a metre to spare.
 pub const EGO_CLAIM_DECEL: f64 = 1.0;
 
 /// Two machines whose paths through a box pass closer than this conflict

@@ -666,10 +666,13 @@ impl Simulation {
             )
         });
         // A route that turns at a junction drives on its crossing road.
-        let off_road = (self.road_projection.lateral.abs() > half_width
-            && !on_pad
-            && !self.world.on_crossing_road(p.x as f64, p.y as f64))
-            || closed.is_some();
+        let on_crossing = || {
+            self.world.route_takes_crossing_road()
+                && self.world.on_crossing_road(p.x as f64, p.y as f64)
+        };
+        let off_road =
+            (self.road_projection.lateral.abs() > half_width && !on_pad && !on_crossing())
+                || closed.is_some();
         if off_road {
             if self.off_road_s == 0.0 {
                 report.left_road = true;

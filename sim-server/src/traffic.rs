@@ -520,7 +520,7 @@ impl Traffic {
             // right of way whatever the draw.
             let mut s = (if lane_ix == 0 {
                 ego_len / 2.0 + t.ego_clearance_m
-            } else if let Some(s) = timed_start(world, lane_ix, ego) {
+            } else if let Some(s) = timed_start(world, lane_ix, ego, t.oncoming_per_km > 0.0) {
                 s
             } else {
                 rng.random_range(0.0..mean_gap.min(len))
@@ -683,16 +683,11 @@ impl Traffic {
                 // The ego moves well under a metre per physics step.
                 let pr = lane.path.project_within(ego.x, ego.y, *hint, 4, 8);
                 *hint = Some(pr.index);
-                // Across a crossing road's lane, the ego spans its length;
-                // across a turn, what its box spans across the turn there.
-                let across = if lane.turn.is_some() {
-                    let d = ego.heading - lane.path.points[pr.index].heading;
-                    ego.width_m * d.cos().abs() + ego.length_m * d.sin().abs()
-                } else if lane.road == 0 {
-                    ego.width_m
-                } else {
-                    ego.length_m
-                };
+                // What its box spans across the lane there: its width
+                // along a lane, its length across one (a crossing road's
+                // lane as it goes straight on, the road's as it turns off).
+                let d = ego.heading - lane.path.points[pr.index].heading;
+                let across = ego.width_m * d.cos().abs() + ego.length_m * d.sin().abs();
                 overlaps(lane, &pr, across).then_some(EgoInLane {
                     s: pr.s,
                     speed: ego.speed,
@@ -1259,11 +1254,12 @@ fn single_lane_sections(world: &World) -> Vec<Vec<(f64, f64)>> {
 
 /// The lane whose first machine is timed to meet the ego at the junction:
 /// `crossing-a`, or, where the ego turns across its road's oncoming lane
-/// (`reverse`), that lane, whose straight-on traffic it gives way to.
-fn timed_lane(world: &World) -> Option<usize> {
+/// (`reverse`) and that lane has traffic (`oncoming`), that lane, whose
+/// straight-on traffic it gives way to.
+fn timed_lane(world: &World, oncoming: bool) -> Option<usize> {
     let crossing_a = || world.lanes.iter().position(|l| l.id == "crossing-a");
     match world.ego_crossing(0) {
-        Some((c, ..)) if !c.straight && c.conflicts & (1 << 1) != 0 => Some(1),
+        Some((c, ..)) if oncoming && !c.straight && c.conflicts & (1 << 1) != 0 => Some(1),
         _ => crossing_a(),
     }
 }
@@ -1272,9 +1268,9 @@ fn timed_lane(world: &World) -> Option<usize> {
 /// lane) so that it reaches the junction box just before the ego would,
 /// driving at its limit from where it stands; `None` for lanes that are
 /// not timed (all but [`timed_lane`]'s) and where the lane is too short.
-fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad) -> Option<f64> {
+fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad, oncoming: bool) -> Option<f64> {
     let lane = &world.lanes[lane_ix];
-    if timed_lane(world) != Some(lane_ix) {
+    if timed_lane(world, oncoming) != Some(lane_ix) {
         return None;
     }
     let (j, mine) = world

@@ -431,7 +431,17 @@ impl World {
     /// turning `turn` at the junction ([`ego_route`]).
     pub(crate) fn set_ego_route(&mut self, turn: crate::scenario::RouteTurn) -> Result<(), String> {
         (self.ego_route, self.ego_legs) = ego_route(&self.lanes, turn)?;
+        if turn != crate::scenario::RouteTurn::Straight && self.ego_crossing(0).is_none() {
+            return Err(format!(
+                "route.turn = {turn:?}: the turn does not cross the junction's box (its right of way could not be kept)"
+            ));
+        }
         Ok(())
+    }
+
+    /// Whether the ego's route runs on a junction's crossing road.
+    pub fn route_takes_crossing_road(&self) -> bool {
+        self.ego_legs.iter().any(|l| self.lanes[l.lane].road == 1)
     }
 
     /// Whether `(x, y)` lies on a junction's crossing road, within its
@@ -477,7 +487,8 @@ pub(crate) fn ego_route(
         })
         .ok_or_else(|| {
             format!(
-                "route.turn = \"{side}\": the road's junction has no arm on the route's {side} to turn onto"
+                "route.turn = \"{side}\": the road's junction has no turn onto an arm on the route's {side} (no arm there, or no room for the turn: a haul truck turning on {} m or more must keep to the roads' flat ground and have the lead to slow for it; widen road.half_width_m, change junction.angle_deg or move the junction)",
+                crate::bay::MIN_RADIUS_M
             )
         })?;
     // Points of the three lanes, each stretch starting where the last
@@ -1935,6 +1946,18 @@ const TEE_TURNS: [(&str, usize, usize); 4] = [
     ("turn-reverse-stem", 1, 3),
 ];
 
+/// Which of a junction's turns are built.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Turns {
+    /// None: its traffic goes straight on.
+    None,
+    /// Only those off the forward lane that fit: the ego's route turns
+    /// there, but no machine does.
+    Ego,
+    /// Every one.
+    All,
+}
+
 /// The lanes of a junction's crossing road and its turns, to go after the
 /// route road's `road_lanes` (`forward`, `reverse`). At a crossroads
 /// (`tee` false) they are `crossing-a` and `crossing-b`, through the box,
@@ -1952,7 +1975,7 @@ fn junction_lanes(
     road_lanes: &[Lane],
     crossing: &Route,
     on_road_flat: &dyn Fn(f64, f64) -> bool,
-    (tee, turns, truck_decel): (bool, bool, f64),
+    (tee, turns, truck_decel): (bool, Turns, f64),
     naming: &JunctionNaming,
 ) -> Result<Vec<Lane>, String> {
     let inside = |p: &RoutePoint| crate::regions::ring_contains(ring, p.x, p.y);
@@ -2007,7 +2030,7 @@ fn junction_lanes(
     let mut lanes: Vec<Lane> = road_lanes[..2].to_vec();
     lanes.extend([first, second]);
     let mut out: Vec<Lane> = lanes[2..].to_vec();
-    if !turns {
+    if turns == Turns::None {
         return Ok(out);
     }
     let (ax, ay) = (crossing.points[0].x, crossing.points[0].y);
@@ -2048,6 +2071,9 @@ fn junction_lanes(
     let n = road_lanes.len();
     let table: &[(&'static str, usize, usize)] = if tee { &TEE_TURNS } else { &CROSSROADS_TURNS };
     for &(id, from_ix, to_ix) in table {
+        if turns == Turns::Ego && from_ix != 0 {
+            continue;
+        }
         let (from, to) = (&lanes[from_ix], &lanes[to_ix]);
         let from_line = spans[from_ix].0;
         // The fastest a machine arrives at, over the 200 m before the box.
@@ -2073,6 +2099,11 @@ fn junction_lanes(
             }
         });
         let Some((path, from_s, to_s, radius)) = built else {
+            // Only the ego would take it: [`ego_route`] names the turn it
+            // misses.
+            if turns == Turns::Ego {
+                continue;
+            }
             if let Some(lead) = short {
                 let field = if from.road == 0 {
                     naming.road_room
@@ -2202,7 +2233,13 @@ pub(crate) fn add_junction(
         let r = road.project(px, py, None);
         r.lateral.abs() <= road.points[r.index].half_width + SHOULDER_M
     };
-    let turns = plan.tee || plan.turn_share > 0.0 || plan.ego_turns;
+    let turns = if plan.tee || plan.turn_share > 0.0 {
+        Turns::All
+    } else if plan.ego_turns {
+        Turns::Ego
+    } else {
+        Turns::None
+    };
     // A haul truck's comfortable braking on this road (the traffic's
     // `adjusted`): how far short of the box turns must start.
     let ratio = plan.condition.grip_ratio().clamp(0.2, 1.0);
@@ -3128,6 +3165,26 @@ mod tests {
             .expect_err("no arm on the left")
             .to_string();
         assert!(e.contains("route.turn") && e.contains("left"), "{e}");
+        // Where only the ego turns, only the turns off its lane are built;
+        // at 60 degrees the one round the acute corner (to the right) does
+        // not fit, which refuses that turn alone.
+        let mut scn = Scenario::load("haul-road-left-turn").expect("builtin");
+        let w = generate(&scn, scn.seed).expect("world");
+        let turns: Vec<&str> = w
+            .lanes
+            .iter()
+            .filter(|l| l.turn.is_some())
+            .map(|l| l.id)
+            .collect();
+        assert_eq!(
+            turns,
+            ["turn-forward-crossing-a", "turn-forward-crossing-b"]
+        );
+        scn.junction.as_mut().expect("junction").angle_deg = 60.0;
+        generate(&scn, scn.seed).expect("the left turn fits at 60 degrees");
+        scn.route.turn = RouteTurn::Right;
+        let e = generate(&scn, scn.seed).expect_err("too sharp").to_string();
+        assert!(e.contains("route.turn") && e.contains("no room"), "{e}");
     }
 
     /// Every turn of `w`'s junction starts on the lane it leaves and ends

@@ -189,23 +189,38 @@ fn turning_left_the_expert_gives_way_to_oncoming_traffic_and_the_route_follower_
     assert!(off_line > 150.0, "the route does not turn: {off_line} m");
     // It stood short of the box while a machine of the oncoming lane went
     // through it, then drove on.
-    let mut waited = false;
-    let ego = messages.iter().filter(|m| m.topic == "/sim/navigation");
-    let agents = messages.iter().filter(|m| m.topic == "/gt/agents");
-    for ((n, e), g) in ego
-        .zip(messages.iter().filter(|m| m.topic == "/sim/ego"))
-        .zip(agents)
-    {
-        let n: v1::NavigationCommand = mineloop_protocol::decode(&n.data).expect("nav");
-        let e: v1::EgoState = mineloop_protocol::decode(&e.data).expect("ego");
-        let g: v1::AgentStates = mineloop_protocol::decode(&g.data).expect("agents");
+    // Per tick, by the messages' own stamps.
+    fn by_tick<M: prost::Message + prost::Name + Default>(
+        messages: &[mineloop_recorder::LoggedMessage],
+        topic: &str,
+        stamp: impl Fn(&M) -> Option<v1::Stamp>,
+    ) -> std::collections::BTreeMap<u64, M> {
+        messages
+            .iter()
+            .filter(|m| m.topic == topic)
+            .map(|m| {
+                let msg: M = mineloop_protocol::decode(&m.data).expect("decodes");
+                (stamp(&msg).expect("stamped").tick, msg)
+            })
+            .collect()
+    }
+    let nav = by_tick(&messages, "/sim/navigation", |n: &v1::NavigationCommand| {
+        n.stamp
+    });
+    let ego = by_tick(&messages, "/sim/ego", |e: &v1::EgoState| e.stamp);
+    let agents = by_tick(&messages, "/gt/agents", |g: &v1::AgentStates| g.stamp);
+    assert!(nav.len() > 100, "{} navigation messages", nav.len());
+    let waited = nav.iter().any(|(tick, n)| {
+        let (Some(e), Some(g)) = (ego.get(tick), agents.get(tick)) else {
+            return false;
+        };
         let standing = e.speed < 0.3 && n.progress_m > j.s_entry - 40.0 && n.progress_m < j.s_entry;
         let oncoming_in_box = g.agents.iter().any(|a| {
             let p = a.pose.as_ref().and_then(|p| p.position).unwrap_or_default();
             a.lane == "reverse" && in_ring(&j.corners, p.x, p.y)
         });
-        waited |= standing && oncoming_in_box;
-    }
+        standing && oncoming_in_box
+    });
     assert!(
         waited,
         "the expert never stood at its line while an oncoming machine crossed"

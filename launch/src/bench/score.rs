@@ -204,7 +204,7 @@ pub struct Trace {
     pub route_length: f64,
     /// The route's points.
     pub route: Vec<RoutePt>,
-    /// The corners of the junction boxes on the route.
+    /// The corners of the junction boxes where the route turns.
     pub junctions: Vec<Vec<[f64; 2]>>,
     /// Per tick, in order.
     pub samples: Vec<Sample>,
@@ -271,10 +271,10 @@ pub struct RoutePt {
     pub s: f64,
 }
 
-/// In a junction box, a machine heading more than this (rad) off the
-/// route's direction either way crosses the route: 20 degrees (where a
-/// route turns across a lane, that lane's machines cross it at 30 degrees
-/// or more).
+/// In the box of a junction where the route turns, a machine heading more
+/// than this (rad) off the route's direction either way crosses the route:
+/// 20 degrees (where a route turns across a lane, that lane's machines
+/// cross it at 30 degrees or more).
 const JUNCTION_ALONG_MAX: f64 = std::f64::consts::PI / 9.0;
 
 /// Time-to-collision of the ego with `a` at sample `s`, along the route:
@@ -283,8 +283,8 @@ const JUNCTION_ALONG_MAX: f64 = std::f64::consts::PI / 9.0;
 /// passing) and ahead, and they must be closing in. Measured along the
 /// route, so machines in the other lane on a bend do not count, as a
 /// straight-line prediction would have them; nor do machines moving across
-/// the route (more across it than along it; in one of its `junctions`'
-/// boxes, more than [`JUNCTION_ALONG_MAX`] off it).
+/// the route (more across it than along it; in the box of one of the
+/// `junctions` where it turns, more than [`JUNCTION_ALONG_MAX`] off it).
 fn ttc(route: &[RoutePt], junctions: &[Vec<[f64; 2]>], s: &Sample, a: &AgentBox) -> Option<f64> {
     let (len, width, centre) = EGO_BOX;
     if route.len() < 2 {
@@ -320,18 +320,18 @@ fn ttc(route: &[RoutePt], junctions: &[Vec<[f64; 2]>], s: &Sample, a: &AgentBox)
     let gap = along - half_long - (s.progress + centre + len / 2.0);
     // A machine moving across the route (a junction's crossing traffic) is
     // not on a course along it: the junction's right of way judges it. So
-    // is one in a junction box heading more than `JUNCTION_ALONG_MAX` off
-    // the route (where the route turns across its lane).
+    // is one in the box of a junction where the route turns, heading more
+    // than `JUNCTION_ALONG_MAX` off the route (a lane the turn crosses).
     let (v_along, v_across) = (c * a.v.0 + sn * a.v.1, -sn * a.v.0 + c * a.v.1);
     let in_box = junctions
         .iter()
         .any(|ring| mineloop_sim::regions::ring_contains(ring, a.x, a.y));
-    let along = if in_box {
+    let max_ratio = if in_box {
         JUNCTION_ALONG_MAX.tan()
     } else {
         1.0
     };
-    if v_across.abs() > v_along.abs() * along {
+    if v_across.abs() > v_along.abs() * max_ratio {
         return None;
     }
     let closing = s.speed - v_along;
@@ -590,6 +590,7 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                     trace.junctions = r
                         .junctions
                         .iter()
+                        .filter(|j| j.turns)
                         .map(|j| j.corners.iter().map(|c| [c.x, c.y]).collect())
                         .collect();
                     trace.route = r
@@ -1021,8 +1022,8 @@ mod tests {
         }
         assert!(score(&t).min_ttc_s.is_none());
         // Coming the other way 30 degrees off the route's line: along it
-        // on the road, but in a junction's box across it (a lane the route
-        // turns across there).
+        // on the road, but in the box of a junction where the route turns,
+        // across it (a lane the route turns across there).
         let heading = (180.0f64 + 30.0).to_radians();
         for s in &mut t.samples {
             for a in &mut s.agents {
