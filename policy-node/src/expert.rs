@@ -454,8 +454,22 @@ impl Expert {
             };
             // A T-junction's arm ends at the box: its machines all turn.
             let straight = turn.is_none() && a.lane != "stem-in";
-            // Where its path along its heading enters and leaves the box.
-            let Some((t_in, t_out)) = box_span(&ring, j, (p.x, p.y), yaw) else {
+            // Where its path along its heading enters and leaves the box;
+            // for a lane the route lists that bends on its way to the box
+            // (the oncoming lane of a winding road), while it closes in,
+            // its straight distance to the box's corners.
+            let span = box_span(&ring, j, (p.x, p.y), yaw).or_else(|| {
+                let c = j.centre.filter(|_| !j.conflicting_lanes.is_empty())?;
+                let (dx, dy) = (c.x - p.x, c.y - p.y);
+                let closing = dx * yaw.cos() + dy * yaw.sin() > 0.0;
+                let dist = dx.hypot(dy);
+                let reach = ring
+                    .iter()
+                    .map(|q| (q.0 - c.x).hypot(q.1 - c.y))
+                    .fold(0.0, f64::max);
+                closing.then_some((dist - reach, dist + reach))
+            });
+            let Some((t_in, t_out)) = span else {
                 return false;
             };
             let half = size.x / 2.0;
@@ -896,45 +910,59 @@ mod tests {
             });
         }
         oncoming.lane = "reverse".into();
-        let set = |e: &mut Expert, lane: &str, conflicting: &[&str]| {
+        let at = |a: &AgentState, x: f64, y: f64| {
+            let mut a = a.clone();
+            if let Some(p) = a.pose.as_mut() {
+                p.position = Some(fg::Vector3 { x, y, z: 0.0 });
+            }
+            a
+        };
+        let (_, mut crossing) = junction_case(false, 100.0);
+        crossing.lane = "crossing-b".into();
+        let left = ("turn-forward-crossing-a", &["reverse", "crossing-b"][..]);
+        for (what, (lane, conflicting), agent, waits) in [
+            // The ego's road has priority, but its left turn crosses the
+            // oncoming lane: a machine going straight on there outranks it.
+            ("oncoming, turning left", left, oncoming.clone(), true),
+            // Going straight on, the oncoming lane is not in its way.
+            (
+                "oncoming, straight on",
+                ("forward", &["crossing-a", "crossing-b"][..]),
+                oncoming.clone(),
+                false,
+            ),
+            // Nor is it once it has gone by, heading away off its line.
+            ("gone by", left, at(&oncoming, 150.0, 40.0), false),
+            // Coming round a bend (its heading's line misses the box), it
+            // still counts.
+            ("round a bend", left, at(&oncoming, 290.0, 60.0), true),
+            // Nor, turning, is a lane the route's path does not meet.
+            (
+                "a lane it does not meet",
+                ("turn-forward-stem", &["stem-in"][..]),
+                oncoming.clone(),
+                false,
+            ),
+            // A crossing machine that would stop for the ego on its road
+            // with priority: the ego turns ahead of it.
+            ("crossing, giving way to it", left, crossing, false),
+        ] {
+            let (mut e, _) = junction_case(false, 100.0);
             for j in &mut e.junctions {
                 j.lane = lane.into();
                 j.turns = lane.starts_with("turn-");
                 j.conflicting_lanes = conflicting.iter().map(|l| l.to_string()).collect();
             }
-        };
-        // The ego's road has priority, but its left turn crosses the
-        // oncoming lane: a machine going straight on there outranks it.
-        let (mut e, _) = junction_case(false, 100.0);
-        set(
-            &mut e,
-            "turn-forward-crossing-a",
-            &["reverse", "crossing-b"],
-        );
-        let c = e.act(&obs(180.0, 3.0, vec![oncoming.clone()]));
-        assert!(c.brake > 0.0 && c.throttle == 0.0, "gives way: {c:?}");
-        // Going straight on, the oncoming lane is not in its way.
-        let (mut e, _) = junction_case(false, 100.0);
-        set(&mut e, "forward", &["crossing-a", "crossing-b"]);
-        let c = e.act(&obs(180.0, 3.0, vec![oncoming.clone()]));
-        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
-        // Nor, turning, is a lane the route's path does not meet.
-        let (mut e, _) = junction_case(false, 100.0);
-        set(&mut e, "turn-forward-stem", &["stem-in"]);
-        let c = e.act(&obs(180.0, 3.0, vec![oncoming.clone()]));
-        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
-        // A crossing machine that would stop for the ego on its road with
-        // priority: the ego turns ahead of it.
-        let (mut e, crossing) = junction_case(false, 100.0);
-        set(
-            &mut e,
-            "turn-forward-crossing-a",
-            &["reverse", "crossing-b"],
-        );
-        let mut crossing = crossing;
-        crossing.lane = "crossing-b".into();
-        let c = e.act(&obs(180.0, 3.0, vec![crossing]));
-        assert!(c.throttle > 0.0 && c.brake == 0.0, "goes: {c:?}");
+            let c = e.act(&obs(180.0, 3.0, vec![agent]));
+            if waits {
+                assert!(
+                    c.brake > 0.0 && c.throttle == 0.0,
+                    "{what}: gives way: {c:?}"
+                );
+            } else {
+                assert!(c.throttle > 0.0 && c.brake == 0.0, "{what}: goes: {c:?}");
+            }
+        }
     }
 
     #[test]
