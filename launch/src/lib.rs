@@ -11,8 +11,8 @@ pub mod render;
 pub mod resim;
 pub mod run;
 
-/// A free TCP port on 127.0.0.1 (bound, then released).
+/// A free TCP port on 127.0.0.1 to listen on
+/// ([`mineloop_protocol::free_loopback_port`]).
 pub fn free_port() -> std::io::Result<u16> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
-    Ok(l.local_addr()?.port())
+    mineloop_protocol::free_loopback_port()
 }

@@ -15,7 +15,9 @@ mod time;
 pub use attachment::{Attachment, AttachmentError};
 pub use codec::{DecodeError, decode, encode};
 pub use keys::{KeyError, Keys, Topic};
-pub use net::{ConfigError, Publishers, WaitError, ZenohArgs, wait_for_roles, zenoh_config};
+pub use net::{
+    ConfigError, Publishers, WaitError, ZenohArgs, free_loopback_port, wait_for_roles, zenoh_config,
+};
 pub use time::{duration_to_timestamp, stamp, timestamp_to_nanos};
 
 /// Heading (rotation about z, rad) of a Foxglove quaternion: the yaw of

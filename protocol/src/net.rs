@@ -20,6 +20,36 @@ pub struct ZenohArgs {
     pub zenoh_config: Option<PathBuf>,
 }
 
+/// Where [`free_loopback_port`] draws ports: below Linux's default
+/// ephemeral range (32768 to 60999), from which the kernel gives outgoing
+/// connections their own ports.
+const LISTEN_PORTS: std::ops::Range<u16> = 20000..32000;
+
+/// A TCP port on 127.0.0.1 that is free now, for a process about to listen
+/// on it. It is drawn at random from [`LISTEN_PORTS`] and checked by
+/// binding it: a port the kernel hands out for port 0 comes from the
+/// ephemeral range, where any outgoing connection (another run's Zenoh
+/// peers) may take it before the listener binds it, which was seen once
+/// in about a hundred back-to-back runs. Falls back to port 0's answer
+/// where no drawn port is free.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    use std::hash::{BuildHasher, Hasher};
+    let state = std::collections::hash_map::RandomState::new();
+    let span = u64::from(LISTEN_PORTS.end - LISTEN_PORTS.start);
+    for k in 0..64u64 {
+        let mut h = state.build_hasher();
+        h.write_u64(k);
+        h.write_u32(std::process::id());
+        let port = LISTEN_PORTS.start + (h.finish() % span) as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return Ok(port);
+        }
+    }
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
 /// A Zenoh configuration that cannot be built.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -232,6 +262,20 @@ pub fn wait_for_roles(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_free_loopback_port_lies_below_the_ephemeral_range_and_can_be_listened_on() {
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..20 {
+            let port = free_loopback_port().expect("a port");
+            assert!(LISTEN_PORTS.contains(&port), "{port}");
+            let l = std::net::TcpListener::bind(("127.0.0.1", port)).expect("free");
+            drop(l);
+            seen.insert(port);
+        }
+        // Drawn at random, not the same port every time.
+        assert!(seen.len() > 10, "{seen:?}");
+    }
 
     #[test]
     fn defaults_turn_multicast_off_and_listen_on_loopback() {

@@ -1,7 +1,6 @@
 //! End-to-end tests of the `mineloop-recorder` binary.
 
 use std::fs::File;
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -34,8 +33,7 @@ fn unique_session(tag: &str) -> String {
 }
 
 fn free_port() -> u16 {
-    let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
-    listener.local_addr().expect("addr").port()
+    mineloop_protocol::free_loopback_port().expect("a free loopback port")
 }
 
 fn run(args: &[&str]) -> Output {

@@ -44,10 +44,10 @@ pub fn unique_session(name: &str) -> String {
     format!("t-{name}-{}-{nanos}", std::process::id())
 }
 
-/// A free loopback port.
+/// A free loopback port to listen on
+/// ([`mineloop_protocol::free_loopback_port`]).
 pub fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind loopback");
-    l.local_addr().expect("addr").port()
+    mineloop_protocol::free_loopback_port().expect("a free loopback port")
 }
 
 /// A child process killed when dropped, so a failing test leaves nothing behind.

@@ -258,11 +258,9 @@ impl Journal {
     }
 }
 
-/// A free TCP port on the loopback interface.
+/// A free TCP port on the loopback interface to listen on.
 pub fn free_port() -> std::io::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
+    crate::free_port()
 }
 
 fn bench_key(id: &str, what: &str) -> String {
