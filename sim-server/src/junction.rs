@@ -393,7 +393,9 @@ pub fn set_conflicts(junction: &mut Junction, paths: &[&Route], arrives_by: &[us
     for (i, c) in junction.crossings.iter_mut().enumerate() {
         c.conflicts = 0;
         for (j, o) in crossings.iter().enumerate() {
-            if arrives_by[c.lane] == arrives_by[o.lane] || o.lane >= 64 {
+            // One behind the other, or side by side on their road.
+            let same_road = c.road == o.road && c.straight && o.straight;
+            if arrives_by[c.lane] == arrives_by[o.lane] || same_road || o.lane >= 64 {
                 continue;
             }
             let near = pts[i].iter().any(|a| {
@@ -732,5 +734,65 @@ mod tests {
             "along the road: the crossing's width"
         );
         assert!((span(&ys) - 28.0).abs() < 1e-9, "across: the road's width");
+    }
+
+    /// A narrow map road's two lanes, 6 m apart (closer than
+    /// [`CONFLICT_M`]), run side by side through the box: they conflict
+    /// with the crossing road's lanes, not with each other.
+    #[test]
+    fn a_narrow_roads_lanes_side_by_side_do_not_conflict_in_the_box() {
+        let line = |(x0, y0): (f64, f64), (dx, dy): (f64, f64)| Route {
+            points: (0..=100)
+                .map(|i| {
+                    let s = f64::from(i);
+                    RoutePoint {
+                        x: x0 + dx * s,
+                        y: y0 + dy * s,
+                        z: 0.0,
+                        s,
+                        heading: dy.atan2(dx),
+                        speed_limit: 8.0,
+                        half_width: 3.0,
+                    }
+                })
+                .collect(),
+        };
+        // The road along x (forward at y = -3, reverse at y = 3), the
+        // crossing road along y, the box where they overlap.
+        let paths = [
+            line((-50.0, -3.0), (1.0, 0.0)),
+            line((50.0, 3.0), (-1.0, 0.0)),
+            line((3.0, -50.0), (0.0, 1.0)),
+            line((-3.0, 50.0), (0.0, -1.0)),
+        ];
+        let (ring, half) = junction_box([0.0, 0.0], 0.0, 6.0, std::f64::consts::FRAC_PI_2, 6.0);
+        let mut j = Junction {
+            id: "junction-1".into(),
+            centre: [0.0, 0.0, 0.0],
+            crossing_heading: std::f64::consts::FRAC_PI_2,
+            half_along_crossing: half,
+            priority_road: Some(0),
+            turn_share: 0.0,
+            crossing: paths[2].clone(),
+            ring,
+            crossings: Vec::new(),
+        };
+        j.crossings = (0..4)
+            .map(|lane| {
+                let (entry_s, exit_s) = j.crossing_of(&paths[lane]).expect("through the box");
+                LaneCrossing {
+                    lane,
+                    road: lane / 2,
+                    straight: true,
+                    entry_s,
+                    exit_s,
+                    conflicts: 0,
+                }
+            })
+            .collect();
+        let refs: Vec<&Route> = paths.iter().collect();
+        set_conflicts(&mut j, &refs, &[0, 1, 2, 3]);
+        let masks: Vec<u64> = j.crossings.iter().map(|c| c.conflicts).collect();
+        assert_eq!(masks, [0b1100, 0b1100, 0b0011, 0b0011]);
     }
 }
