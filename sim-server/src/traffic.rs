@@ -1537,6 +1537,17 @@ mod tests {
         }
     }
 
+    /// The ego (a haul truck's size) standing on `world`'s route with its
+    /// box's centre at route distance `s`, heading along it.
+    pub(super) fn ego_on_route(world: &World, s: f64) -> EgoOnRoad {
+        let p = world.route().at(s);
+        EgoOnRoad {
+            heading: p.heading,
+            route_s: s,
+            ..ego_at(p.x, p.y)
+        }
+    }
+
     /// The ego parked far off the lanes: agents only see each other.
     pub(super) fn far_ego() -> EgoOnRoad {
         ego_at(1e6, 1e6)
@@ -1666,20 +1677,9 @@ mod tests {
             vec![],
         );
         let mut sim = Simulation::new(scn, 11).expect("world");
-        let lane = sim.world.lanes[0].path.clone();
         // A stationary "ego" 600 m along the forward lane, given to the
         // engine directly.
-        let e = lane.at(600.0);
-        let ego = EgoOnRoad {
-            x: e.x,
-            y: e.y,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-            heading: e.heading,
-            route_s: 600.0,
-            loaded: false,
-        };
+        let ego = ego_on_route(&sim.world, 600.0);
         let behind: Vec<u32> = sim
             .traffic
             .agents
@@ -1928,18 +1928,7 @@ mod tests {
         // The ego's front in the box (even though it should have given
         // way), clear of the crossing lanes: crossing machines wait at
         // their lines rather than enter.
-        let s = rc.entry_s + 2.0 - 6.5;
-        let p = sim.world.route().at(s);
-        let ego = EgoOnRoad {
-            x: p.x,
-            y: p.y,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-            heading: p.heading,
-            route_s: s,
-            loaded: false,
-        };
+        let ego = ego_on_route(&sim.world, rc.entry_s + 2.0 - 6.5);
         for step in 0..(240.0 / 0.02) as usize {
             sim.traffic
                 .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
@@ -1985,18 +1974,7 @@ mod tests {
         let (c, entry_s, _) = sim.world.ego_crossing(0).expect("turns through the box");
         assert!(!c.straight && c.conflicts & (1 << 1) != 0, "{c:?}");
         // Its front half a metre short of the box, on its turn.
-        let s = entry_s - 0.5 - 6.5;
-        let p = sim.world.route().at(s);
-        let mut ego = EgoOnRoad {
-            x: p.x,
-            y: p.y,
-            speed: 0.0,
-            length_m: 13.0,
-            width_m: 7.6,
-            heading: p.heading,
-            route_s: s,
-            loaded: false,
-        };
+        let mut ego = ego_on_route(&sim.world, entry_s - 0.5 - 6.5);
         let me = |sim: &Simulation, ego: &EgoOnRoad| {
             sim.traffic.approaches(&sim.world, ego)[0]
                 .iter()

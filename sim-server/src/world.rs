@@ -464,14 +464,16 @@ pub(crate) fn ego_route(
 ) -> Result<(Route, Vec<Leg>), String> {
     use crate::scenario::RouteTurn;
     let forward = &lanes[0];
-    let whole = |lane: usize, path: &Route| Leg {
-        lane,
-        start_s: 0.0,
-        end_s: path.length(),
-        lane_s: 0.0,
-    };
     let (want, side) = match turn {
-        RouteTurn::Straight => return Ok((forward.path.clone(), vec![whole(0, &forward.path)])),
+        RouteTurn::Straight => {
+            let leg = Leg {
+                lane: 0,
+                start_s: 0.0,
+                end_s: forward.path.length(),
+                lane_s: 0.0,
+            };
+            return Ok((forward.path.clone(), vec![leg]));
+        }
         RouteTurn::Left => (1.0, "left"),
         RouteTurn::Right => (-1.0, "right"),
     };
@@ -3170,14 +3172,8 @@ mod tests {
         // not fit, which refuses that turn alone.
         let mut scn = Scenario::load("haul-road-left-turn").expect("builtin");
         let w = generate(&scn, scn.seed).expect("world");
-        let turns: Vec<&str> = w
-            .lanes
-            .iter()
-            .filter(|l| l.turn.is_some())
-            .map(|l| l.id)
-            .collect();
         assert_eq!(
-            turns,
+            turn_ids(&w),
             ["turn-forward-crossing-a", "turn-forward-crossing-b"]
         );
         scn.junction.as_mut().expect("junction").angle_deg = 60.0;
@@ -3185,6 +3181,15 @@ mod tests {
         scn.route.turn = RouteTurn::Right;
         let e = generate(&scn, scn.seed).expect_err("too sharp").to_string();
         assert!(e.contains("route.turn") && e.contains("no room"), "{e}");
+    }
+
+    /// The ids of `w`'s turns, in lane order.
+    fn turn_ids(w: &World) -> Vec<&'static str> {
+        w.lanes
+            .iter()
+            .filter(|l| l.turn.is_some())
+            .map(|l| l.id)
+            .collect()
     }
 
     /// Every turn of `w`'s junction starts on the lane it leaves and ends
@@ -3415,12 +3420,7 @@ mod tests {
         cross.junction.as_mut().expect("junction").turn_share = Some(0.2);
         for seed in 0..3 {
             let w = generate(&cross, seed).expect("world");
-            let turns: Vec<&str> = w
-                .lanes
-                .iter()
-                .filter(|l| l.turn.is_some())
-                .map(|l| l.id)
-                .collect();
+            let turns = turn_ids(&w);
             assert_eq!(turns.len(), 8, "{turns:?}");
             assert_turns_drivable(&w, &format!("crossroads seed {seed}"));
             assert_eq!(
