@@ -261,6 +261,11 @@ pub fn render(
         };
         c.line(&pts, 0.6, rgb);
     }
+    // A wheel loader's V between the face and the truck, orange.
+    for leg in world.loader.iter().flat_map(|w| &w.paths) {
+        let pts: Vec<(f64, f64)> = leg.path.points.iter().map(|p| (p.x, p.y)).collect();
+        c.line(&pts, 0.6, [255, 130, 30]);
+    }
     for a in agents {
         // Fill the oriented rectangle with dots on a grid finer than a pixel.
         let (l, w) = a.size;

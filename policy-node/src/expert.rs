@@ -282,22 +282,13 @@ impl Expert {
         let (half_long, half_lat) =
             mineloop_protocol::footprint_half_extents(size.x, size.y, yaw - rp.heading);
         let v = a.velocity_world.unwrap_or_default();
-        let kind = AgentKind::try_from(a.kind).unwrap_or(AgentKind::Unspecified);
         Some(Seen {
             s: rp.s + along,
             half_long,
             lateral,
             half_lat,
             v_along: c * v.x + s * v.y,
-            is_static: matches!(
-                kind,
-                AgentKind::Boulder
-                    | AgentKind::BrokenDownTruck
-                    | AgentKind::Cone
-                    | AgentKind::Excavator
-                    | AgentKind::WheelLoader
-                    | AgentKind::FallenMaterial
-            ),
+            is_static: mineloop_protocol::is_static_agent(a),
         })
     }
 

@@ -42,6 +42,20 @@ pub fn route_headings(route: &v1::Route) -> Vec<f64> {
         .collect()
 }
 
+/// Whether an agent of the ground truth stands where it is for good: a
+/// static obstacle (a boulder, a broken-down truck, a cone, fallen
+/// material), a face shovel, or a wheel loader put down as an obstacle. A
+/// wheel loader at work at a loading bay (activity `WORKING`, or standing
+/// between passes) drives, so it is not.
+pub fn is_static_agent(a: &v1::AgentState) -> bool {
+    use v1::AgentKind as K;
+    match a.kind() {
+        K::Boulder | K::BrokenDownTruck | K::Cone | K::Excavator | K::FallenMaterial => true,
+        K::WheelLoader => a.activity() == v1::AgentActivity::Static,
+        _ => false,
+    }
+}
+
 /// Half extents along and across a direction of a `length` x `width` box
 /// turned `rel_yaw` from it: its footprint's projection on the two axes.
 pub fn footprint_half_extents(length: f64, width: f64, rel_yaw: f64) -> (f64, f64) {
@@ -105,6 +119,23 @@ pub use generated::foxglove;
 #[cfg(test)]
 mod geometry_tests {
     use super::*;
+
+    #[test]
+    fn a_working_wheel_loader_is_not_static_and_a_standing_one_is() {
+        use v1::{AgentActivity as A, AgentKind as K};
+        let agent = |kind: K, activity: A| {
+            let mut a = v1::AgentState::default();
+            a.set_kind(kind);
+            a.set_activity(activity);
+            a
+        };
+        assert!(is_static_agent(&agent(K::WheelLoader, A::Static)));
+        assert!(!is_static_agent(&agent(K::WheelLoader, A::Working)));
+        assert!(!is_static_agent(&agent(K::WheelLoader, A::Stopped)));
+        assert!(is_static_agent(&agent(K::Boulder, A::Static)));
+        assert!(is_static_agent(&agent(K::Excavator, A::Static)));
+        assert!(!is_static_agent(&agent(K::HaulTruck, A::Stopped)));
+    }
 
     #[test]
     fn yaw_headings_and_footprints() {

@@ -31,6 +31,9 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 use crate::world::{Lane, Route, RoutePoint};
 
+pub(crate) mod loader;
+pub use loader::LoaderWork;
+
 /// Tightest radius of a bay's path (m): the truck's 13 m turning radius
 /// and a margin.
 pub const MIN_RADIUS_M: f64 = 14.0;
@@ -258,6 +261,20 @@ impl Site<'_> {
         footprint(p.x, p.y, p.heading, self.truck.0, self.truck.1)
     }
 
+    /// The first corner of a box that is not on the pad (past the face or
+    /// the dump edge, or beside its flat ground), as (road s, lateral,
+    /// flat half width there).
+    fn off_pad(&self, corners: &[[f64; 2]; 4]) -> Option<(f64, f64, f64)> {
+        corners.iter().find_map(|&[x, y]| {
+            let pr = self.road.project(x, y, None);
+            let flat = self.flat[pr.index];
+            (pr.s <= CLEARANCE_M
+                || pr.s >= self.road.length() - CLEARANCE_M
+                || pr.lateral.abs() > flat - CLEARANCE_M)
+                .then_some((pr.s, pr.lateral, flat))
+        })
+    }
+
     /// Checks that every footprint along `legs` stays on the flat pad,
     /// clear of the machines in `keep_clear` (centre, radius), and that
     /// every leg turns no tighter than [`MIN_RADIUS_M`]; the error names
@@ -274,19 +291,11 @@ impl Site<'_> {
             }
             for p in leg.path.points.iter().step_by(2) {
                 let c = self.corners(p);
-                for &[x, y] in &c {
-                    // On the pad: not past the face or the dump edge, nor
-                    // beside its flat ground.
-                    let pr = self.road.project(x, y, None);
-                    if pr.s <= CLEARANCE_M
-                        || pr.s >= self.road.length() - CLEARANCE_M
-                        || pr.lateral.abs() > self.flat[pr.index] - CLEARANCE_M
-                    {
-                        return Err(format!(
-                            "{} at {:.0} m leaves the pad's flat ground (road s {:.1} m, {:.1} m across, flat to {:.1} m)",
-                            leg.id, p.s, pr.s, pr.lateral, self.flat[pr.index]
-                        ));
-                    }
+                if let Some((s, lat, flat)) = self.off_pad(&c) {
+                    return Err(format!(
+                        "{} at {:.0} m leaves the pad's flat ground (road s {s:.1} m, {lat:.1} m across, flat to {flat:.1} m)",
+                        leg.id, p.s
+                    ));
                 }
                 if let Some(&(m, r)) = keep_clear
                     .iter()
@@ -416,15 +425,21 @@ fn clear_along(site: &Site, exit: &Leg, others: &[&Leg]) -> f64 {
         .map_or(0.0, |p| p.s + 1.0)
 }
 
-/// The loading bay at the road's start: the reverse lane (index 1) leads to
-/// it, the forward lane (0) leaves it. `shovel` is the face shovel's centre
-/// and its swing radius, `shovel_lat` its lateral offset.
-pub(crate) fn loading(
+/// The loading bay beside the face shovel: `shovel` is its centre and
+/// swing radius, `shovel_lat` its lateral offset.
+pub(crate) fn shovel_loading(
     site: &Site,
     shovel: ([f64; 2], f64),
     shovel_lat: f64,
 ) -> Result<Bay, String> {
-    let spot_lat = shovel_lat - LOAD_SPOT_FROM_SHOVEL_M;
+    loading(site, &[shovel], shovel_lat - LOAD_SPOT_FROM_SHOVEL_M)
+}
+
+/// The loading bay at the road's start, its spot `spot_lat` off the
+/// centreline: the reverse lane (index 1) leads to it, the forward lane (0)
+/// leaves it. Its legs keep clear of the machines in `keep_clear` (centre,
+/// radius).
+fn loading(site: &Site, keep_clear: &[([f64; 2], f64)], spot_lat: f64) -> Result<Bay, String> {
     let (_, branch_s) = site.lane_point(1, LOAD_BRANCH_M);
     let (merge, merge_s) = site.lane_point(0, LOAD_MERGE_M);
     let m = Manoeuvre::new(site, LOAD_SPOT_S_M, spot_lat, 1.0);
@@ -449,7 +464,7 @@ pub(crate) fn loading(
         site,
         BayKind::Loading,
         [approach, reverse, exit],
-        &[shovel],
+        keep_clear,
         (1, branch_s),
         (0, merge_s),
     )

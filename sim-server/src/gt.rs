@@ -122,6 +122,15 @@ pub fn scene(sim: &Simulation) -> fg::SceneUpdate {
                         };
                         line(along(&l.path), c)
                     }))
+                    // A wheel loader's V between the face and the truck,
+                    // orange.
+                    .chain(
+                        sim.world
+                            .loader
+                            .iter()
+                            .flat_map(|w| &w.paths)
+                            .map(|l| line(along(&l.path), color(1.0, 0.5, 0.1))),
+                    )
                     // The junctions' turns, green.
                     .chain(
                         sim.world
@@ -159,6 +168,7 @@ fn activity_msg(a: Activity) -> v1::AgentActivity {
         Activity::Loading => v1::AgentActivity::Loading,
         Activity::Dumping => v1::AgentActivity::Dumping,
         Activity::Overtaking => v1::AgentActivity::Overtaking,
+        Activity::Working => v1::AgentActivity::Working,
         Activity::Waiting => v1::AgentActivity::Unspecified,
     }
 }
@@ -191,7 +201,7 @@ pub fn agent_states(sim: &Simulation) -> v1::AgentStates {
                 speed: a.v,
                 loaded: a.loaded,
                 mass_kg: a.mass_kg(),
-                lane: Traffic::place(&sim.world, a).to_string(),
+                lane: sim.traffic.place(&sim.world, a).to_string(),
                 lane_s: a.s,
             }
         })

@@ -1356,6 +1356,7 @@ pub(crate) fn world_for_route(
         fixtures: Vec::new(),
         bays: Vec::new(),
         bay_error: None,
+        loader: None,
         pit: None,
         origin_m: map.origin_m,
         epsg: map.epsg,

@@ -35,6 +35,10 @@ const BUILTIN: &[(&str, &str)] = &[
         include_str!("../scenarios/haul-road-left-turn.toml"),
     ),
     ("haul-cycle", include_str!("../scenarios/haul-cycle.toml")),
+    (
+        "haul-cycle-wheel-loader",
+        include_str!("../scenarios/haul-cycle-wheel-loader.toml"),
+    ),
     ("open-pit", include_str!("../scenarios/open-pit.toml")),
 ];
 
@@ -446,6 +450,28 @@ pub struct AreaSpec {
     /// Speed limit on the pad (km/h).
     #[serde(default = "default_area_limit")]
     pub speed_limit_kmh: f64,
+    /// What loads the trucks at a loading area (a dumping area takes only
+    /// the default).
+    #[serde(default, skip_serializing_if = "LoadingTool::is_shovel")]
+    pub loader: LoadingTool,
+}
+
+/// The machine that loads the trucks at a loading area.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadingTool {
+    /// A face shovel standing at the face, swinging its dipper.
+    #[default]
+    Shovel,
+    /// A wheel loader carrying each bucket from the face to the truck (with
+    /// a `[dumping_area]`: it loads the cycle's trucks).
+    WheelLoader,
+}
+
+impl LoadingTool {
+    fn is_shovel(&self) -> bool {
+        *self == LoadingTool::Shovel
+    }
 }
 
 fn default_area_length() -> f64 {
@@ -466,6 +492,7 @@ impl Default for AreaSpec {
             length_m: default_area_length(),
             half_width_m: default_area_half_width(),
             speed_limit_kmh: default_area_limit(),
+            loader: LoadingTool::Shovel,
         }
     }
 }
@@ -1021,6 +1048,18 @@ impl Scenario {
             if !(a.speed_limit_kmh.is_finite() && a.speed_limit_kmh > 0.0) {
                 return Err(bad(&f("speed_limit_kmh"), "must be a positive number"));
             }
+            if a.loader != LoadingTool::Shovel {
+                if name == "dumping_area" {
+                    return Err(bad(&f("loader"), "only a loading_area has a loader"));
+                }
+                if self.dumping_area.is_none() {
+                    return Err(bad(
+                        &f("loader"),
+                        "a wheel loader loads the trucks of the load-haul-dump cycle: add a \
+                         [dumping_area] at the road's end (or keep the shovel)",
+                    ));
+                }
+            }
         }
         if !(0.0..=40.0).contains(&t.crossing_per_km) {
             return Err(bad(
@@ -1533,6 +1572,45 @@ mod tests {
             Scenario::parse(&s.to_toml(), "again").expect("round trip"),
             s
         );
+    }
+
+    #[test]
+    fn loader_errors_name_the_field_and_a_wheel_loader_round_trips() {
+        let cycle = Scenario::load("haul-cycle-wheel-loader").expect("builtin");
+        let load = cycle.loading_area.as_ref().expect("a loading area");
+        assert_eq!(load.loader, LoadingTool::WheelLoader);
+        assert_eq!(
+            Scenario::parse(&cycle.to_toml(), "again").expect("round trip"),
+            cycle
+        );
+        // The shovel is the default and is not written out.
+        let shovel = Scenario::load("haul-cycle").expect("builtin");
+        assert!(!shovel.to_toml().contains("loader"));
+        let base = Scenario::load("haul-road-short")
+            .expect("builtin")
+            .to_toml();
+        for (areas, field, why) in [
+            (
+                "[loading_area]\nloader = \"wheel-loader\"\n",
+                "loading_area.loader",
+                "[dumping_area]",
+            ),
+            (
+                "[loading_area]\n\n[dumping_area]\nloader = \"wheel-loader\"\n",
+                "dumping_area.loader",
+                "only a loading_area",
+            ),
+            (
+                "[loading_area]\nloader = \"dozer\"\n",
+                "loader",
+                "wheel-loader",
+            ),
+        ] {
+            let e = Scenario::parse(&format!("{base}\n{areas}"), "t.toml")
+                .expect_err("invalid")
+                .to_string();
+            assert!(e.contains(field) && e.contains(why), "{e}");
+        }
     }
 
     #[test]

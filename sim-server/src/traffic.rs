@@ -29,6 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 mod cycle;
+mod loader;
 mod pass;
 pub mod shape;
 mod turn;
@@ -148,8 +149,19 @@ impl MachineKind {
             MachineKind::Cone => MachineSpec::fixed(0.5, 0.5, 0.9, 7.0),
             // A 2 m boulder.
             MachineKind::Boulder => MachineSpec::fixed(2.0, 2.0, 1.6, 8_500.0),
-            // Caterpillar 994K class wheel loader, bucket lowered.
-            MachineKind::WheelLoader => MachineSpec::fixed(17.8, 6.6, 6.9, 247_000.0),
+            // Caterpillar 994K class wheel loader, bucket lowered: about
+            // 247 t operating weight, 38 t in the bucket, 21 km/h top
+            // speed; on a pad it drives at walking pace (`bay::loader`).
+            MachineKind::WheelLoader => MachineSpec {
+                loaded_mass_kg: 285_000.0,
+                max_speed: 21.0 / 3.6,
+                power_w: 1_000_000.0,
+                accel: 0.6,
+                decel: 1.2,
+                min_gap_m: 5.0,
+                headway_s: 2.0,
+                ..MachineSpec::fixed(17.8, 6.6, 6.9, 247_000.0)
+            },
             // A spill of broken rock from an overloaded body: 6 m along the
             // lane, 3.5 m across, 1.2 m high (about 30 t), above the
             // truck's ground clearance.
@@ -220,6 +232,8 @@ pub enum Activity {
     Dumping,
     /// Passing a slower machine.
     Overtaking,
+    /// A wheel loader at work: filling its bucket, carrying it, tipping it.
+    Working,
 }
 
 /// One machine on the road.
@@ -369,6 +383,8 @@ pub struct Traffic {
     sides: Vec<f64>,
     /// The junctions' turns.
     turns: turn::Turns,
+    /// The wheel loader loading the trucks, where one does.
+    loader: Option<loader::Loader>,
 }
 
 /// A face shovel's load cycle (s): it swings from the face to a truck
@@ -659,11 +675,13 @@ impl Traffic {
             overtaking: t.overtaking,
             sides: Traffic::pass_sides(world),
             turns,
+            loader: None,
         };
         traffic.swings = swings;
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
         traffic.bay_lanes = cycle::bay_lanes(world);
         cycle::spawn_at_spot(&mut traffic, world, physics);
+        loader::spawn(&mut traffic, world, physics);
         for a in &traffic.agents {
             if a.lane.is_some() || a.bay.is_some() {
                 sync_body(physics, a, ego, true);
@@ -745,7 +763,7 @@ impl Traffic {
             .bays
             .iter()
             .enumerate()
-            .map(|(b, bay)| self.bay_free(b, bay))
+            .map(|(b, bay)| self.bay_free(b, bay) && self.loader_clear(world, b))
             .collect();
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             // Agents of this lane, front first.
@@ -1013,6 +1031,7 @@ impl Traffic {
         }
         self.lane_obstacles = obstacles;
         self.step_bays(world, physics, ego, &ego_lanes, dt);
+        self.step_loader(world, physics, ego, dt);
         self.clock += dt;
         let phase = std::f64::consts::TAU * self.clock / SWING_PERIOD_S;
         for &(i, base) in &self.swings {
@@ -1154,7 +1173,10 @@ impl Traffic {
 
     /// The lane, bay leg or spot id the agent is on (empty for static
     /// obstacles).
-    pub fn place(world: &World, agent: &Agent) -> &'static str {
+    pub fn place(&self, world: &World, agent: &Agent) -> &'static str {
+        if let Some(p) = self.loader_place(world, agent.id) {
+            return p;
+        }
         match (agent.bay, agent.lane) {
             (Some(b), _) => cycle::bay_place(&world.bays[b.bay], b.stage),
             (None, Some(l)) => world.lanes[l].id,
@@ -1169,6 +1191,9 @@ impl Traffic {
 
     /// Velocity of the agent along its lane, in the world frame.
     pub fn velocity(&self, world: &World, agent: &Agent) -> [f64; 3] {
+        if let Some(v) = self.loader_velocity(world, agent.id) {
+            return v;
+        }
         if let Some(b) = agent.bay {
             return cycle::bay_velocity(&world.bays[b.bay], agent);
         }
@@ -1846,7 +1871,7 @@ mod tests {
                 }
                 if step % 25 == 0 {
                     assert_none_touch(&sim.traffic.agents, step as f64 * 0.02, |a| {
-                        format!("{ctx}: {} on {}", a.id, Traffic::place(&sim.world, a))
+                        format!("{ctx}: {} on {}", a.id, sim.traffic.place(&sim.world, a))
                     });
                 }
             }

@@ -363,6 +363,9 @@ pub struct World {
     /// Why a road with both pads has no bays (a pad too small for the
     /// turn), for the log.
     pub bay_error: Option<String>,
+    /// The wheel loader's paths where one loads the trucks in place of the
+    /// face shovel (`[loading_area] loader = "wheel-loader"`).
+    pub loader: Option<crate::bay::LoaderWork>,
     /// The open pit the road climbs out of, in a scenario with one.
     pub pit: Option<crate::pit::Pit>,
     /// Where the world's origin lies in its map's own coordinates (its
@@ -1360,15 +1363,18 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             a,
         ));
         // The excavator at the face, across from the ego's lane, facing the
-        // face; an empty truck queued behind it for the next load, clear of
-        // the oncoming lane.
+        // face (unless a wheel loader loads: the bays bring it); an empty
+        // truck queued behind it for the next load, clear of the oncoming
+        // lane.
         let h = road_line.at(0.0).heading;
         let beside = -ego_side * shovel_lateral(a, road);
-        fixtures.push(Fixture {
-            kind: crate::traffic::MachineKind::Excavator,
-            base: place(SHOVEL_S_M, beside),
-            heading: h + std::f64::consts::PI,
-        });
+        if a.loader == crate::scenario::LoadingTool::Shovel {
+            fixtures.push(Fixture {
+                kind: crate::traffic::MachineKind::Excavator,
+                base: place(SHOVEL_S_M, beside),
+                heading: h + std::f64::consts::PI,
+            });
+        }
         fixtures.push(Fixture {
             kind: crate::traffic::MachineKind::HaulTruck,
             base: place(QUEUED_TRUCK_S_M, beside),
@@ -1481,6 +1487,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         region_conditions: Vec::new(),
         bays: Vec::new(),
         bay_error: None,
+        loader: None,
         pit,
         origin_m: [0.0, 0.0],
         epsg: None,
@@ -1488,7 +1495,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         ego_legs: Vec::new(),
     };
     if let (Some(a), Some(_)) = (load, dump) {
-        add_bays(&mut world, &full_road, &flat_at, a, road, ego_side);
+        add_bays(&mut world, &full_road, &flat_at, a, road, ego_side).map_err(err)?;
     }
     add_work_zones(&mut world, scn);
     add_road_patches(&mut world, scn).map_err(err)?;
@@ -1557,7 +1564,8 @@ fn add_road_patches(world: &mut World, scn: &Scenario) -> Result<(), String> {
 /// The loading and dumping bays of a road with both pads (`bay.rs`): the
 /// machines' cycle turns there. The truck queued at the shovel becomes the
 /// one being loaded at the loading spot (the traffic's); a pad too small
-/// for a bay leaves the world without bays.
+/// for a bay leaves the world without bays. A wheel loader asked for must
+/// fit: without room for it the error names the pad.
 fn add_bays(
     world: &mut World,
     full_road: &Route,
@@ -1565,7 +1573,7 @@ fn add_bays(
     load: &crate::scenario::AreaSpec,
     road: &crate::scenario::RoadSpec,
     ego_side: f64,
-) {
+) -> Result<(), String> {
     let truck = crate::traffic::MachineKind::HaulTruck.spec();
     let shovel = crate::traffic::MachineKind::Excavator.spec();
     let terrain = &world.terrain;
@@ -1581,22 +1589,41 @@ fn add_bays(
     let shovel_lat = shovel_lateral(load, road);
     let swing = (shovel.length_m / 2.0).hypot(shovel.width_m / 2.0);
     let centre = full_road.at(SHOVEL_S_M).beside(-ego_side * shovel_lat);
-    let bays = [
-        crate::bay::loading(&site, (centre, swing), shovel_lat),
-        crate::bay::dumping(&site, full_road.length(), road.half_width_m / 2.0),
-    ];
-    match bays {
-        [Ok(l), Ok(d)] => {
+    let dump = crate::bay::dumping(&site, full_road.length(), road.half_width_m / 2.0);
+    let load = match load.loader {
+        crate::scenario::LoadingTool::Shovel => {
+            crate::bay::shovel_loading(&site, (centre, swing), shovel_lat).map(|b| (b, None))
+        }
+        crate::scenario::LoadingTool::WheelLoader => {
+            let l = crate::traffic::MachineKind::WheelLoader.spec();
+            let both = crate::bay::loader::loading(&site, (l.length_m, l.width_m))
+                .and_then(|(b, w)| dump.as_ref().map(|_| (b, Some(w))).map_err(Clone::clone));
+            match both {
+                Ok(b) => Ok(b),
+                Err(why) => {
+                    return Err(format!(
+                        "loading_area.loader: the wheel loader's bay does not fit the pads \
+                         ({why}); widen loading_area.half_width_m (a Cat 994K-class loader \
+                         works its V beside the truck on about 36 m or more) or the dumping area"
+                    ));
+                }
+            }
+        }
+    };
+    match (load, dump) {
+        (Ok((l, work)), Ok(d)) => {
             world
                 .fixtures
                 .retain(|f| f.kind != crate::traffic::MachineKind::HaulTruck);
             world.bays = vec![l, d];
+            world.loader = work;
         }
-        [l, d] => {
+        (l, d) => {
             let why = l.err().or(d.err()).unwrap_or_default();
             world.bay_error = Some(why);
         }
     }
+    Ok(())
 }
 
 /// The face shovel stands this far from the face (m along the road), its
@@ -2405,6 +2432,7 @@ mod tests {
             length_m: 60.0,
             half_width_m: 30.0,
             speed_limit_kmh: 15.0,
+            ..Default::default()
         });
         scn.road_patch[1].s_m = scn.road.length_m - 10.0;
         scn.road_patch[1].length_m = 5.0;

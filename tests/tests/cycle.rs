@@ -2,7 +2,7 @@
 //! pads): the expert hauls from the shovel to the dump with the other
 //! trucks loading, dumping and queueing around it, and scores 100; the
 //! ground truth names the bays' legs and spots and says who is loading or
-//! dumping.
+//! dumping; with a wheel loader at the face, the loader works its V.
 
 use std::collections::BTreeSet;
 
@@ -73,4 +73,51 @@ fn the_expert_climbs_out_of_the_open_pit_on_its_spiral_ramp() {
         "turned {:.0} degrees on the way up",
         turned.to_degrees()
     );
+}
+
+#[test]
+fn with_a_wheel_loader_at_the_face_the_ground_truth_shows_it_carrying_buckets_to_the_truck() {
+    // `haul-cycle-wheel-loader`: no shovel; the loader works its V between
+    // the face and the truck at the loading spot while the expert hauls.
+    let run = Run::expert_completes("loader-expert", "haul-cycle-wheel-loader");
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let mut places = BTreeSet::new();
+    let (mut fastest, mut carried, mut loading) = (0.0f64, false, false);
+    let mut loader_ids = BTreeSet::new();
+    for m in messages.iter().filter(|m| m.topic == "/gt/agents") {
+        let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
+        for a in &a.agents {
+            assert_ne!(a.kind(), v1::AgentKind::Excavator, "no shovel: {a:?}");
+            if a.activity() == v1::AgentActivity::Loading {
+                assert_eq!(a.lane, "loading-spot", "{a:?}");
+                loading = true;
+            }
+            if a.kind() != v1::AgentKind::WheelLoader {
+                continue;
+            }
+            loader_ids.insert(a.id);
+            places.insert(a.lane.clone());
+            assert!(
+                matches!(
+                    a.activity(),
+                    v1::AgentActivity::Working | v1::AgentActivity::Stopped
+                ),
+                "{a:?}"
+            );
+            assert!(
+                !mineloop_protocol::is_static_agent(a),
+                "a working loader drives"
+            );
+            fastest = fastest.max(a.speed);
+            // A full bucket on its way to the truck.
+            carried |= a.loaded && a.lane == "loader-to-truck" && a.speed > 0.5;
+        }
+    }
+    assert_eq!(loader_ids.len(), 1, "{loader_ids:?}");
+    assert!(loading, "a truck stands at the loading spot");
+    assert!(carried, "the loader carried a full bucket to the truck");
+    assert!(fastest > 1.5, "its top speed {fastest:.2} m/s");
+    for p in ["loader-to-face", "loader-to-truck"] {
+        assert!(places.contains(p), "{p} not in {places:?}");
+    }
 }

@@ -12,7 +12,7 @@
 use std::path::Path;
 
 use mineloop_protocol::decode;
-use mineloop_protocol::v1::{self, AgentKind, Termination};
+use mineloop_protocol::v1::{self, Termination};
 use serde::{Deserialize, Serialize};
 
 /// Tolerance over the zone's speed limit before it is speeding: 10 %.
@@ -638,15 +638,7 @@ pub fn trace_of_log(path: &Path) -> Result<Trace, ScoreError> {
                             let v = a.velocity_world.unwrap_or_default();
                             Some(AgentBox {
                                 id: a.id,
-                                is_static: matches!(
-                                    a.kind(),
-                                    AgentKind::Boulder
-                                        | AgentKind::BrokenDownTruck
-                                        | AgentKind::Cone
-                                        | AgentKind::Excavator
-                                        | AgentKind::WheelLoader
-                                        | AgentKind::FallenMaterial
-                                ),
+                                is_static: mineloop_protocol::is_static_agent(a),
                                 x: p.x,
                                 y: p.y,
                                 yaw: mineloop_protocol::yaw_of(

@@ -501,8 +501,14 @@ mod tests {
                 }
             }
             if step % 25 == 0 {
-                let describe =
-                    |a: &Agent| format!("{} ({:?} {})", a.id, a.bay, Traffic::place(&sim.world, a));
+                let describe = |a: &Agent| {
+                    format!(
+                        "{} ({:?} {})",
+                        a.id,
+                        a.bay,
+                        sim.traffic.place(&sim.world, a)
+                    )
+                };
                 assert_none_touch(&sim.traffic.agents, step as f64 * dt, describe);
                 let on: Vec<&Agent> = sim
                     .traffic
