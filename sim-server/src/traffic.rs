@@ -183,19 +183,6 @@ impl MachineKind {
             MachineKind::FallenMaterial => 8,
         }
     }
-
-    /// Whether it moves.
-    pub fn is_static(self) -> bool {
-        matches!(
-            self,
-            MachineKind::Boulder
-                | MachineKind::BrokenDownTruck
-                | MachineKind::Cone
-                | MachineKind::Excavator
-                | MachineKind::WheelLoader
-                | MachineKind::FallenMaterial
-        )
-    }
 }
 
 /// Rolling resistance of a maintained haul road.

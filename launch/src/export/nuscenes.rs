@@ -262,7 +262,10 @@ fn attributes_of(a: &AgentState) -> Vec<String> {
     );
     if vehicle {
         let name = match a.activity() {
-            AgentActivity::Driving | AgentActivity::Following | AgentActivity::Overtaking
+            AgentActivity::Driving
+            | AgentActivity::Following
+            | AgentActivity::Overtaking
+            | AgentActivity::Working
                 if a.speed > 0.2 =>
             {
                 "vehicle.moving"

@@ -173,6 +173,27 @@ pub(crate) fn loading(site: &Site, loader: (f64, f64)) -> Result<(Bay, LoaderWor
     if (0..paths[0].path.points.len()).any(|i| meets_exit(&paths[0], i)) {
         return Err(format!("{} meets {}", paths[0].id, exit.id));
     }
+    // The next truck may already be at the spot while the last one is
+    // still on the exit past `clear_s` (held there by the lane or the
+    // ego): the next pass to it keeps clear of that one.
+    let past_clear: Vec<[[f64; 2]; 4]> = exit
+        .path
+        .points
+        .iter()
+        .filter(|p| p.s >= bay.clear_s)
+        .map(|p| footprint(p.x, p.y, p.heading, tl + 0.5, tw + 0.5))
+        .collect();
+    for path in &paths {
+        let meets = boxes(path, (ll + 0.5, lw + 0.5), 0.0)
+            .iter()
+            .any(|b| past_clear.iter().any(|t| boxes_overlap(b, t)));
+        if meets {
+            return Err(format!(
+                "{} meets {} past its clear point",
+                path.id, exit.id
+            ));
+        }
+    }
     // Where the loader and the next truck's way in take turns.
     let way_in = trucks(&[approach, reverse], SHARE_CLEARANCE_M);
     let to_face = &paths[0];

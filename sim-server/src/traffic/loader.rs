@@ -185,13 +185,10 @@ impl Traffic {
         } else {
             crate::bay::loader::REVERSE_KMH
         } / 3.6;
-        let mut acc = if a.v < limit {
-            spec.accel.min((limit - a.v) / dt)
-        } else {
-            -spec.decel
-        };
+        let mut acc = ((limit - a.v) / dt).clamp(-spec.decel, spec.accel);
         acc = acc.min(stop_accel(a.v, left, spec.decel));
-        // The ego in its way: stop short of where its box would meet it.
+        // The ego in its way: stop short of where its box would meet it (an
+        // ego beside or behind it, not in the way, holds nothing).
         let reach = (a.v * a.v / (2.0 * spec.decel) + 3.0).min(left);
         let ego_box = footprint(
             ego.x,
@@ -200,7 +197,7 @@ impl Traffic {
             ego.length_m + 2.0 * EGO_MARGIN_M,
             ego.width_m + 2.0 * EGO_MARGIN_M,
         );
-        let blocked = (0..=4).any(|k| {
+        let blocked = (1..=4).any(|k| {
             let p = leg.at(a.s + dir * reach * k as f64 / 4.0);
             let b = footprint(p.x, p.y, p.heading, spec.length_m, spec.width_m);
             crate::bay::boxes_overlap(&b, &ego_box)
@@ -390,7 +387,7 @@ mod tests {
                 at_spot = now;
             }
             assert_turns_taken(t, &work);
-            if step % 10 == 0 {
+            {
                 let describe = |a: &super::super::Agent| {
                     format!("{} {:?} ({})", a.id, a.kind, t.place(&sim.world, a))
                 };
@@ -521,5 +518,41 @@ mod tests {
             turned_in |= assert_turns_taken(&sim.traffic, &work);
         }
         assert!(turned_in, "the next truck turns in once the loader is back");
+    }
+
+    /// An ego close behind the loader as it drives away from it does not
+    /// hold it: it goes on into the face.
+    #[test]
+    fn an_ego_behind_the_loader_does_not_hold_it() {
+        let mut sim = loader_sim(3, TrafficSide::Right);
+        let work = sim.world.loader.clone().expect("paths");
+        let li = sim.traffic.loader.as_ref().expect("loader").agent;
+        let far = ego_at(1e6, 1e6);
+        let dt = 0.05;
+        let phase = |t: &Traffic| t.loader.as_ref().expect("loader").phase;
+        let mut steps = 0;
+        while phase(&sim.traffic) != Phase::ToFace || sim.traffic.agents[li].s < 1.0 {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &far, dt, true);
+            steps += 1;
+            assert!(steps < (300.0 / dt) as usize, "never back at the vertex");
+        }
+        // A metre behind its rear, across its path.
+        let p = work.paths[0].path.at(sim.traffic.agents[li].s);
+        let back = 17.8 / 2.0 + 1.0 + 7.6 / 2.0;
+        let ego = EgoOnRoad {
+            heading: p.heading + std::f64::consts::FRAC_PI_2,
+            ..ego_at(p.x - back * p.heading.cos(), p.y - back * p.heading.sin())
+        };
+        let mut dug = false;
+        for _ in 0..(30.0 / dt) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, dt, true);
+            dug |= matches!(phase(&sim.traffic), Phase::Digging { .. });
+        }
+        assert!(dug, "held by the ego behind it");
+        // Backing out of the face, towards the ego, it stands short of it.
+        assert_eq!(phase(&sim.traffic), Phase::BackingFromFace);
+        assert!(sim.traffic.agents[li].v < 0.05);
     }
 }
