@@ -13,9 +13,9 @@ use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v6.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v7.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v6.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v7.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -417,6 +417,17 @@ mod tests {
             ["Left", "Right"].map(String::from).into(),
             "{turns:?}"
         );
+        // The t-junction-turn task's turn into the arm, on whichever side
+        // it lies: both ways over the task.
+        let mut sides = std::collections::BTreeSet::new();
+        for r in set.route.iter().filter(|r| r.task == "t-junction-turn") {
+            let s = r.scenario().expect("scenario");
+            let arms = format!("{:?}", s.junction.expect("a junction").arms);
+            let turn = format!("{:?}", s.route.turn);
+            assert_eq!(arms, turn, "{}", r.id);
+            sides.insert(turn);
+        }
+        assert_eq!(sides.len(), 2, "{sides:?}");
     }
 
     #[test]
