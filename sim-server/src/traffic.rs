@@ -306,6 +306,10 @@ const SPAWN_CLEAR_M: f64 = 60.0;
 /// and claims nothing.
 const EGO_STANDING_MPS: f64 = 0.3;
 
+/// A machine standing past a junction box (slower than this, m/s) with no
+/// room behind it for the next to clear the box keeps the next out.
+const EXIT_MOVING_MPS: f64 = 1.0;
+
 /// How fast the ego is taken to pull away at a junction (m/s^2).
 const EGO_JUNCTION_ACCEL: f64 = 0.5;
 
@@ -848,7 +852,19 @@ impl Traffic {
                     }
                     continue;
                 }
-                let stop_line = self.junction_stop(world, &approaches, i, lane_ix, &spec);
+                // What it would follow: a machine standing close past a
+                // junction box keeps it out of the box.
+                let ahead_of_it = {
+                    let f = self.agents[i].s + spec.length_m / 2.0;
+                    blockers
+                        .iter()
+                        .copied()
+                        .chain(front)
+                        .filter(|&(rear, _)| rear > f - 0.5)
+                        .min_by(|a, b| a.0.total_cmp(&b.0))
+                };
+                let stop_line =
+                    self.junction_stop(world, &approaches, i, lane_ix, &spec, ahead_of_it);
                 let agent = &self.agents[i];
                 let front_s = agent.s + spec.length_m / 2.0;
                 // Beside the lane's traffic, a passer sees only the machine
@@ -1109,6 +1125,9 @@ impl Traffic {
     /// The stop line (rear s, speed 0) agent `i` on lane `lane_ix` must
     /// keep short of a junction box, if any; claims the box for it once it
     /// is committed to cross, and releases the claim once it is through.
+    /// It keeps out of the box, too, while what it follows (`leader`: rear
+    /// s, speed) stands in the box or too close past it for the machine to
+    /// clear the box behind it.
     fn junction_stop(
         &mut self,
         world: &World,
@@ -1116,6 +1135,7 @@ impl Traffic {
         i: usize,
         lane_ix: usize,
         spec: &MachineSpec,
+        leader: Option<(f64, f64)>,
     ) -> Option<(f64, f64)> {
         let agent = &self.agents[i];
         let front_s = agent.s + spec.length_m / 2.0;
@@ -1145,7 +1165,10 @@ impl Traffic {
             self.agents[i].claim = Some(j);
             return None;
         }
-        if must_wait(me, &approaches[j]).is_some() {
+        let no_room = leader.is_some_and(|(rear, v)| {
+            v < EXIT_MOVING_MPS && rear < c.exit_s + spec.length_m + spec.min_gap_m
+        });
+        if no_room || must_wait(me, &approaches[j]).is_some() {
             // A standing leader whose rear is the standstill gap beyond the
             // line: IDM stops the machine's front at the line.
             return Some((c.entry_s - STOP_LINE_M + spec.min_gap_m, 0.0));
@@ -1873,6 +1896,69 @@ mod tests {
             let total: usize = turns.iter().map(|&l| taken[l]).sum();
             assert!(total >= 3 * turns.len(), "{ctx}: {total} turns ({taken:?})");
         }
+    }
+
+    /// A broken-down truck stands in the oncoming lane just past a
+    /// T-junction's box: the lane's machines and the arm's turning into it
+    /// queue at their lines rather than drive into the box and stand there
+    /// (which would hold the box against the arm's other turn).
+    #[test]
+    fn machines_keep_out_of_the_box_while_a_queue_stands_close_past_it() {
+        use crate::scenario::{JunctionPriority, ObstacleKind, ObstacleSpec};
+        let mut scn = dense_junction(
+            "haul-road-t-junction",
+            JunctionPriority::None,
+            [0.0, 4.0, 6.0],
+        );
+        let probe = Simulation::new(scn.clone(), 4).expect("world");
+        let w = &probe.world;
+        let reverse = w
+            .lanes
+            .iter()
+            .position(|l| l.id == "reverse")
+            .expect("reverse");
+        let c = w.junctions[0]
+            .crossings
+            .iter()
+            .find(|c| c.lane == reverse)
+            .expect("through the box");
+        let out = w.lanes[reverse].path.at(c.exit_s);
+        let pr = w.road.project(out.x, out.y, None);
+        // Its near end 2 m past the box, in the middle of the lane.
+        scn.obstacle.push(ObstacleSpec {
+            kind: ObstacleKind::BrokenDownTruck,
+            s_m: pr.s - 2.0 - 6.5,
+            lateral_m: pr.lateral,
+        });
+        let mut sim = Simulation::new(scn, 4).expect("world");
+        let ego = far_ego();
+        let lanes: Vec<&str> = sim.world.lanes.iter().map(|l| l.id).collect();
+        let (mut waited, mut stood_in_box) = (0usize, Vec::new());
+        for step in 0..(300.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+            if step % 5 != 0 {
+                continue;
+            }
+            for ap in &sim.traffic.approaches(&sim.world, &ego)[0] {
+                if ap.v > 0.05 {
+                    continue;
+                }
+                if ap.in_box() {
+                    stood_in_box.push((step, ap.id, lanes[ap.lane]));
+                } else if ap.dist < 15.0
+                    && (ap.lane == reverse || lanes[ap.lane] == "turn-stem-reverse")
+                {
+                    waited += 1;
+                }
+            }
+        }
+        assert!(
+            stood_in_box.is_empty(),
+            "standing in the box: {:?}",
+            &stood_in_box[..stood_in_box.len().min(5)]
+        );
+        assert!(waited > 0, "nobody came to the box");
     }
 
     #[test]
