@@ -2,8 +2,8 @@
 """Writes mineloop-v7.toml, MineLoop's benchmark route set (v2 added the
 work-zone, loading-departure and dumping-approach tasks to v1's five; v3
 the intersection task, v4 the pit-ascent task, v5 the t-junction task, v6
-the junction-turn task and v7 the t-junction-turn task, each appended so
-that the other routes keep their seeds).
+the junction-turn task and v7 the t-junction-turn and blind-intersection
+tasks, each appended so that the other routes keep their seeds).
 
 Every task under every weather, in three splits with disjoint seeds (a seed
 is the whole map): train 4 seeds per task and weather, val 1, test 2. Run it
@@ -80,6 +80,15 @@ TASKS = {
     "t-junction-turn": dict(base="haul-road-t-junction", oncoming_per_km=3.0,
                             same_direction_per_km=0.0, crossing_per_km=3.0, junction_at=0.4,
                             time_limit_s=300.0),
+    # The intersection task with a stockpile (16 m foot, 9 m high) on the
+    # ego's right 75 m before the crossroads (nearer, on some seeds' maps it
+    # would stand on the bending crossing road): it hides the crossing
+    # machines coming from the right, in the near lane, until the ego is
+    # about level with it. Who has the right of way changes route by route
+    # (see PRIORITIES).
+    "blind-intersection": dict(base="haul-road-junction", oncoming_per_km=1.5,
+                               same_direction_per_km=0.0, crossing_per_km=2.0, junction_at=0.5,
+                               stockpile_at=0.35, stockpile_lateral_m=-40.0, time_limit_s=240.0),
 }
 # Who has the right of way at a task's junction, by route seed: the
 # crossing road (the ego gives way), the ego's road, or neither (the
@@ -87,7 +96,8 @@ TASKS = {
 PRIORITIES = {"intersection": ["crossing", "haul-road", "none"],
               "t-junction": ["haul-road", "haul-road", "none", "none"],
               "junction-turn": ["haul-road", "haul-road", "crossing", "crossing", "none", "none"],
-              "t-junction-turn": ["haul-road", "haul-road", "none", "none"]}
+              "t-junction-turn": ["haul-road", "haul-road", "none", "none"],
+              "blind-intersection": ["crossing", "haul-road", "none"]}
 # The side of a T-junction's arm, by route seed, in turn.
 ARMS = {"t-junction": ["right", "left"], "t-junction-turn": ["right", "left"]}
 # Which way the ego turns at a task's junction, by route seed, in turn.

@@ -394,6 +394,19 @@ pub struct StockpileSpec {
     pub height_m: f64,
 }
 
+impl StockpileSpec {
+    /// A stockpile of the default radius and height at road distance `s_m`
+    /// and offset `lateral_m` (as the file's fields).
+    pub fn new(s_m: f64, lateral_m: f64) -> StockpileSpec {
+        StockpileSpec {
+            s_m,
+            lateral_m,
+            radius_m: default_stockpile_radius(),
+            height_m: default_stockpile_height(),
+        }
+    }
+}
+
 fn default_stockpile_radius() -> f64 {
     16.0
 }

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use mineloop_sim::scenario::{
     AreaSpec, JunctionArms, JunctionPriority, JunctionSpec, ObstacleKind, ObstacleSpec,
-    RampDirection, RoadCondition, RouteTurn, Scenario, WorkZoneSpec,
+    RampDirection, RoadCondition, RouteTurn, Scenario, StockpileSpec, WorkZoneSpec,
 };
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
@@ -91,6 +91,14 @@ pub struct RouteSpec {
     /// Machines per km in each lane of the crossing road.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crossing_per_km: f64,
+    /// Where a stockpile stands beside the road, as a fraction of the
+    /// route (its centre), with `stockpile_lateral_m`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stockpile_at: Option<f64>,
+    /// Its centre's offset from the road's centreline, positive to the
+    /// left (m); the scenario's default radius (16 m) and height (9 m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stockpile_lateral_m: Option<f64>,
     /// `ascent` or `descent`.
     #[serde(default)]
     pub ramp: Option<String>,
@@ -345,6 +353,15 @@ impl RouteSpec {
             (None, None) => {}
             _ => return Err("work_zone_at and work_zone_m: give both or neither".into()),
         }
+        match (self.stockpile_at, self.stockpile_lateral_m) {
+            (Some(at), Some(lateral_m)) => s
+                .stockpile
+                .push(StockpileSpec::new(at * s.road.length_m, lateral_m)),
+            (None, None) => {}
+            _ => {
+                return Err("stockpile_at and stockpile_lateral_m: give both or neither".into());
+            }
+        }
         // Round trip through the file format: the same checks as a
         // scenario file, with field names in the message.
         Scenario::parse(&s.to_toml(), &format!("route {}", self.id)).map_err(|e| e.to_string())
@@ -430,6 +447,41 @@ mod tests {
         assert_eq!(sides.len(), 2, "{sides:?}");
     }
 
+    /// Every blind-intersection route's stockpile fits its map (clear of
+    /// the road's berm and the crossing road on every seed), before the
+    /// crossroads on the ego's right.
+    #[test]
+    fn every_blind_intersection_stockpile_fits_its_map() {
+        let set = RouteSet::builtin().expect("valid");
+        let routes: Vec<&RouteSpec> = set
+            .route
+            .iter()
+            .filter(|r| r.task == "blind-intersection")
+            .collect();
+        assert_eq!(routes.len(), 35);
+        for r in routes {
+            let mut s = r.scenario().expect("scenario");
+            s.lidar.clear();
+            s.camera.clear();
+            let w = mineloop_sim::world::generate(&s, r.seed)
+                .unwrap_or_else(|e| panic!("{}: {e}", r.id));
+            let pile = w
+                .regions
+                .all()
+                .iter()
+                .find(|g| g.id == "stockpile-1")
+                .unwrap_or_else(|| panic!("{}: no stockpile", r.id));
+            assert!(!pile.kind.traversable(), "{}", r.id);
+            let j = s.junction.as_ref().expect("a junction");
+            assert!(
+                s.stockpile[0].s_m < j.s_m,
+                "{}: before the crossroads",
+                r.id
+            );
+            assert!(s.stockpile[0].lateral_m < 0.0, "{}: on the right", r.id);
+        }
+    }
+
     #[test]
     fn bad_routes_are_named_with_their_field() {
         let base = r#"version = "t"
@@ -453,6 +505,12 @@ time_limit_s = 100.0
             ("seed = 1", "seed = 1\nobstacle = \"cow\"", "obstacle"),
             ("seed = 1", "seed = 1\ncolour = 3", "colour"),
             ("seed = 1", "seed = 1\nroute_turn = \"back\"", "route_turn"),
+            ("seed = 1", "seed = 1\nstockpile_at = 0.4", "stockpile_at"),
+            (
+                "seed = 1",
+                "seed = 1\nstockpile_at = 0.4\nstockpile_lateral_m = -5.0",
+                "stockpile[0].lateral_m",
+            ),
             // A turn needs a junction to turn at.
             ("seed = 1", "seed = 1\nroute_turn = \"left\"", "route.turn"),
         ] {
