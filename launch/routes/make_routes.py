@@ -82,10 +82,10 @@ TASKS = {
                             time_limit_s=300.0),
     # The intersection task with a stockpile (16 m foot, 9 m high) on the
     # ego's right 75 m before the crossroads (nearer, on some seeds' maps it
-    # would stand on the bending crossing road): it hides the crossing
-    # machines coming from the right, in the near lane, until the ego is
-    # about level with it. Who has the right of way changes route by route
-    # (see PRIORITIES).
+    # would stand on the bending crossing road): on part of the routes,
+    # where the roads' bends line it up, it hides stretches of the crossing
+    # road to the right from the approach. Who has the right of way changes
+    # route by route (see PRIORITIES).
     "blind-intersection": dict(base="haul-road-junction", oncoming_per_km=1.5,
                                same_direction_per_km=0.0, crossing_per_km=2.0, junction_at=0.5,
                                stockpile_at=0.35, stockpile_lateral_m=-40.0, time_limit_s=240.0),

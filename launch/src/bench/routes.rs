@@ -449,7 +449,9 @@ mod tests {
 
     /// Every blind-intersection route's stockpile fits its map (clear of
     /// the road's berm and the crossing road on every seed), before the
-    /// crossroads on the ego's right.
+    /// crossroads on the ego's right, and on part of the routes hides a
+    /// machine on the crossing road to the right that the bare terrain
+    /// leaves in sight.
     #[test]
     fn every_blind_intersection_stockpile_fits_its_map() {
         let set = RouteSet::builtin().expect("valid");
@@ -459,6 +461,9 @@ mod tests {
             .filter(|r| r.task == "blind-intersection")
             .collect();
         assert_eq!(routes.len(), 35);
+        // Routes where the sight line below is blocked: with the
+        // stockpile, without it.
+        let mut hidden = [0usize; 2];
         for r in routes {
             let mut s = r.scenario().expect("scenario");
             s.lidar.clear();
@@ -479,7 +484,47 @@ mod tests {
                 r.id
             );
             assert!(s.stockpile[0].lateral_m < 0.0, "{}: on the right", r.id);
+            // The sight line from the ego's LiDAR height 60 m before the
+            // stockpile to a machine's top (3 m) on the crossing road 80 m
+            // to the right of the crossroads, with the pile and without.
+            let mut bare = s.clone();
+            bare.stockpile.clear();
+            let wb = mineloop_sim::world::generate(&bare, r.seed).expect("world");
+            let eye = w.route().at(s.stockpile[0].s_m - 60.0);
+            let centre = w.route().at(j.s_m);
+            let x = &w.junctions[0].crossing;
+            let c = x.project(centre.x, centre.y, None).s;
+            let far = [x.at(c + 80.0), x.at(c - 80.0)]
+                .into_iter()
+                .find(|p| {
+                    let (dx, dy) = (p.x - centre.x, p.y - centre.y);
+                    -centre.heading.sin() * dx + centre.heading.cos() * dy < 0.0
+                })
+                .expect("a point to the right");
+            let blocked = |w: &mineloop_sim::world::World| {
+                let from = [eye.x, eye.y, w.terrain.height_at(eye.x, eye.y) + 6.9];
+                let to = [far.x, far.y, w.terrain.height_at(far.x, far.y) + 3.0];
+                let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
+                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                mineloop_sim::raymarch::TerrainRaycaster::new(&w.terrain)
+                    .cast(
+                        from.map(|v| v as f32),
+                        d.map(|v| (v / len) as f32),
+                        len as f32,
+                    )
+                    .is_some()
+            };
+            hidden[0] += usize::from(blocked(&w));
+            hidden[1] += usize::from(blocked(&wb));
         }
+        // The pile hides that machine on part of the routes (the roads'
+        // bends decide which); the bare terrain almost never does.
+        assert!(
+            hidden[0] >= 10 && hidden[1] <= 2,
+            "hidden on {} of 35 routes with the stockpile, {} without",
+            hidden[0],
+            hidden[1]
+        );
     }
 
     #[test]
