@@ -484,6 +484,10 @@ pub struct Approach {
     pub accel: f64,
     /// It has claimed the box: it is committed to cross.
     pub claimed: bool,
+    /// It stands short of the box for room past it (what it follows stands
+    /// too close beyond): it will not come until there is, so nobody gives
+    /// way to it meanwhile.
+    pub held: bool,
 }
 
 pub use mineloop_protocol::time_to_cover;
@@ -541,7 +545,7 @@ pub fn must_wait(me: &Approach, others: &[Approach]) -> Option<u32> {
         .find(|o| {
             o.claimed
                 || o.in_box()
-                || (me.gives_way_to(o) && o.eta() < me.clear_time() + YIELD_MARGIN_S)
+                || (me.gives_way_to(o) && !o.held && o.eta() < me.clear_time() + YIELD_MARGIN_S)
         })
         .map(|o| o.id)
 }
@@ -554,7 +558,7 @@ pub fn failed_to_yield(ego: &Approach, others: &[Approach]) -> Option<u32> {
     others
         .iter()
         .filter(|o| ego.conflicts_with(o) && !o.past() && o.rank > ego.rank)
-        .find(|o| o.in_box() || o.eta() < ego.clear_time())
+        .find(|o| o.in_box() || (!o.held && o.eta() < ego.clear_time()))
         .map(|o| o.id)
 }
 
@@ -584,6 +588,37 @@ mod tests {
             v_max: 10.0,
             accel: 0.5,
             claimed: false,
+            held: false,
+        }
+    }
+
+    /// A machine standing short of the box for room past it holds nobody
+    /// by its arrival time: the one that would give way to it goes (and is
+    /// not failing to yield). Its claim or its box still hold.
+    #[test]
+    fn nobody_gives_way_to_a_machine_held_for_room_past_the_box() {
+        let minor = Rank {
+            heavy: false,
+            ..TRUCK
+        };
+        let me = approach(1, 0, minor, 20.0, 8.0);
+        let waiting = approach(2, 1, TRUCK, 2.0, 0.0);
+        assert_eq!(must_wait(&me, &[waiting]), Some(2));
+        assert_eq!(failed_to_yield(&me, &[waiting]), Some(2));
+        let held = Approach {
+            held: true,
+            ..waiting
+        };
+        assert_eq!(must_wait(&me, &[held]), None);
+        assert_eq!(failed_to_yield(&me, &[held]), None);
+        for inside in [
+            Approach {
+                claimed: true,
+                ..held
+            },
+            Approach { dist: -3.0, ..held },
+        ] {
+            assert_eq!(must_wait(&me, &[inside]), Some(2));
         }
     }
 

@@ -252,6 +252,9 @@ pub struct Agent {
     /// The junction (index in `World::junctions`) whose box it has
     /// claimed: it is committed to cross, and crossing traffic waits.
     pub claim: Option<usize>,
+    /// The junction short of whose box it stands for room past it (see
+    /// `junction::Approach::held`).
+    pub held: Option<usize>,
     /// Where it is in a loading or dumping bay (`lane` is then `None` and
     /// `s` the distance along the bay's leg).
     pub bay: Option<InBay>,
@@ -629,6 +632,7 @@ impl Traffic {
                 body,
                 collider,
                 claim: None,
+                held: None,
                 bay: None,
                 pass: None,
             });
@@ -1083,6 +1087,7 @@ impl Traffic {
                                 .min(spec.max_speed),
                             accel: spec.accel,
                             claimed: a.claim == Some(j),
+                            held: a.held == Some(j),
                         };
                         (!ap.past()).then_some(ap)
                     })
@@ -1107,6 +1112,7 @@ impl Traffic {
                         v_max: world.route().at(entry_s).speed_limit,
                         accel: EGO_JUNCTION_ACCEL,
                         claimed: false,
+                        held: false,
                     };
                     // Standing at its line, it waits: it claims the box only
                     // once it moves off (or could no longer stop).
@@ -1137,6 +1143,7 @@ impl Traffic {
         spec: &MachineSpec,
         leader: Option<(f64, f64)>,
     ) -> Option<(f64, f64)> {
+        self.agents[i].held = None;
         let agent = &self.agents[i];
         let front_s = agent.s + spec.length_m / 2.0;
         let ahead = world
@@ -1168,13 +1175,15 @@ impl Traffic {
         let no_room = leader.is_some_and(|(rear, v)| {
             v < EXIT_MOVING_MPS && rear < c.exit_s + spec.length_m + spec.min_gap_m
         });
-        if no_room || must_wait(me, &approaches[j]).is_some() {
+        let wait = no_room || must_wait(me, &approaches[j]).is_some();
+        let braking = agent.v * agent.v / (2.0 * spec.decel.max(0.1));
+        self.agents[i].held = no_room.then_some(j);
+        if wait {
             // A standing leader whose rear is the standstill gap beyond the
             // line: IDM stops the machine's front at the line.
             return Some((c.entry_s - STOP_LINE_M + spec.min_gap_m, 0.0));
         }
         // Committed once it could no longer stop comfortably at the line.
-        let braking = agent.v * agent.v / (2.0 * spec.decel.max(0.1));
         if me.dist <= braking + STOP_LINE_M + 2.0 {
             self.agents[i].claim = Some(j);
         }
@@ -1473,6 +1482,7 @@ fn add_agent(
         body,
         collider,
         claim: None,
+        held: None,
         bay: None,
         pass: None,
     }
