@@ -92,7 +92,7 @@ pub struct RouteSpec {
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crossing_per_km: f64,
     /// Where a stockpile stands beside the road, as a fraction of the
-    /// route (its centre), with `stockpile_lateral_m`.
+    /// road's length (its centre), with `stockpile_lateral_m`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stockpile_at: Option<f64>,
     /// Its centre's offset from the road's centreline, positive to the
