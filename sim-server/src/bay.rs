@@ -261,18 +261,24 @@ impl Site<'_> {
         footprint(p.x, p.y, p.heading, self.truck.0, self.truck.1)
     }
 
-    /// The first corner of a box that is not on the pad (past the face or
-    /// the dump edge, or beside its flat ground), as (road s, lateral,
-    /// flat half width there).
-    fn off_pad(&self, corners: &[[f64; 2]; 4]) -> Option<(f64, f64, f64)> {
-        corners.iter().find_map(|&[x, y]| {
+    /// Checks that a box (`corners`) at `at_s` along path `id` is on the
+    /// pad: not past the face or the dump edge, nor beside its flat ground.
+    /// The error names the path, the place and the corner that is off.
+    fn on_pad(&self, id: &str, at_s: f64, corners: &[[f64; 2]; 4]) -> Result<(), String> {
+        for &[x, y] in corners {
             let pr = self.road.project(x, y, None);
             let flat = self.flat[pr.index];
-            (pr.s <= CLEARANCE_M
+            if pr.s <= CLEARANCE_M
                 || pr.s >= self.road.length() - CLEARANCE_M
-                || pr.lateral.abs() > flat - CLEARANCE_M)
-                .then_some((pr.s, pr.lateral, flat))
-        })
+                || pr.lateral.abs() > flat - CLEARANCE_M
+            {
+                return Err(format!(
+                    "{id} at {at_s:.0} m leaves the pad's flat ground (road s {:.1} m, {:.1} m across, flat to {flat:.1} m)",
+                    pr.s, pr.lateral
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Checks that every footprint along `legs` stays on the flat pad,
@@ -291,12 +297,7 @@ impl Site<'_> {
             }
             for p in leg.path.points.iter().step_by(2) {
                 let c = self.corners(p);
-                if let Some((s, lat, flat)) = self.off_pad(&c) {
-                    return Err(format!(
-                        "{} at {:.0} m leaves the pad's flat ground (road s {s:.1} m, {lat:.1} m across, flat to {flat:.1} m)",
-                        leg.id, p.s
-                    ));
-                }
+                self.on_pad(leg.id, p.s, &c)?;
                 if let Some(&(m, r)) = keep_clear
                     .iter()
                     .find(|&&(m, r)| polygon_distance(&c, m) <= r + CLEARANCE_M)

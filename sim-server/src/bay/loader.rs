@@ -129,10 +129,13 @@ pub(crate) fn loading(site: &Site, loader: (f64, f64)) -> Result<(Bay, LoaderWor
             .collect()
     };
     let (sx, sy, sh) = bay.spot();
-    let at_spot = [footprint(sx, sy, sh, tl, tw)];
+    let at_spot = footprint(sx, sy, sh, tl, tw);
     let [approach, reverse, exit] = &bay.legs;
     let exits = trucks(&[exit], 0.5);
-    for path in &paths {
+    // Per path, the loader's box at each point with a quarter metre all
+    // round: what it keeps from the trucks it must never touch.
+    let padded = [boxes(&paths[0], loader, 0.5), boxes(&paths[1], loader, 0.5)];
+    for (path, near) in paths.iter().zip(&padded) {
         for (p, b) in path
             .path
             .points
@@ -140,37 +143,24 @@ pub(crate) fn loading(site: &Site, loader: (f64, f64)) -> Result<(Bay, LoaderWor
             .zip(boxes(path, loader, 0.0))
             .step_by(2)
         {
-            if let Some((s, lat, flat)) = site.off_pad(&b) {
-                return Err(format!(
-                    "{} at {:.0} m leaves the pad's flat ground (road s {s:.1} m, {lat:.1} m across, flat to {flat:.1} m)",
-                    path.id, p.s
-                ));
-            }
+            site.on_pad(path.id, p.s, &b)?;
         }
         // The truck at the spot is never touched.
-        let near = boxes(path, loader, 2.0 * 0.25);
-        if near
-            .iter()
-            .any(|b| at_spot.iter().any(|t| boxes_overlap(b, t)))
-        {
+        if near.iter().any(|b| boxes_overlap(b, &at_spot)) {
             return Err(format!("{} meets the truck at the spot", path.id));
         }
     }
     // The full truck drives out once the loader has backed off the exit's
     // way (its rear swings out as it turns away): from there to the face
     // the loader keeps clear of it.
-    let meets_exit = |path: &Leg, i: usize| {
-        let p = &path.path.points[i];
-        let b = footprint(p.x, p.y, p.heading, ll + 0.5, lw + 0.5);
-        exits.iter().any(|t| boxes_overlap(&b, t))
-    };
+    let meets_exit = |b: &[[f64; 2]; 4]| exits.iter().any(|t| boxes_overlap(b, t));
     let to_truck = &paths[1];
-    let release_s = match (0..to_truck.path.points.len()).find(|&i| meets_exit(to_truck, i)) {
+    let release_s = match padded[1].iter().position(meets_exit) {
         Some(0) => return Err(format!("{} meets {} at the vertex", to_truck.id, exit.id)),
         Some(i) => to_truck.path.points[i - 1].s,
         None => to_truck.path.length(),
     };
-    if (0..paths[0].path.points.len()).any(|i| meets_exit(&paths[0], i)) {
+    if padded[0].iter().any(meets_exit) {
         return Err(format!("{} meets {}", paths[0].id, exit.id));
     }
     // The next truck may already be at the spot while the last one is
@@ -180,11 +170,12 @@ pub(crate) fn loading(site: &Site, loader: (f64, f64)) -> Result<(Bay, LoaderWor
         .path
         .points
         .iter()
-        .filter(|p| p.s >= bay.clear_s)
-        .map(|p| footprint(p.x, p.y, p.heading, tl + 0.5, tw + 0.5))
+        .zip(&exits)
+        .filter(|(p, _)| p.s >= bay.clear_s)
+        .map(|(_, b)| *b)
         .collect();
-    for path in &paths {
-        let meets = boxes(path, (ll + 0.5, lw + 0.5), 0.0)
+    for (path, near) in paths.iter().zip(&padded) {
+        let meets = near
             .iter()
             .any(|b| past_clear.iter().any(|t| boxes_overlap(b, t)));
         if meets {
@@ -197,24 +188,16 @@ pub(crate) fn loading(site: &Site, loader: (f64, f64)) -> Result<(Bay, LoaderWor
     // Where the loader and the next truck's way in take turns.
     let way_in = trucks(&[approach, reverse], SHARE_CLEARANCE_M);
     let to_face = &paths[0];
-    let shared = |i: usize| {
-        let p = &to_face.path.points[i];
-        let b = footprint(
-            p.x,
-            p.y,
-            p.heading,
-            ll + SHARE_CLEARANCE_M,
-            lw + SHARE_CLEARANCE_M,
-        );
-        way_in.iter().any(|t| boxes_overlap(&b, t))
-    };
-    let n = to_face.path.points.len();
-    if shared(n - 1) {
+    let shared: Vec<bool> = boxes(to_face, loader, SHARE_CLEARANCE_M)
+        .iter()
+        .map(|b| way_in.iter().any(|t| boxes_overlap(b, t)))
+        .collect();
+    if shared.last() == Some(&true) {
         return Err("the loader's dig point meets the trucks' way into the spot".into());
     }
-    let clear_s = (0..n)
-        .rev()
-        .find(|&i| shared(i))
+    let clear_s = shared
+        .iter()
+        .rposition(|&s| s)
         .map_or(0.0, |i| to_face.path.points[i].s + 1.0);
     let mut bay = bay;
     // The loader, not a clock, says when the truck is full.
