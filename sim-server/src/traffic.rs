@@ -485,6 +485,18 @@ fn body_pose(p: &crate::world::RoutePoint, grade: f64, spec: &MachineSpec) -> Po
     )
 }
 
+/// The nearest of `candidates` (rear s, speed) ahead of a machine whose
+/// front is at `front_s` (the first of equally near ones).
+fn nearest_ahead(
+    front_s: f64,
+    candidates: impl IntoIterator<Item = (f64, f64)>,
+) -> Option<(f64, f64)> {
+    candidates
+        .into_iter()
+        .filter(|&(rear, _)| rear > front_s - 0.5)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+}
+
 /// Grade at `s` from a lane's per-point table.
 fn grade_at(grades: &[f64], s: f64) -> f64 {
     let i = (s.max(0.0) / crate::world::ROUTE_SPACING_M) as usize;
@@ -858,19 +870,12 @@ impl Traffic {
                 }
                 // What it would follow: a machine standing close past a
                 // junction box keeps it out of the box.
-                let ahead_of_it = {
-                    let f = self.agents[i].s + spec.length_m / 2.0;
-                    blockers
-                        .iter()
-                        .copied()
-                        .chain(front)
-                        .filter(|&(rear, _)| rear > f - 0.5)
-                        .min_by(|a, b| a.0.total_cmp(&b.0))
-                };
+                let front_s = self.agents[i].s + spec.length_m / 2.0;
+                let nearest_blocker = nearest_ahead(front_s, blockers.iter().copied());
+                let ahead_of_it = nearest_ahead(front_s, nearest_blocker.into_iter().chain(front));
                 let stop_line =
                     self.junction_stop(world, &approaches, i, lane_ix, &spec, ahead_of_it);
                 let agent = &self.agents[i];
-                let front_s = agent.s + spec.length_m / 2.0;
                 // Beside the lane's traffic, a passer sees only the machine
                 // ahead of the truck it passes.
                 let beside = agent.pass.filter(Pass::beside);
@@ -904,14 +909,15 @@ impl Traffic {
                     .pass
                     .or(plan)
                     .and_then(|p| pass::passed(&self.agents, &p, lane_ix));
-                let leader = blockers
-                    .iter()
-                    .copied()
-                    .chain(stop_line)
-                    .chain(lane_front)
-                    .filter(|&(rear, _)| rear > front_s - 0.5 && rear - front_s < LOOKAHEAD_M)
-                    .min_by(|a, b| a.0.total_cmp(&b.0))
-                    .map(|(rear, v)| (rear - front_s, agent.v - v));
+                let leader = nearest_ahead(
+                    front_s,
+                    nearest_blocker
+                        .into_iter()
+                        .chain(stop_line)
+                        .chain(lane_front),
+                )
+                .filter(|&(rear, _)| rear - front_s < LOOKAHEAD_M)
+                .map(|(rear, v)| (rear - front_s, agent.v - v));
                 let here = lane.path.at(agent.s);
                 let grade = grade_at(&self.grades[lane_ix], agent.s);
                 let v0 = desired_speed(&spec, agent.mass_kg(), here.speed_limit, grade);
