@@ -487,7 +487,7 @@ fn cmd_bench(a: BenchArgs) -> anyhow::Result<()> {
     };
     let listen = match a.listen {
         Some(l) => l,
-        None => format!("tcp/127.0.0.1:{}", runner::free_port()?),
+        None => format!("tcp/127.0.0.1:{}", mineloop_launch::free_port()?),
     };
     let bench_id = a.bench_id.unwrap_or_else(|| runner::new_bench_id("b"));
     let opts = runner::BenchOptions {
@@ -653,7 +653,7 @@ fn collect_split(
     out: &Path,
 ) -> anyhow::Result<Option<mineloop_launch::bench::CollectionSummary>> {
     use mineloop_launch::bench::runner;
-    let listen = format!("tcp/127.0.0.1:{}", runner::free_port()?);
+    let listen = format!("tcp/127.0.0.1:{}", mineloop_launch::free_port()?);
     let opts = runner::BenchOptions {
         policy: "expert".into(),
         split: split.to_string(),

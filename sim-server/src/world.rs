@@ -1596,11 +1596,13 @@ fn add_bays(
         }
         crate::scenario::LoadingTool::WheelLoader => {
             let l = crate::traffic::MachineKind::WheelLoader.spec();
-            let both = crate::bay::loader::loading(&site, (l.length_m, l.width_m))
-                .and_then(|(b, w)| dump.as_ref().map(|_| (b, Some(w))).map_err(Clone::clone));
-            match both {
-                Ok(b) => Ok(b),
-                Err(why) => {
+            match (
+                crate::bay::loader::loading(&site, (l.length_m, l.width_m)),
+                &dump,
+            ) {
+                (Ok((b, w)), Ok(_)) => Ok((b, Some(w))),
+                (fit, dump) => {
+                    let why = fit.err().or_else(|| dump.clone().err()).unwrap_or_default();
                     return Err(format!(
                         "loading_area.loader: the wheel loader's bay does not fit the pads \
                          ({why}); widen loading_area.half_width_m (a Cat 994K-class loader \

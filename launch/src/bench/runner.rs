@@ -258,11 +258,6 @@ impl Journal {
     }
 }
 
-/// A free TCP port on the loopback interface to listen on.
-pub fn free_port() -> std::io::Result<u16> {
-    crate::free_port()
-}
-
 fn bench_key(id: &str, what: &str) -> String {
     format!("{BENCH_ROOT}/{id}/{what}")
 }
@@ -858,7 +853,7 @@ fn run_route(
             .join(format!("{}.toml", route.id));
         std::fs::write(&spath, scenario.to_toml())
             .map_err(|e| format!("{}: {e}", spath.display()))?;
-        let port = free_port().map_err(|e| format!("no free port: {e}"))?;
+        let port = crate::free_port().map_err(|e| format!("no free port: {e}"))?;
         let session = format!(
             "{}-{}-{}",
             &opts.bench_id[..opts.bench_id.len().min(16)],
