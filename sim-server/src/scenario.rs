@@ -381,11 +381,21 @@ fn default_face_angle() -> f64 {
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct StockpileSpec {
-    /// Road distance of its centre from the route start (m).
-    pub s_m: f64,
+    /// Road distance of its centre from the route start (m); with
+    /// `lateral_m`, unless `corner` places it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub s_m: Option<f64>,
     /// Offset of its centre from the road's centreline, positive to the
     /// left of travel (m); its foot must clear the road's berm.
-    pub lateral_m: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lateral_m: Option<f64>,
+    /// In place of `s_m` and `lateral_m`: in the `[junction]`'s corner
+    /// before its box on the route's `left` or `right`, between the road
+    /// and the crossing road's arm that way, as near the box as its foot
+    /// stays clear of both roads' berms (the world works out where on each
+    /// map), so that it hides that arm from the approach.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corner: Option<StockpileCorner>,
     /// Radius of its foot (m).
     #[serde(default = "default_stockpile_radius")]
     pub radius_m: f64,
@@ -394,13 +404,37 @@ pub struct StockpileSpec {
     pub height_m: f64,
 }
 
+/// Which corner of the junction a stockpile stands in, seen along the
+/// route before the box.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum StockpileCorner {
+    /// Between the road and the crossing road's arm on the route's left.
+    Left,
+    /// Between the road and the arm on the route's right.
+    Right,
+}
+
 impl StockpileSpec {
     /// A stockpile of the default radius and height at road distance `s_m`
     /// and offset `lateral_m` (as the file's fields).
     pub fn new(s_m: f64, lateral_m: f64) -> StockpileSpec {
         StockpileSpec {
-            s_m,
-            lateral_m,
+            s_m: Some(s_m),
+            lateral_m: Some(lateral_m),
+            corner: None,
+            radius_m: default_stockpile_radius(),
+            height_m: default_stockpile_height(),
+        }
+    }
+
+    /// A stockpile of the default radius and height in the junction's
+    /// `corner`.
+    pub fn in_corner(corner: StockpileCorner) -> StockpileSpec {
+        StockpileSpec {
+            s_m: None,
+            lateral_m: None,
+            corner: Some(corner),
             radius_m: default_stockpile_radius(),
             height_m: default_stockpile_height(),
         }
@@ -1221,7 +1255,47 @@ impl Scenario {
                     "is for generated roads; shape stockpiles into the map's DEM",
                 ));
             }
-            if !(p.s_m.is_finite() && (0.0..=self.road.length_m).contains(&p.s_m)) {
+            match (p.s_m, p.lateral_m, p.corner) {
+                (Some(_), Some(_), None) => {}
+                (None, None, Some(corner)) => {
+                    let side = match corner {
+                        StockpileCorner::Left => JunctionArms::Left,
+                        StockpileCorner::Right => JunctionArms::Right,
+                    };
+                    match &self.junction {
+                        None => return Err(bad(&f("corner"), "needs a [junction]")),
+                        Some(j) if j.arms != JunctionArms::Both && j.arms != side => {
+                            return Err(bad(
+                                &f("corner"),
+                                &format!(
+                                    "the junction has no arm on that side (junction.arms = \"{}\")",
+                                    if j.arms == JunctionArms::Left {
+                                        "left"
+                                    } else {
+                                        "right"
+                                    }
+                                ),
+                            ));
+                        }
+                        Some(_) => {}
+                    }
+                }
+                (_, _, Some(_)) => {
+                    return Err(bad(
+                        &f("corner"),
+                        "places the stockpile itself: give corner or s_m and lateral_m, not both",
+                    ));
+                }
+                (None, _, None) => {
+                    return Err(bad(&f("s_m"), "is missing (or give corner)"));
+                }
+                (_, None, None) => {
+                    return Err(bad(&f("lateral_m"), "is missing (or give corner)"));
+                }
+            }
+            if let Some(s_m) = p.s_m
+                && !(s_m.is_finite() && (0.0..=self.road.length_m).contains(&s_m))
+            {
                 return Err(bad(
                     &f("s_m"),
                     "must lie along the road (0 to road.length_m)",
@@ -1241,7 +1315,9 @@ impl Scenario {
                 ));
             }
             let clear = crate::world::road_reach(self.road.half_width_m) + p.radius_m;
-            if !(p.lateral_m.is_finite() && p.lateral_m.abs() >= clear) {
+            if let Some(lateral_m) = p.lateral_m
+                && !(lateral_m.is_finite() && lateral_m.abs() >= clear)
+            {
                 return Err(bad(
                     &f("lateral_m"),
                     &format!(

@@ -1921,10 +1921,12 @@ mod tests {
     #[test]
     fn machines_keep_out_of_the_box_while_a_queue_stands_close_past_it() {
         use crate::scenario::{JunctionPriority, ObstacleKind, ObstacleSpec};
+        // The forward lane's machines pass the arm, and the arm's turn
+        // onto it, while the reverse lane stands blocked.
         let mut scn = dense_junction(
             "haul-road-t-junction",
             JunctionPriority::None,
-            [0.0, 4.0, 6.0],
+            [3.0, 4.0, 6.0],
         );
         let probe = Simulation::new(scn.clone(), 4).expect("world");
         let w = &probe.world;
@@ -1950,13 +1952,28 @@ mod tests {
         let ego = far_ego();
         let lanes: Vec<&str> = sim.world.lanes.iter().map(|l| l.id).collect();
         let (mut waited, mut stood_in_box) = (0usize, Vec::new());
+        // Entries into the box on a lane not bound for the blocked one, and
+        // the step of the last: the rest of the junction's traffic keeps
+        // flowing to the end.
+        let (mut inside, mut flowed, mut last) = (std::collections::HashSet::new(), 0usize, 0);
         for step in 0..(300.0 / 0.02) as usize {
             sim.traffic
                 .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
             if step % 5 != 0 {
                 continue;
             }
-            for ap in &sim.traffic.approaches(&sim.world, &ego)[0] {
+            let approaches = sim.traffic.approaches(&sim.world, &ego);
+            let now: std::collections::HashSet<u32> = approaches[0]
+                .iter()
+                .filter(|ap| ap.in_box() && !lanes[ap.lane].ends_with("reverse"))
+                .map(|ap| ap.id)
+                .collect();
+            if now.difference(&inside).next().is_some() {
+                flowed += now.difference(&inside).count();
+                last = step;
+            }
+            inside = now;
+            for ap in &approaches[0] {
                 if ap.v > 0.05 {
                     continue;
                 }
@@ -1975,6 +1992,12 @@ mod tests {
             &stood_in_box[..stood_in_box.len().min(5)]
         );
         assert!(waited > 0, "nobody came to the box");
+        let last_s = last as f64 * 0.02;
+        assert!(
+            flowed >= 6 && last_s > 240.0,
+            "only {flowed} entries into the box on the other lanes, the last at {last_s} s"
+        );
+        eprintln!("{flowed} entries on the other lanes, the last at {last_s} s");
     }
 
     #[test]

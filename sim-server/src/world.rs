@@ -718,29 +718,47 @@ fn add_stockpiles(
 ) -> Result<Vec<Region>, String> {
     let (n, res, x0, y0) = grid;
     let mut out = Vec::new();
+    // How far a foot of radius `r` centred at a point stands clear of a
+    // road's berm (negative: on it).
+    let clearance = |line: &Route, x: f64, y: f64, r: f64| {
+        let q = line.points[line.project(x, y, None).index];
+        (q.x - x).hypot(q.y - y) - road_reach(q.half_width) - r
+    };
     for (k, p) in scn.stockpile.iter().enumerate() {
-        let at = road.at(p.s_m);
-        let [cx, cy] = at.beside(p.lateral_m);
         let r = p.radius_m;
-        // The file's check used the road's width; on a curve it is wider.
-        let clear = road_reach(at.half_width) + r;
-        if p.lateral_m.abs() < clear {
-            return Err(format!(
-                "stockpile[{k}] at s_m = {} stands on the road's berm, which is wider on the curve there: \
-                 |lateral_m| must be at least {clear:.1} m",
-                p.s_m
-            ));
-        }
-        if let Some(x) = crossing {
-            let pr = x.project(cx, cy, None);
-            let q = x.points[pr.index];
-            if (q.x - cx).hypot(q.y - cy) < road_reach(q.half_width) + r {
+        let (cx, cy) = match (p.s_m, p.lateral_m, p.corner) {
+            (Some(s_m), Some(lateral_m), _) => {
+                let at = road.at(s_m);
+                let [cx, cy] = at.beside(lateral_m);
+                // The file's check used the road's width; on a curve it is
+                // wider.
+                let clear = road_reach(at.half_width) + r;
+                if lateral_m.abs() < clear {
+                    return Err(format!(
+                        "stockpile[{k}] at s_m = {s_m} stands on the road's berm, which is wider on the curve there: \
+                         |lateral_m| must be at least {clear:.1} m"
+                    ));
+                }
+                if crossing.is_some_and(|x| clearance(x, cx, cy, r) < 0.0) {
+                    return Err(format!(
+                        "stockpile[{k}] at s_m = {s_m}, lateral_m = {lateral_m} stands on the junction's crossing road"
+                    ));
+                }
+                (cx, cy)
+            }
+            (_, _, Some(corner)) => {
+                let (Some(x), Some(j)) = (crossing, scn.junction.as_ref()) else {
+                    return Err(format!("stockpile[{k}].corner needs a junction"));
+                };
+                corner_spot(road, x, j.s_m, corner, r, &clearance)
+                    .map_err(|e| format!("stockpile[{k}].corner: {e}"))?
+            }
+            _ => {
                 return Err(format!(
-                    "stockpile[{k}] at s_m = {}, lateral_m = {} stands on the junction's crossing road",
-                    p.s_m, p.lateral_m
+                    "stockpile[{k}] has no place (s_m and lateral_m, or corner)"
                 ));
             }
-        }
+        };
         let cells = |c: f64, o: f64| {
             let lo = (((c - r - o) / res).floor().max(0.0)) as usize;
             let hi = ((((c + r - o) / res).ceil()) as usize).min(n - 1);
@@ -789,6 +807,76 @@ fn add_stockpiles(
         });
     }
     Ok(out)
+}
+
+/// Clearance kept between a corner stockpile's foot and either road's
+/// berm (m).
+const CORNER_CLEARANCE_M: f64 = 1.0;
+/// How far from the junction's centre a corner stockpile may stand (m).
+const CORNER_REACH_M: f64 = 200.0;
+
+/// Where a stockpile of foot radius `r` stands in the corner before the
+/// junction at road distance `junction_s` on the route's `corner` side:
+/// the nearest point (in 0.5 m steps out from the junction's centre,
+/// the bisector between the road back from the box and the crossing
+/// road's arm that way first, then directions leaning toward either
+/// road) whose foot stands `CORNER_CLEARANCE_M` clear of both roads'
+/// berms and behind the box. `clearance` measures a foot's clearance from a road.
+fn corner_spot(
+    road: &Route,
+    crossing: &Route,
+    junction_s: f64,
+    corner: crate::scenario::StockpileCorner,
+    r: f64,
+    clearance: &impl Fn(&Route, f64, f64, f64) -> f64,
+) -> Result<(f64, f64), String> {
+    let c = road.at(junction_s);
+    let unit = |dx: f64, dy: f64| {
+        let l = dx.hypot(dy).max(1e-9);
+        (dx / l, dy / l)
+    };
+    // Back along the road, and out along the arm on the corner's side (the
+    // crossing road 40 m from its point nearest the centre).
+    let back = road.at(junction_s - 40.0);
+    let u = unit(back.x - c.x, back.y - c.y);
+    let on_x = crossing.project(c.x, c.y, None).s;
+    let sign = match corner {
+        crate::scenario::StockpileCorner::Left => 1.0,
+        crate::scenario::StockpileCorner::Right => -1.0,
+    };
+    let arm = [on_x - 40.0, on_x + 40.0]
+        .into_iter()
+        .filter(|&s| (0.0..=crossing.length()).contains(&s))
+        .map(|s| crossing.at(s))
+        .find(|q| {
+            let lateral = -c.heading.sin() * (q.x - c.x) + c.heading.cos() * (q.y - c.y);
+            lateral * sign > 10.0
+        })
+        .ok_or("the crossing road has no arm on that side")?;
+    let w = unit(arm.x - c.x, arm.y - c.y);
+    // The bisector first, then directions nearer either road (where the
+    // roads bend, the bisector may run close to one of them).
+    let dirs: Vec<(f64, f64)> = [0.5, 0.4, 0.6, 0.3, 0.7, 0.2, 0.8]
+        .iter()
+        .map(|f| unit((1.0 - f) * u.0 + f * w.0, (1.0 - f) * u.1 + f * w.1))
+        .collect();
+    let mut t = 0.0;
+    while t <= CORNER_REACH_M {
+        for b in &dirs {
+            let (x, y) = (c.x + t * b.0, c.y + t * b.1);
+            let behind = road.project(x, y, None).s < junction_s;
+            if behind
+                && clearance(road, x, y, r) >= CORNER_CLEARANCE_M
+                && clearance(crossing, x, y, r) >= CORNER_CLEARANCE_M
+            {
+                return Ok((x, y));
+            }
+        }
+        t += 0.5;
+    }
+    Err(format!(
+        "no spot within {CORNER_REACH_M} m of the junction clears both roads' berms"
+    ))
 }
 
 /// The centreline of a winding haul road with one ramp: its points, whether
@@ -3506,19 +3594,75 @@ mod tests {
     }
 
     #[test]
+    fn a_corner_stockpile_stands_in_the_junctions_corner_or_is_refused() {
+        use crate::scenario::{StockpileCorner, StockpileSpec};
+        // On a T whose arm is on the right: in the right corner, behind
+        // the box, clear of both roads; the left corner has no arm.
+        let mut scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        scn.stockpile
+            .push(StockpileSpec::in_corner(StockpileCorner::Right));
+        let j_s = scn.junction.as_ref().expect("junction").s_m;
+        for seed in [1, 2, 3] {
+            let w = generate(&scn, seed).expect("world");
+            let ring = &w
+                .regions
+                .all()
+                .iter()
+                .find(|g| g.id == "stockpile-1")
+                .expect("stockpile")
+                .rings[0];
+            let n = ring.len() as f64;
+            let (cx, cy) = (
+                ring.iter().map(|p| p[0]).sum::<f64>() / n,
+                ring.iter().map(|p| p[1]).sum::<f64>() / n,
+            );
+            let pr = w.road.project(cx, cy, None);
+            assert!(pr.s < j_s && pr.lateral < 0.0, "seed {seed}: {pr:?}");
+            let x = &w.junctions[0].crossing;
+            for line in [&w.road, x] {
+                let q = line.points[line.project(cx, cy, None).index];
+                let gap = (q.x - cx).hypot(q.y - cy) - road_reach(q.half_width) - 16.0;
+                assert!((0.9..6.0).contains(&gap), "seed {seed}: {gap} m clear");
+            }
+            assert_eq!(w.terrain.surface_at(cx, cy), Surface::Rock);
+        }
+        let mut left = scn.clone();
+        left.stockpile[0].corner = Some(StockpileCorner::Left);
+        let e = Scenario::parse(&left.to_toml(), "t.toml").expect_err("no arm");
+        assert!(
+            e.to_string().contains("stockpile[0].corner") && e.to_string().contains("no arm"),
+            "{e}"
+        );
+        // A corner and a place: refused, naming the corner.
+        let mut both = scn.clone();
+        both.stockpile[0].s_m = Some(100.0);
+        let e = Scenario::parse(&both.to_toml(), "t.toml").expect_err("both");
+        assert!(e.to_string().contains("stockpile[0].corner"), "{e}");
+        // Neither: the missing field is named.
+        let mut neither = scn.clone();
+        neither.stockpile[0].corner = None;
+        let e = Scenario::parse(&neither.to_toml(), "t.toml").expect_err("neither");
+        assert!(e.to_string().contains("stockpile[0].s_m"), "{e}");
+        // The file's spelling round-trips.
+        let back = Scenario::parse(&scn.to_toml(), "t.toml").expect("round trip");
+        assert_eq!(back.stockpile, scn.stockpile);
+        assert!(
+            scn.to_toml().contains("corner = \"right\""),
+            "{}",
+            scn.to_toml()
+        );
+    }
+
+    #[test]
     fn a_stockpile_stands_beside_the_road_hides_what_is_behind_it_and_is_no_go() {
         let mut scn = Scenario::load("haul-road-short").expect("builtin");
         let bare = generate(&scn, 3).expect("world");
         let reach = road_reach(scn.road.half_width_m);
-        let spec = crate::scenario::StockpileSpec {
-            s_m: 200.0,
-            lateral_m: -(reach + 16.0 + 4.0),
-            radius_m: 16.0,
-            height_m: 9.0,
-        };
+        let lateral_m = -(reach + 16.0 + 4.0);
+        let spec = crate::scenario::StockpileSpec::new(200.0, lateral_m);
         scn.stockpile.push(spec.clone());
         let w = generate(&scn, 3).expect("world");
-        let [cx, cy] = w.road.at(200.0).beside(spec.lateral_m);
+        let [cx, cy] = w.road.at(200.0).beside(lateral_m);
         // Its top stands its height above the lowest ground under its foot.
         let foot = (0..64)
             .map(|i| {
@@ -3546,7 +3690,7 @@ mod tests {
         // A sight line at a truck's LiDAR height from the road across it to
         // the ground behind it: open without the stockpile, blocked with it.
         let p = w.road.at(200.0);
-        let [bx, by] = p.beside(spec.lateral_m * 2.0);
+        let [bx, by] = p.beside(lateral_m * 2.0);
         let from = [p.x, p.y, p.z + 6.9];
         let to = [bx, by, bare.terrain.height_at(bx, by) + 2.0];
         let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
@@ -3558,7 +3702,7 @@ mod tests {
         assert!(open.is_none(), "{open:?}");
         assert!(hidden.is_some(), "the stockpile hides the ground behind it");
         // Placed on the berm, it is refused, naming the field.
-        scn.stockpile[0].lateral_m = -reach;
+        scn.stockpile[0].lateral_m = Some(-reach);
         let e = Scenario::parse(&scn.to_toml(), "t.toml").expect_err("on the berm");
         assert!(e.to_string().contains("stockpile[0].lateral_m"), "{e}");
     }

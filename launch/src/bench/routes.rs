@@ -7,15 +7,16 @@ use std::path::Path;
 
 use mineloop_sim::scenario::{
     AreaSpec, JunctionArms, JunctionPriority, JunctionSpec, ObstacleKind, ObstacleSpec,
-    RampDirection, RoadCondition, RouteTurn, Scenario, StockpileSpec, WorkZoneSpec,
+    RampDirection, RoadCondition, RouteTurn, Scenario, StockpileCorner, StockpileSpec,
+    WorkZoneSpec,
 };
 use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v7.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v8.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v7.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v8.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -99,6 +100,11 @@ pub struct RouteSpec {
     /// left (m); the scenario's default radius (16 m) and height (9 m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stockpile_lateral_m: Option<f64>,
+    /// In place of those two: a stockpile in the junction's corner before
+    /// its box, `left` or `right` of the route, as near the box as it fits
+    /// (the scenario's `stockpile[0].corner`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stockpile_corner: Option<String>,
     /// `ascent` or `descent`.
     #[serde(default)]
     pub ramp: Option<String>,
@@ -354,6 +360,11 @@ impl RouteSpec {
             _ => return Err("work_zone_at and work_zone_m: give both or neither".into()),
         }
         match (self.stockpile_at, self.stockpile_lateral_m) {
+            (Some(at), _) if !(0.0..=1.0).contains(&at) => {
+                return Err(format!(
+                    "stockpile_at = {at}: a fraction of the road's length, 0 to 1"
+                ));
+            }
             (Some(at), Some(lateral_m)) => s
                 .stockpile
                 .push(StockpileSpec::new(at * s.road.length_m, lateral_m)),
@@ -361,6 +372,22 @@ impl RouteSpec {
             _ => {
                 return Err("stockpile_at and stockpile_lateral_m: give both or neither".into());
             }
+        }
+        if let Some(corner) = &self.stockpile_corner {
+            if !s.stockpile.is_empty() {
+                return Err(
+                    "stockpile_corner places the stockpile itself: give it or stockpile_at, not both"
+                        .into(),
+                );
+            }
+            let corner = match corner.as_str() {
+                "left" => StockpileCorner::Left,
+                "right" => StockpileCorner::Right,
+                other => {
+                    return Err(format!("stockpile_corner: {other:?} is not left or right"));
+                }
+            };
+            s.stockpile.push(StockpileSpec::in_corner(corner));
         }
         // Round trip through the file format: the same checks as a
         // scenario file, with field names in the message.
@@ -447,13 +474,13 @@ mod tests {
         assert_eq!(sides.len(), 2, "{sides:?}");
     }
 
-    /// Every blind-intersection route's stockpile fits its map (clear of
-    /// the road's berm and the crossing road on every seed), before the
-    /// crossroads on the ego's right, and on part of the routes hides a
-    /// machine on the crossing road to the right that the bare terrain
-    /// leaves in sight.
+    /// Every blind-intersection route's stockpile fits its map: in the
+    /// crossroads' corner on the ego's right, before the box, clear of
+    /// both roads' berms, and it hides the crossing road's right arm from
+    /// the approach where a machine on a collision course would be (as far
+    /// from the box as the ego), which the bare terrain leaves in sight.
     #[test]
-    fn every_blind_intersection_stockpile_fits_its_map() {
+    fn every_blind_intersection_stockpile_stands_in_the_corner_and_hides_the_right_arm() {
         let set = RouteSet::builtin().expect("valid");
         let routes: Vec<&RouteSpec> = set
             .route
@@ -461,13 +488,18 @@ mod tests {
             .filter(|r| r.task == "blind-intersection")
             .collect();
         assert_eq!(routes.len(), 35);
-        // Routes where the sight line below is blocked: with the
-        // stockpile, without it.
-        let mut hidden = [0usize; 2];
+        // Approach distances (m from the crossroads' centre) at which the
+        // sight line to the collision-course partner is blocked, summed
+        // over the routes: with the stockpile, without it.
+        const STEP_M: f64 = 5.0;
+        let mut hidden_m = [0.0f64; 2];
+        let mut least_m = f64::INFINITY;
+        let mut nearest_sum = 0.0;
         for r in routes {
             let mut s = r.scenario().expect("scenario");
             s.lidar.clear();
             s.camera.clear();
+            assert_eq!(s.stockpile[0].corner, Some(StockpileCorner::Right));
             let w = mineloop_sim::world::generate(&s, r.seed)
                 .unwrap_or_else(|e| panic!("{}: {e}", r.id));
             let pile = w
@@ -477,53 +509,93 @@ mod tests {
                 .find(|g| g.id == "stockpile-1")
                 .unwrap_or_else(|| panic!("{}: no stockpile", r.id));
             assert!(!pile.kind.traversable(), "{}", r.id);
-            let j = s.junction.as_ref().expect("a junction");
-            assert!(
-                s.stockpile[0].s_m < j.s_m,
-                "{}: before the crossroads",
-                r.id
+            let ring = &pile.rings[0];
+            let n = ring.len() as f64;
+            let (px, py) = (
+                ring.iter().map(|p| p[0]).sum::<f64>() / n,
+                ring.iter().map(|p| p[1]).sum::<f64>() / n,
             );
-            assert!(s.stockpile[0].lateral_m < 0.0, "{}: on the right", r.id);
-            // The sight line from the ego's LiDAR height 60 m before the
-            // stockpile to a machine's top (3 m) on the crossing road 80 m
-            // to the right of the crossroads, with the pile and without.
+            let j = s.junction.as_ref().expect("a junction");
+            let on_road = w.road.project(px, py, None);
+            assert!(on_road.s < j.s_m, "{}: before the crossroads", r.id);
+            assert!(on_road.lateral < 0.0, "{}: on the right", r.id);
+            // Its foot clears both roads' berms, and it stands in the
+            // corner: within 80 m of the crossroads' centre.
+            let centre = w.route().at(j.s_m);
+            let x = &w.junctions[0].crossing;
+            for line in [&w.road, x] {
+                let q = line.points[line.project(px, py, None).index];
+                let gap =
+                    (q.x - px).hypot(q.y - py) - mineloop_sim::world::road_reach(q.half_width);
+                assert!(gap >= 16.0 + 0.9, "{}: {gap} m from a road", r.id);
+            }
+            let from_centre = (px - centre.x).hypot(py - centre.y);
+            assert!(from_centre < 80.0, "{}: {from_centre} m out", r.id);
             let mut bare = s.clone();
             bare.stockpile.clear();
             let wb = mineloop_sim::world::generate(&bare, r.seed).expect("world");
-            let eye = w.route().at(s.stockpile[0].s_m - 60.0);
-            let centre = w.route().at(j.s_m);
-            let x = &w.junctions[0].crossing;
+            // The crossing road's arm to the right.
             let c = x.project(centre.x, centre.y, None).s;
-            let far = [x.at(c + 80.0), x.at(c - 80.0)]
-                .into_iter()
-                .find(|p| {
+            let right = |d: f64| {
+                [x.at(c + d), x.at(c - d)].into_iter().find(|p| {
                     let (dx, dy) = (p.x - centre.x, p.y - centre.y);
                     -centre.heading.sin() * dx + centre.heading.cos() * dy < 0.0
                 })
-                .expect("a point to the right");
-            let blocked = |w: &mineloop_sim::world::World| {
+            };
+            // From the ego's LiDAR (6.9 m up) `d` metres before the centre
+            // to a machine's top (3 m) `d` metres out on the right arm.
+            let blocked = |w: &mineloop_sim::world::World, d: f64| {
+                let eye = w.route().at(j.s_m - d);
+                let far = right(d).expect("a point to the right");
                 let from = [eye.x, eye.y, w.terrain.height_at(eye.x, eye.y) + 6.9];
                 let to = [far.x, far.y, w.terrain.height_at(far.x, far.y) + 3.0];
-                let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
-                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let v = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
+                let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
                 mineloop_sim::raymarch::TerrainRaycaster::new(&w.terrain)
                     .cast(
                         from.map(|v| v as f32),
-                        d.map(|v| (v / len) as f32),
+                        v.map(|v| (v / len) as f32),
                         len as f32,
                     )
                     .is_some()
             };
-            hidden[0] += usize::from(blocked(&w));
-            hidden[1] += usize::from(blocked(&wb));
+            let hidden = |w: &mineloop_sim::world::World| {
+                (8..=30)
+                    .map(|k| f64::from(k) * STEP_M)
+                    .filter(|&d| blocked(w, d))
+                    .count() as f64
+                    * STEP_M
+            };
+            let (with, without) = (hidden(&w), hidden(&wb));
+            // The nearest approach distance at which it is hidden: where
+            // it comes back into sight, too near to stop braking
+            // comfortably from the approach speed.
+            let nearest = (8..=30)
+                .map(|k| f64::from(k) * STEP_M)
+                .find(|&d| blocked(&w, d))
+                .unwrap_or(f64::INFINITY);
+            assert!(nearest <= 80.0, "{}: hidden from {nearest} m only", r.id);
+            nearest_sum += nearest;
+            least_m = least_m.min(with);
+            hidden_m[0] += with;
+            hidden_m[1] += without;
         }
-        // The pile hides that machine on part of the routes (the roads'
-        // bends decide which); the bare terrain almost never does.
+        // On every route the pile hides the partner over a stretch of the
+        // approach; the bare terrain almost never does.
         assert!(
-            hidden[0] >= 10 && hidden[1] <= 2,
-            "hidden on {} of 35 routes with the stockpile, {} without",
-            hidden[0],
-            hidden[1]
+            least_m >= 15.0 && hidden_m[1] <= hidden_m[0] / 10.0,
+            "hidden over at least {least_m} m of the approach on each route, {} m in all, \
+             and {} m in all without the pile",
+            hidden_m[0],
+            hidden_m[1]
+        );
+        eprintln!(
+            "hidden over at least {least_m} m of the approach on each route (of 40 to 150 m), \
+             {:.1} m on average, down to {:.1} m from the centre on average; without the pile \
+             {} m in all",
+            hidden_m[0] / 35.0,
+            nearest_sum / 35.0,
+            hidden_m[1]
         );
     }
 
@@ -551,6 +623,27 @@ time_limit_s = 100.0
             ("seed = 1", "seed = 1\ncolour = 3", "colour"),
             ("seed = 1", "seed = 1\nroute_turn = \"back\"", "route_turn"),
             ("seed = 1", "seed = 1\nstockpile_at = 0.4", "stockpile_at"),
+            (
+                "seed = 1",
+                "seed = 1\nstockpile_at = 1.4\nstockpile_lateral_m = -45.0",
+                "stockpile_at",
+            ),
+            (
+                "seed = 1",
+                "seed = 1\nstockpile_corner = \"behind\"",
+                "stockpile_corner",
+            ),
+            (
+                "seed = 1",
+                "seed = 1\nstockpile_at = 0.4\nstockpile_lateral_m = -45.0\nstockpile_corner = \"left\"",
+                "stockpile_corner",
+            ),
+            // A corner needs a junction.
+            (
+                "seed = 1",
+                "seed = 1\nstockpile_corner = \"left\"",
+                "stockpile[0].corner",
+            ),
             (
                 "seed = 1",
                 "seed = 1\nstockpile_at = 0.4\nstockpile_lateral_m = -5.0",
