@@ -208,6 +208,9 @@ pub struct Map {
     /// The drivable regions whose road is in a condition of its own (by
     /// id).
     pub conditions: Vec<(String, RoadCondition)>,
+    /// The machines and obstacles that stand on the map (`machine`
+    /// features): a face shovel at its face, parked trucks, boulders.
+    pub machines: Vec<crate::world::Fixture>,
     /// The regions file (errors about the junction name it).
     pub regions_file: PathBuf,
     /// Where the simulator's origin lies in the map's own coordinates:
@@ -414,6 +417,23 @@ pub fn write(
             },
         }));
     }
+    // The machines and obstacles that stand: the face shovel, a parked
+    // truck.
+    for (k, f) in world.fixtures.iter().enumerate() {
+        features.push(json!({
+            "type": "Feature",
+            "properties": {
+                "id": format!("machine-{}", k + 1),
+                "kind": "machine",
+                "machine": machine_name(f.kind),
+                "heading_deg": (f.heading.to_degrees() * 1e6).round() / 1e6,
+            },
+            "geometry": {
+                "type": "Point",
+                "coordinates": [mm(f.base[0] + ox), mm(f.base[1] + oy), mm(f.base[2])],
+            },
+        }));
+    }
     let mut geo = json!({"type": "FeatureCollection", "name": name, "features": features});
     // Where the map came in a named CRS, say so as GDAL does, so that a GIS
     // places the layer without being told.
@@ -583,6 +603,9 @@ pub struct Outline {
     /// The drivable regions whose road is in a condition of its own (by
     /// id), over the scenario's `[map] condition`.
     pub conditions: Vec<(String, RoadCondition)>,
+    /// The machines standing on the map, in file order (`z` NaN where the
+    /// feature gives none: the DEM's height there).
+    pub machines: Vec<crate::world::Fixture>,
 }
 
 impl Outline {
@@ -620,6 +643,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
         crossing,
         crs,
         conditions,
+        machines,
     } = read_regions(&geo_path)?;
     match (crs, placement.epsg) {
         (Some(GeoCrs::Degrees(name)), _) => {
@@ -650,6 +674,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
         centreline,
         crossing,
         conditions,
+        machines,
     };
     let (x0, y0, size) = (o.placement.west_m, o.placement.south_m, o.terrain_size_m());
     for (line, i, p) in o.vertices() {
@@ -665,6 +690,20 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
                 format!(
                     "{line} vertex {i} ({:.1}, {:.1}) lies outside the DEM{degrees}",
                     p[0], p[1]
+                ),
+            ));
+        }
+    }
+    for (k, m) in o.machines.iter().enumerate() {
+        let p = m.base;
+        if !((x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1])) {
+            return Err(fail(
+                &geo_path,
+                format!(
+                    "machine {k} ({}) at ({:.1}, {:.1}) lies outside the DEM",
+                    machine_name(m.kind),
+                    p[0],
+                    p[1]
                 ),
             ));
         }
@@ -709,6 +748,14 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
     }
     let mut centreline = o.centreline;
     let mut crossing = o.crossing;
+    let mut machines = o.machines;
+    for m in &mut machines {
+        m.base[0] -= origin[0];
+        m.base[1] -= origin[1];
+        if !m.base[2].is_finite() {
+            m.base[2] = terrain.height_at(m.base[0], m.base[1]);
+        }
+    }
     let lines = std::iter::once(&mut centreline).chain(crossing.as_mut().map(|c| &mut c.line));
     for p in lines.flat_map(|l| l.points.iter_mut()) {
         p[0] -= origin[0];
@@ -722,6 +769,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
         centreline,
         crossing,
         conditions: o.conditions,
+        machines,
         origin_m: origin,
         epsg: o.placement.epsg,
     })
@@ -970,6 +1018,29 @@ struct RegionsFile {
     crossing: Option<Crossing>,
     crs: Option<GeoCrs>,
     conditions: Vec<(String, RoadCondition)>,
+    machines: Vec<crate::world::Fixture>,
+}
+
+/// The `machine` property's names of the kinds a map may stand on it.
+const MACHINE_NAMES: [(crate::traffic::MachineKind, &str); 8] = {
+    use crate::traffic::MachineKind as K;
+    [
+        (K::Excavator, "excavator"),
+        (K::WheelLoader, "wheel-loader"),
+        (K::HaulTruck, "haul-truck"),
+        (K::LightVehicle, "light-vehicle"),
+        (K::BrokenDownTruck, "broken-down-truck"),
+        (K::Boulder, "boulder"),
+        (K::FallenMaterial, "fallen-material"),
+        (K::Cone, "cone"),
+    ]
+};
+
+fn machine_name(kind: crate::traffic::MachineKind) -> &'static str {
+    MACHINE_NAMES
+        .iter()
+        .find(|(k, _)| *k == kind)
+        .map_or("machine", |(_, n)| n)
 }
 
 fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
@@ -988,6 +1059,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
     let mut centreline: Option<Centreline> = None;
     let mut crossing: Option<Crossing> = None;
     let mut conditions: Vec<(String, RoadCondition)> = Vec::new();
+    let mut machines = Vec::new();
     for (i, f) in features.iter().enumerate() {
         let at = |what: &str| format!("features[{i}].{what}");
         let bad = |what: &str, msg: &str| fail(path, format!("{} {msg}", at(what)));
@@ -1017,6 +1089,47 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
                 },
             }
         };
+        if kind == "machine" {
+            if gtype != "Point" {
+                return Err(bad("geometry.type", "must be Point for a machine"));
+            }
+            let p = positions(&Value::Array(vec![coords.clone()]))
+                .and_then(|v| v.first().copied())
+                .ok_or_else(|| {
+                    bad(
+                        "geometry.coordinates",
+                        "must be an [x, y] or [x, y, z] position",
+                    )
+                })?;
+            let name = props.get("machine").and_then(Value::as_str).unwrap_or("");
+            let machine = MACHINE_NAMES
+                .iter()
+                .find(|(_, n)| *n == name)
+                .map(|(k, _)| *k)
+                .ok_or_else(|| {
+                    let names: Vec<_> = MACHINE_NAMES.iter().map(|(_, n)| *n).collect();
+                    bad(
+                        "properties.machine",
+                        &format!("{name:?} is not one of {}", names.join(", ")),
+                    )
+                })?;
+            let heading = props
+                .get("heading_deg")
+                .and_then(Value::as_f64)
+                .filter(|h| h.is_finite())
+                .ok_or_else(|| {
+                    bad(
+                        "properties.heading_deg",
+                        "is missing or not a number (degrees anticlockwise from east, the way it faces)",
+                    )
+                })?;
+            machines.push(crate::world::Fixture {
+                kind: machine,
+                base: p,
+                heading: heading.to_radians(),
+            });
+            continue;
+        }
         if kind == "road_centreline" || kind == "crossing_centreline" {
             if gtype != "LineString" {
                 return Err(bad(
@@ -1133,7 +1246,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
             bad(
                 "properties.kind",
                 &format!(
-                    "{kind:?} is not road_centreline, crossing_centreline or a region kind ({})",
+                    "{kind:?} is not road_centreline, crossing_centreline, machine or a region kind ({})",
                     names.join(", ")
                 ),
             )
@@ -1225,6 +1338,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
         crossing,
         crs: geo_crs(&geo),
         conditions,
+        machines,
     })
 }
 
@@ -1353,7 +1467,7 @@ pub(crate) fn world_for_route(
         junctions,
         region_conditions: map.conditions.clone(),
         regions: map.regions.clone(),
-        fixtures: Vec::new(),
+        fixtures: map.machines.clone(),
         bays: Vec::new(),
         bay_error: None,
         loader: None,
@@ -1636,6 +1750,9 @@ mod tests {
     #[test]
     fn a_pit_written_and_read_back_is_the_same_pit() {
         let imported = round_trip("open-pit", 3, "roundtrip-pit");
+        // The face shovel at the loading pad.
+        let machines: Vec<_> = imported.fixtures.iter().map(|f| f.kind).collect();
+        assert_eq!(machines, [crate::traffic::MachineKind::Excavator]);
         let kinds: Vec<RegionKind> = imported.regions.all().iter().map(|r| r.kind).collect();
         for k in [
             RegionKind::PitWall,
@@ -1679,6 +1796,17 @@ mod tests {
         let imported = world_of(&map, RoadCondition::Dry).expect("world");
 
         same_regions(&generated, &imported);
+        // The machines that stand (a face shovel, a parked truck) come
+        // back in place, facing the same way.
+        assert_eq!(generated.fixtures.len(), imported.fixtures.len());
+        for (a, b) in generated.fixtures.iter().zip(&imported.fixtures) {
+            assert_eq!(a.kind, b.kind);
+            let d = (0..3)
+                .map(|k| (a.base[k] - b.base[k]).abs())
+                .fold(0.0, f64::max);
+            assert!(d < 2e-3, "{a:?} vs {b:?}");
+            assert!((a.heading - b.heading).abs() < 1e-6, "{a:?} vs {b:?}");
+        }
         assert!(
             generated
                 .regions
@@ -1783,7 +1911,7 @@ mod tests {
             let text = std::fs::read_to_string(d.join("regions.geojson")).expect("geojson");
             let v: Value = serde_json::from_str(&text).expect("json");
             let mut f = v["features"].as_array().expect("features").clone();
-            f.pop();
+            f.retain(|f| f["properties"]["kind"] != "road_centreline");
             f
         };
         assert!(features(&dir) == features(&again), "the regions differ");
@@ -2503,7 +2631,51 @@ mod tests {
         )
         .expect("edit");
         expect_err("features[");
-        expect_err("\"windrow\" is not road_centreline, crossing_centreline or a region kind");
+        expect_err(
+            "\"windrow\" is not road_centreline, crossing_centreline, machine or a region kind",
+        );
+        // A machine: a Point, of a known kind, facing a stated way.
+        let machine = |props: Value, geometry: Value| {
+            let mut v: Value = serde_json::from_str(&geo).expect("json");
+            let mut f = json!({"type": "Feature", "properties": {"id": "m", "kind": "machine"}});
+            for (k, val) in props.as_object().expect("props") {
+                f["properties"][k] = val.clone();
+            }
+            f["geometry"] = geometry;
+            v["features"].as_array_mut().expect("features").push(f);
+            std::fs::write(&geo_path, v.to_string()).expect("edit");
+        };
+        let (mx, my) = (w.road.points[40].x, w.road.points[40].y);
+        let point = json!({"type": "Point", "coordinates": [mx, my]});
+        machine(
+            json!({"machine": "dragline", "heading_deg": 0.0}),
+            point.clone(),
+        );
+        expect_err("properties.machine \"dragline\" is not one of excavator, wheel-loader");
+        machine(json!({"machine": "excavator"}), point.clone());
+        expect_err("properties.heading_deg is missing or not a number");
+        machine(
+            json!({"machine": "excavator", "heading_deg": 90.0}),
+            json!({"type": "LineString", "coordinates": [[mx, my], [mx + 1.0, my]]}),
+        );
+        expect_err("geometry.type must be Point for a machine");
+        machine(
+            json!({"machine": "boulder", "heading_deg": 0.0}),
+            json!({"type": "Point", "coordinates": [mx + 1e5, my]}),
+        );
+        expect_err("machine 0 (boulder) at");
+        machine(json!({"machine": "boulder", "heading_deg": 30.0}), point);
+        let m = read(&manifest).expect("a boulder on the map").machines;
+        assert_eq!(m.len(), 1);
+        assert_eq!(m[0].kind, crate::traffic::MachineKind::Boulder);
+        assert!((m[0].heading - 30f64.to_radians()).abs() < 1e-12);
+        // Without a height, it stands on the DEM.
+        let dem_z = w.terrain.height_at(mx, my);
+        assert!(
+            (m[0].base[2] - dem_z).abs() < 0.01,
+            "{} vs {dem_z}",
+            m[0].base[2]
+        );
         let mut v: Value = serde_json::from_str(&geo).expect("json");
         v["features"].as_array_mut().expect("features").pop();
         std::fs::write(&geo_path, v.to_string()).expect("edit");
