@@ -478,9 +478,13 @@ pub fn export(
     )?;
     let mut on_map = scn.clone();
     // The map holds the pads, the face and the dump edge as terrain and
-    // regions, and the route as its centreline.
-    on_map.loading_area = None;
-    on_map.dumping_area = None;
+    // regions, the face shovel as a machine, and the route as its
+    // centreline. With both pads the scenario keeps them, to run the
+    // load-haul-dump cycle's bays on the map's pads.
+    if scn.loading_area.is_none() || scn.dumping_area.is_none() {
+        on_map.loading_area = None;
+        on_map.dumping_area = None;
+    }
     // And the pit as its terrain and its walls' region, and the junction
     // as its crossing road's centreline (with its priority and share of
     // turns) and regions.
@@ -1744,6 +1748,80 @@ mod tests {
         round_trip("haul-road-short", 11, "roundtrip");
     }
 
+    /// Takes every feature of `kind` out of the regions file at `path`.
+    fn drop_features(path: &Path, kind: &str) {
+        let text = std::fs::read_to_string(path).expect("geojson");
+        let mut v: Value = serde_json::from_str(&text).expect("json");
+        v["features"]
+            .as_array_mut()
+            .expect("features")
+            .retain(|f| f["properties"]["kind"] != kind);
+        std::fs::write(path, v.to_string()).expect("edit");
+    }
+
+    /// A load-haul-dump cycle exported as a map runs its bays on the map's
+    /// pads: the exported scenario keeps both areas, the map holds the face
+    /// shovel, and the bays are the generated ones, for a shovel and for a
+    /// wheel loader. Without the shovel on the map, or with one area alone,
+    /// it is refused naming the area.
+    #[test]
+    fn a_haul_cycle_exported_as_a_map_runs_the_same_bays() {
+        for name in ["haul-cycle", "haul-cycle-wheel-loader"] {
+            let scn = Scenario::load(name).expect("builtin");
+            let dir = tmp(&format!("cycle-{name}"));
+            let path = export(&scn, 5, &dir, DemFormat::Png).expect("export");
+            let on_map = Scenario::from_file(&path).expect("the exported scenario loads");
+            assert!(on_map.loading_area.is_some() && on_map.dumping_area.is_some());
+            let generated = crate::world::generate(&scn, 5).expect("world");
+            let driven = crate::world::generate(&on_map, 5).expect("map world");
+            assert_eq!(generated.bays.len(), 2, "{name}: {:?}", generated.bay_error);
+            assert_eq!(driven.bays.len(), 2, "{name}");
+            for (a, b) in generated.bays.iter().zip(&driven.bays) {
+                assert_eq!(a.kind, b.kind);
+                assert_eq!((a.from_lane, a.to_lane), (b.from_lane, b.to_lane));
+                assert!((a.branch_s - b.branch_s).abs() < 0.05, "{name}: branch");
+                assert!((a.merge_s - b.merge_s).abs() < 0.05, "{name}: merge");
+                for (la, lb) in a.legs.iter().zip(&b.legs) {
+                    assert_eq!((la.id, la.reverse), (lb.id, lb.reverse));
+                    let worst = la
+                        .path
+                        .points
+                        .iter()
+                        .zip(&lb.path.points)
+                        .map(|(p, q)| (p.x - q.x).hypot(p.y - q.y))
+                        .fold(0.0, f64::max);
+                    assert!(
+                        worst < 0.05 && la.path.points.len() == lb.path.points.len(),
+                        "{name} {}: {worst} m",
+                        la.id
+                    );
+                }
+            }
+            assert_eq!(
+                generated.loader.is_some(),
+                driven.loader.is_some(),
+                "{name}"
+            );
+            let kinds = |w: &World| w.fixtures.iter().map(|f| f.kind).collect::<Vec<_>>();
+            assert_eq!(kinds(&generated), kinds(&driven), "{name}");
+            if name == "haul-cycle" {
+                // The map without its shovel cannot load.
+                drop_features(&dir.join("regions.geojson"), "machine");
+                let e = crate::world::generate(&on_map, 5).expect_err("no shovel");
+                assert!(
+                    e.to_string()
+                        .contains("loading_area: the map has no excavator"),
+                    "{e}"
+                );
+                let mut alone = on_map.clone();
+                alone.dumping_area = None;
+                let e = Scenario::parse(&alone.to_toml(), "t.toml").expect_err("alone");
+                assert!(e.to_string().contains("loading_area"), "{e}");
+            }
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+
     /// The open pit: its benched walls, the spiral ramp's regions and
     /// limits, and the pads come back; and its exported scenario (no
     /// `[pit]`: the map brings it) drives the same route.
@@ -2506,12 +2584,8 @@ mod tests {
         );
         // Without its crossing road, the exported scenario's crossing
         // traffic has nowhere to drive.
-        let mut v: Value = serde_json::from_str(&text).expect("json");
-        v["features"]
-            .as_array_mut()
-            .expect("features")
-            .retain(|f| f["properties"]["kind"] != "crossing_centreline");
-        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        std::fs::write(&geo_path, &text).expect("restore");
+        drop_features(&geo_path, "crossing_centreline");
         let on_map = Scenario::from_file(&path).expect("scenario");
         assert!(on_map.traffic.crossing_per_km > 0.0);
         let e = crate::world::generate(&on_map, scn.seed)

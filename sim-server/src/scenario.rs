@@ -1068,15 +1068,20 @@ impl Scenario {
             ("dumping_area", &self.dumping_area),
         ] {
             let Some(a) = area else { continue };
-            if self.map.is_some() {
+            // On a map the road is the map's: its length and width are
+            // checked against the pads where the world is built.
+            let on_map = self.map.is_some();
+            if on_map && (self.loading_area.is_none() || self.dumping_area.is_none()) {
                 return Err(bad(
                     name,
-                    "is for generated roads; draw loading and dumping regions into the map",
+                    "on a map comes with the other area: [loading_area] and [dumping_area] \
+                     together run the load-haul-dump cycle on the map's pads at the \
+                     centreline's ends (a pad alone is the map's loading or dumping region)",
                 ));
             }
             let f = |field: &str| format!("{name}.{field}");
             if !(a.length_m.is_finite() && (20.0..=150.0).contains(&a.length_m))
-                || a.length_m > self.road.length_m / 3.0
+                || (!on_map && a.length_m > self.road.length_m / 3.0)
             {
                 return Err(bad(
                     &f("length_m"),
@@ -1084,7 +1089,7 @@ impl Scenario {
                 ));
             }
             if !(a.half_width_m.is_finite()
-                && a.half_width_m >= self.road.half_width_m
+                && (on_map || a.half_width_m >= self.road.half_width_m)
                 && a.half_width_m <= 60.0)
             {
                 return Err(bad(

@@ -1082,6 +1082,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
                 "route.turn: the map has no crossing road to turn onto (no crossing_centreline feature)".into(),
             ));
         }
+        add_map_bays(&mut world, scn, map.manifest.traffic_side).map_err(err)?;
         add_work_zones(&mut world, scn);
         add_road_patches(&mut world, scn).map_err(err)?;
         world.set_ego_route(scn.route.turn).map_err(err)?;
@@ -1228,24 +1229,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     // Flat half width (carriageway and shoulder) at each road point: the
     // loading and dumping pads, with a taper to the road's width.
     let total = route.length();
-    let widen = |from_end: f64, a: &crate::scenario::AreaSpec, hw: f64| {
-        let u = ((from_end - a.length_m) / AREA_TAPER_M).clamp(0.0, 1.0);
-        a.half_width_m + (hw - a.half_width_m) * u
-    };
-    let flat_at: Vec<f64> = route
-        .points
-        .iter()
-        .map(|p| {
-            let mut hw = p.half_width;
-            if let Some(a) = load {
-                hw = hw.max(widen(p.s, a, p.half_width));
-            }
-            if let Some(a) = dump {
-                hw = hw.max(widen(total - p.s, a, p.half_width));
-            }
-            hw + SHOULDER_M
-        })
-        .collect();
+    let flat_at = pad_flat(route, load, dump);
     let last = route.points.len() - 1;
     let dump_berm_h = road.berm_height_m.max(DUMP_BERM_MIN_M);
     // Height and surface of a cell: the road, its berms and the blend into
@@ -1583,7 +1567,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         ego_legs: Vec::new(),
     };
     if let (Some(a), Some(_)) = (load, dump) {
-        add_bays(&mut world, &full_road, &flat_at, a, road, ego_side).map_err(err)?;
+        add_bays(&mut world, &full_road, &flat_at, a, road, ego_side, None).map_err(err)?;
     }
     add_work_zones(&mut world, scn);
     add_road_patches(&mut world, scn).map_err(err)?;
@@ -1661,6 +1645,7 @@ fn add_bays(
     load: &crate::scenario::AreaSpec,
     road: &crate::scenario::RoadSpec,
     ego_side: f64,
+    shovel_at: Option<([f64; 2], f64)>,
 ) -> Result<(), String> {
     let truck = crate::traffic::MachineKind::HaulTruck.spec();
     let shovel = crate::traffic::MachineKind::Excavator.spec();
@@ -1674,9 +1659,13 @@ fn add_bays(
         truck: (truck.length_m, truck.width_m),
         height: &height,
     };
-    let shovel_lat = shovel_lateral(load, road);
+    // Where the shovel stands: given (a map's), or where a generated
+    // scene puts it.
+    let (centre, shovel_lat) = shovel_at.unwrap_or_else(|| {
+        let lat = shovel_lateral(load, road);
+        (full_road.at(SHOVEL_S_M).beside(-ego_side * lat), lat)
+    });
     let swing = (shovel.length_m / 2.0).hypot(shovel.width_m / 2.0);
-    let centre = full_road.at(SHOVEL_S_M).beside(-ego_side * shovel_lat);
     let dump = crate::bay::dumping(&site, full_road.length(), road.half_width_m / 2.0);
     let load = match load.loader {
         crate::scenario::LoadingTool::Shovel => {
@@ -1714,6 +1703,128 @@ fn add_bays(
         }
     }
     Ok(())
+}
+
+/// Flat half width (carriageway and shoulder) at each point of `road`: the
+/// loading pad at its start and the dumping pad at its end, each with a
+/// taper to the road's width.
+fn pad_flat(
+    road: &Route,
+    load: Option<&crate::scenario::AreaSpec>,
+    dump: Option<&crate::scenario::AreaSpec>,
+) -> Vec<f64> {
+    let total = road.length();
+    let widen = |from_end: f64, a: &crate::scenario::AreaSpec, hw: f64| {
+        let u = ((from_end - a.length_m) / AREA_TAPER_M).clamp(0.0, 1.0);
+        a.half_width_m + (hw - a.half_width_m) * u
+    };
+    road.points
+        .iter()
+        .map(|p| {
+            let mut hw = p.half_width;
+            if let Some(a) = load {
+                hw = hw.max(widen(p.s, a, p.half_width));
+            }
+            if let Some(a) = dump {
+                hw = hw.max(widen(total - p.s, a, p.half_width));
+            }
+            hw + SHOULDER_M
+        })
+        .collect()
+}
+
+/// The load-haul-dump cycle's bays on a map's pads (`[loading_area]` and
+/// `[dumping_area]` in a scenario on a map): the road centreline is the
+/// route, which starts `LOAD_STANDOFF_M` short of the loading face and ends
+/// `DUMP_STANDOFF_M` short of the dump edge, as a generated one does, so
+/// the pads' road runs on straight from its ends by those lengths. The face
+/// shovel is the map's excavator on the loading pad (unless a wheel loader
+/// loads). Bays that do not fit the map's pads are an error naming the
+/// area.
+fn add_map_bays(
+    world: &mut World,
+    scn: &Scenario,
+    side: crate::scenario::TrafficSide,
+) -> Result<(), String> {
+    let (Some(load), Some(dump)) = (&scn.loading_area, &scn.dumping_area) else {
+        return Ok(());
+    };
+    let route = &world.road.points;
+    let (first, last) = (route[0], route[route.len() - 1]);
+    let straight = |from: RoutePoint, d: f64| RoutePoint {
+        x: from.x + d * from.heading.cos(),
+        y: from.y + d * from.heading.sin(),
+        ..from
+    };
+    let before = (LOAD_STANDOFF_M / ROUTE_SPACING_M).round() as usize;
+    let after = (DUMP_STANDOFF_M / ROUTE_SPACING_M).round() as usize;
+    let mut points: Vec<RoutePoint> = (1..=before)
+        .rev()
+        .map(|k| straight(first, -(k as f64) * ROUTE_SPACING_M))
+        .chain(route.iter().copied())
+        .chain((1..=after).map(|k| straight(last, k as f64 * ROUTE_SPACING_M)))
+        .collect();
+    for (i, p) in points.iter_mut().enumerate() {
+        p.s = i as f64 * ROUTE_SPACING_M;
+    }
+    let full_road = Route { points };
+    let flat_at = pad_flat(&full_road, Some(load), Some(dump));
+    let narrowest = route
+        .iter()
+        .map(|p| p.half_width)
+        .fold(f64::INFINITY, f64::min);
+    let road = crate::scenario::RoadSpec {
+        half_width_m: narrowest,
+        traffic_side: side,
+        ..scn.road.clone()
+    };
+    let ego_side = match side {
+        crate::scenario::TrafficSide::Right => -1.0,
+        crate::scenario::TrafficSide::Left => 1.0,
+    };
+    // The face shovel: the map's excavator nearest the face, on the pad.
+    let shovel = if load.loader == crate::scenario::LoadingTool::Shovel {
+        let face = full_road.points[0];
+        let on_pad = world
+            .fixtures
+            .iter()
+            .filter(|f| f.kind == crate::traffic::MachineKind::Excavator)
+            .map(|f| (f, full_road.project(f.base[0], f.base[1], None)))
+            .filter(|(_, pr)| pr.s <= load.length_m && pr.lateral.abs() <= load.half_width_m)
+            .min_by(|a, b| {
+                let d = |f: &Fixture| (f.base[0] - face.x).hypot(f.base[1] - face.y);
+                d(a.0).total_cmp(&d(b.0))
+            });
+        let Some((f, pr)) = on_pad else {
+            return Err(
+                "loading_area: the map has no excavator on its loading pad to load the trucks \
+                 (a machine feature with machine = \"excavator\" within loading_area.length_m \
+                 of the face and loading_area.half_width_m of the centreline), or set \
+                 loader = \"wheel-loader\""
+                    .into(),
+            );
+        };
+        if pr.lateral * ego_side > 0.0 {
+            return Err(
+                "loading_area: the map's excavator stands on the ego's side of the pad; the \
+                 trucks are loaded across from the lane they arrive in, beside the lane that \
+                 leaves"
+                    .into(),
+            );
+        }
+        Some(([f.base[0], f.base[1]], pr.lateral.abs()))
+    } else {
+        None
+    };
+    add_bays(world, &full_road, &flat_at, load, &road, ego_side, shovel)?;
+    match world.bay_error.take() {
+        Some(why) => Err(format!(
+            "loading_area and dumping_area: the load-haul-dump cycle's bays do not fit the \
+             map's pads ({why}); widen the pads in the DEM and the regions, or give the areas' \
+             length_m and half_width_m as drawn"
+        )),
+        None => Ok(()),
+    }
 }
 
 /// The face shovel stands this far from the face (m along the road), its

@@ -12,6 +12,41 @@ use mineloop_tests::Run;
 #[test]
 fn the_expert_hauls_through_the_cycle_and_the_ground_truth_shows_loading_and_dumping() {
     let run = Run::expert_completes("cycle-expert", "haul-cycle");
+    cycle_ran(&run);
+}
+
+/// The haul cycle exported as a map (`mineloop scene export`): its
+/// scenario on the map runs the same cycle, the face shovel standing on the
+/// map as a machine, and the expert scores 100 there too.
+#[test]
+fn the_haul_cycle_exported_as_a_map_runs_its_cycle_on_the_map() {
+    let dir = std::env::temp_dir().join(mineloop_tests::unique_session("cycle-map"));
+    let out = std::process::Command::new(mineloop_tests::bin("mineloop"))
+        .args(["scene", "export", "--scenario", "haul-cycle", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("mineloop runs");
+    mineloop_tests::stdout_of_success(&out);
+    let scenario = dir.join("scenario.toml").display().to_string();
+    let run = Run::expert_completes("cycle-map-expert", &scenario);
+    cycle_ran(&run);
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let shovel = messages
+        .iter()
+        .filter(|m| m.topic == "/gt/agents")
+        .any(|m| {
+            let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
+            a.agents
+                .iter()
+                .any(|a| a.kind() == v1::AgentKind::Excavator)
+        });
+    assert!(shovel, "no face shovel in the ground truth");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The run's ground truth shows a truck loading at the spot (empty,
+/// standing), one dumping (loaded) and the dumping bay's three legs.
+fn cycle_ran(run: &Run) {
     let messages = mineloop_recorder::read_messages(&run.log).expect("log");
     let mut places = BTreeSet::new();
     let (mut loading, mut dumping) = (false, false);
