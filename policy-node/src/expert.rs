@@ -405,7 +405,16 @@ impl Expert {
         // priority, going straight on, heavy, loaded. The ego is a haul
         // truck on its road, going straight on or turning off it.
         let priority = |on_crossing: bool| !j.uncontrolled && on_crossing == j.give_way;
-        let ego_rank = (priority(false), !j.turns, true, ego.payload_kg > 0.0);
+        // Where the site gives climbing machines the right of way, the
+        // lanes that climb to the box.
+        let uphill = |lane: &str| j.uphill_lanes.iter().any(|l| l == lane);
+        let ego_rank = (
+            priority(false),
+            !j.turns,
+            true,
+            ego.payload_kg > 0.0,
+            uphill(&j.lane),
+        );
         // The lanes of the crossing road (a T-junction's arm is `stem-`).
         let crossing_lane = |l: &str| l.starts_with("stem-") || l.starts_with("crossing-");
         let ring: Vec<(f64, f64)> = j.corners.iter().map(|c| (c.x, c.y)).collect();
@@ -479,6 +488,7 @@ impl Expert {
                 straight,
                 kind == AgentKind::HaulTruck,
                 a.loaded,
+                uphill(&a.lane),
             );
             let has_way = rank > ego_rank || (rank == ego_rank && eta < t_arrive);
             has_way && eta < t_clear + JUNCTION_MARGIN_S
@@ -986,6 +996,42 @@ mod tests {
         uncontrolled(&mut e);
         let c = e.act(&obs(180.0, 3.0, vec![empty]));
         assert!(c.throttle > 0.0, "arrives first: {c:?}");
+    }
+
+    #[test]
+    fn where_the_site_says_so_a_machine_climbing_to_the_box_goes_first() {
+        // Whether the ego, its pose origin at `ego_at` at 3 m/s, waits for
+        // an empty truck 100 m from the centre at 9 m/s, at an uncontrolled
+        // junction where the lanes `uphill` climb to the box.
+        let waits = |uphill: &[&str], ego_at: f64| {
+            let (mut e, mut truck) = junction_case(false, 100.0);
+            for j in &mut e.junctions {
+                j.uncontrolled = true;
+                j.lane = "forward".into();
+                j.uphill_lanes = uphill.iter().map(|l| l.to_string()).collect();
+            }
+            truck.lane = "crossing-b".into();
+            let o = obs(ego_at, 3.0, vec![truck]);
+            let ego = o.bundle.ego.as_ref().expect("ego");
+            let j = &e.junctions[0];
+            let dist = j.s_entry - (ego_at + EGO_CENTRE_AHEAD_M + EGO_LENGTH_M / 2.0);
+            e.wait_at(j, dist, ego, &o.agents.as_ref().expect("agents").agents)
+        };
+        // Equal ranks, the ego 10 m out and first: it goes, unless the
+        // truck climbs to the box and the ego does not.
+        assert!(!waits(&[], 180.0), "arrives first");
+        assert!(
+            waits(&["crossing-b"], 180.0),
+            "gives way to the climbing truck"
+        );
+        assert!(
+            !waits(&["crossing-b", "forward"], 180.0),
+            "both climb: first come"
+        );
+        // 60 m out, the truck first: the ego waits, unless it is the one
+        // climbing.
+        assert!(waits(&[], 130.0), "the truck arrives first");
+        assert!(!waits(&["forward"], 130.0), "climbing, it goes first");
     }
 
     #[test]

@@ -50,6 +50,24 @@ pub struct LaneCrossing {
     pub exit_s: f64,
     /// The lanes it conflicts with (bit `i` for lane `i`).
     pub conflicts: u64,
+    /// It climbs to the box (see [`approaches_uphill`]) at a junction
+    /// whose site gives uphill traffic the right of way.
+    pub uphill: bool,
+}
+
+/// A lane climbs to a junction's box when it rises at least this grade
+/// over the `UPHILL_APPROACH_M` before its entry.
+pub const UPHILL_GRADE: f64 = 0.02;
+/// The approach over which that grade is taken (m).
+pub const UPHILL_APPROACH_M: f64 = 50.0;
+
+/// Whether `path` rises at least `UPHILL_GRADE` over the
+/// `UPHILL_APPROACH_M` before lane distance `entry_s` (as much of it as
+/// the lane has; a lane starting at the box is not climbing to it).
+pub fn approaches_uphill(path: &Route, entry_s: f64) -> bool {
+    let from = (entry_s - UPHILL_APPROACH_M).max(0.0);
+    let run = entry_s - from;
+    run >= 5.0 && (path.at(entry_s).z - path.at(from).z) / run >= UPHILL_GRADE
 }
 
 /// A crossroads.
@@ -77,6 +95,9 @@ pub struct Junction {
     pub ring: Vec<[f64; 2]>,
     /// Every lane through the box.
     pub crossings: Vec<LaneCrossing>,
+    /// The site gives machines climbing to the box the right of way over
+    /// those coming down to it (after the other ranks).
+    pub uphill_first: bool,
 }
 
 impl Junction {
@@ -456,6 +477,9 @@ pub struct Rank {
     pub heavy: bool,
     /// Carrying a payload.
     pub loaded: bool,
+    /// Climbing to the box, where the site gives uphill traffic the right
+    /// of way over downhill (`[junction] uphill_first`).
+    pub uphill: bool,
 }
 
 /// A machine approaching (or in) a junction box, along its lane.
@@ -571,6 +595,7 @@ mod tests {
         straight: true,
         heavy: true,
         loaded: false,
+        uphill: false,
     };
 
     /// A machine on road `road`'s lane (lane 0 or 1), which conflicts with
@@ -623,6 +648,28 @@ mod tests {
     }
 
     #[test]
+    fn a_lane_climbs_to_the_box_where_it_rises_two_percent_over_its_approach() {
+        let lane = |grade: f64| Route {
+            points: (0..=200)
+                .map(|i| crate::world::RoutePoint {
+                    x: f64::from(i),
+                    y: 0.0,
+                    z: grade * f64::from(i),
+                    s: f64::from(i),
+                    heading: 0.0,
+                    speed_limit: 10.0,
+                    half_width: 14.0,
+                })
+                .collect(),
+        };
+        assert!(approaches_uphill(&lane(0.03), 150.0));
+        assert!(!approaches_uphill(&lane(0.01), 150.0), "under 2 %");
+        assert!(!approaches_uphill(&lane(-0.05), 150.0), "downhill");
+        assert!(!approaches_uphill(&lane(0.0), 150.0), "level");
+        assert!(!approaches_uphill(&lane(0.05), 2.0), "starts at the box");
+    }
+
+    #[test]
     fn time_to_cover_accelerates_then_cruises() {
         // 0.5 a t^2 = 25 at 0.5 m/s^2: 10 s, reaching 5 m/s.
         assert!((time_to_cover(25.0, 0.0, 10.0, 0.5) - 10.0).abs() < 1e-9);
@@ -641,6 +688,7 @@ mod tests {
             straight: true,
             heavy: false,
             loaded: false,
+            uphill: false,
         };
         let loaded = Rank {
             loaded: true,
@@ -661,6 +709,20 @@ mod tests {
         );
         assert!(TRUCK > light, "a haul truck over a light vehicle");
         assert!(loaded > TRUCK, "loaded over empty");
+        // Where the site says so, uphill over downhill, after the load.
+        let uphill = Rank {
+            uphill: true,
+            ..TRUCK
+        };
+        assert!(uphill > TRUCK, "uphill over downhill");
+        assert!(loaded > uphill, "the load before the grade");
+        let late_uphill = approach(4, 1, uphill, 80.0, 8.0);
+        let early_downhill = approach(5, 0, TRUCK, 50.0, 8.0);
+        assert!(
+            early_downhill.gives_way_to(&late_uphill),
+            "the machine coming down gives way to one climbing, though it arrives first"
+        );
+        assert_eq!(must_wait(&early_downhill, &[late_uphill]), Some(4));
         let a = approach(1, 0, TRUCK, 50.0, 8.0);
         let b = approach(2, 1, TRUCK, 80.0, 8.0);
         assert!(
@@ -811,6 +873,7 @@ mod tests {
             crossing: paths[2].clone(),
             ring,
             crossings: Vec::new(),
+            uphill_first: false,
         };
         j.crossings = (0..4)
             .map(|lane| {
@@ -822,6 +885,7 @@ mod tests {
                     entry_s,
                     exit_s,
                     conflicts: 0,
+                    uphill: false,
                 }
             })
             .collect();

@@ -189,6 +189,9 @@ pub struct Crossing {
     /// The share of machines that turn (`JunctionSpec::turn_share`);
     /// `None` for the default (0.3 at a T-junction, none at a crossroads).
     pub turn_share: Option<f64>,
+    /// The site gives machines climbing to the box the right of way over
+    /// those coming down (`JunctionSpec::uphill_first`).
+    pub uphill_first: bool,
 }
 
 /// A map read from its files.
@@ -401,16 +404,20 @@ pub fn write(
             Some(_) => "crossing",
             None => "none",
         };
+        let mut props = json!({
+            "id": "crossing",
+            "kind": "crossing_centreline",
+            "half_width_m": mm(ends[0].half_width),
+            "speed_limit_kmh": limit,
+            "priority": priority,
+            "turn_share": j.turn_share,
+        });
+        if j.uphill_first {
+            props["uphill_first"] = json!(true);
+        }
         features.push(json!({
             "type": "Feature",
-            "properties": {
-                "id": "crossing",
-                "kind": "crossing_centreline",
-                "half_width_m": mm(ends[0].half_width),
-                "speed_limit_kmh": limit,
-                "priority": priority,
-                "turn_share": j.turn_share,
-            },
+            "properties": props,
             "geometry": {
                 "type": "LineString",
                 "coordinates": ends.iter().map(|p| [mm(p.x + ox), mm(p.y + oy), mm(p.z)]).collect::<Vec<_>>(),
@@ -1237,11 +1244,18 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
                     }
                 },
             };
+            let uphill_first = match props.get("uphill_first") {
+                None | Some(Value::Null) => false,
+                Some(v) => v
+                    .as_bool()
+                    .ok_or_else(|| bad("properties.uphill_first", "must be true or false"))?,
+            };
             crossing = Some(Crossing {
                 feature: i,
                 line: c,
                 priority,
                 turn_share,
+                uphill_first,
             });
             continue;
         }
@@ -1684,6 +1698,7 @@ fn crossing_plan(
         condition,
         naming: &MAP_NAMING,
         ego_turns: false,
+        uphill_first: c.uphill_first,
     })
 }
 
@@ -2349,6 +2364,80 @@ mod tests {
             );
             assert!((ca.entry_s - cb.entry_s).abs() < 1.1 && (ca.exit_s - cb.exit_s).abs() < 1.1);
         }
+    }
+
+    #[test]
+    fn a_junction_on_a_grade_gives_the_climbing_lanes_the_way_where_the_site_says_so() {
+        let mut scn = Scenario::load("haul-road-junction").expect("builtin");
+        scn.junction.as_mut().expect("junction").uphill_first = true;
+        let (generated, imported, dir) = exported(&scn, scn.seed, "junction-uphill");
+        // The site's rule goes into the map and comes back; a generated
+        // junction is level, so no lane climbs to it.
+        for w in [&generated, &imported] {
+            assert!(w.junctions[0].uphill_first);
+            assert!(w.junctions[0].crossings.iter().all(|c| !c.uphill));
+        }
+        // The road centreline tilted to climb 4 % along the route: its
+        // forward lane climbs to the box, the reverse lane comes down, the
+        // crossing road's lanes stay level.
+        let geo_path = dir.join("regions.geojson");
+        let text = std::fs::read_to_string(&geo_path).expect("geojson");
+        let mut v: Value = serde_json::from_str(&text).expect("json");
+        let tilt = |v: &mut Value, rule: Value| {
+            for f in v["features"].as_array_mut().expect("features") {
+                if f["properties"]["kind"] == "crossing_centreline" {
+                    f["properties"]["uphill_first"] = rule.clone();
+                }
+            }
+        };
+        for f in v["features"].as_array_mut().expect("features") {
+            if f["properties"]["kind"] != "road_centreline" {
+                continue;
+            }
+            let coords = f["geometry"]["coordinates"].as_array_mut().expect("coords");
+            let mut run = 0.0;
+            let mut prev: Option<(f64, f64)> = None;
+            for c in coords {
+                let (x, y) = (c[0].as_f64().expect("x"), c[1].as_f64().expect("y"));
+                if let Some((px, py)) = prev {
+                    run += (x - px).hypot(y - py);
+                }
+                prev = Some((x, y));
+                c[2] = json!(c[2].as_f64().expect("z") + 0.04 * run);
+            }
+        }
+        let climbing = |v: &Value| {
+            std::fs::write(&geo_path, v.to_string()).expect("edit");
+            let map = read(&dir.join("map.toml")).expect("read");
+            let w = world_of(&map, RoadCondition::Dry).expect("world");
+            let j = &w.junctions[0];
+            let mut ids: Vec<&str> = j
+                .crossings
+                .iter()
+                .filter(|c| c.uphill)
+                .map(|c| w.lanes[c.lane].id)
+                .collect();
+            ids.sort_unstable();
+            ids.dedup();
+            ids
+        };
+        assert_eq!(climbing(&v), ["forward"]);
+        tilt(&mut v, json!(false));
+        assert!(
+            climbing(&v).is_empty(),
+            "without the site's rule nobody ranks by grade"
+        );
+        tilt(&mut v, json!("yes"));
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        match read(&dir.join("map.toml")) {
+            Err(e) => assert!(
+                e.to_string()
+                    .contains("properties.uphill_first must be true or false"),
+                "{e}"
+            ),
+            Ok(_) => panic!("uphill_first = \"yes\" is refused"),
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

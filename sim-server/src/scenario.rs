@@ -602,7 +602,8 @@ pub enum JunctionArms {
 /// the road without priority to the one with it, then a turning machine
 /// to one going straight on; at a junction without priority (`priority =
 /// "none"`), light vehicles to haul trucks, then empty trucks to loaded
-/// ones, then the later arrival.
+/// ones, then (where the site says so, `uphill_first`) a machine coming
+/// down to the box to one climbing to it, then the later arrival.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct JunctionSpec {
@@ -635,6 +636,13 @@ pub struct JunctionSpec {
     /// given: its traffic goes straight on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub turn_share: Option<f64>,
+    /// The site's rule that a machine climbing to the box (its lane rising
+    /// 2 % or more over the 50 m before it) has the right of way over one
+    /// coming down to it, after the road's priority, turning, weight and
+    /// load. A generated junction is level, so this tells only where a
+    /// map's junction lies on a grade, or in a file made for one.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub uphill_first: bool,
 }
 
 impl JunctionSpec {
@@ -648,6 +656,7 @@ impl JunctionSpec {
             speed_limit_kmh: default_junction_limit(),
             arms: JunctionArms::default(),
             turn_share: None,
+            uphill_first: false,
         }
     }
 

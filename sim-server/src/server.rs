@@ -332,6 +332,12 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
                         .filter(|&l| c.conflicts & (1 << l) != 0)
                         .map(|l| lanes[l].id.to_string())
                         .collect(),
+                    uphill_lanes: j
+                        .crossings
+                        .iter()
+                        .filter(|c| c.uphill)
+                        .map(|c| lanes[c.lane].id.to_string())
+                        .collect(),
                     give_way: j.priority_road == Some(1),
                     centre: Some(point(j.centre[0], j.centre[1], j.centre[2])),
                     crossing_heading: j.crossing_heading,

@@ -1538,6 +1538,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
                 &SCENARIO_TEE
             },
             ego_turns: scn.route.turn != crate::scenario::RouteTurn::Straight,
+            uphill_first: j.uphill_first,
         };
         junctions.push(add_junction(&mut lanes, &road_line, road.traffic_side, plan).map_err(err)?);
     }
@@ -2395,6 +2396,9 @@ pub(crate) struct JunctionPlan {
     /// Whether the ego's route turns there: its turns are built even
     /// where no machine turns.
     pub ego_turns: bool,
+    /// The site's rule that a machine climbing to the box has the right of
+    /// way over one coming down to it.
+    pub uphill_first: bool,
 }
 
 /// What an error about a junction's room names: the field (or map
@@ -2494,6 +2498,7 @@ pub(crate) fn add_junction(
         crossing: x,
         ring,
         crossings: Vec::new(),
+        uphill_first: plan.uphill_first,
     };
     junction.crossings = lanes
         .iter()
@@ -2507,6 +2512,7 @@ pub(crate) fn add_junction(
                 entry_s,
                 exit_s,
                 conflicts: 0,
+                uphill: plan.uphill_first && crate::junction::approaches_uphill(&l.path, entry_s),
             })
         })
         .collect();
