@@ -96,7 +96,7 @@ pub struct Junction {
     /// Every lane through the box.
     pub crossings: Vec<LaneCrossing>,
     /// The site gives machines climbing to the box the right of way over
-    /// those coming down to it (after the other ranks).
+    /// those not (after the other ranks).
     pub uphill_first: bool,
 }
 

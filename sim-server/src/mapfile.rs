@@ -190,7 +190,7 @@ pub struct Crossing {
     /// `None` for the default (0.3 at a T-junction, none at a crossroads).
     pub turn_share: Option<f64>,
     /// The site gives machines climbing to the box the right of way over
-    /// those coming down (`JunctionSpec::uphill_first`).
+    /// those not climbing (`JunctionSpec::uphill_first`).
     pub uphill_first: bool,
 }
 
@@ -488,7 +488,7 @@ pub fn export(
     // regions, the face shovel as a machine, and the route as its
     // centreline. With both pads the scenario keeps them, to run the
     // load-haul-dump cycle's bays on the map's pads.
-    if scn.loading_area.is_none() || scn.dumping_area.is_none() {
+    if world.bays.is_empty() {
         on_map.loading_area = None;
         on_map.dumping_area = None;
     }
@@ -711,7 +711,8 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
             return Err(fail(
                 &geo_path,
                 format!(
-                    "machine {k} ({}) at ({:.1}, {:.1}) lies outside the DEM",
+                    "machine {} ({}, the file's machine features counted from 1) at ({:.1}, {:.1}) lies outside the DEM",
+                    k + 1,
                     machine_name(m.kind),
                     p[0],
                     p[1]
@@ -1112,7 +1113,10 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
                         "must be an [x, y] or [x, y, z] position",
                     )
                 })?;
-            let name = props.get("machine").and_then(Value::as_str).unwrap_or("");
+            let name = props
+                .get("machine")
+                .and_then(Value::as_str)
+                .ok_or_else(|| bad("properties.machine", "is missing or not a string"))?;
             let machine = MACHINE_NAMES
                 .iter()
                 .find(|(_, n)| *n == name)
@@ -1820,6 +1824,27 @@ mod tests {
             let kinds = |w: &World| w.fixtures.iter().map(|f| f.kind).collect::<Vec<_>>();
             assert_eq!(kinds(&generated), kinds(&driven), "{name}");
             if name == "haul-cycle" {
+                // A truck parked on the map stays parked there.
+                let geo_path = dir.join("regions.geojson");
+                let text = std::fs::read_to_string(&geo_path).expect("geojson");
+                let mut v: Value = serde_json::from_str(&text).expect("json");
+                let p = driven.road.points[driven.road.points.len() / 2];
+                let [x, y] = p.beside(-(p.half_width + 30.0));
+                v["features"].as_array_mut().expect("features").push(json!({
+                    "type": "Feature",
+                    "properties": {"kind": "machine", "machine": "haul-truck", "heading_deg": 0.0},
+                    "geometry": {"type": "Point", "coordinates": [x, y]},
+                }));
+                std::fs::write(&geo_path, v.to_string()).expect("edit");
+                let parked = crate::world::generate(&on_map, 5).expect("map world");
+                assert_eq!(parked.bays.len(), 2);
+                assert!(
+                    parked
+                        .fixtures
+                        .iter()
+                        .any(|f| f.kind == crate::traffic::MachineKind::HaulTruck),
+                    "the parked truck is kept"
+                );
                 // The map without its shovel cannot load.
                 drop_features(&dir.join("regions.geojson"), "machine");
                 let e = crate::world::generate(&on_map, 5).expect_err("no shovel");
@@ -1831,10 +1856,29 @@ mod tests {
                 let mut alone = on_map.clone();
                 alone.dumping_area = None;
                 let e = Scenario::parse(&alone.to_toml(), "t.toml").expect_err("alone");
-                assert!(e.to_string().contains("loading_area"), "{e}");
+                assert!(
+                    e.to_string()
+                        .contains("`loading_area` on a map comes with the other area"),
+                    "{e}"
+                );
             }
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+
+    /// The cycle's trucks take no turns yet: a map whose crossing road's
+    /// traffic turns (a T) cannot run the cycle's bays.
+    #[test]
+    fn the_haul_cycle_on_a_map_with_a_turning_junction_is_refused() {
+        let scn = Scenario::load("haul-road-t-junction").expect("builtin");
+        let dir = tmp("cycle-tee");
+        let path = export(&scn, scn.seed, &dir, DemFormat::Png).expect("export");
+        let mut on_map = Scenario::from_file(&path).expect("scenario");
+        on_map.loading_area = Some(crate::scenario::AreaSpec::default());
+        on_map.dumping_area = Some(crate::scenario::AreaSpec::default());
+        let e = crate::world::generate(&on_map, scn.seed).expect_err("turning traffic");
+        assert!(e.to_string().contains("take no junction's turns"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// The open pit: its benched walls, the spiral ramp's regions and
@@ -2826,7 +2870,7 @@ mod tests {
             json!({"machine": "boulder", "heading_deg": 0.0}),
             json!({"type": "Point", "coordinates": [mx + 1e5, my]}),
         );
-        expect_err("machine 0 (boulder) at");
+        expect_err("machine 1 (boulder, the file's machine features counted from 1) at");
         machine(json!({"machine": "boulder", "heading_deg": 30.0}), point);
         let m = read(&manifest).expect("a boulder on the map").machines;
         assert_eq!(m.len(), 1);

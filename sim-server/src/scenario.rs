@@ -602,8 +602,9 @@ pub enum JunctionArms {
 /// the road without priority to the one with it, then a turning machine
 /// to one going straight on; at a junction without priority (`priority =
 /// "none"`), light vehicles to haul trucks, then empty trucks to loaded
-/// ones, then (where the site says so, `uphill_first`) a machine coming
-/// down to the box to one climbing to it, then the later arrival.
+/// ones, then the later arrival. Where the site says so (`uphill_first`),
+/// at any junction a machine not climbing to the box gives way to one
+/// climbing to it, after the load and before the arrival.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct JunctionSpec {
@@ -638,8 +639,8 @@ pub struct JunctionSpec {
     pub turn_share: Option<f64>,
     /// The site's rule that a machine climbing to the box (its lane rising
     /// 2 % or more over the 50 m before it) has the right of way over one
-    /// coming down to it, after the road's priority, turning, weight and
-    /// load. A generated junction is level, so this tells only where a
+    /// that is not (coming down, or on the level), after the road's
+    /// priority, turning, weight and load. A generated junction is level, so this tells only where a
     /// map's junction lies on a grade, or in a file made for one.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub uphill_first: bool,
@@ -1077,8 +1078,8 @@ impl Scenario {
             ("dumping_area", &self.dumping_area),
         ] {
             let Some(a) = area else { continue };
-            // On a map the road is the map's: its length and width are
-            // checked against the pads where the world is built.
+            // On a map the road is the map's: the bays are checked to fit
+            // its pads where the world is built.
             let on_map = self.map.is_some();
             if on_map && (self.loading_area.is_none() || self.dumping_area.is_none()) {
                 return Err(bad(
@@ -1094,7 +1095,11 @@ impl Scenario {
             {
                 return Err(bad(
                     &f("length_m"),
-                    "must be between 20 and 150 m and at most a third of road.length_m",
+                    if on_map {
+                        "must be between 20 and 150 m"
+                    } else {
+                        "must be between 20 and 150 m and at most a third of road.length_m"
+                    },
                 ));
             }
             if !(a.half_width_m.is_finite()
@@ -1103,7 +1108,11 @@ impl Scenario {
             {
                 return Err(bad(
                     &f("half_width_m"),
-                    "must be between road.half_width_m and 60 m",
+                    if on_map {
+                        "must be at most 60 m"
+                    } else {
+                        "must be between road.half_width_m and 60 m"
+                    },
                 ));
             }
             if !(a.speed_limit_kmh.is_finite() && a.speed_limit_kmh > 0.0) {

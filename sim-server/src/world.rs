@@ -1692,9 +1692,13 @@ fn add_bays(
     };
     match (load, dump) {
         (Ok((l, work)), Ok(d)) => {
-            world
-                .fixtures
-                .retain(|f| f.kind != crate::traffic::MachineKind::HaulTruck);
+            // A generated scene's truck queued at the shovel is the bay's
+            // now (a map's trucks stand where it put them).
+            if shovel_at.is_none() {
+                world
+                    .fixtures
+                    .retain(|f| f.kind != crate::traffic::MachineKind::HaulTruck);
+            }
             world.bays = vec![l, d];
             world.loader = work;
         }
@@ -1759,16 +1763,26 @@ fn add_map_bays(
     };
     let before = (LOAD_STANDOFF_M / ROUTE_SPACING_M).round() as usize;
     let after = (DUMP_STANDOFF_M / ROUTE_SPACING_M).round() as usize;
-    let mut points: Vec<RoutePoint> = (1..=before)
+    // One polyline, resampled: the route's own last spacing may be short.
+    let joined: Vec<RoutePoint> = (1..=before)
         .rev()
         .map(|k| straight(first, -(k as f64) * ROUTE_SPACING_M))
         .chain(route.iter().copied())
         .chain((1..=after).map(|k| straight(last, k as f64 * ROUTE_SPACING_M)))
         .collect();
-    for (i, p) in points.iter_mut().enumerate() {
-        p.s = i as f64 * ROUTE_SPACING_M;
+    let full_road = Route {
+        points: resample(&joined),
+    };
+    // The cycle's trucks take no junction's turns yet (as on a generated
+    // road with both pads).
+    if world.junctions.iter().any(|j| j.turn_share > 0.0) {
+        return Err(
+            "loading_area and dumping_area: the load-haul-dump cycle's trucks take no \
+             junction's turns yet, and the map's crossing road is a T-junction or has a \
+             turn_share"
+                .into(),
+        );
     }
-    let full_road = Route { points };
     let flat_at = pad_flat(&full_road, Some(load), Some(dump));
     let narrowest = route
         .iter()
