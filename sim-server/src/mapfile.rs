@@ -745,6 +745,26 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
             ));
         }
     }
+    // Nor under a machine that takes its height from the DEM.
+    for (k, m) in o.machines.iter().enumerate() {
+        let p = m.base;
+        let (ix, iy) = (
+            ((p[0] - terrain.x0) / terrain.res).round() as usize,
+            ((p[1] - terrain.y0) / terrain.res).round() as usize,
+        );
+        if !p[2].is_finite() && missing[iy.min(terrain.n - 1) * terrain.n + ix.min(terrain.n - 1)] {
+            return Err(fail(
+                &dem_path,
+                format!(
+                    "has no data under machine {} ({}) at ({:.1}, {:.1}), which gives no height: give it one (a third coordinate)",
+                    k + 1,
+                    machine_name(m.kind),
+                    p[0],
+                    p[1]
+                ),
+            ));
+        }
+    }
     // About a local origin where the map's coordinates are large.
     let half = (terrain.n - 1) as f64 * terrain.res / 2.0;
     let origin = local_origin([terrain.x0 + half, terrain.y0 + half]);
@@ -2272,6 +2292,39 @@ mod tests {
             e.contains("dem.tif: has no data under road_centreline vertex 0"),
             "{e}"
         );
+        // Nor under a machine that takes its height from the DEM (the
+        // corner's hole, the road's filled again).
+        heights[(n - 1 - iy) * n + ix] = a.heights[iy * n + ix];
+        crate::geotiff::write(&dir.join("dem.tif"), (n, n), &heights, at, None).expect("tif");
+        let geo_path = dir.join("regions.geojson");
+        let geo = std::fs::read_to_string(&geo_path).expect("geojson");
+        let mut v: Value = serde_json::from_str(&geo).expect("json");
+        let corner = [a.x0, a.y0 + (n - 1) as f64 * a.res];
+        let machine = |z: Option<f64>| {
+            let mut c = vec![corner[0] + 0.1, corner[1] - 0.1];
+            c.extend(z);
+            json!({
+                "type": "Feature",
+                "properties": {"kind": "machine", "machine": "boulder", "heading_deg": 0.0},
+                "geometry": {"type": "Point", "coordinates": c},
+            })
+        };
+        v["features"]
+            .as_array_mut()
+            .expect("features")
+            .push(machine(None));
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        let e = read(&manifest)
+            .expect_err("a hole under a machine")
+            .to_string();
+        assert!(
+            e.contains("dem.tif: has no data under machine 1 (boulder)"),
+            "{e}"
+        );
+        let last = v["features"].as_array_mut().expect("features").len() - 1;
+        v["features"][last] = machine(Some(lowest.into()));
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        read(&manifest).expect("a machine with its own height stands over a hole");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
