@@ -688,9 +688,9 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
         machines,
     };
     let (x0, y0, size) = (o.placement.west_m, o.placement.south_m, o.terrain_size_m());
+    let on_dem = |p: [f64; 3]| (x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1]);
     for (line, i, p) in o.vertices() {
-        let inside = (x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1]);
-        if !inside {
+        if !on_dem(*p) {
             let degrees = if looks_like_degrees(p[0], p[1]) {
                 " (it looks like longitude and latitude: the regions must be in the DEM's metres)"
             } else {
@@ -707,7 +707,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
     }
     for (k, m) in o.machines.iter().enumerate() {
         let p = m.base;
-        if !((x0..=x0 + size).contains(&p[0]) && (y0..=y0 + size).contains(&p[1])) {
+        if !on_dem(p) {
             return Err(fail(
                 &geo_path,
                 format!(
@@ -730,12 +730,15 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
     let dem_path = beside(path, &o.manifest.dem.file);
     // A survey's no-data pixels may lie around the site, never under the
     // road the route follows.
-    for (line, i, p) in o.vertices() {
+    let no_data = |p: [f64; 3]| {
         let (ix, iy) = (
             ((p[0] - terrain.x0) / terrain.res).round() as usize,
             ((p[1] - terrain.y0) / terrain.res).round() as usize,
         );
-        if missing[iy.min(terrain.n - 1) * terrain.n + ix.min(terrain.n - 1)] {
+        missing[iy.min(terrain.n - 1) * terrain.n + ix.min(terrain.n - 1)]
+    };
+    for (line, i, p) in o.vertices() {
+        if no_data(*p) {
             return Err(fail(
                 &dem_path,
                 format!(
@@ -748,11 +751,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
     // Nor under a machine that takes its height from the DEM.
     for (k, m) in o.machines.iter().enumerate() {
         let p = m.base;
-        let (ix, iy) = (
-            ((p[0] - terrain.x0) / terrain.res).round() as usize,
-            ((p[1] - terrain.y0) / terrain.res).round() as usize,
-        );
-        if !p[2].is_finite() && missing[iy.min(terrain.n - 1) * terrain.n + ix.min(terrain.n - 1)] {
+        if !p[2].is_finite() && no_data(p) {
             return Err(fail(
                 &dem_path,
                 format!(
@@ -1125,14 +1124,12 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
             if gtype != "Point" {
                 return Err(bad("geometry.type", "must be Point for a machine"));
             }
-            let p = positions(&Value::Array(vec![coords.clone()]))
-                .and_then(|v| v.first().copied())
-                .ok_or_else(|| {
-                    bad(
-                        "geometry.coordinates",
-                        "must be an [x, y] or [x, y, z] position",
-                    )
-                })?;
+            let p = position(coords).ok_or_else(|| {
+                bad(
+                    "geometry.coordinates",
+                    "must be an [x, y] or [x, y, z] position",
+                )
+            })?;
             let name = props
                 .get("machine")
                 .and_then(Value::as_str)
@@ -1386,16 +1383,16 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
 
 /// `[[x, y(, z)], ...]` as `[x, y, z]` (z NaN where absent).
 fn positions(v: &Value) -> Option<Vec<[f64; 3]>> {
-    v.as_array()?
-        .iter()
-        .map(|p| {
-            let a = p.as_array()?;
-            let x = a.first()?.as_f64()?;
-            let y = a.get(1)?.as_f64()?;
-            let z = a.get(2).and_then(Value::as_f64).unwrap_or(f64::NAN);
-            (x.is_finite() && y.is_finite()).then_some([x, y, z])
-        })
-        .collect()
+    v.as_array()?.iter().map(position).collect()
+}
+
+/// `[x, y(, z)]` as `[x, y, z]` (z NaN where absent).
+fn position(p: &Value) -> Option<[f64; 3]> {
+    let a = p.as_array()?;
+    let x = a.first()?.as_f64()?;
+    let y = a.get(1)?.as_f64()?;
+    let z = a.get(2).and_then(Value::as_f64).unwrap_or(f64::NAN);
+    (x.is_finite() && y.is_finite()).then_some([x, y, z])
 }
 
 /// The world of a map: the DEM's heights, surfaces from the regions (road

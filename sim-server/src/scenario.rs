@@ -262,6 +262,18 @@ pub enum TrafficSide {
     Left,
 }
 
+impl TrafficSide {
+    /// The sign of the forward lane's (the ego's) lateral offset from the
+    /// road's centreline, lateral being positive to the left of travel:
+    /// -1 keeping right, +1 keeping left.
+    pub fn forward_lateral(self) -> f64 {
+        match self {
+            TrafficSide::Right => -1.0,
+            TrafficSide::Left => 1.0,
+        }
+    }
+}
+
 /// Traffic on the haul road's two lanes, placed at random (seeded) along
 /// them at episode start. Agents that reach the end of their lane re-enter
 /// at its start once the entry is clear, so the flow keeps up for the

@@ -608,11 +608,7 @@ pub fn lanes_of(road: &Route, side: TrafficSide) -> [Lane; 2] {
             ..*p
         }
     };
-    // Lateral is positive to the left of the road's direction.
-    let forward_lateral = match side {
-        TrafficSide::Right => -1.0,
-        TrafficSide::Left => 1.0,
-    };
+    let forward_lateral = side.forward_lateral();
     let fwd: Vec<RoutePoint> = road
         .points
         .iter()
@@ -718,12 +714,6 @@ fn add_stockpiles(
 ) -> Result<Vec<Region>, String> {
     let (n, res, x0, y0) = grid;
     let mut out = Vec::new();
-    // How far a foot of radius `r` centred at a point stands clear of a
-    // road's berm (negative: on it).
-    let clearance = |line: &Route, x: f64, y: f64, r: f64| {
-        let q = line.points[line.project(x, y, None).index];
-        (q.x - x).hypot(q.y - y) - road_reach(q.half_width) - r
-    };
     for (k, p) in scn.stockpile.iter().enumerate() {
         let r = p.radius_m;
         let (cx, cy) = match (p.s_m, p.lateral_m, p.corner) {
@@ -739,7 +729,7 @@ fn add_stockpiles(
                          |lateral_m| must be at least {clear:.1} m"
                     ));
                 }
-                if crossing.is_some_and(|x| clearance(x, cx, cy, r) < 0.0) {
+                if crossing.is_some_and(|x| foot_clearance(x, cx, cy, r) < 0.0) {
                     return Err(format!(
                         "stockpile[{k}] at s_m = {s_m}, lateral_m = {lateral_m} stands on the junction's crossing road"
                     ));
@@ -750,7 +740,7 @@ fn add_stockpiles(
                 let (Some(x), Some(j)) = (crossing, scn.junction.as_ref()) else {
                     return Err(format!("stockpile[{k}].corner needs a junction"));
                 };
-                corner_spot(road, x, j.s_m, corner, r, &clearance)
+                corner_spot(road, x, j.s_m, corner, r)
                     .map_err(|e| format!("stockpile[{k}].corner: {e}"))?
             }
             _ => {
@@ -809,6 +799,13 @@ fn add_stockpiles(
     Ok(out)
 }
 
+/// How far a foot of radius `r` centred at `(x, y)` stands clear of the
+/// berm of the road along `line` (m; negative: on it).
+fn foot_clearance(line: &Route, x: f64, y: f64, r: f64) -> f64 {
+    let q = line.points[line.project(x, y, None).index];
+    (q.x - x).hypot(q.y - y) - road_reach(q.half_width) - r
+}
+
 /// Clearance kept between a corner stockpile's foot and either road's
 /// berm (m).
 const CORNER_CLEARANCE_M: f64 = 1.0;
@@ -821,14 +818,13 @@ const CORNER_REACH_M: f64 = 200.0;
 /// the bisector between the road back from the box and the crossing
 /// road's arm that way first, then directions leaning toward either
 /// road) whose foot stands `CORNER_CLEARANCE_M` clear of both roads'
-/// berms and behind the box. `clearance` measures a foot's clearance from a road.
+/// berms and behind the box.
 fn corner_spot(
     road: &Route,
     crossing: &Route,
     junction_s: f64,
     corner: crate::scenario::StockpileCorner,
     r: f64,
-    clearance: &impl Fn(&Route, f64, f64, f64) -> f64,
 ) -> Result<(f64, f64), String> {
     let c = road.at(junction_s);
     let unit = |dx: f64, dy: f64| {
@@ -866,8 +862,8 @@ fn corner_spot(
             let (x, y) = (c.x + t * b.0, c.y + t * b.1);
             let behind = road.project(x, y, None).s < junction_s;
             if behind
-                && clearance(road, x, y, r) >= CORNER_CLEARANCE_M
-                && clearance(crossing, x, y, r) >= CORNER_CLEARANCE_M
+                && foot_clearance(road, x, y, r) >= CORNER_CLEARANCE_M
+                && foot_clearance(crossing, x, y, r) >= CORNER_CLEARANCE_M
             {
                 return Ok((x, y));
             }
@@ -1417,10 +1413,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         });
     }
     let mut fixtures = Vec::new();
-    let ego_side = match road.traffic_side {
-        TrafficSide::Right => -1.0,
-        TrafficSide::Left => 1.0,
-    };
+    let ego_side = road.traffic_side.forward_lateral();
     let place = |s: f64, lateral: f64| {
         let p = road_line.at(s);
         let [x, y] = p.beside(lateral);
@@ -1793,10 +1786,7 @@ fn add_map_bays(
         traffic_side: side,
         ..scn.road.clone()
     };
-    let ego_side = match side {
-        crate::scenario::TrafficSide::Right => -1.0,
-        crate::scenario::TrafficSide::Left => 1.0,
-    };
+    let ego_side = side.forward_lateral();
     // The face shovel: the map's excavator nearest the face, on the pad.
     let shovel = if load.loader == crate::scenario::LoadingTool::Shovel {
         let face = full_road.points[0];
@@ -1922,10 +1912,7 @@ fn add_work_zones(world: &mut World, scn: &Scenario) {
     if scn.work_zone.is_empty() {
         return;
     }
-    let side = match scn.road.traffic_side {
-        TrafficSide::Right => -1.0,
-        TrafficSide::Left => 1.0,
-    };
+    let side = scn.road.traffic_side.forward_lateral();
     let at = |s: f64, lateral: f64| {
         let p = world.road.at(s);
         let [x, y] = p.beside(lateral);
@@ -2411,7 +2398,7 @@ pub(crate) struct JunctionPlan {
     /// where no machine turns.
     pub ego_turns: bool,
     /// The site's rule that a machine climbing to the box has the right of
-    /// way over one coming down to it.
+    /// way over one that is not.
     pub uphill_first: bool,
 }
 
@@ -2733,10 +2720,7 @@ mod tests {
                     fwd.path.points,
                     "the ego route is the forward lane"
                 );
-                let want = match side {
-                    TrafficSide::Right => -1.0,
-                    TrafficSide::Left => 1.0,
-                };
+                let want = side.forward_lateral();
                 for lane in [fwd, rev] {
                     let sign = if lane.direction == LaneDirection::Forward {
                         want
