@@ -403,8 +403,14 @@ pub fn weather_returns(
 /// road's ends, so the trucks run the load-haul-dump cycle through their
 /// bays. Returns (simulated s per wall s, agents placed, mean agents on
 /// the road while measuring).
-pub fn world_speed(agents: usize, seconds: f64, bays: bool) -> anyhow::Result<(f64, usize, f64)> {
+pub fn world_speed(
+    agents: usize,
+    seconds: f64,
+    bays: bool,
+    far_full_rate: bool,
+) -> anyhow::Result<(f64, usize, f64)> {
     let mut scn = Scenario::load("haul-road-long")?;
+    scn.traffic.far_full_rate = far_full_rate;
     if bays {
         scn.loading_area = Some(Default::default());
         scn.dumping_area = Some(Default::default());

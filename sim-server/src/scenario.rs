@@ -301,6 +301,12 @@ pub struct TrafficSpec {
     /// (where the road is wide enough; see `traffic/pass.rs`).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub overtaking: bool,
+    /// Move machines far from the ego on every physics step too, as the
+    /// near ones. By default one beyond `traffic::FINE_RADIUS_M` moves
+    /// once a tick, over the whole tick (the world runs faster; the
+    /// engine's step is then the tick, as SUMO's is its step length).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub far_full_rate: bool,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -324,6 +330,7 @@ impl Default for TrafficSpec {
             ego_clearance_m: default_clearance(),
             crossing_per_km: 0.0,
             overtaking: false,
+            far_full_rate: false,
         }
     }
 }

@@ -18,7 +18,9 @@
 //! [`PHYSICS_RADIUS_M`] of the ego have a body in the rapier world (moved
 //! every physics step, seen by the LiDAR, able to collide with the ego);
 //! the engine moves every agent, far ones included, and the ground truth
-//! comes from the engine, not from rapier. An agent that reaches the end of its lane leaves
+//! comes from the engine, not from rapier. Machines beyond
+//! [`FINE_RADIUS_M`] move once a tick rather than on every physics step
+//! (see `coarse`). An agent that reaches the end of its lane leaves
 //! and re-enters at the start once the entry is clear.
 //!
 //! Everything is deterministic: placement draws from the episode seed, and
@@ -199,6 +201,12 @@ const LOOKAHEAD_M: f64 = 250.0;
 /// beyond the LiDAR's 200 m range plus the distance two machines close in
 /// a tick.
 pub const PHYSICS_RADIUS_M: f64 = 260.0;
+/// Machines on a lane farther than this from the ego (m), with no body,
+/// no junction claim and no pass under way, move once a tick (the tick's
+/// last physics step, over the whole tick) rather than on every physics
+/// step: the physics radius plus well over what the ego and a machine
+/// close in a tick, so none is near before it steps finely again.
+pub const FINE_RADIUS_M: f64 = PHYSICS_RADIUS_M + 40.0;
 
 /// What an agent is doing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -379,6 +387,12 @@ pub struct Traffic {
     turns: turn::Turns,
     /// The wheel loader loading the trucks, where one does.
     loader: Option<loader::Loader>,
+    /// Whether far machines move on every physics step too (the
+    /// scenario's `traffic.far_full_rate`; otherwise at the tick rate).
+    far_full_rate: bool,
+    /// Per agent, the time it has not been moved by yet (s): a far machine
+    /// waits for the tick's last physics step, then moves over all of it.
+    lag: Vec<f64>,
 }
 
 /// A face shovel's load cycle (s): it swings from the face to a truck
@@ -386,6 +400,21 @@ pub struct Traffic {
 pub const SWING_PERIOD_S: f64 = 30.0;
 /// Half of that swing (rad), either side of facing the face.
 pub const SWING_HALF_RAD: f64 = std::f64::consts::FRAC_PI_4;
+
+/// Whether an agent on `lane` may wait for the tick's last physics step
+/// to move (see [`FINE_RADIUS_M`]): far from the ego, without a body, not
+/// on a junction's turn, not claiming a box or held short of one, not
+/// passing.
+fn coarse(agent: &Agent, lane: &Lane, physics: &PhysicsWorld, ego: &EgoOnRoad) -> bool {
+    let p = agent.pose.translation;
+    let (dx, dy) = (p.x as f64 - ego.x, p.y as f64 - ego.y);
+    dx * dx + dy * dy > FINE_RADIUS_M * FINE_RADIUS_M
+        && lane.turn.is_none()
+        && agent.claim.is_none()
+        && agent.held.is_none()
+        && agent.pass.is_none()
+        && !physics.bodies[agent.body].is_enabled()
+}
 
 /// The lane pose at distance `s`: position, heading, grade.
 fn lane_pose(lane: &Route, s: f64) -> (f64, f64, f64, f64, f64) {
@@ -683,6 +712,8 @@ impl Traffic {
             sides: Traffic::pass_sides(world),
             turns,
             loader: None,
+            far_full_rate: t.far_full_rate,
+            lag: Vec::new(),
         };
         traffic.swings = swings;
         traffic.lane_obstacles = traffic.obstacles_in_lanes(world);
@@ -755,6 +786,7 @@ impl Traffic {
         all_poses: bool,
     ) {
         let ego_lanes = self.ego_in_lanes(world, ego);
+        self.lag.resize(self.agents.len(), 0.0);
         let obstacles = std::mem::take(&mut self.lane_obstacles);
         let approaches = self.approaches(world, ego);
         let turn_blockers = self.turns.blockers(world, &self.agents);
@@ -813,6 +845,20 @@ impl Traffic {
             let mut ahead: Vec<usize> = Vec::new();
             for &i in &order {
                 let agent = &self.agents[i];
+                if !all_poses && !self.far_full_rate && coarse(agent, lane, physics, ego) {
+                    // Far from the ego: it stands until the tick's last
+                    // physics step, and is a leader where it stands.
+                    self.lag[i] += dt;
+                    if agent.activity != Activity::Waiting {
+                        front = Some((agent.s - agent.spec().length_m / 2.0, agent.v));
+                        front_ix = Some(i);
+                        if self.overtaking {
+                            ahead.push(i);
+                        }
+                    }
+                    continue;
+                }
+                let dt = dt + std::mem::take(&mut self.lag[i]);
                 let grip = self.grip_of(world, agent);
                 let spec = adjusted(agent.spec(), grip);
                 if agent.activity == Activity::Waiting {
@@ -1796,6 +1842,78 @@ mod tests {
             }
         }
         assert!(reentries >= n / 2, "{reentries} re-entries of {n} agents");
+    }
+
+    /// Machines far from the ego stand through a tick's physics steps and
+    /// move over the whole tick on its last one, near ones move on every
+    /// step; over a long dense run the far machines keep their gaps and the
+    /// same flow as when every machine moves on every step.
+    #[test]
+    fn far_machines_move_once_a_tick_and_keep_the_flow_of_moving_every_step() {
+        let run = |full_rate: bool, check_substeps: bool| {
+            let mut traffic = dense(10.0);
+            traffic.far_full_rate = full_rate;
+            let mut sim = Simulation::new(scenario(traffic, vec![]), 5).expect("world");
+            let ego = ego_on_route(&sim.world, 100.0);
+            let n = sim.traffic.agents.len();
+            let (mut moved_far, mut moved_near, mut stood_far) = (0, 0, 0);
+            let (mut speed_sum, mut samples) = (0.0, 0usize);
+            for tick in 0..6000 {
+                let before: Vec<(f64, bool)> = sim
+                    .traffic
+                    .agents
+                    .iter()
+                    .map(|a| {
+                        let t = a.pose.translation;
+                        let d = (t.x as f64 - ego.x).hypot(t.y as f64 - ego.y);
+                        (a.s, d > FINE_RADIUS_M + 5.0)
+                    })
+                    .collect();
+                for k in 0..10 {
+                    sim.traffic
+                        .step(&sim.world, &mut sim.physics, &ego, 0.01, k == 9);
+                    if check_substeps && k < 9 {
+                        for (a, &(s0, far)) in sim.traffic.agents.iter().zip(&before) {
+                            let driving = a.lane.is_some() && a.v > 0.5 && a.claim.is_none();
+                            match (far, a.s != s0) {
+                                (true, true) if driving => moved_far += 1,
+                                (true, false) if driving => stood_far += 1,
+                                (false, true) => moved_near += 1,
+                                _ => {}
+                            }
+                        }
+                    }
+                }
+                for g in lane_gaps(&sim.traffic) {
+                    assert!(g > 1.0, "agents too close: {g:.2} m at tick {tick}");
+                }
+                for a in sim.traffic.agents.iter().filter(|a| Traffic::is_on_road(a)) {
+                    speed_sum += a.v;
+                    samples += 1;
+                }
+            }
+            if check_substeps {
+                assert_eq!(moved_far, 0, "far machines moved between a tick's steps");
+                assert!(
+                    stood_far > 10_000 && moved_near > 10_000,
+                    "far machines stood {stood_far} times, near ones moved {moved_near}"
+                );
+            }
+            assert!(n >= 15, "{n} agents");
+            (speed_sum / samples as f64, samples as f64 / 6000.0)
+        };
+        let (coarse_speed, coarse_on) = run(false, true);
+        let (fine_speed, fine_on) = run(true, false);
+        // Mean speed and machines on the road (those that left wait to
+        // come back): the same flow within 2 %.
+        assert!(
+            (coarse_speed / fine_speed - 1.0).abs() < 0.02,
+            "mean speed {coarse_speed:.3} against {fine_speed:.3} m/s"
+        );
+        assert!(
+            (coarse_on / fine_on - 1.0).abs() < 0.02,
+            "mean on the road {coarse_on:.2} against {fine_on:.2}"
+        );
     }
 
     fn junction_scenario(priority: crate::scenario::JunctionPriority) -> Scenario {

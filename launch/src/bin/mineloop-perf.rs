@@ -28,7 +28,11 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Only the world-speed table (traffic, sensors off).
-    World,
+    World {
+        /// Only this many agents asked (default: 0, 20, 50 and 100).
+        #[arg(long)]
+        agents: Option<usize>,
+    },
     /// Only the sensor tables: the full suite (four OS2-128, six cameras)
     /// on one and two threads, the cameras alone, and what the LiDARs return
     /// in each weather.
@@ -67,7 +71,7 @@ fn main() -> ExitCode {
             connect,
             size,
         }) => pong(&session, &connect, size),
-        Some(Cmd::World) => world_table(cli.seconds),
+        Some(Cmd::World { agents }) => world_table(cli.seconds, agents),
         Some(Cmd::Sensors) => lidar_tables(cli.seconds),
         Some(Cmd::Suite) => suite_table(cli.seconds),
         Some(Cmd::Cameras) => camera_table(),
@@ -184,7 +188,7 @@ fn bench(samples: usize, seconds: f64) -> anyhow::Result<()> {
         };
         println!("| {label} | {speed:.1} | {rays} |");
     }
-    world_table(seconds)?;
+    world_table(seconds, None)?;
     lidar_tables(seconds)
 }
 
@@ -224,36 +228,42 @@ fn occupancy_table() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The world-speed table: 0, 20, 50 and 100 agents, median of 3 runs each,
+/// The world-speed table: 0, 20, 50 and 100 agents (or only `only`), median of 3 runs each,
 /// on the plain road and with bays at both ends (the load-haul-dump cycle).
-fn world_table(seconds: f64) -> anyhow::Result<()> {
+fn world_table(seconds: f64, only: Option<usize>) -> anyhow::Result<()> {
     println!();
     println!(
         "## World speed with traffic (3 km two-lane road, ego parked, sensors off, one core; median of 3)"
     );
     println!();
     println!(
-        "| agents asked | placed | mean on road | sim s / wall s | vs no agents | with bays: placed | sim s / wall s |"
+        "| agents asked | placed | mean on road | sim s / wall s | vs no agents | baseline: far machines at the physics rate | vs baseline | with bays: placed | sim s / wall s |"
     );
-    println!("| ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     let mut base = None;
-    for n in [0usize, 20, 50, 100] {
-        let run = |bays: bool| -> anyhow::Result<(f64, usize, f64)> {
+    let counts = match only {
+        Some(n) => vec![n],
+        None => vec![0usize, 20, 50, 100],
+    };
+    for n in counts {
+        let run = |bays: bool, full: bool| -> anyhow::Result<(f64, usize, f64)> {
             let mut runs = Vec::new();
             let (mut placed, mut on) = (0, 0.0);
             for _ in 0..3 {
-                let (speed, p, o) = world_speed(n, seconds, bays)?;
+                let (speed, p, o) = world_speed(n, seconds, bays, full)?;
                 runs.push(speed);
                 (placed, on) = (p, o);
             }
             Ok((median_p99(&runs).0, placed, on))
         };
-        let (speed, placed, on) = run(false)?;
-        let (cycle_speed, cycle_placed, _) = run(true)?;
+        let (speed, placed, on) = run(false, false)?;
+        let (full_speed, ..) = run(false, true)?;
+        let (cycle_speed, cycle_placed, _) = run(true, false)?;
         let b = *base.get_or_insert(speed);
         println!(
-            "| {n} | {placed} | {on:.1} | {speed:.0} | {:.2} | {cycle_placed} | {cycle_speed:.0} |",
-            speed / b
+            "| {n} | {placed} | {on:.1} | {speed:.0} | {:.2} | {full_speed:.0} | {:.2} | {cycle_placed} | {cycle_speed:.0} |",
+            speed / b,
+            speed / full_speed
         );
     }
     Ok(())
