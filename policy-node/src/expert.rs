@@ -430,7 +430,10 @@ impl Expert {
             };
             let p = pose.position.unwrap_or_default();
             let yaw = mineloop_protocol::yaw_of(&pose.orientation.unwrap_or_default());
-            let turn = a.lane.strip_prefix("turn-");
+            // Past a map's first junction, lanes carry the junction's id
+            // in front (`junction-2/crossing-a`).
+            let own = a.lane.rsplit('/').next().unwrap_or(&a.lane);
+            let turn = own.strip_prefix("turn-");
             let on_crossing = if j.conflicting_lanes.is_empty() {
                 // A route that does not list the lanes it meets (an older
                 // simulator's): a machine on a turn (its lane
@@ -450,10 +453,10 @@ impl Expert {
                 if !j.conflicting_lanes.contains(&a.lane) {
                     return false;
                 }
-                crossing_lane(turn.unwrap_or(&a.lane))
+                crossing_lane(turn.unwrap_or(own))
             };
             // A T-junction's arm ends at the box: its machines all turn.
-            let straight = turn.is_none() && a.lane != "stem-in";
+            let straight = turn.is_none() && own != "stem-in";
             // Where its path along its heading enters and leaves the box;
             // for a lane the route lists that bends on its way to the box
             // (the oncoming lane of a winding road), while it closes in,
@@ -921,6 +924,13 @@ mod tests {
         let (_, mut crossing) = junction_case(false, 100.0);
         crossing.lane = "crossing-b".into();
         let left = ("turn-forward-crossing-a", &["reverse", "crossing-b"][..]);
+        // The same at a map's second junction, whose lanes carry its id.
+        let mut second = crossing.clone();
+        second.lane = "junction-2/crossing-b".into();
+        let second_left = (
+            "junction-2/turn-forward-crossing-a",
+            &["reverse", "junction-2/crossing-b"][..],
+        );
         for (what, (lane, conflicting), agent, waits) in [
             // The ego's road has priority, but its left turn crosses the
             // oncoming lane: a machine going straight on there outranks it.
@@ -947,11 +957,20 @@ mod tests {
             // A crossing machine that would stop for the ego on its road
             // with priority: the ego turns ahead of it.
             ("crossing, giving way to it", left, crossing, false),
+            (
+                "crossing at a second junction, giving way to it",
+                second_left,
+                second,
+                false,
+            ),
         ] {
             let (mut e, _) = junction_case(false, 100.0);
             for j in &mut e.junctions {
                 j.lane = lane.into();
-                j.turns = lane.starts_with("turn-");
+                j.turns = lane
+                    .rsplit('/')
+                    .next()
+                    .is_some_and(|l| l.starts_with("turn-"));
                 j.conflicting_lanes = conflicting.iter().map(|l| l.to_string()).collect();
             }
             let c = e.act(&obs(180.0, 3.0, vec![agent]));

@@ -206,8 +206,8 @@ pub struct Map {
     pub regions: Regions,
     /// The road the route follows.
     pub centreline: Centreline,
-    /// The road crossing it at a junction, where the map has one.
-    pub crossing: Option<Crossing>,
+    /// The roads crossing it, a junction each, in file order.
+    pub crossings: Vec<Crossing>,
     /// The drivable regions whose road is in a condition of its own (by
     /// id).
     pub conditions: Vec<(String, RoadCondition)>,
@@ -384,8 +384,8 @@ pub fn write(
             "coordinates": road.iter().map(|p| [mm(p.x + ox), mm(p.y + oy), mm(p.z)]).collect::<Vec<_>>(),
         },
     }));
-    // A junction's crossing road: straight, so its two ends.
-    if let Some(j) = world.junctions.first() {
+    // Each junction's crossing road: straight, so its two ends.
+    for (k, j) in world.junctions.iter().enumerate() {
         let x = &j.crossing.points;
         let ends = [x[0], x[x.len() - 1]];
         // Its limit outside the box (its fastest point's): the region's
@@ -405,7 +405,7 @@ pub fn write(
             None => "none",
         };
         let mut props = json!({
-            "id": "crossing",
+            "id": if k == 0 { "crossing".to_string() } else { format!("crossing-{}", k + 1) },
             "kind": "crossing_centreline",
             "half_width_m": mm(ends[0].half_width),
             "speed_limit_kmh": limit,
@@ -609,8 +609,8 @@ pub struct Outline {
     pub regions: Vec<Region>,
     /// The road the route follows.
     pub centreline: Centreline,
-    /// The road crossing it at a junction, where the map has one.
-    pub crossing: Option<Crossing>,
+    /// The roads crossing it, a junction each, in file order.
+    pub crossings: Vec<Crossing>,
     /// The drivable regions whose road is in a condition of its own (by
     /// id), over the scenario's `[map] condition`.
     pub conditions: Vec<(String, RoadCondition)>,
@@ -634,8 +634,8 @@ impl Outline {
     /// feature's kind, its index and the vertex.
     fn vertices(&self) -> impl Iterator<Item = (&'static str, usize, &[f64; 3])> {
         let lines = std::iter::once(("road_centreline", &self.centreline)).chain(
-            self.crossing
-                .as_ref()
+            self.crossings
+                .iter()
                 .map(|c| ("crossing_centreline", &c.line)),
         );
         lines.flat_map(|(name, l)| l.points.iter().enumerate().map(move |(i, p)| (name, i, p)))
@@ -651,7 +651,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
     let RegionsFile {
         regions,
         centreline,
-        crossing,
+        crossings,
         crs,
         conditions,
         machines,
@@ -683,7 +683,7 @@ pub fn outline(path: &Path) -> Result<Outline, MapError> {
         dem_pixels,
         regions,
         centreline,
-        crossing,
+        crossings,
         conditions,
         machines,
     };
@@ -778,7 +778,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
         p[1] -= origin[1];
     }
     let mut centreline = o.centreline;
-    let mut crossing = o.crossing;
+    let mut crossings = o.crossings;
     let mut machines = o.machines;
     for m in &mut machines {
         m.base[0] -= origin[0];
@@ -787,7 +787,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
             m.base[2] = terrain.height_at(m.base[0], m.base[1]);
         }
     }
-    let lines = std::iter::once(&mut centreline).chain(crossing.as_mut().map(|c| &mut c.line));
+    let lines = std::iter::once(&mut centreline).chain(crossings.iter_mut().map(|c| &mut c.line));
     for p in lines.flat_map(|l| l.points.iter_mut()) {
         p[0] -= origin[0];
         p[1] -= origin[1];
@@ -798,7 +798,7 @@ pub fn read(path: &Path) -> Result<Map, MapError> {
         terrain,
         regions: Regions::new(regions),
         centreline,
-        crossing,
+        crossings,
         conditions: o.conditions,
         machines,
         origin_m: origin,
@@ -1046,7 +1046,7 @@ fn geo_crs(geo: &Value) -> Option<GeoCrs> {
 struct RegionsFile {
     regions: Vec<Region>,
     centreline: Centreline,
-    crossing: Option<Crossing>,
+    crossings: Vec<Crossing>,
     crs: Option<GeoCrs>,
     conditions: Vec<(String, RoadCondition)>,
     machines: Vec<crate::world::Fixture>,
@@ -1088,7 +1088,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
         .ok_or_else(|| fail(path, "has no \"features\" array"))?;
     let mut regions: Vec<Region> = Vec::new();
     let mut centreline: Option<Centreline> = None;
-    let mut crossing: Option<Crossing> = None;
+    let mut crossings: Vec<Crossing> = Vec::new();
     let mut conditions: Vec<(String, RoadCondition)> = Vec::new();
     let mut machines = Vec::new();
     for (i, f) in features.iter().enumerate() {
@@ -1231,12 +1231,6 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
                 centreline = Some(c);
                 continue;
             }
-            if crossing.is_some() {
-                return Err(bad(
-                    "properties.kind",
-                    "is a second crossing_centreline; a map has one junction",
-                ));
-            }
             let priority = match props.get("priority") {
                 None | Some(Value::Null) => JunctionPriority::HaulRoad,
                 Some(v) => match v.as_str() {
@@ -1271,7 +1265,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
                     .as_bool()
                     .ok_or_else(|| bad("properties.uphill_first", "must be true or false"))?,
             };
-            crossing = Some(Crossing {
+            crossings.push(Crossing {
                 feature: i,
                 line: c,
                 priority,
@@ -1374,7 +1368,7 @@ fn read_regions(path: &Path) -> Result<RegionsFile, MapError> {
     Ok(RegionsFile {
         regions,
         centreline,
-        crossing,
+        crossings,
         crs: geo_crs(&geo),
         conditions,
         machines,
@@ -1476,24 +1470,7 @@ pub(crate) fn world_for_route(
     let road = Route { points };
     let side = map.manifest.traffic_side;
     let mut lanes: Vec<Lane> = lanes_of(&road, side).to_vec();
-    let mut junctions = Vec::new();
-    if let Some(c) = &map.crossing {
-        let at_feature = |m: String| {
-            fail(
-                &map.regions_file,
-                format!("features[{}] (crossing_centreline): {m}", c.feature),
-            )
-        };
-        // Turns start where a truck can brake on the slipperiest region.
-        let condition = RoadCondition::slipperiest(
-            std::iter::once(condition).chain(map.conditions.iter().map(|(_, c)| *c)),
-        );
-        let mut plan = crossing_plan(map, c, &road, &terrain, condition).map_err(at_feature)?;
-        plan.ego_turns = ego_turns;
-        let junction =
-            crate::world::add_junction(&mut lanes, &road, side, plan).map_err(at_feature)?;
-        junctions.push(junction);
-    }
+    let junctions = map_junctions(map, &road, &terrain, condition, ego_turns, &mut lanes)?;
     let (ego_route, ego_legs) =
         crate::world::ego_route(&lanes, crate::scenario::RouteTurn::Straight)
             .map_err(|m| fail(&map.regions_file, m))?;
@@ -1514,6 +1491,152 @@ pub(crate) fn world_for_route(
         origin_m: map.origin_m,
         epsg: map.epsg,
     })
+}
+
+/// The least distance along the road centreline between two junctions'
+/// centres (m): a box, the lead a machine needs to choose its turn and
+/// slow for it, and the next box.
+pub const JUNCTION_SPACING_M: f64 = 150.0;
+
+/// The most lanes a map's road and its junctions may have (a junction's
+/// conflicts are a 64-bit set of lanes).
+pub const MAX_LANES: usize = 64;
+
+/// A map's junctions, one per crossing road, built on `road` (whose lanes
+/// `lanes` holds; each junction's are added) in the order the route
+/// reaches them, so a route that turns turns at the first. Refuses,
+/// naming the later feature, junctions closer than
+/// [`JUNCTION_SPACING_M`] along the road, two with one id, and crossing
+/// roads that meet each other or run through another's box.
+fn map_junctions(
+    map: &Map,
+    road: &Route,
+    terrain: &Terrain,
+    condition: RoadCondition,
+    ego_turns: bool,
+    lanes: &mut Vec<Lane>,
+) -> Result<Vec<crate::junction::Junction>, MapError> {
+    let at_feature = |c: &Crossing, m: String| {
+        fail(
+            &map.regions_file,
+            format!("features[{}] (crossing_centreline): {m}", c.feature),
+        )
+    };
+    // Turns start where a truck can brake on the slipperiest region.
+    let condition = RoadCondition::slipperiest(
+        std::iter::once(condition).chain(map.conditions.iter().map(|(_, c)| *c)),
+    );
+    let mut plans = Vec::with_capacity(map.crossings.len());
+    for c in &map.crossings {
+        let mut plan =
+            crossing_plan(map, c, road, terrain, condition).map_err(|m| at_feature(c, m))?;
+        plan.ego_turns = ego_turns;
+        plans.push((c, plan));
+    }
+    plans.sort_by(|a, b| a.1.at.s.total_cmp(&b.1.at.s));
+    // A junction without an intersection region of its own is numbered
+    // along the road (`junction-1`, ...), past the regions' names.
+    let named: Vec<String> = plans.iter().map(|p| p.1.id.clone()).collect();
+    let mut next = 1;
+    for (_, plan) in plans.iter_mut().filter(|p| p.1.id.is_empty()) {
+        while named.contains(&format!("junction-{next}")) {
+            next += 1;
+        }
+        plan.id = format!("junction-{next}");
+        next += 1;
+    }
+    for k in 1..plans.len() {
+        let (later, earlier) = (&plans[k], &plans[k - 1]);
+        let gap = later.1.at.s - earlier.1.at.s;
+        if gap < JUNCTION_SPACING_M {
+            return Err(at_feature(
+                later.0,
+                format!(
+                    "meets the road_centreline {gap:.0} m from the junction of features[{}]; junctions lie {JUNCTION_SPACING_M} m or more apart along the road",
+                    earlier.0.feature
+                ),
+            ));
+        }
+        for other in &plans[..k] {
+            if other.1.id == later.1.id {
+                return Err(at_feature(
+                    later.0,
+                    format!(
+                        "its junction's intersection region {:?} is the junction of features[{}] too: each junction has its own",
+                        later.1.id, other.0.feature
+                    ),
+                ));
+            }
+            if segments_meet(&later.1.crossing, &other.1.crossing) {
+                return Err(at_feature(
+                    later.0,
+                    format!(
+                        "meets the crossing road of features[{}]; crossing roads meet only the road_centreline, each at its own junction",
+                        other.0.feature
+                    ),
+                ));
+            }
+        }
+    }
+    let mut junctions: Vec<crate::junction::Junction> = Vec::with_capacity(plans.len());
+    // Each junction's own lanes (its crossing road's and its turns).
+    let mut own: Vec<std::ops::Range<usize>> = Vec::with_capacity(plans.len());
+    let mut features = Vec::with_capacity(plans.len());
+    for (c, plan) in plans {
+        let first = lanes.len();
+        let junction = crate::world::add_junction(lanes, road, map.manifest.traffic_side, plan)
+            .map_err(|m| at_feature(c, m))?;
+        own.push(first..lanes.len());
+        junctions.push(junction);
+        features.push(c);
+    }
+    // The junctions' conflicts are bit sets of lane indices.
+    if lanes.len() > MAX_LANES {
+        return Err(fail(
+            &map.regions_file,
+            format!(
+                "its {} junctions have {} lanes and turns with the road's; at most {MAX_LANES} are supported (fewer junctions, or turn_share 0 at crossroads)",
+                junctions.len(),
+                lanes.len()
+            ),
+        ));
+    }
+    for (j, junction) in junctions.iter().enumerate() {
+        for (k, range) in own.iter().enumerate() {
+            if k == j {
+                continue;
+            }
+            if let Some(l) = range
+                .clone()
+                .find(|&l| junction.crossing_of(&lanes[l].path).is_some())
+            {
+                return Err(at_feature(
+                    features[j.max(k)],
+                    format!(
+                        "the lane {} of the junction of features[{}] runs through the box of the junction of features[{}]; junctions lie apart, each crossing road meeting only the road_centreline",
+                        lanes[l].id, features[k].feature, features[j].feature
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(junctions)
+}
+
+/// Whether two straight crossing roads' centrelines (first point to last)
+/// meet.
+fn segments_meet(a: &Route, b: &Route) -> bool {
+    let ends = |r: &Route| {
+        let (p, q) = (r.points[0], r.points[r.points.len() - 1]);
+        ([p.x, p.y], [q.x, q.y])
+    };
+    let ((p, q), (r, t)) = (ends(a), ends(b));
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let (d1, d2) = (cross(r, t, p), cross(r, t, q));
+    let (d3, d4) = (cross(p, q, r), cross(p, q, t));
+    d1 * d2 < 0.0 && d3 * d4 < 0.0
 }
 
 /// A centreline vertex's height: its own, or the DEM's where it has none.
@@ -1706,7 +1829,7 @@ fn crossing_plan(
         .regions
         .at(at.x, at.y)
         .filter(|r| r.kind == RegionKind::Intersection)
-        .map_or_else(|| "junction-1".to_string(), |r| r.id.clone());
+        .map_or_else(String::new, |r| r.id.clone());
     Ok(crate::world::JunctionPlan {
         id,
         at,
@@ -2743,7 +2866,7 @@ mod tests {
     }
 
     #[test]
-    fn a_second_crossing_road_or_crossing_traffic_without_one_is_refused() {
+    fn a_second_crossing_road_on_the_first_or_crossing_traffic_without_one_is_refused() {
         let scn = Scenario::load("haul-road-t-junction").expect("builtin");
         let dir = tmp("tee-two");
         let path = export(&scn, scn.seed, &dir, DemFormat::Png).expect("export");
@@ -2758,11 +2881,14 @@ mod tests {
             .expect("crossing");
         features.push(crossing);
         std::fs::write(&geo_path, v.to_string()).expect("edit");
-        let e = read(&dir.join("map.toml"))
-            .expect_err("two crossings")
+        let map = read(&dir.join("map.toml")).expect("two crossings read");
+        let e = world_of(&map, RoadCondition::Dry)
+            .map(|_| ())
+            .expect_err("two crossings on one another")
             .to_string();
         assert!(
-            e.contains("is a second crossing_centreline; a map has one junction"),
+            e.contains("meets the road_centreline 0 m from the junction of features[")
+                && e.contains("junctions lie 150 m or more apart along the road"),
             "{e}"
         );
         // Without its crossing road, the exported scenario's crossing
@@ -2779,6 +2905,31 @@ mod tests {
             "{e}"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Two crossing roads that cross each other off the road are found;
+    /// ones that only come near, or meet end to end, are not.
+    #[test]
+    fn crossing_roads_that_meet_each_other_are_found() {
+        let line = |a: [f64; 2], b: [f64; 2]| Route {
+            points: [a, b]
+                .iter()
+                .map(|p| RoutePoint {
+                    x: p[0],
+                    y: p[1],
+                    z: 0.0,
+                    s: 0.0,
+                    heading: 0.0,
+                    speed_limit: 10.0,
+                    half_width: 10.0,
+                })
+                .collect(),
+        };
+        let first = line([0.0, -300.0], [0.0, 300.0]);
+        assert!(segments_meet(&first, &line([-200.0, 0.0], [200.0, 100.0])));
+        assert!(!segments_meet(&first, &line([20.0, -300.0], [20.0, 300.0])));
+        assert!(!segments_meet(&first, &line([10.0, 0.0], [200.0, 100.0])));
+        assert!(!segments_meet(&first, &line([0.0, 300.0], [200.0, 400.0])));
     }
 
     /// A drivable region's `condition` sets the road's there (the deciding

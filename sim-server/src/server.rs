@@ -338,7 +338,8 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
                         .filter(|c| c.uphill)
                         .map(|c| lanes[c.lane].id.to_string())
                         .collect(),
-                    give_way: j.priority_road == Some(1),
+                    // The right of way is another road's.
+                    give_way: j.priority_road.is_some_and(|r| r != c.road),
                     centre: Some(point(j.centre[0], j.centre[1], j.centre[2])),
                     crossing_heading: j.crossing_heading,
                     crossing_half_length: j.half_along_crossing,

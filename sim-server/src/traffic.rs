@@ -548,7 +548,7 @@ impl Traffic {
         let mut agents = Vec::new();
         let t = &scn.traffic;
         let ego_len = crate::vehicle::TruckSpec::default().length_m as f64;
-        let turns = turn::Turns::new(world, world.junctions.first().map_or(0.0, |j| j.turn_share));
+        let turns = turn::Turns::new(world);
         for (lane_ix, lane) in world.lanes.iter().enumerate() {
             let per_km = match (lane.road, lane_ix) {
                 _ if lane.turn.is_some() => 0.0,
@@ -1200,22 +1200,30 @@ impl Traffic {
         self.agents[i].held = None;
         let agent = &self.agents[i];
         let front_s = agent.s + spec.length_m / 2.0;
+        // The next junction on its lane (a road's lanes run through
+        // every junction, in their own direction).
         let ahead = world
             .junctions
             .iter()
             .enumerate()
-            .find_map(|(j, junction)| {
+            .filter_map(|(j, junction)| {
                 let c = junction
                     .crossings
                     .iter()
                     .find(|c| c.lane == lane_ix && c.exit_s + spec.length_m > front_s)?;
                 Some((j, *c))
-            });
+            })
+            .min_by(|a, b| a.1.entry_s.total_cmp(&b.1.entry_s));
         let Some((j, c)) = ahead else {
             // Through every junction of its lane: nothing claimed.
             self.agents[i].claim = None;
             return None;
         };
+        if agent.claim.is_some_and(|k| k != j) {
+            // Through the junction it claimed, on to the next.
+            self.agents[i].claim = None;
+        }
+        let agent = &self.agents[i];
         let me = approaches[j].iter().find(|a| a.id == agent.id)?;
         if agent.claim == Some(j) {
             return None;
@@ -1395,7 +1403,8 @@ fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad, oncoming: bool) -
 /// dump (loaded) and the reverse lane returns.
 fn lane_loaded(lane: &Lane, cycle: bool) -> bool {
     if lane.road != 0 {
-        return lane.id == "crossing-a" || lane.id == "stem-in";
+        let own = crate::world::lane_kind(lane.id);
+        return own == "crossing-a" || own == "stem-in";
     }
     if cycle {
         return lane.id == "forward";
@@ -1951,6 +1960,135 @@ mod tests {
             }
         }
         out
+    }
+
+    /// A map with two junctions on its road: the exported crossroads
+    /// (s = 250 m, its crossing road's priority) and a second crossing road
+    /// drawn across the road at s = 90 m (the road's priority). Each
+    /// junction has its own road and lanes; the traffic crosses both boxes
+    /// on every road, never two roads in one box at once, never touching.
+    #[test]
+    fn a_map_with_two_junctions_runs_its_traffic_through_both_boxes() {
+        use crate::scenario::JunctionPriority;
+        use serde_json::{Value, json};
+        let scn = dense_junction(
+            "haul-road-junction",
+            JunctionPriority::Crossing,
+            [3.0, 3.0, 4.0],
+        );
+        let dir = std::env::temp_dir().join(format!(
+            "mineloop-test-two-junctions-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        let path = crate::mapfile::export(&scn, scn.seed, &dir, crate::mapfile::DemFormat::Png)
+            .expect("export");
+        let geo_path = dir.join("regions.geojson");
+        let mut v: Value =
+            serde_json::from_str(&std::fs::read_to_string(&geo_path).expect("geojson"))
+                .expect("json");
+        let features = v["features"].as_array_mut().expect("features");
+        // The road centreline's point 90 m along it, in the file's
+        // coordinates, and its heading.
+        let road: Vec<[f64; 3]> = features
+            .iter()
+            .find(|f| f["properties"]["kind"] == "road_centreline")
+            .and_then(|f| f["geometry"]["coordinates"].as_array())
+            .expect("road")
+            .iter()
+            .map(|p| {
+                let c = |i: usize| p[i].as_f64().expect("number");
+                [c(0), c(1), c(2)]
+            })
+            .collect();
+        let (mut left, mut at) = (90.0, None);
+        for w in road.windows(2) {
+            let l = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+            if left <= l {
+                let t = left / l;
+                let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+                at = Some(([0, 1, 2].map(|i| w[0][i] + t * (w[1][i] - w[0][i])), h));
+                break;
+            }
+            left -= l;
+        }
+        let (p, heading) = at.expect("the road is longer than 90 m");
+        let across = heading + std::f64::consts::FRAC_PI_2;
+        let end = |d: f64| json!([p[0] + d * across.cos(), p[1] + d * across.sin(), p[2]]);
+        features.push(json!({
+            "type": "Feature",
+            "properties": {
+                "kind": "crossing_centreline",
+                "half_width_m": 10.0,
+                "speed_limit_kmh": 30.0,
+            },
+            "geometry": {"type": "LineString", "coordinates": [end(-150.0), end(150.0)]},
+        }));
+        std::fs::write(&geo_path, v.to_string()).expect("edit");
+        let mut on_map = Scenario::from_file(&path).expect("scenario");
+        on_map.lidar.clear();
+        let mut sim = Simulation::new(on_map, 3).expect("world");
+        let _ = std::fs::remove_dir_all(&dir);
+        let w = &sim.world;
+        assert_eq!(w.junctions.len(), 2);
+        // Along the road: the new one first, on road 1; the exported one
+        // on road 2, its lanes named by its junction.
+        let (a, b) = (&w.junctions[0], &w.junctions[1]);
+        assert!(a.centre != b.centre);
+        assert_eq!(a.priority_road, Some(0));
+        assert_eq!(b.priority_road, Some(2));
+        for (j, junction) in w.junctions.iter().enumerate() {
+            let roads: std::collections::BTreeSet<usize> =
+                junction.crossings.iter().map(|c| c.road).collect();
+            assert_eq!(roads, [0, j + 1].into(), "junction {j}");
+        }
+        let ids: Vec<&str> = w.lanes.iter().map(|l| l.id).collect();
+        assert!(ids.contains(&"crossing-a"), "{ids:?}");
+        let second = format!("{}/crossing-a", b.id);
+        assert!(ids.contains(&second.as_str()), "{ids:?}");
+        // Run the traffic alone for 400 s.
+        let ego = far_ego();
+        let n = sim.world.junctions.len();
+        // Per junction, per road (the route's, the crossing): who is in the
+        // box, and how many entries there were.
+        let mut inside: Vec<[std::collections::HashSet<u32>; 2]> = vec![Default::default(); n];
+        let mut entries = vec![[0usize; 2]; n];
+        for step in 0..(400.0 / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+            if step % 5 != 0 {
+                continue;
+            }
+            for (j, aps) in sim.traffic.approaches(&sim.world, &ego).iter().enumerate() {
+                let mut roads = std::collections::BTreeSet::new();
+                let mut now: [std::collections::HashSet<u32>; 2] = Default::default();
+                for ap in aps.iter().filter(|ap| ap.in_box()) {
+                    let road = sim.world.lanes[ap.lane].road;
+                    roads.insert(road);
+                    now[usize::from(road != 0)].insert(ap.id);
+                }
+                for r in 0..2 {
+                    entries[j][r] += now[r].difference(&inside[j][r]).count();
+                }
+                inside[j] = now;
+                assert!(
+                    roads.len() < 2,
+                    "junction {j} at {:.1} s: roads {roads:?} in the box at once",
+                    step as f64 * 0.02
+                );
+            }
+            assert_none_touch(&sim.traffic.agents, step as f64 * 0.02, |a| {
+                format!("{} on {:?}", a.id, a.lane.map(|l| sim.world.lanes[l].id))
+            });
+        }
+        for (j, e) in entries.iter().enumerate() {
+            assert!(
+                e[0] >= 8 && e[1] >= 8,
+                "junction {j}: {} entries into the box from the road, {} from its crossing road",
+                e[0],
+                e[1]
+            );
+        }
     }
 
     #[test]

@@ -308,10 +308,13 @@ pub struct Lane {
     /// `forward` or `reverse` on the route's road; `crossing-a` or
     /// `crossing-b` on a crossroads' crossing road; `stem-in` and
     /// `stem-out` on a T-junction's arm; a turn is `turn-<from>-<to>`
-    /// (`turn-stem-forward`, ..., `turn-forward-crossing-a`, ...).
+    /// (`turn-stem-forward`, ..., `turn-forward-crossing-a`, ...). Past
+    /// the first junction, the lanes of a junction's crossing road and its
+    /// turns carry the junction's id in front (`<id>/crossing-a`; see
+    /// [`lane_kind`]).
     pub id: &'static str,
-    /// The road it is on (a turn: the one it leaves): 0 the route's, 1 a
-    /// junction's crossing road.
+    /// The road it is on (a turn: the one it leaves): 0 the route's, k
+    /// the k-th junction's crossing road.
     pub road: usize,
     /// Direction relative to its road.
     pub direction: LaneDirection,
@@ -444,7 +447,7 @@ impl World {
 
     /// Whether the ego's route runs on a junction's crossing road.
     pub fn route_takes_crossing_road(&self) -> bool {
-        self.ego_legs.iter().any(|l| self.lanes[l.lane].road == 1)
+        self.ego_legs.iter().any(|l| self.lanes[l.lane].road != 0)
     }
 
     /// Whether `(x, y)` lies on a junction's crossing road, within its
@@ -2376,7 +2379,7 @@ fn junction_lanes(
 /// A junction to build on a route's road: generated from a scenario's
 /// `[junction]` or read from a map's `crossing_centreline`.
 pub(crate) struct JunctionPlan {
-    /// Its id (its intersection region's).
+    /// Its id (its intersection region's; a map numbers those without one).
     pub id: String,
     /// The route's road point where the centrelines cross.
     pub at: RoutePoint,
@@ -2448,10 +2451,37 @@ fn box_of(at: &RoutePoint, x: &Route) -> (Vec<[f64; 2]>, f64) {
     )
 }
 
+/// A lane id without the junction's id in front: `crossing-a` for
+/// `east-crossing/crossing-a` (see [`Lane::id`]).
+pub fn lane_kind(id: &str) -> &str {
+    id.rsplit('/').next().unwrap_or(id)
+}
+
+/// `base` with the junction's id `junction` in front, for the lanes of a
+/// junction past the first; kept once per distinct name for the process's
+/// life (a map names its junctions, so the set stays small).
+fn junction_lane_id(junction: &str, base: &'static str) -> &'static str {
+    use std::collections::HashSet;
+    use std::sync::{Mutex, OnceLock};
+    static NAMES: OnceLock<Mutex<HashSet<&'static str>>> = OnceLock::new();
+    let name = format!("{junction}/{base}");
+    let mut names = NAMES
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(&known) = names.get(name.as_str()) {
+        return known;
+    }
+    let kept: &'static str = Box::leak(name.into_boxed_str());
+    names.insert(kept);
+    kept
+}
+
 /// Builds the junction of `plan` on `road` (the route's road, whose lanes
 /// `lanes` begins with): adds the crossing road's lanes and the turns to
 /// `lanes`, and returns the junction with its box, its lanes' crossings and
-/// their conflicts.
+/// their conflicts. The crossing road is the next road (1 for the first
+/// junction); past the first, its lanes' ids carry the junction's.
 pub(crate) fn add_junction(
     lanes: &mut Vec<Lane>,
     road: &Route,
@@ -2463,7 +2493,8 @@ pub(crate) fn add_junction(
     } = plan;
     let (ring, half) = box_of(&at, &x);
     let [mut a, mut b] = lanes_of(&x, side);
-    (a.id, a.road, b.id, b.road) = ("crossing-a", 1, "crossing-b", 1);
+    let road_ix = lanes.iter().map(|l| l.road).max().unwrap_or(0) + 1;
+    (a.id, a.road, b.id, b.road) = ("crossing-a", road_ix, "crossing-b", road_ix);
     let flat = |px: f64, py: f64| {
         let r = road.project(px, py, None);
         r.lateral.abs() <= road.points[r.index].half_width + SHOULDER_M
@@ -2488,13 +2519,20 @@ pub(crate) fn add_junction(
         (plan.tee, turns, truck_decel),
         plan.naming,
     )?;
+    let mut more = more;
+    if road_ix > 1 {
+        for l in &mut more {
+            l.id = junction_lane_id(&plan.id, l.id);
+        }
+    }
     lanes.extend(more);
     let mut junction = crate::junction::Junction {
         id: plan.id,
         centre: [at.x, at.y, at.z],
         crossing_heading: x.points[0].heading,
         half_along_crossing: half,
-        priority_road: plan.priority_road,
+        // The crossing road's priority is its own road's.
+        priority_road: plan.priority_road.map(|r| if r == 0 { 0 } else { road_ix }),
         turn_share: plan.turn_share,
         crossing: x,
         ring,

@@ -163,6 +163,101 @@ fn the_t_junction_exported_as_a_map_is_driven_as_the_generated_one() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A map with two junctions on its road, as a user draws one: the exported
+/// crossroads (at 250 m) and a second crossing road drawn across the road
+/// at 90 m, both with the right of way. The route names both junctions,
+/// in the order the ego reaches them; machines drive on both crossing
+/// roads; the expert gives way at each and completes the route without
+/// failing to yield.
+#[test]
+fn on_a_map_with_two_junctions_the_expert_gives_way_at_both() {
+    use serde_json::{Value, json};
+    let dir = std::env::temp_dir().join(mineloop_tests::unique_session("two-junctions"));
+    let out = std::process::Command::new(mineloop_tests::bin("mineloop"))
+        .args([
+            "scene",
+            "export",
+            "--scenario",
+            "haul-road-junction",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("mineloop runs");
+    mineloop_tests::stdout_of_success(&out);
+    let geo_path = dir.join("regions.geojson");
+    let mut v: Value =
+        serde_json::from_str(&std::fs::read_to_string(&geo_path).expect("regions")).expect("json");
+    let features = v["features"].as_array_mut().expect("features");
+    let road: Vec<[f64; 3]> = features
+        .iter()
+        .find(|f| f["properties"]["kind"] == "road_centreline")
+        .and_then(|f| f["geometry"]["coordinates"].as_array())
+        .expect("road")
+        .iter()
+        .map(|p| [0, 1, 2].map(|i| p[i].as_f64().expect("number")))
+        .collect();
+    // The road's point 90 m along it, and its heading.
+    let (mut left, mut at) = (90.0, None);
+    for w in road.windows(2) {
+        let l = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+        if left <= l {
+            let t = left / l;
+            let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+            at = Some(([0, 1, 2].map(|i| w[0][i] + t * (w[1][i] - w[0][i])), h));
+            break;
+        }
+        left -= l;
+    }
+    let (p, heading) = at.expect("the road is longer than 90 m");
+    let across = heading + std::f64::consts::FRAC_PI_2;
+    let end = |d: f64| json!([p[0] + d * across.cos(), p[1] + d * across.sin(), p[2]]);
+    features.push(json!({
+        "type": "Feature",
+        "properties": {
+            "kind": "crossing_centreline",
+            "half_width_m": 10.0,
+            "speed_limit_kmh": 30.0,
+            "priority": "crossing",
+        },
+        "geometry": {"type": "LineString", "coordinates": [end(-150.0), end(150.0)]},
+    }));
+    std::fs::write(&geo_path, v.to_string()).expect("edit");
+    let scenario = dir.join("scenario.toml").display().to_string();
+    let run = Run::expert_completes("two-junctions-expert", &scenario);
+    assert!(
+        events(&run.log)
+            .iter()
+            .all(|e| e.kind() != v1::EventKind::FailedToYield)
+    );
+    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
+    let route = route_of(&messages);
+    let ids: Vec<&str> = route.junctions.iter().map(|j| j.id.as_str()).collect();
+    // The exported box keeps its region's name; the drawn one is numbered.
+    assert_eq!(ids, ["junction-2", "junction-1"], "{:?}", route.junctions);
+    assert!(
+        route.junctions.iter().all(|j| j.give_way),
+        "{:?}",
+        route.junctions
+    );
+    assert!(route.junctions[0].s_exit < route.junctions[1].s_entry);
+    // Machines on both crossing roads in the ground truth.
+    let lanes: std::collections::BTreeSet<String> = messages
+        .iter()
+        .filter(|m| m.topic == "/gt/agents")
+        .flat_map(|m| {
+            let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
+            a.agents.into_iter().map(|a| a.lane).collect::<Vec<_>>()
+        })
+        .collect();
+    assert!(
+        lanes.iter().any(|l| l.starts_with("crossing-"))
+            && lanes.iter().any(|l| l.starts_with("junction-1/crossing-")),
+        "{lanes:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The ego turns left at a crossroads whose road has the right of way, and
 /// gives way to the oncoming machine going straight on: the route turns
 /// through the box onto the crossing road, the expert stands short of the

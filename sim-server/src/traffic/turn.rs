@@ -27,13 +27,16 @@ pub(super) struct Turns {
     /// back: the arm's machines leave by `stem-out` and come back by
     /// `stem-in`; everyone else by the lane they left.
     pub(super) reenter: Vec<usize>,
-    /// Share of a road lane's machines that take its turn.
-    share: f64,
+    /// Per lane, the turns that leave it grouped by junction, in the
+    /// order a machine on it reaches them: where they start (the lane's
+    /// distance), the junction's share of machines that turn, the turns.
+    groups: Vec<Vec<(f64, f64, Vec<usize>)>>,
 }
 
 impl Turns {
-    /// The turns of `world`; `share` of the road's machines turn.
-    pub(super) fn new(world: &World, share: f64) -> Turns {
+    /// The turns of `world`; at each junction its `turn_share` of the
+    /// road's machines turn.
+    pub(super) fn new(world: &World) -> Turns {
         let n = world.lanes.len();
         let (mut leaving, mut joining) = (vec![Vec::new(); n], vec![Vec::new(); n]);
         for (i, l) in world.lanes.iter().enumerate() {
@@ -63,13 +66,39 @@ impl Turns {
                 }
             })
             .collect();
+        // A turn is one of its junction's lanes through the box.
+        let junction_of = |t: usize| {
+            world
+                .junctions
+                .iter()
+                .position(|j| j.crossings.iter().any(|c| c.lane == t))
+        };
+        let groups = leaving
+            .iter()
+            .map(|turns| {
+                let mut g: Vec<(f64, f64, Vec<usize>, Option<usize>)> = Vec::new();
+                for &t in turns {
+                    let j = junction_of(t);
+                    match g.iter_mut().find(|x| x.3 == j) {
+                        Some(x) => x.2.push(t),
+                        None => {
+                            let from_s = world.lanes[t].turn.map_or(0.0, |t| t.from_s);
+                            let share = j.map_or(0.0, |j| world.junctions[j].turn_share);
+                            g.push((from_s, share, vec![t], j));
+                        }
+                    }
+                }
+                g.sort_by(|a, b| a.0.total_cmp(&b.0));
+                g.into_iter().map(|(a, b, c, _)| (a, b, c)).collect()
+            })
+            .collect();
         Turns {
             overlaps: overlaps(world),
             leaving,
             joining,
             must_turn,
             reenter,
-            share,
+            groups,
         }
     }
 
@@ -123,14 +152,17 @@ impl Turns {
             let len = lane.path.length();
             return (s + length_m / 2.0 >= len).then_some((t.to, t.to_s - (len - s)));
         }
-        let leaving = &self.leaving[lane_ix];
-        let from_s = world.lanes[*leaving.first()?].turn?.from_s;
-        if s < from_s {
-            return None;
+        for (from_s, share, leaving) in &self.groups[lane_ix] {
+            if s < *from_s {
+                break;
+            }
+            let turns = self.must_turn[lane_ix]
+                || (s_prev < *from_s && !passed && rng.random::<f64>() < *share);
+            if turns {
+                return Some((leaving[rng.random_range(0..leaving.len())], s - from_s));
+            }
         }
-        let turns = self.must_turn[lane_ix]
-            || (s_prev < from_s && !passed && rng.random::<f64>() < self.share);
-        turns.then(|| (leaving[rng.random_range(0..leaving.len())], s - from_s))
+        None
     }
 
     /// Leader candidates for each lane from machines on other lanes: (rear
