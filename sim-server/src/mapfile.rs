@@ -496,7 +496,7 @@ pub fn export(
     // as its crossing road's centreline (with its priority and share of
     // turns) and regions.
     on_map.pit = None;
-    on_map.junction = None;
+    on_map.junction.clear();
     on_map.name = name;
     on_map.seed = seed;
     on_map.map = Some(MapSpec {
@@ -1625,7 +1625,7 @@ fn map_junctions(
 
 /// Whether two straight crossing roads' centrelines (first point to last)
 /// meet.
-fn segments_meet(a: &Route, b: &Route) -> bool {
+pub(crate) fn segments_meet(a: &Route, b: &Route) -> bool {
     let ends = |r: &Route| {
         let (p, q) = (r.points[0], r.points[r.points.len() - 1]);
         ([p.x, p.y], [q.x, q.y])
@@ -1840,7 +1840,7 @@ fn crossing_plan(
             .unwrap_or(crate::scenario::default_turn_share(tee)),
         priority_road: c.priority.road(),
         condition,
-        naming: &MAP_NAMING,
+        naming: MAP_NAMING,
         ego_turns: false,
         uphill_first: c.uphill_first,
     })
@@ -2503,7 +2503,7 @@ mod tests {
         let dir = tmp(name);
         let path = export(scn, seed, &dir, DemFormat::Png).expect("export");
         let on_map = Scenario::from_file(&path).expect("the exported scenario loads");
-        assert!(on_map.junction.is_none());
+        assert!(on_map.junction.is_empty());
         let generated = crate::world::generate(scn, seed).expect("world");
         let imported = crate::world::generate(&on_map, seed).expect("map world");
         (generated, imported, dir)
@@ -2586,7 +2586,7 @@ mod tests {
     #[test]
     fn a_junction_on_a_grade_gives_the_climbing_lanes_the_way_where_the_site_says_so() {
         let mut scn = Scenario::load("haul-road-junction").expect("builtin");
-        scn.junction.as_mut().expect("junction").uphill_first = true;
+        scn.junction.first_mut().expect("junction").uphill_first = true;
         let (generated, imported, dir) = exported(&scn, scn.seed, "junction-uphill");
         // The site's rule goes into the map and comes back; a generated
         // junction is level, so no lane climbs to it.
@@ -2665,10 +2665,10 @@ mod tests {
         // A turning crossroads, and a T on the other side on a left-hand
         // road without priority.
         let mut turning = cross.clone();
-        turning.junction.as_mut().expect("junction").turn_share = Some(0.4);
+        turning.junction.first_mut().expect("junction").turn_share = Some(0.4);
         let mut left = tee.clone();
         left.road.traffic_side = TrafficSide::Left;
-        let j = left.junction.as_mut().expect("junction");
+        let j = left.junction.first_mut().expect("junction");
         (j.arms, j.priority) = (JunctionArms::Left, JunctionPriority::None);
         for (k, scn) in [cross, tee, turning, left].iter().enumerate() {
             let (generated, imported, dir) = exported(scn, scn.seed, &format!("junction-{k}"));

@@ -5,6 +5,40 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+/// A table or an array of tables (`[junction]` or `[[junction]]`) as a
+/// list; written back the same way (one as a table). The element's own
+/// errors keep their key and place in the file.
+mod one_or_many {
+    use serde::de::{self, DeserializeOwned, MapAccess, SeqAccess, Visitor};
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<T: Serialize, S: Serializer>(v: &[T], s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            [one] => one.serialize(s),
+            many => many.serialize(s),
+        }
+    }
+
+    pub fn deserialize<'de, T: DeserializeOwned, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Vec<T>, D::Error> {
+        struct OneOrMany<T>(std::marker::PhantomData<T>);
+        impl<'de, T: DeserializeOwned> Visitor<'de> for OneOrMany<T> {
+            type Value = Vec<T>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a table or an array of tables")
+            }
+            fn visit_map<M: MapAccess<'de>>(self, map: M) -> Result<Vec<T>, M::Error> {
+                T::deserialize(de::value::MapAccessDeserializer::new(map)).map(|t| vec![t])
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Vec<T>, A::Error> {
+                Vec::deserialize(de::value::SeqAccessDeserializer::new(seq))
+            }
+        }
+        d.deserialize_any(OneOrMany(std::marker::PhantomData))
+    }
+}
+
 pub use crate::camera::CameraSpec;
 pub use crate::weather::{WeatherKind, WeatherSpec};
 
@@ -40,6 +74,10 @@ const BUILTIN: &[(&str, &str)] = &[
         include_str!("../scenarios/haul-cycle-wheel-loader.toml"),
     ),
     ("open-pit", include_str!("../scenarios/open-pit.toml")),
+    (
+        "haul-road-network",
+        include_str!("../scenarios/haul-road-network.toml"),
+    ),
 ];
 
 /// The scenario `mineloop run` uses when none is given.
@@ -126,10 +164,12 @@ pub struct Scenario {
     /// and stops at the dump point short of its berm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dumping_area: Option<AreaSpec>,
-    /// A crossroads: a straight haul road crossing the route, with its own
-    /// traffic (`traffic.crossing_per_km`) and a right-of-way rule.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub junction: Option<JunctionSpec>,
+    /// Junctions: each a crossroads or a T-junction, a straight haul road
+    /// crossing the route (or ending on it), with its own traffic
+    /// (`traffic.crossing_per_km`) and a right-of-way rule. One is written
+    /// `[junction]`, several `[[junction]]`, in the order along the road.
+    #[serde(default, with = "one_or_many", skip_serializing_if = "Vec::is_empty")]
+    pub junction: Vec<JunctionSpec>,
     /// The ego's way through the junction: straight on along the road (the
     /// default), or turning left or right onto the crossing road there.
     #[serde(default, skip_serializing_if = "RouteSpec::is_default")]
@@ -1156,7 +1196,16 @@ impl Scenario {
                 "must be between 0 and 40 machines per km",
             ));
         }
-        if let Some(j) = &self.junction {
+        let many = self.junction.len() > 1;
+        for (k, j) in self.junction.iter().enumerate() {
+            // `junction.s_m`, or `junction[1].s_m` where there are several.
+            let f = |name: &str| {
+                if many {
+                    format!("junction[{k}].{name}")
+                } else {
+                    format!("junction.{name}")
+                }
+            };
             if self.map.is_some() {
                 return Err(bad(
                     "junction",
@@ -1166,7 +1215,7 @@ impl Scenario {
             let room = 80.0..=(self.road.length_m - 80.0);
             if !(j.s_m.is_finite() && room.contains(&j.s_m)) {
                 return Err(bad(
-                    "junction.s_m",
+                    &f("s_m"),
                     &format!(
                         "must be 80 m from the road's ends ({:.0} to {:.0} m)",
                         room.start(),
@@ -1174,31 +1223,42 @@ impl Scenario {
                     ),
                 ));
             }
-            if !(j.angle_deg.is_finite() && (60.0..=120.0).contains(&j.angle_deg)) {
+            if let Some(before) = k.checked_sub(1).map(|b| &self.junction[b])
+                && j.s_m - before.s_m < crate::mapfile::JUNCTION_SPACING_M
+            {
                 return Err(bad(
-                    "junction.angle_deg",
-                    "must be between 60 and 120 degrees",
+                    &f("s_m"),
+                    &format!(
+                        "lies {:.0} m past junction[{}] (s_m = {}); junctions are listed along the road, {} m or more apart",
+                        j.s_m - before.s_m,
+                        k - 1,
+                        before.s_m,
+                        crate::mapfile::JUNCTION_SPACING_M
+                    ),
                 ));
             }
+            if !(j.angle_deg.is_finite() && (60.0..=120.0).contains(&j.angle_deg)) {
+                return Err(bad(&f("angle_deg"), "must be between 60 and 120 degrees"));
+            }
             if !(j.arm_m.is_finite() && (100.0..=1000.0).contains(&j.arm_m)) {
-                return Err(bad("junction.arm_m", "must be between 100 and 1000 m"));
+                return Err(bad(&f("arm_m"), "must be between 100 and 1000 m"));
             }
             if !(j.speed_limit_kmh.is_finite() && j.speed_limit_kmh > 0.0) {
-                return Err(bad("junction.speed_limit_kmh", "must be a positive number"));
+                return Err(bad(&f("speed_limit_kmh"), "must be a positive number"));
             }
             if j.turn_share
                 .is_some_and(|t| !(t.is_finite() && (0.0..=1.0).contains(&t)))
             {
-                return Err(bad("junction.turn_share", "must be between 0 and 1"));
+                return Err(bad(&f("turn_share"), "must be between 0 and 1"));
             }
             if self.loading_area.is_some() && self.dumping_area.is_some() {
                 let turning = j.turn_share.is_some_and(|t| t > 0.0);
                 if j.arms != JunctionArms::Both || turning {
                     return Err(bad(
-                        if j.arms != JunctionArms::Both {
-                            "junction.arms"
+                        &if j.arms != JunctionArms::Both {
+                            f("arms")
                         } else {
-                            "junction.turn_share"
+                            f("turn_share")
                         },
                         "a junction's turning traffic does not take part in the load-haul-dump \
                          cycle yet: with both a loading_area and a dumping_area, use a crossroads \
@@ -1206,7 +1266,9 @@ impl Scenario {
                     ));
                 }
             }
-        } else if self.map.is_none() && self.route.turn != RouteTurn::Straight {
+        }
+        if self.junction.is_empty() && self.map.is_none() && self.route.turn != RouteTurn::Straight
+        {
             return Err(bad(
                 "route.turn",
                 "needs a [junction] to turn at (the road has no crossing road)",
@@ -1219,7 +1281,7 @@ impl Scenario {
                  dumping area at the road's end: drop the dumping_area or go straight on",
             ));
         }
-        if self.junction.is_none() && t.crossing_per_km > 0.0 && self.map.is_none() {
+        if self.junction.is_empty() && t.crossing_per_km > 0.0 && self.map.is_none() {
             return Err(bad(
                 "traffic.crossing_per_km",
                 "needs a [junction] (there is no crossing road)",
@@ -1270,7 +1332,7 @@ impl Scenario {
             if self.map.is_some() {
                 return Err(bad("pit", "is for generated terrain; a map brings its own"));
             }
-            if self.junction.is_some() {
+            if !self.junction.is_empty() {
                 return Err(bad("junction", "cannot cross a pit's spiral ramp"));
             }
             let checks = [
@@ -1304,7 +1366,8 @@ impl Scenario {
                         StockpileCorner::Left => JunctionArms::Left,
                         StockpileCorner::Right => JunctionArms::Right,
                     };
-                    match &self.junction {
+                    // In the first junction's corner.
+                    match self.junction.first() {
                         None => return Err(bad(&f("corner"), "needs a [junction]")),
                         Some(j) if j.arms != JunctionArms::Both && j.arms != side => {
                             return Err(bad(

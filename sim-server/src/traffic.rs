@@ -1359,11 +1359,17 @@ fn single_lane_sections(world: &World) -> Vec<Vec<(f64, f64)>> {
 }
 
 /// The lane whose first machine is timed to meet the ego at the junction:
-/// `crossing-a`, or, where the ego turns across its road's oncoming lane
+/// the first crossroads' `crossing-a`, or, where the ego turns across its road's oncoming lane
 /// (`reverse`) and that lane has traffic (`oncoming`), that lane, whose
 /// straight-on traffic it gives way to.
 fn timed_lane(world: &World, oncoming: bool) -> Option<usize> {
-    let crossing_a = || world.lanes.iter().position(|l| l.id == "crossing-a");
+    // The first crossroads' (a T's arm has none).
+    let crossing_a = || {
+        world
+            .lanes
+            .iter()
+            .position(|l| crate::world::lane_kind(l.id) == "crossing-a")
+    };
     match world.ego_crossing(0) {
         Some((c, ..)) if oncoming && !c.straight && c.conflicts & (1 << 1) != 0 => Some(1),
         _ => crossing_a(),
@@ -1389,8 +1395,19 @@ fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad, oncoming: bool) -
     // The limit on the approach, not the junction's own.
     let limit = world.route().at(entry_s - 60.0).speed_limit;
     // The ego pulls away from rest: about two seconds more than at its
-    // limit; the machine arrives a second before.
-    let t = ego_dist.max(0.0) / limit + 1.0;
+    // limit; the machine arrives a second before. Through the boxes of
+    // junctions before this one it keeps their limits.
+    let ego_front = ego.route_s + ego.length_m / 2.0;
+    let slower: f64 = (0..world.junctions.len())
+        .filter(|&k| k != j)
+        .filter_map(|k| world.ego_crossing(k))
+        .filter(|&(_, e, x)| e >= ego_front && x <= entry_s)
+        .map(|(_, e, x)| {
+            let v_box = world.route().at((e + x) / 2.0).speed_limit;
+            (x - e) * (1.0 / v_box - 1.0 / limit).max(0.0)
+        })
+        .sum();
+    let t = ego_dist.max(0.0) / limit + 1.0 + slower;
     let v = lane.path.at(mine.entry_s - 60.0).speed_limit;
     let front = mine.entry_s - v * t;
     (front > 13.0).then_some(front - 13.0)
@@ -1945,7 +1962,7 @@ mod tests {
             light_vehicle_share: 0.3,
             ..TrafficSpec::default()
         };
-        if let Some(j) = scn.junction.as_mut() {
+        if let Some(j) = scn.junction.first_mut() {
             j.priority = priority;
         }
         scn
@@ -1960,6 +1977,76 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Runs `sim`'s traffic alone (the ego far off) for `seconds`, checking
+    /// that no two machines on conflicting lanes are in one box at once
+    /// and no two machines touch; returns per junction the entries into
+    /// its box from the route's road and from its crossing road.
+    fn traffic_through_every_box(sim: &mut Simulation, seconds: f64) -> Vec<[usize; 2]> {
+        let ego = far_ego();
+        let n = sim.world.junctions.len();
+        let mut inside: Vec<[std::collections::HashSet<u32>; 2]> = vec![Default::default(); n];
+        let mut entries = vec![[0usize; 2]; n];
+        for step in 0..(seconds / 0.02) as usize {
+            sim.traffic
+                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+            if step % 5 != 0 {
+                continue;
+            }
+            for (j, aps) in sim.traffic.approaches(&sim.world, &ego).iter().enumerate() {
+                let mut now: [std::collections::HashSet<u32>; 2] = Default::default();
+                for a in aps.iter().filter(|ap| ap.in_box()) {
+                    let road = sim.world.lanes[a.lane].road;
+                    now[usize::from(road != 0)].insert(a.id);
+                    for b in aps.iter().filter(|b| b.in_box() && b.id != a.id) {
+                        assert!(
+                            !a.conflicts_with(b),
+                            "junction {j} at {:.1} s: {} on {} and {} on {} in the box at once",
+                            step as f64 * 0.02,
+                            a.id,
+                            sim.world.lanes[a.lane].id,
+                            b.id,
+                            sim.world.lanes[b.lane].id
+                        );
+                    }
+                }
+                for r in 0..2 {
+                    entries[j][r] += now[r].difference(&inside[j][r]).count();
+                }
+                inside[j] = now;
+            }
+            assert_none_touch(&sim.traffic.agents, step as f64 * 0.02, |a| {
+                format!("{} on {:?}", a.id, a.lane.map(|l| sim.world.lanes[l].id))
+            });
+        }
+        entries
+    }
+
+    /// Two junctions on a generated road (a T-junction, then the
+    /// crossroads): over 600 s the traffic crosses both boxes from every
+    /// road, never two conflicting lanes' machines in one box at once,
+    /// never touching.
+    #[test]
+    fn a_generated_road_with_two_junctions_runs_its_traffic_through_both_boxes() {
+        let mut scn = crate::world::tests::two_junctions();
+        scn.lidar.clear();
+        scn.traffic.crossing_per_km = 4.0;
+        scn.traffic.oncoming_per_km = 3.0;
+        scn.traffic.same_direction_per_km = 3.0;
+        let mut sim = Simulation::new(scn, 5).expect("world");
+        // The T's arm is 150 m: a machine or two each way.
+        for (j, e) in traffic_through_every_box(&mut sim, 600.0)
+            .iter()
+            .enumerate()
+        {
+            assert!(
+                e[0] >= 8 && e[1] >= 4,
+                "junction {j}: {} entries into the box from the road, {} from its crossing road",
+                e[0],
+                e[1]
+            );
+        }
     }
 
     /// A map with two junctions on its road: the exported crossroads
@@ -2046,42 +2133,10 @@ mod tests {
         assert!(ids.contains(&"crossing-a"), "{ids:?}");
         let second = format!("{}/crossing-a", b.id);
         assert!(ids.contains(&second.as_str()), "{ids:?}");
-        // Run the traffic alone for 400 s.
-        let ego = far_ego();
-        let n = sim.world.junctions.len();
-        // Per junction, per road (the route's, the crossing): who is in the
-        // box, and how many entries there were.
-        let mut inside: Vec<[std::collections::HashSet<u32>; 2]> = vec![Default::default(); n];
-        let mut entries = vec![[0usize; 2]; n];
-        for step in 0..(400.0 / 0.02) as usize {
-            sim.traffic
-                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
-            if step % 5 != 0 {
-                continue;
-            }
-            for (j, aps) in sim.traffic.approaches(&sim.world, &ego).iter().enumerate() {
-                let mut roads = std::collections::BTreeSet::new();
-                let mut now: [std::collections::HashSet<u32>; 2] = Default::default();
-                for ap in aps.iter().filter(|ap| ap.in_box()) {
-                    let road = sim.world.lanes[ap.lane].road;
-                    roads.insert(road);
-                    now[usize::from(road != 0)].insert(ap.id);
-                }
-                for r in 0..2 {
-                    entries[j][r] += now[r].difference(&inside[j][r]).count();
-                }
-                inside[j] = now;
-                assert!(
-                    roads.len() < 2,
-                    "junction {j} at {:.1} s: roads {roads:?} in the box at once",
-                    step as f64 * 0.02
-                );
-            }
-            assert_none_touch(&sim.traffic.agents, step as f64 * 0.02, |a| {
-                format!("{} on {:?}", a.id, a.lane.map(|l| sim.world.lanes[l].id))
-            });
-        }
-        for (j, e) in entries.iter().enumerate() {
+        for (j, e) in traffic_through_every_box(&mut sim, 400.0)
+            .iter()
+            .enumerate()
+        {
             assert!(
                 e[0] >= 8 && e[1] >= 8,
                 "junction {j}: {} entries into the box from the road, {} from its crossing road",
@@ -2116,7 +2171,7 @@ mod tests {
             scn.road.traffic_side = side;
             // At a crossroads every lane's share splits over two turns.
             let share = if arms == JunctionArms::Both { 0.6 } else { 0.4 };
-            if let Some(j) = scn.junction.as_mut() {
+            if let Some(j) = scn.junction.first_mut() {
                 (j.arms, j.turn_share) = (arms, Some(share));
             }
             let mut sim = Simulation::new(scn, 2).expect("world");

@@ -706,13 +706,14 @@ pub fn road_reach(half_width: f64) -> f64 {
 /// 37 degree flanks are the occupancy's `stockpile-highwall`) and returns
 /// their no-go regions (`stockpile-1`, ...). Each stands
 /// on the lowest ground under its foot. One whose foot reaches a junction's
-/// crossing road (`crossing`) is an error.
+/// crossing road (`crossings`) is an error; a corner is the first
+/// junction's.
 fn add_stockpiles(
     heights: &mut [f32],
     surface: &mut [Surface],
     grid: (usize, f64, f64, f64),
     road: &Route,
-    crossing: Option<&Route>,
+    crossings: &[Route],
     scn: &Scenario,
 ) -> Result<Vec<Region>, String> {
     let (n, res, x0, y0) = grid;
@@ -732,7 +733,7 @@ fn add_stockpiles(
                          |lateral_m| must be at least {clear:.1} m"
                     ));
                 }
-                if crossing.is_some_and(|x| foot_clearance(x, cx, cy, r) < 0.0) {
+                if crossings.iter().any(|x| foot_clearance(x, cx, cy, r) < 0.0) {
                     return Err(format!(
                         "stockpile[{k}] at s_m = {s_m}, lateral_m = {lateral_m} stands on the junction's crossing road"
                     ));
@@ -740,7 +741,7 @@ fn add_stockpiles(
                 (cx, cy)
             }
             (_, _, Some(corner)) => {
-                let (Some(x), Some(j)) = (crossing, scn.junction.as_ref()) else {
+                let (Some(x), Some(j)) = (crossings.first(), scn.junction.first()) else {
                     return Err(format!("stockpile[{k}].corner needs a junction"));
                 };
                 corner_spot(road, x, j.s_m, corner, r)
@@ -1180,12 +1181,20 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let road_line = Route { points: pts };
     let route = &road_line;
     let bounds = [-half + margin, -half + margin, half - margin, half - margin];
-    let crossing = scn
+    let crossings: Vec<Route> = scn
         .junction
-        .as_ref()
+        .iter()
         .map(|j| crossing_of(route, j, bounds))
-        .transpose()
+        .collect::<Result<_, _>>()
         .map_err(err)?;
+    // Crossing roads meet the route's road only, each at its own junction.
+    for (k, x) in crossings.iter().enumerate().skip(1) {
+        if let Some(m) = (0..k).find(|&m| crate::mapfile::segments_meet(x, &crossings[m])) {
+            return Err(err(format!(
+                "junction[{k}]: its crossing road meets junction[{m}]'s; crossing roads meet only the route's road (shorten arm_m, change angle_deg or move the junctions apart)"
+            )));
+        }
+    }
 
     // Terrain: natural relief, then the road cut in.
     let res = scn.terrain.resolution_m;
@@ -1305,52 +1314,66 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     // carriageway wins over the route's berms, the route's carriageway over
     // its berms, and the nearer road shapes the ground beyond both.
     // The crossing's straight centreline: its start, direction and length.
-    let segment = crossing.as_ref().map(|x| {
-        let (a, b) = (x.points[0], x.points[x.points.len() - 1]);
-        let len = x.length().max(1e-9);
-        (a, (b.x - a.x) / len, (b.y - a.y) / len, len)
-    });
-    let with_crossing = |c: usize| -> (f64, Surface) {
-        let main = profile(c);
-        let Some((a, ux, uy, len)) = segment else {
-            return main;
-        };
+    let segments: Vec<(RoutePoint, f64, f64, f64)> = crossings
+        .iter()
+        .map(|x| {
+            let (a, b) = (x.points[0], x.points[x.points.len() - 1]);
+            let len = x.length().max(1e-9);
+            (a, (b.x - a.x) / len, (b.y - a.y) / len, len)
+        })
+        .collect();
+    // Each crossing road over the ground the ones before it left; beyond
+    // the roads' berms, the nearest road shapes the ground (`best`: how far
+    // beyond its berm the cell lies).
+    let cut_crossing = |c: usize,
+                        (main, best): ((f64, Surface), f64),
+                        segment: (RoutePoint, f64, f64, f64)|
+     -> ((f64, Surface), f64) {
+        let (a, ux, uy, len) = segment;
         let (wx, wy) = (x0 + (c % n) as f64 * res, y0 + (c / n) as f64 * res);
         let t = ((wx - a.x) * ux + (wy - a.y) * uy).clamp(0.0, len);
         let d2 = (wx - a.x - t * ux).hypot(wy - a.y - t * uy);
         let (z, flat) = (a.z, a.half_width + SHOULDER_M);
         let (berm_mid, berm_end) = (flat + BERM_HALF_BASE_M, flat + 2.0 * BERM_HALF_BASE_M);
         if d2 <= flat {
-            return (z, Surface::Road);
+            return ((z, Surface::Road), best);
         }
         if main.1 == Surface::Road {
-            return main;
+            return (main, best);
         }
         if d2 <= berm_end {
             let u = 1.0 - ((d2 - berm_mid).abs() / BERM_HALF_BASE_M);
             let h = z + road.berm_height_m * smoothstep(u);
             return if main.1 == Surface::Berm && main.0 > h {
-                main
+                (main, best)
             } else {
-                (h, Surface::Berm)
+                ((h, Surface::Berm), best)
             };
         }
         if main.1 == Surface::Berm {
-            return main;
+            return (main, best);
         }
+        let beyond = d2 - berm_end;
+        if beyond < best {
+            let t = smoothstep(beyond / BLEND_M);
+            ((z * (1.0 - t) + natural[c] * t, Surface::Rock), beyond)
+        } else {
+            (main, best)
+        }
+    };
+    let with_crossing = |c: usize| -> (f64, Surface) {
         let (d, k) = nearest[c];
         let main_beyond = if d.is_finite() {
             d - (flat_at[k] + 2.0 * BERM_HALF_BASE_M)
         } else {
             f64::INFINITY
         };
-        let beyond = d2 - berm_end;
-        if beyond < main_beyond {
-            let t = smoothstep(beyond / BLEND_M);
-            (z * (1.0 - t) + natural[c] * t, Surface::Rock)
-        } else {
-            main
-        }
+        segments
+            .iter()
+            .fold((profile(c), main_beyond), |acc, &segment| {
+                cut_crossing(c, acc, segment)
+            })
+            .0
     };
     let (mut heights, mut surface): (Vec<f32>, Vec<Surface>) = (0..n * n)
         .map(|c| {
@@ -1363,16 +1386,16 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         &mut surface,
         (n, res, x0, y0),
         route,
-        crossing.as_ref(),
+        &crossings,
         scn,
     )
     .map_err(err)?;
     // The route's berms stop where the crossing road's flat passes, on
     // each side it has an arm (at an angle, the two sides' gaps are
     // shifted along).
-    let junction_at = scn.junction.as_ref().map(|j| route.at(j.s_m));
+    let junction_at: Vec<RoutePoint> = scn.junction.iter().map(|j| route.at(j.s_m)).collect();
     let mut berm_gaps: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
-    if let (Some(x), Some(at), Some(j)) = (&crossing, &junction_at, &scn.junction) {
+    for ((x, at), j) in crossings.iter().zip(&junction_at).zip(&scn.junction) {
         let theta = x.points[0].heading - at.heading;
         let sides: &[(usize, f64)] = match j.arms {
             crate::scenario::JunctionArms::Both => &[(0, 1.0), (1, -1.0)],
@@ -1399,17 +1422,29 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             .map(|k| k.min(road.speed_limit_kmh)),
     );
     regions.extend(stockpiles);
-    if let (Some(x), Some(j), Some(at)) = (&crossing, &scn.junction, junction_at) {
-        let (ring, _) = box_of(&at, x);
+    for (k, ((x, at), j)) in crossings
+        .iter()
+        .zip(&junction_at)
+        .zip(&scn.junction)
+        .enumerate()
+    {
+        let (ring, _) = box_of(at, x);
+        // The first junction's regions keep their plain names.
+        let prefix = if k == 0 {
+            String::new()
+        } else {
+            format!("junction-{}/", k + 1)
+        };
         regions.extend(crossing_regions(
             x,
-            &at,
+            at,
             at.half_width,
             road.speed_limit_kmh,
             road.berm_height_m > 0.0,
+            &prefix,
         ));
         regions.push(Region {
-            id: "junction-1".into(),
+            id: format!("junction-{}", k + 1),
             kind: RegionKind::Intersection,
             rings: vec![ring],
             speed_limit_kmh: Some(j.speed_limit_kmh.min(road.speed_limit_kmh)),
@@ -1481,7 +1516,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     let regions = Regions::new(regions);
     // Route points in an area or a junction take its limit.
     let mut road_line = road_line;
-    let mut crossing = crossing;
+    let mut crossings = crossings;
     let area_limit = |p: &mut RoutePoint| {
         if let Some(k) = regions
             .at(p.x, p.y)
@@ -1497,7 +1532,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         }
     };
     road_line.points.iter_mut().for_each(&area_limit);
-    if let Some(x) = &mut crossing {
+    for x in &mut crossings {
         x.points.iter_mut().for_each(&area_limit);
     }
     // The route starts a stand-off from the face and ends at the dump point,
@@ -1517,9 +1552,20 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     }
     let mut lanes = lanes_of(&road_line, road.traffic_side).to_vec();
     let mut junctions = Vec::new();
-    if let (Some(x), Some(at), Some(j)) = (crossing, junction_at, &scn.junction) {
+    let many = scn.junction.len() > 1;
+    for (k, ((x, at), j)) in crossings
+        .into_iter()
+        .zip(junction_at)
+        .zip(&scn.junction)
+        .enumerate()
+    {
+        let naming = if j.arms == crate::scenario::JunctionArms::Both {
+            SCENARIO_CROSSROADS
+        } else {
+            SCENARIO_TEE
+        };
         let plan = JunctionPlan {
-            id: "junction-1".into(),
+            id: format!("junction-{}", k + 1),
             at,
             crossing: x,
             tee: j.arms != crate::scenario::JunctionArms::Both,
@@ -1528,12 +1574,10 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             // Turns start where a truck can brake for the box on the
             // slipperiest stretch of the road.
             condition: scn.slipperiest_condition(),
-            naming: if j.arms == crate::scenario::JunctionArms::Both {
-                &SCENARIO_CROSSROADS
-            } else {
-                &SCENARIO_TEE
-            },
-            ego_turns: scn.route.turn != crate::scenario::RouteTurn::Straight,
+            // `junction[1].s_m` where there are several.
+            naming: if many { naming.of_junction(k) } else { naming },
+            // A route that turns turns at the first junction.
+            ego_turns: k == 0 && scn.route.turn != crate::scenario::RouteTurn::Straight,
             uphill_first: j.uphill_first,
         };
         junctions.push(add_junction(&mut lanes, &road_line, road.traffic_side, plan).map_err(err)?);
@@ -2396,7 +2440,7 @@ pub(crate) struct JunctionPlan {
     /// The road's condition: how far short of the box turns start.
     pub condition: crate::scenario::RoadCondition,
     /// What a junction that does not fit names.
-    pub naming: &'static JunctionNaming,
+    pub naming: JunctionNaming,
     /// Whether the ego's route turns there: its turns are built even
     /// where no machine turns.
     pub ego_turns: bool,
@@ -2407,6 +2451,7 @@ pub(crate) struct JunctionPlan {
 
 /// What an error about a junction's room names: the field (or map
 /// feature) to change and how.
+#[derive(Clone, Copy)]
 pub(crate) struct JunctionNaming {
     /// Too little of the route's road before the box.
     pub road_room: &'static str,
@@ -2439,6 +2484,23 @@ pub(crate) const SCENARIO_TEE: JunctionNaming = JunctionNaming {
     ..SCENARIO_CROSSROADS
 };
 
+impl JunctionNaming {
+    /// The fields of the `k`-th of several junctions: `junction[k].s_m`
+    /// for `junction.s_m`.
+    pub(crate) fn of_junction(self, k: usize) -> JunctionNaming {
+        let at = |field: &'static str| match field.strip_prefix("junction.") {
+            Some(rest) => intern(format!("junction[{k}].{rest}")),
+            None => field,
+        };
+        JunctionNaming {
+            road_room: at(self.road_room),
+            arm_room: at(self.arm_room),
+            fit: at(self.fit),
+            ..self
+        }
+    }
+}
+
 /// The box of a junction at the route's road point `at` with the crossing
 /// road `x` (`junction::junction_box`).
 fn box_of(at: &RoutePoint, x: &Route) -> (Vec<[f64; 2]>, f64) {
@@ -2458,13 +2520,18 @@ pub fn lane_kind(id: &str) -> &str {
 }
 
 /// `base` with the junction's id `junction` in front, for the lanes of a
-/// junction past the first; kept once per distinct name for the process's
-/// life (a map names its junctions, so the set stays small).
+/// junction past the first.
 fn junction_lane_id(junction: &str, base: &'static str) -> &'static str {
+    intern(format!("{junction}/{base}"))
+}
+
+/// `name`, kept once per distinct name for the process's life: lane ids
+/// and field names of junctions past the first (a map names its
+/// junctions, a scenario numbers them, so the set stays small).
+fn intern(name: String) -> &'static str {
     use std::collections::HashSet;
     use std::sync::{Mutex, OnceLock};
     static NAMES: OnceLock<Mutex<HashSet<&'static str>>> = OnceLock::new();
-    let name = format!("{junction}/{base}");
     let mut names = NAMES
         .get_or_init(Default::default)
         .lock()
@@ -2517,7 +2584,7 @@ pub(crate) fn add_junction(
         &x,
         &flat,
         (plan.tee, turns, truck_decel),
-        plan.naming,
+        &plan.naming,
     )?;
     let mut more = more;
     if road_ix > 1 {
@@ -2587,11 +2654,12 @@ fn crossing_regions(
     road_half: f64,
     limit_kmh: f64,
     berms: bool,
+    prefix: &str,
 ) -> Vec<Region> {
     let pts: Vec<(f64, f64, f64)> = x.points.iter().map(|p| (p.x, p.y, p.heading)).collect();
     let hw = x.points[0].half_width;
     let mut out = vec![Region {
-        id: "crossing-carriageway".into(),
+        id: format!("{prefix}crossing-carriageway"),
         kind: RegionKind::HaulRoad,
         rings: vec![strip(&[pts[0], pts[pts.len() - 1]], hw, -hw)],
         speed_limit_kmh: Some(limit_kmh),
@@ -2616,7 +2684,7 @@ fn crossing_regions(
             })
             .collect();
         out.push(Region {
-            id: id.into(),
+            id: format!("{prefix}{id}"),
             kind: RegionKind::Berm,
             rings,
             speed_limit_kmh: None,
@@ -2626,7 +2694,7 @@ fn crossing_regions(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn world() -> World {
@@ -3335,6 +3403,131 @@ mod tests {
         assert!(e.to_string().contains("junction.s_m"), "{e}");
     }
 
+    /// `haul-road-junction` with its crossroads at 300 m and a second
+    /// junction before it: a T-junction at 130 m whose 150 m arm is on the
+    /// route's left.
+    pub(crate) fn two_junctions() -> Scenario {
+        use crate::scenario::{JunctionArms, JunctionPriority, JunctionSpec};
+        let mut scn = Scenario::load("haul-road-junction").expect("builtin");
+        scn.junction[0].s_m = 300.0;
+        scn.junction.insert(
+            0,
+            JunctionSpec {
+                arms: JunctionArms::Left,
+                arm_m: 150.0,
+                priority: JunctionPriority::None,
+                ..JunctionSpec::new(130.0)
+            },
+        );
+        scn
+    }
+
+    /// Two junctions on one generated road: each its own crossing road,
+    /// cut in level and paved, its own regions and lanes, the road's lanes
+    /// through both boxes; written as a map and read back, the same
+    /// junctions. Junctions too close together are refused naming the
+    /// field.
+    #[test]
+    fn several_junctions_each_have_their_own_road_regions_and_lanes() {
+        use crate::scenario::TrafficSide;
+        let mut scn = two_junctions();
+        for side in [TrafficSide::Right, TrafficSide::Left] {
+            scn.road.traffic_side = side;
+            for seed in 0..4 {
+                let w = generate(&scn, seed).expect("world");
+                let ctx = format!("{side:?} seed {seed}");
+                assert_eq!(w.junctions.len(), 2, "{ctx}");
+                let ids: Vec<&str> = w.lanes.iter().map(|l| l.id).collect();
+                for id in [
+                    "stem-in",
+                    "stem-out",
+                    "junction-2/crossing-a",
+                    "junction-2/crossing-b",
+                ] {
+                    assert!(ids.contains(&id), "{ctx}: {ids:?}");
+                }
+                for (k, j) in w.junctions.iter().enumerate() {
+                    assert_eq!(j.id, format!("junction-{}", k + 1), "{ctx}");
+                    let roads: std::collections::BTreeSet<usize> =
+                        j.crossings.iter().map(|c| c.road).collect();
+                    assert_eq!(roads, [0, k + 1].into(), "{ctx} junction {k}");
+                    // The road's two lanes through its box.
+                    for lane in [0, 1] {
+                        assert!(j.crossings.iter().any(|c| c.lane == lane), "{ctx}");
+                    }
+                    for p in &j.crossing.points {
+                        assert_eq!(w.terrain.surface_at(p.x, p.y), Surface::Road, "{ctx} {k}");
+                        let z = w.terrain.height_at(p.x, p.y);
+                        assert!((z - j.centre[2]).abs() < 0.01, "{ctx} junction {k}: {z}");
+                    }
+                    assert_eq!(
+                        w.regions
+                            .at(j.centre[0], j.centre[1])
+                            .map(|r| r.id.as_str()),
+                        Some(j.id.as_str()),
+                        "{ctx}"
+                    );
+                    let x = &j.crossing;
+                    let far = x.at(if k == 0 { 30.0 } else { x.length() - 30.0 });
+                    let r = w.regions.at(far.x, far.y).expect("on the crossing");
+                    let want = if k == 0 {
+                        "crossing-carriageway".to_string()
+                    } else {
+                        "junction-2/crossing-carriageway".to_string()
+                    };
+                    assert_eq!(r.id, want, "{ctx}");
+                }
+            }
+        }
+        // Written as a map and read back: the same two junctions.
+        let dir =
+            std::env::temp_dir().join(format!("mineloop-two-generated-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        scn.road.traffic_side = TrafficSide::Right;
+        let path = crate::mapfile::export(&scn, scn.seed, &dir, crate::mapfile::DemFormat::Png)
+            .expect("export");
+        let on_map = Scenario::from_file(&path).expect("the exported scenario");
+        assert!(on_map.junction.is_empty());
+        let (a, b) = (
+            generate(&scn, scn.seed).expect("world"),
+            generate(&on_map, scn.seed).expect("map"),
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(b.junctions.len(), 2);
+        for (ja, jb) in a.junctions.iter().zip(&b.junctions) {
+            assert_eq!(ja.id, jb.id);
+            assert_eq!(ja.priority_road, jb.priority_road);
+            assert!((ja.centre[0] - jb.centre[0]).hypot(ja.centre[1] - jb.centre[1]) < 0.05);
+            assert_eq!(ja.crossings.len(), jb.crossings.len());
+        }
+        let (la, lb): (Vec<&str>, Vec<&str>) = (
+            a.lanes.iter().map(|l| l.id).collect(),
+            b.lanes.iter().map(|l| l.id).collect(),
+        );
+        assert_eq!(la, lb);
+        // Closer than 150 m: refused, naming the later one.
+        let mut close = two_junctions();
+        close.junction[1].s_m = 250.0;
+        let e = Scenario::parse(&close.to_toml(), "t.toml")
+            .expect_err("too close")
+            .to_string();
+        assert!(
+            e.contains("junction[1].s_m") && e.contains("150 m or more apart"),
+            "{e}"
+        );
+        // Leaning towards each other, their crossing roads meet: refused.
+        let mut meeting = two_junctions();
+        (meeting.junction[0].angle_deg, meeting.junction[0].arm_m) = (60.0, 400.0);
+        meeting.junction[1].angle_deg = 120.0;
+        let e = generate(&meeting, meeting.seed)
+            .expect_err("roads meet")
+            .to_string();
+        assert!(
+            e.contains("junction[1]: its crossing road meets junction[0]'s"),
+            "{e}"
+        );
+    }
+
     /// A route that turns at the junction runs along the forward lane, the
     /// turn that way off it and the lane the turn joins, to that lane's end:
     /// evenly spaced, no tighter than the turn's radius, on a carriageway
@@ -3447,7 +3640,7 @@ mod tests {
             turn_ids(&w),
             ["turn-forward-crossing-a", "turn-forward-crossing-b"]
         );
-        scn.junction.as_mut().expect("junction").angle_deg = 60.0;
+        scn.junction.first_mut().expect("junction").angle_deg = 60.0;
         generate(&scn, scn.seed).expect("the left turn fits at 60 degrees");
         scn.route.turn = RouteTurn::Right;
         let e = generate(&scn, scn.seed).expect_err("too sharp").to_string();
@@ -3551,7 +3744,7 @@ mod tests {
         for side in [TrafficSide::Right, TrafficSide::Left] {
             for arms in [JunctionArms::Right, JunctionArms::Left] {
                 scn.road.traffic_side = side;
-                scn.junction.as_mut().expect("junction").arms = arms;
+                scn.junction.first_mut().expect("junction").arms = arms;
                 for seed in 0..4 {
                     let w = generate(&scn, seed).expect("world");
                     let ctx = format!("{side:?} {arms:?} seed {seed}");
@@ -3673,13 +3866,13 @@ mod tests {
         // At other angles, and at a crossroads whose traffic turns.
         for (arms, angle) in [(JunctionArms::Right, 70.0), (JunctionArms::Left, 100.0)] {
             let mut scn = Scenario::load("haul-road-t-junction").expect("builtin");
-            let j = scn.junction.as_mut().expect("junction");
+            let j = scn.junction.first_mut().expect("junction");
             (j.arms, j.angle_deg) = (arms, angle);
             let w = generate(&scn, 1).expect("world");
             assert_turns_drivable(&w, &format!("{arms:?} at {angle} degrees"));
             // Sharper, the tight turn at the acute corner runs off the
             // flat: refused, naming the field.
-            let j = scn.junction.as_mut().expect("junction");
+            let j = scn.junction.first_mut().expect("junction");
             j.angle_deg = if angle < 90.0 { 60.0 } else { 120.0 };
             let e = generate(&scn, 1).expect_err("too sharp").to_string();
             assert!(
@@ -3688,7 +3881,7 @@ mod tests {
             );
         }
         let mut cross = Scenario::load("haul-road-junction").expect("builtin");
-        cross.junction.as_mut().expect("junction").turn_share = Some(0.2);
+        cross.junction.first_mut().expect("junction").turn_share = Some(0.2);
         for seed in 0..3 {
             let w = generate(&cross, seed).expect("world");
             let turns = turn_ids(&w);
@@ -3721,7 +3914,7 @@ mod tests {
             lead.collect::<Vec<_>>()
         );
         let mut near = Scenario::load("haul-road-t-junction").expect("builtin");
-        near.junction.as_mut().expect("junction").s_m = 100.0;
+        near.junction.first_mut().expect("junction").s_m = 100.0;
         let e = generate(&near, 1).expect_err("no room").to_string();
         assert!(
             e.contains("junction.s_m") && e.contains("before the box"),
@@ -3739,7 +3932,7 @@ mod tests {
         let mut cycle = Scenario::load("haul-road-junction").expect("builtin");
         cycle.loading_area = Some(crate::scenario::AreaSpec::default());
         cycle.dumping_area = Some(crate::scenario::AreaSpec::default());
-        cycle.junction.as_mut().expect("junction").turn_share = Some(0.2);
+        cycle.junction.first_mut().expect("junction").turn_share = Some(0.2);
         let e = Scenario::parse(&cycle.to_toml(), "t.toml")
             .expect_err("refused")
             .to_string();
@@ -3754,7 +3947,7 @@ mod tests {
         let mut scn = Scenario::load("haul-road-t-junction").expect("builtin");
         scn.stockpile
             .push(StockpileSpec::in_corner(StockpileCorner::Right));
-        let j_s = scn.junction.as_ref().expect("junction").s_m;
+        let j_s = scn.junction.first().expect("junction").s_m;
         for seed in [1, 2, 3] {
             let w = generate(&scn, seed).expect("world");
             let ring = &w

@@ -26,6 +26,20 @@ fn route_of(messages: &[mineloop_recorder::LoggedMessage]) -> v1::Route {
         .expect("a route")
 }
 
+/// Every lane a machine drove on in the ground truth (`gt/agents`).
+fn agent_lanes(
+    messages: &[mineloop_recorder::LoggedMessage],
+) -> std::collections::BTreeSet<String> {
+    messages
+        .iter()
+        .filter(|m| m.topic == "/gt/agents")
+        .flat_map(|m| {
+            let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
+            a.agents.into_iter().map(|a| a.lane).collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 fn events(log: &Path) -> Vec<v1::EpisodeEvent> {
     mineloop_recorder::read_messages(log)
         .expect("log")
@@ -163,6 +177,33 @@ fn the_t_junction_exported_as_a_map_is_driven_as_the_generated_one() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The built-in road network (`haul-road-network`: a T-junction whose road
+/// has the right of way, then a crossroads whose crossing road has it,
+/// with a machine timed to meet the ego there): the route names both
+/// junctions in order, the expert gives way at the crossroads only and
+/// completes the route without failing to yield, machines drive on the
+/// arm and on the crossing road, and the route follower, which does not
+/// look, fails to yield at the crossroads.
+#[test]
+fn through_the_road_network_the_expert_gives_way_where_its_road_does() {
+    let (_run, failed) = follower_fails_to_yield_once("network-follower", "haul-road-network");
+    assert!(failed.detail.contains("junction-2"), "{failed:?}");
+    let (_run, messages, route) =
+        expert_never_fails_to_yield("network-expert", "haul-road-network");
+    let seen: Vec<(&str, bool)> = route
+        .junctions
+        .iter()
+        .map(|j| (j.id.as_str(), j.give_way))
+        .collect();
+    assert_eq!(seen, [("junction-1", false), ("junction-2", true)]);
+    let lanes = agent_lanes(&messages);
+    assert!(
+        lanes.iter().any(|l| l.starts_with("stem-"))
+            && lanes.iter().any(|l| l.starts_with("junction-2/crossing-")),
+        "{lanes:?}"
+    );
+}
+
 /// A map with two junctions on its road, as a user draws one: the exported
 /// crossroads (at 250 m) and a second crossing road drawn across the road
 /// at 90 m, both with the right of way. The route names both junctions,
@@ -224,14 +265,7 @@ fn on_a_map_with_two_junctions_the_expert_gives_way_at_both() {
     }));
     std::fs::write(&geo_path, v.to_string()).expect("edit");
     let scenario = dir.join("scenario.toml").display().to_string();
-    let run = Run::expert_completes("two-junctions-expert", &scenario);
-    assert!(
-        events(&run.log)
-            .iter()
-            .all(|e| e.kind() != v1::EventKind::FailedToYield)
-    );
-    let messages = mineloop_recorder::read_messages(&run.log).expect("log");
-    let route = route_of(&messages);
+    let (_run, messages, route) = expert_never_fails_to_yield("two-junctions-expert", &scenario);
     let ids: Vec<&str> = route.junctions.iter().map(|j| j.id.as_str()).collect();
     // The exported box keeps its region's name; the drawn one is numbered.
     assert_eq!(ids, ["junction-2", "junction-1"], "{:?}", route.junctions);
@@ -242,14 +276,7 @@ fn on_a_map_with_two_junctions_the_expert_gives_way_at_both() {
     );
     assert!(route.junctions[0].s_exit < route.junctions[1].s_entry);
     // Machines on both crossing roads in the ground truth.
-    let lanes: std::collections::BTreeSet<String> = messages
-        .iter()
-        .filter(|m| m.topic == "/gt/agents")
-        .flat_map(|m| {
-            let a: v1::AgentStates = mineloop_protocol::decode(&m.data).expect("agents");
-            a.agents.into_iter().map(|a| a.lane).collect::<Vec<_>>()
-        })
-        .collect();
+    let lanes = agent_lanes(&messages);
     assert!(
         lanes.iter().any(|l| l.starts_with("crossing-"))
             && lanes.iter().any(|l| l.starts_with("junction-1/crossing-")),
@@ -354,6 +381,18 @@ fn expert_yields(
     Vec<mineloop_recorder::LoggedMessage>,
     v1::RouteJunction,
 ) {
+    let (run, messages, mut route) = expert_never_fails_to_yield(name, scenario);
+    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
+    let j = route.junctions.remove(0);
+    (run, messages, j)
+}
+
+/// Runs the expert on `scenario` to a score of 100 without failing to
+/// yield; returns the run, its log's messages and the route.
+fn expert_never_fails_to_yield(
+    name: &str,
+    scenario: &str,
+) -> (Run, Vec<mineloop_recorder::LoggedMessage>, v1::Route) {
     let run = Run::expert_completes(name, scenario);
     assert!(
         events(&run.log)
@@ -361,10 +400,8 @@ fn expert_yields(
             .all(|e| e.kind() != v1::EventKind::FailedToYield)
     );
     let messages = mineloop_recorder::read_messages(&run.log).expect("log");
-    let mut route = route_of(&messages);
-    assert_eq!(route.junctions.len(), 1, "{:?}", route.junctions);
-    let j = route.junctions.remove(0);
-    (run, messages, j)
+    let route = route_of(&messages);
+    (run, messages, route)
 }
 
 /// Runs the route follower (which does not look) on `scenario` and returns

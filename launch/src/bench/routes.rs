@@ -308,7 +308,11 @@ impl RouteSpec {
         }
         s.traffic.crossing_per_km = self.crossing_per_km;
         if let Some(at) = self.junction_at {
-            let base = s.junction.clone().unwrap_or_else(|| JunctionSpec::new(0.0));
+            let base = s
+                .junction
+                .first()
+                .cloned()
+                .unwrap_or_else(|| JunctionSpec::new(0.0));
             let priority = match self.junction_priority.as_deref() {
                 None => base.priority,
                 Some("haul-road") => JunctionPriority::HaulRoad,
@@ -331,12 +335,12 @@ impl RouteSpec {
                     ));
                 }
             };
-            s.junction = Some(JunctionSpec {
+            s.junction = vec![JunctionSpec {
                 s_m: at * s.road.length_m,
                 priority,
                 arms,
                 ..base
-            });
+            }];
         } else if self.junction_priority.is_some() || self.junction_arms.is_some() {
             return Err("junction_priority and junction_arms: need junction_at".into());
         }
@@ -466,7 +470,7 @@ mod tests {
         let mut sides = std::collections::BTreeSet::new();
         for r in set.route.iter().filter(|r| r.task == "t-junction-turn") {
             let s = r.scenario().expect("scenario");
-            let arms = format!("{:?}", s.junction.expect("a junction").arms);
+            let arms = format!("{:?}", s.junction.first().expect("a junction").arms);
             let turn = format!("{:?}", s.route.turn);
             assert_eq!(arms, turn, "{}", r.id);
             sides.insert(turn);
@@ -515,7 +519,7 @@ mod tests {
                 ring.iter().map(|p| p[0]).sum::<f64>() / n,
                 ring.iter().map(|p| p[1]).sum::<f64>() / n,
             );
-            let j = s.junction.as_ref().expect("a junction");
+            let j = s.junction.first().expect("a junction");
             let on_road = w.road.project(px, py, None);
             assert!(on_road.s < j.s_m, "{}: before the crossroads", r.id);
             assert!(on_road.lateral < 0.0, "{}: on the right", r.id);
