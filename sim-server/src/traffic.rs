@@ -1982,17 +1982,34 @@ mod tests {
     /// Runs `sim`'s traffic alone (the ego far off) for `seconds`, checking
     /// that no two machines on conflicting lanes are in one box at once
     /// and no two machines touch; returns per junction the entries into
-    /// its box from the route's road and from its crossing road.
-    fn traffic_through_every_box(sim: &mut Simulation, seconds: f64) -> Vec<[usize; 2]> {
+    /// its box from the route's road and from its crossing road. Steps of
+    /// 0.02 s, each the last of its tick, or (`ticks`) ticks of ten 0.01 s
+    /// physics steps, as the simulator runs them: every machine is then
+    /// far from the ego and moves once a tick.
+    fn traffic_through_every_box(
+        sim: &mut Simulation,
+        seconds: f64,
+        ticks: bool,
+    ) -> Vec<[usize; 2]> {
         let ego = far_ego();
         let n = sim.world.junctions.len();
         let mut inside: Vec<[std::collections::HashSet<u32>; 2]> = vec![Default::default(); n];
         let mut entries = vec![[0usize; 2]; n];
         for step in 0..(seconds / 0.02) as usize {
-            sim.traffic
-                .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
-            if step % 5 != 0 {
-                continue;
+            if ticks {
+                if step % 5 != 0 {
+                    continue;
+                }
+                for k in 0..10 {
+                    sim.traffic
+                        .step(&sim.world, &mut sim.physics, &ego, 0.01, k == 9);
+                }
+            } else {
+                sim.traffic
+                    .step(&sim.world, &mut sim.physics, &ego, 0.02, true);
+                if step % 5 != 0 {
+                    continue;
+                }
             }
             for (j, aps) in sim.traffic.approaches(&sim.world, &ego).iter().enumerate() {
                 let mut now: [std::collections::HashSet<u32>; 2] = Default::default();
@@ -2026,7 +2043,8 @@ mod tests {
     /// Two junctions on a generated road (a T-junction, then the
     /// crossroads): over 600 s the traffic crosses both boxes from every
     /// road, never two conflicting lanes' machines in one box at once,
-    /// never touching.
+    /// never touching, also when every machine is far from the ego and
+    /// moves once a tick.
     #[test]
     fn a_generated_road_with_two_junctions_runs_its_traffic_through_both_boxes() {
         let mut scn = crate::world::tests::two_junctions();
@@ -2034,18 +2052,21 @@ mod tests {
         scn.traffic.crossing_per_km = 4.0;
         scn.traffic.oncoming_per_km = 3.0;
         scn.traffic.same_direction_per_km = 3.0;
-        let mut sim = Simulation::new(scn, 5).expect("world");
-        // The T's arm is 150 m: a machine or two each way.
-        for (j, e) in traffic_through_every_box(&mut sim, 600.0)
-            .iter()
-            .enumerate()
-        {
-            assert!(
-                e[0] >= 8 && e[1] >= 4,
-                "junction {j}: {} entries into the box from the road, {} from its crossing road",
-                e[0],
-                e[1]
-            );
+        // Moving on every step, and once a tick (far from the ego).
+        for ticks in [false, true] {
+            let mut sim = Simulation::new(scn.clone(), 5).expect("world");
+            // The T's arm is 150 m: a machine or two each way.
+            for (j, e) in traffic_through_every_box(&mut sim, 600.0, ticks)
+                .iter()
+                .enumerate()
+            {
+                assert!(
+                    e[0] >= 8 && e[1] >= 4,
+                    "ticks {ticks}, junction {j}: {} entries into the box from the road, {} from its crossing road",
+                    e[0],
+                    e[1]
+                );
+            }
         }
     }
 
@@ -2133,7 +2154,7 @@ mod tests {
         assert!(ids.contains(&"crossing-a"), "{ids:?}");
         let second = format!("{}/crossing-a", b.id);
         assert!(ids.contains(&second.as_str()), "{ids:?}");
-        for (j, e) in traffic_through_every_box(&mut sim, 400.0)
+        for (j, e) in traffic_through_every_box(&mut sim, 400.0, false)
             .iter()
             .enumerate()
         {
