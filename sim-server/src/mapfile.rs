@@ -1472,7 +1472,7 @@ pub(crate) fn world_for_route(
     let mut lanes: Vec<Lane> = lanes_of(&road, side).to_vec();
     let junctions = map_junctions(map, &road, &terrain, condition, ego_turns, &mut lanes)?;
     let (ego_route, ego_legs) =
-        crate::world::ego_route(&lanes, crate::scenario::RouteTurn::Straight)
+        crate::world::ego_route(&lanes, crate::scenario::RouteTurn::Straight, &[])
             .map_err(|m| fail(&map.regions_file, m))?;
     Ok(World {
         ego_route,

@@ -248,9 +248,9 @@ impl LightSpec {
     }
 }
 
-/// `[route]`: which way the ego takes at the junction of its road (a
+/// `[route]`: which way the ego takes at a junction of its road (a
 /// generated `[junction]` or a map's `crossing_centreline`).
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RouteSpec {
     /// `straight` (on along its road, the default), `left` or `right`
@@ -258,6 +258,11 @@ pub struct RouteSpec {
     /// the route's goal).
     #[serde(default)]
     pub turn: RouteTurn,
+    /// The junction it turns at, by id (`junction-2`; a map's are its
+    /// intersection regions' ids): the first junction along the road when
+    /// not given. Straight on, it goes through them all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub junction: Option<String>,
 }
 
 impl RouteSpec {
@@ -1273,6 +1278,23 @@ impl Scenario {
                 "route.turn",
                 "needs a [junction] to turn at (the road has no crossing road)",
             ));
+        }
+        if let Some(id) = &self.route.junction {
+            if self.route.turn == RouteTurn::Straight {
+                return Err(bad(
+                    "route.junction",
+                    "names the junction the route turns at: give route.turn too",
+                ));
+            }
+            let n = self.junction.len();
+            if self.map.is_none() && !(1..=n).any(|k| *id == format!("junction-{k}")) {
+                return Err(bad(
+                    "route.junction",
+                    &format!(
+                        "{id:?} is not one of the road's junctions (junction-1 to junction-{n}, along the road)"
+                    ),
+                ));
+            }
         }
         if self.route.turn != RouteTurn::Straight && self.dumping_area.is_some() {
             return Err(bad(

@@ -1358,22 +1358,32 @@ fn single_lane_sections(world: &World) -> Vec<Vec<(f64, f64)>> {
         .collect()
 }
 
-/// The lane whose first machine is timed to meet the ego at the junction:
-/// the first crossroads' `crossing-a`, or, where the ego turns across its road's oncoming lane
-/// (`reverse`) and that lane has traffic (`oncoming`), that lane, whose
+/// The lane whose first machine is timed to meet the ego at a junction,
+/// and that junction: the first crossroads' `crossing-a`, or, where the
+/// ego turns across its road's oncoming lane (`reverse`) and that lane has
+/// traffic (`oncoming`), that lane at the junction where it turns, whose
 /// straight-on traffic it gives way to.
-fn timed_lane(world: &World, oncoming: bool) -> Option<usize> {
-    // The first crossroads' (a T's arm has none).
-    let crossing_a = || {
-        world
-            .lanes
-            .iter()
-            .position(|l| crate::world::lane_kind(l.id) == "crossing-a")
-    };
-    match world.ego_crossing(0) {
-        Some((c, ..)) if oncoming && !c.straight && c.conflicts & (1 << 1) != 0 => Some(1),
-        _ => crossing_a(),
+fn timed_lane(world: &World, oncoming: bool) -> Option<(usize, usize)> {
+    let turning = (0..world.junctions.len()).find_map(|j| {
+        let (c, ..) = world.ego_crossing(j)?;
+        (!c.straight).then_some((j, c))
+    });
+    if let Some((j, c)) = turning
+        && oncoming
+        && c.conflicts & (1 << 1) != 0
+    {
+        return Some((1, j));
     }
+    // The first crossroads' (a T's arm has none).
+    let lane = world
+        .lanes
+        .iter()
+        .position(|l| crate::world::lane_kind(l.id) == "crossing-a")?;
+    let j = world
+        .junctions
+        .iter()
+        .position(|x| x.crossings.iter().any(|c| c.lane == lane))?;
+    Some((lane, j))
 }
 
 /// Where the first machine of lane `lane_ix` starts (its rear, m along the
@@ -1382,14 +1392,14 @@ fn timed_lane(world: &World, oncoming: bool) -> Option<usize> {
 /// not timed (all but [`timed_lane`]'s) and where the lane is too short.
 fn timed_start(world: &World, lane_ix: usize, ego: &EgoOnRoad, oncoming: bool) -> Option<f64> {
     let lane = &world.lanes[lane_ix];
-    if timed_lane(world, oncoming) != Some(lane_ix) {
+    let (timed, j) = timed_lane(world, oncoming)?;
+    if timed != lane_ix {
         return None;
     }
-    let (j, mine) = world
-        .junctions
+    let mine = world.junctions[j]
+        .crossings
         .iter()
-        .enumerate()
-        .find_map(|(j, x)| Some((j, x.crossings.iter().find(|c| c.lane == lane_ix)?)))?;
+        .find(|c| c.lane == lane_ix)?;
     let (_, entry_s, _) = world.ego_crossing(j)?;
     let ego_dist = entry_s - (ego.route_s + ego.length_m / 2.0);
     // The limit on the approach, not the junction's own.

@@ -434,15 +434,51 @@ impl World {
     }
 
     /// Sets the ego's route: straight on along the forward lane, or
-    /// turning `turn` at the junction ([`ego_route`]).
-    pub(crate) fn set_ego_route(&mut self, turn: crate::scenario::RouteTurn) -> Result<(), String> {
-        (self.ego_route, self.ego_legs) = ego_route(&self.lanes, turn)?;
-        if turn != crate::scenario::RouteTurn::Straight && self.ego_crossing(0).is_none() {
+    /// turning `route.turn` at the junction `route.junction` names (the
+    /// first where it names none; [`ego_route`]).
+    pub(crate) fn set_ego_route(
+        &mut self,
+        route: &crate::scenario::RouteSpec,
+    ) -> Result<(), String> {
+        let turn = route.turn;
+        let at = self.route_junction(route)?;
+        let own: Vec<usize> = self
+            .junctions
+            .get(at)
+            .map_or_else(Vec::new, |j| j.crossings.iter().map(|c| c.lane).collect());
+        (self.ego_route, self.ego_legs) = ego_route(&self.lanes, turn, &own)?;
+        if turn != crate::scenario::RouteTurn::Straight && self.ego_crossing(at).is_none() {
             return Err(format!(
                 "route.turn = {turn:?}: the turn does not cross the junction's box (its right of way could not be kept)"
             ));
         }
         Ok(())
+    }
+
+    /// The index of the junction the route turns at: the one
+    /// `route.junction` names, or the first.
+    pub(crate) fn route_junction(
+        &self,
+        route: &crate::scenario::RouteSpec,
+    ) -> Result<usize, String> {
+        match &route.junction {
+            None => Ok(0),
+            Some(id) => self
+                .junctions
+                .iter()
+                .position(|j| &j.id == id)
+                .ok_or_else(|| {
+                    let ids: Vec<&str> = self.junctions.iter().map(|j| j.id.as_str()).collect();
+                    format!(
+                        "route.junction: {id:?} is not a junction of the road ({})",
+                        if ids.is_empty() {
+                            "it has none".to_string()
+                        } else {
+                            ids.join(", ")
+                        }
+                    )
+                }),
+        }
     }
 
     /// Whether the ego's route runs on a junction's crossing road.
@@ -462,11 +498,13 @@ impl World {
 
 /// The ego's route through `lanes` (the route road's `forward` lane
 /// first) and the lanes it runs along: the forward lane; or, turning left
-/// or right, the forward lane to where its turn that way leaves it, the
-/// turn, and the lane the turn joins, to that lane's end.
+/// or right, the forward lane to where its turn that way leaves it (one of
+/// the lanes `at`, the turning junction's), the turn, and the lane the
+/// turn joins, to that lane's end.
 pub(crate) fn ego_route(
     lanes: &[Lane],
     turn: crate::scenario::RouteTurn,
+    at: &[usize],
 ) -> Result<(Route, Vec<Leg>), String> {
     use crate::scenario::RouteTurn;
     let forward = &lanes[0];
@@ -491,7 +529,7 @@ pub(crate) fn ego_route(
             let pts = &l.path.points;
             let (a, b) = (pts.first()?, pts.last()?);
             let d = (b.heading - a.heading).sin();
-            (t.from == 0 && d * want > 0.0).then_some((i, t))
+            (t.from == 0 && d * want > 0.0 && at.contains(&i)).then_some((i, t))
         })
         .ok_or_else(|| {
             format!(
@@ -1085,7 +1123,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         add_map_bays(&mut world, scn, map.manifest.traffic_side).map_err(err)?;
         add_work_zones(&mut world, scn);
         add_road_patches(&mut world, scn).map_err(err)?;
-        world.set_ego_route(scn.route.turn).map_err(err)?;
+        world.set_ego_route(&scn.route).map_err(err)?;
         return Ok(world);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -1576,8 +1614,14 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
             condition: scn.slipperiest_condition(),
             // `junction[1].s_m` where there are several.
             naming: if many { naming.of_junction(k) } else { naming },
-            // A route that turns turns at the first junction.
-            ego_turns: k == 0 && scn.route.turn != crate::scenario::RouteTurn::Straight,
+            // The junction where the route turns (`route.junction`, or the
+            // first).
+            ego_turns: scn.route.turn != crate::scenario::RouteTurn::Straight
+                && scn
+                    .route
+                    .junction
+                    .as_ref()
+                    .map_or(k == 0, |id| *id == format!("junction-{}", k + 1)),
             uphill_first: j.uphill_first,
         };
         junctions.push(add_junction(&mut lanes, &road_line, road.traffic_side, plan).map_err(err)?);
@@ -1612,7 +1656,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
     }
     add_work_zones(&mut world, scn);
     add_road_patches(&mut world, scn).map_err(err)?;
-    world.set_ego_route(scn.route.turn).map_err(err)?;
+    world.set_ego_route(&scn.route).map_err(err)?;
     Ok(world)
 }
 
@@ -3515,6 +3559,32 @@ pub(crate) mod tests {
             e.contains("junction[1].s_m") && e.contains("150 m or more apart"),
             "{e}"
         );
+        // Turning left at the second: straight through the first's box on
+        // the forward lane, then that junction's turn onto its crossing
+        // road.
+        let mut turning = two_junctions();
+        turning.route.turn = crate::scenario::RouteTurn::Left;
+        turning.route.junction = Some("junction-2".into());
+        let w = generate(&turning, turning.seed).expect("turning at the second");
+        let legs: Vec<&str> = w.ego_legs.iter().map(|l| w.lanes[l.lane].id).collect();
+        assert_eq!(legs[0], "forward");
+        assert!(legs[1].starts_with("junction-2/turn-forward-"), "{legs:?}");
+        assert!(legs[2].starts_with("junction-2/crossing-"), "{legs:?}");
+        let (first, ..) = w.ego_crossing(0).expect("through the first box");
+        let (second, ..) = w.ego_crossing(1).expect("turning in the second");
+        assert!(first.straight && !second.straight);
+        // A junction the road does not have, or one named without a turn:
+        // refused naming route.junction.
+        for (junction, turn) in [("junction-3", "left"), ("junction-2", "straight")] {
+            let text = format!(
+                "{}\n[route]\nturn = \"{turn}\"\njunction = \"{junction}\"\n",
+                two_junctions().to_toml()
+            );
+            let e = Scenario::parse(&text, "t.toml")
+                .expect_err("bad route.junction")
+                .to_string();
+            assert!(e.contains("route.junction"), "{e}");
+        }
         // Leaning towards each other, their crossing roads meet: refused.
         let mut meeting = two_junctions();
         (meeting.junction[0].angle_deg, meeting.junction[0].arm_m) = (60.0, 400.0);

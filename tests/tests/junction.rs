@@ -204,6 +204,48 @@ fn through_the_road_network_the_expert_gives_way_where_its_road_does() {
     );
 }
 
+/// In the road network, turning left at its second junction
+/// (`[route] turn = "left"`, `junction = "junction-2"`): the route goes
+/// straight through the T-junction's box and turns through the
+/// crossroads' onto its crossing road; the route follower, which does not
+/// look, fails to yield there (to the oncoming machine timed to meet it),
+/// and the expert gives way and completes the route.
+#[test]
+fn in_the_road_network_the_expert_turns_left_at_the_second_junction() {
+    let dir = std::env::temp_dir().join(mineloop_tests::unique_session("network-left"));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../sim-server/scenarios/haul-road-network.toml"),
+    )
+    .expect("the built-in scenario's file");
+    let path = dir.join("network-left.toml");
+    std::fs::write(
+        &path,
+        base.replace("oncoming_per_km = 1.5", "oncoming_per_km = 3.0")
+            + "\n[route]\nturn = \"left\"\njunction = \"junction-2\"\n",
+    )
+    .expect("scenario");
+    let scenario = path.display().to_string();
+    let (_run, failed) = follower_fails_to_yield_once("network-left-follower", &scenario);
+    assert!(failed.detail.contains("junction-2"), "{failed:?}");
+    let (_run, _messages, route) = expert_never_fails_to_yield("network-left-expert", &scenario);
+    let seen: Vec<(&str, &str, bool)> = route
+        .junctions
+        .iter()
+        .map(|j| (j.id.as_str(), j.lane.as_str(), j.turns))
+        .collect();
+    assert_eq!(
+        seen,
+        [
+            ("junction-1", "forward", false),
+            ("junction-2", "junction-2/turn-forward-crossing-a", true)
+        ],
+        "{seen:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A map with two junctions on its road, as a user draws one: the exported
 /// crossroads (at 250 m) and a second crossing road drawn across the road
 /// at 90 m, both with the right of way. The route names both junctions,
