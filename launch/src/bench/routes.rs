@@ -14,9 +14,9 @@ use mineloop_sim::weather::WeatherSpec;
 use serde::{Deserialize, Serialize};
 
 /// The route set shipped with MineLoop.
-pub const BUILTIN: &str = include_str!("../../routes/mineloop-v8.toml");
+pub const BUILTIN: &str = include_str!("../../routes/mineloop-v9.toml");
 /// Where the built-in set lives in the repository (for messages).
-pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v8.toml";
+pub const BUILTIN_PATH: &str = "launch/routes/mineloop-v9.toml";
 
 /// A route set file.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -89,6 +89,10 @@ pub struct RouteSpec {
     /// `right` (onto the crossing road); the base scenario's when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub route_turn: Option<String>,
+    /// On a road with several junctions, the one the ego turns at
+    /// (`junction-2`); the first when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub route_junction: Option<String>,
     /// Machines per km in each lane of the crossing road.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub crossing_per_km: f64,
@@ -355,6 +359,9 @@ impl RouteSpec {
                 ));
             }
         };
+        if self.route_junction.is_some() {
+            s.route.junction = self.route_junction.clone();
+        }
         match (self.work_zone_at, self.work_zone_m) {
             (Some(at), Some(length_m)) => s.work_zone.push(WorkZoneSpec {
                 s_m: at * s.road.length_m,
@@ -476,6 +483,29 @@ mod tests {
             sides.insert(turn);
         }
         assert_eq!(sides.len(), 2, "{sides:?}");
+        // The network task's routes go straight through both junctions or
+        // turn at the second, each way.
+        let ways: std::collections::BTreeSet<String> = set
+            .route
+            .iter()
+            .filter(|r| r.task == "network")
+            .map(|r| {
+                let s = r.scenario().expect("scenario");
+                assert_eq!(s.junction.len(), 2, "{}", r.id);
+                format!("{:?} {:?}", s.route.turn, s.route.junction)
+            })
+            .collect();
+        assert_eq!(
+            ways,
+            [
+                "Left Some(\"junction-2\")",
+                "Right Some(\"junction-2\")",
+                "Straight None"
+            ]
+            .map(String::from)
+            .into(),
+            "{ways:?}"
+        );
     }
 
     /// Every blind-intersection route's stockpile fits its map: in the
