@@ -211,6 +211,31 @@ pub struct Turn {
     pub radius: f64,
 }
 
+/// The least distance along the road centreline between two junctions'
+/// centres (m): a box, the lead a machine needs to choose its turn and
+/// slow for it, and the next box.
+pub const JUNCTION_SPACING_M: f64 = 150.0;
+
+/// The most lanes a road and its junctions may have (a junction's
+/// conflicts are a 64-bit set of lanes).
+pub const MAX_LANES: usize = 64;
+
+/// Whether two straight crossing roads' centrelines (first point to last)
+/// meet.
+pub(crate) fn segments_meet(a: &Route, b: &Route) -> bool {
+    let ends = |r: &Route| {
+        let (p, q) = (r.points[0], r.points[r.points.len() - 1]);
+        ([p.x, p.y], [q.x, q.y])
+    };
+    let ((p, q), (r, t)) = (ends(a), ends(b));
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let (d1, d2) = (cross(r, t, p), cross(r, t, q));
+    let (d3, d4) = (cross(p, q, r), cross(p, q, t));
+    d1 * d2 < 0.0 && d3 * d4 < 0.0
+}
+
 /// How far short of the box a turn leaves its lane at least (m): a
 /// machine chooses its way there ([`turn_lead`]).
 pub const TURN_LEAD_M: f64 = 90.0;
@@ -416,7 +441,7 @@ pub fn set_conflicts(junction: &mut Junction, paths: &[&Route], arrives_by: &[us
         for (j, o) in crossings.iter().enumerate() {
             // One behind the other, or side by side on their road.
             let same_road = c.road == o.road && c.straight && o.straight;
-            if arrives_by[c.lane] == arrives_by[o.lane] || same_road || o.lane >= 64 {
+            if arrives_by[c.lane] == arrives_by[o.lane] || same_road || o.lane >= MAX_LANES {
                 continue;
             }
             let near = pts[i].iter().any(|a| {

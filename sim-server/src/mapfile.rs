@@ -1493,15 +1493,6 @@ pub(crate) fn world_for_route(
     })
 }
 
-/// The least distance along the road centreline between two junctions'
-/// centres (m): a box, the lead a machine needs to choose its turn and
-/// slow for it, and the next box.
-pub const JUNCTION_SPACING_M: f64 = 150.0;
-
-/// The most lanes a map's road and its junctions may have (a junction's
-/// conflicts are a 64-bit set of lanes).
-pub const MAX_LANES: usize = 64;
-
 /// A map's junctions, one per crossing road, built on `road` (whose lanes
 /// `lanes` holds; each junction's are added) in the order the route
 /// reaches them, so a route that turns turns at the first. Refuses,
@@ -1548,12 +1539,13 @@ fn map_junctions(
     for k in 1..plans.len() {
         let (later, earlier) = (&plans[k], &plans[k - 1]);
         let gap = later.1.at.s - earlier.1.at.s;
-        if gap < JUNCTION_SPACING_M {
+        if gap < crate::junction::JUNCTION_SPACING_M {
             return Err(at_feature(
                 later.0,
                 format!(
-                    "meets the road_centreline {gap:.0} m from the junction of features[{}]; junctions lie {JUNCTION_SPACING_M} m or more apart along the road",
-                    earlier.0.feature
+                    "meets the road_centreline {gap:.0} m from the junction of features[{}]; junctions lie {} m or more apart along the road",
+                    earlier.0.feature,
+                    crate::junction::JUNCTION_SPACING_M
                 ),
             ));
         }
@@ -1567,7 +1559,7 @@ fn map_junctions(
                     ),
                 ));
             }
-            if segments_meet(&later.1.crossing, &other.1.crossing) {
+            if crate::junction::segments_meet(&later.1.crossing, &other.1.crossing) {
                 return Err(at_feature(
                     later.0,
                     format!(
@@ -1590,17 +1582,6 @@ fn map_junctions(
         junctions.push(junction);
         features.push(c);
     }
-    // The junctions' conflicts are bit sets of lane indices.
-    if lanes.len() > MAX_LANES {
-        return Err(fail(
-            &map.regions_file,
-            format!(
-                "its {} junctions have {} lanes and turns with the road's; at most {MAX_LANES} are supported (fewer junctions, or turn_share 0 at crossroads)",
-                junctions.len(),
-                lanes.len()
-            ),
-        ));
-    }
     for (j, junction) in junctions.iter().enumerate() {
         for (k, range) in own.iter().enumerate() {
             if k == j {
@@ -1621,22 +1602,6 @@ fn map_junctions(
         }
     }
     Ok(junctions)
-}
-
-/// Whether two straight crossing roads' centrelines (first point to last)
-/// meet.
-pub(crate) fn segments_meet(a: &Route, b: &Route) -> bool {
-    let ends = |r: &Route| {
-        let (p, q) = (r.points[0], r.points[r.points.len() - 1]);
-        ([p.x, p.y], [q.x, q.y])
-    };
-    let ((p, q), (r, t)) = (ends(a), ends(b));
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    let (d1, d2) = (cross(r, t, p), cross(r, t, q));
-    let (d3, d4) = (cross(p, q, r), cross(p, q, t));
-    d1 * d2 < 0.0 && d3 * d4 < 0.0
 }
 
 /// A centreline vertex's height: its own, or the DEM's where it has none.
@@ -2926,10 +2891,22 @@ mod tests {
                 .collect(),
         };
         let first = line([0.0, -300.0], [0.0, 300.0]);
-        assert!(segments_meet(&first, &line([-200.0, 0.0], [200.0, 100.0])));
-        assert!(!segments_meet(&first, &line([20.0, -300.0], [20.0, 300.0])));
-        assert!(!segments_meet(&first, &line([10.0, 0.0], [200.0, 100.0])));
-        assert!(!segments_meet(&first, &line([0.0, 300.0], [200.0, 400.0])));
+        assert!(crate::junction::segments_meet(
+            &first,
+            &line([-200.0, 0.0], [200.0, 100.0])
+        ));
+        assert!(!crate::junction::segments_meet(
+            &first,
+            &line([20.0, -300.0], [20.0, 300.0])
+        ));
+        assert!(!crate::junction::segments_meet(
+            &first,
+            &line([10.0, 0.0], [200.0, 100.0])
+        ));
+        assert!(!crate::junction::segments_meet(
+            &first,
+            &line([0.0, 300.0], [200.0, 400.0])
+        ));
     }
 
     /// A drivable region's `condition` sets the road's there (the deciding

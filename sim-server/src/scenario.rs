@@ -1229,7 +1229,7 @@ impl Scenario {
                 ));
             }
             if let Some(before) = k.checked_sub(1).map(|b| &self.junction[b])
-                && j.s_m - before.s_m < crate::mapfile::JUNCTION_SPACING_M
+                && j.s_m - before.s_m < crate::junction::JUNCTION_SPACING_M
             {
                 return Err(bad(
                     &f("s_m"),
@@ -1238,7 +1238,7 @@ impl Scenario {
                         j.s_m - before.s_m,
                         k - 1,
                         before.s_m,
-                        crate::mapfile::JUNCTION_SPACING_M
+                        crate::junction::JUNCTION_SPACING_M
                     ),
                 ));
             }

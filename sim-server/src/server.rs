@@ -328,7 +328,7 @@ pub fn route_msg(sim: &Simulation) -> v1::Route {
                     s_exit,
                     lane: lanes[c.lane].id.to_string(),
                     turns: !c.straight,
-                    conflicting_lanes: (0..lanes.len().min(64))
+                    conflicting_lanes: (0..lanes.len().min(crate::junction::MAX_LANES))
                         .filter(|&l| c.conflicts & (1 << l) != 0)
                         .map(|l| lanes[l].id.to_string())
                         .collect(),

@@ -1227,7 +1227,7 @@ pub fn generate(scn: &Scenario, seed: u64) -> Result<World, WorldError> {
         .map_err(err)?;
     // Crossing roads meet the route's road only, each at its own junction.
     for (k, x) in crossings.iter().enumerate().skip(1) {
-        if let Some(m) = (0..k).find(|&m| crate::mapfile::segments_meet(x, &crossings[m])) {
+        if let Some(m) = (0..k).find(|&m| crate::junction::segments_meet(x, &crossings[m])) {
             return Err(err(format!(
                 "junction[{k}]: its crossing road meets junction[{m}]'s; crossing roads meet only the route's road (shorten arm_m, change angle_deg or move the junctions apart)"
             )));
@@ -2621,7 +2621,7 @@ pub(crate) fn add_junction(
     // `adjusted`): how far short of the box turns must start.
     let ratio = plan.condition.grip_ratio().clamp(0.2, 1.0);
     let truck_decel = crate::traffic::MachineKind::HaulTruck.spec().decel * ratio;
-    let more = junction_lanes(
+    let mut more = junction_lanes(
         &ring,
         [a, b],
         lanes,
@@ -2630,13 +2630,20 @@ pub(crate) fn add_junction(
         (plan.tee, turns, truck_decel),
         &plan.naming,
     )?;
-    let mut more = more;
     if road_ix > 1 {
         for l in &mut more {
             l.id = junction_lane_id(&plan.id, l.id);
         }
     }
     lanes.extend(more);
+    // The junctions' conflicts are bit sets of lane indices.
+    if lanes.len() > crate::junction::MAX_LANES {
+        return Err(format!(
+            "the road and its junctions have {} lanes and turns; at most {} are supported (fewer junctions, or no turning traffic at crossroads)",
+            lanes.len(),
+            crate::junction::MAX_LANES
+        ));
+    }
     let mut junction = crate::junction::Junction {
         id: plan.id,
         centre: [at.x, at.y, at.z],
