@@ -720,6 +720,7 @@ impl Traffic {
         traffic.bay_lanes = cycle::bay_lanes(world);
         cycle::spawn_at_spot(&mut traffic, world, physics);
         loader::spawn(&mut traffic, world, physics);
+        traffic.lag = vec![0.0; traffic.agents.len()];
         for a in &traffic.agents {
             if a.lane.is_some() || a.bay.is_some() {
                 sync_body(physics, a, ego, true);
@@ -786,7 +787,6 @@ impl Traffic {
         all_poses: bool,
     ) {
         let ego_lanes = self.ego_in_lanes(world, ego);
-        self.lag.resize(self.agents.len(), 0.0);
         let obstacles = std::mem::take(&mut self.lane_obstacles);
         let approaches = self.approaches(world, ego);
         let turn_blockers = self.turns.blockers(world, &self.agents);
