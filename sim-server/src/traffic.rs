@@ -1990,17 +1990,18 @@ mod tests {
     }
 
     /// Runs `sim`'s traffic alone (the ego far off) for `seconds`, checking
-    /// that no two machines on conflicting lanes are in one box at once
-    /// and no two machines touch; returns per junction the entries into
-    /// its box from the route's road and from its crossing road. Steps of
-    /// 0.02 s, each the last of its tick, or (`ticks`) ticks of ten 0.01 s
-    /// physics steps, as the simulator runs them: every machine is then
-    /// far from the ego and moves once a tick.
+    /// that no two machines on conflicting lanes are in one box at once,
+    /// no two machines touch, and every junction's box has at least
+    /// `least` entries from the route's road and from its crossing road.
+    /// Steps of 0.02 s, each the last of its tick, or (`ticks`) ticks of
+    /// ten 0.01 s physics steps, as the simulator runs them: every machine
+    /// is then far from the ego and moves once a tick.
     fn traffic_through_every_box(
         sim: &mut Simulation,
         seconds: f64,
         ticks: bool,
-    ) -> Vec<[usize; 2]> {
+        least: [usize; 2],
+    ) {
         let ego = far_ego();
         let n = sim.world.junctions.len();
         let mut inside: Vec<[std::collections::HashSet<u32>; 2]> = vec![Default::default(); n];
@@ -2047,7 +2048,14 @@ mod tests {
                 format!("{} on {:?}", a.id, a.lane.map(|l| sim.world.lanes[l].id))
             });
         }
-        entries
+        for (j, e) in entries.iter().enumerate() {
+            assert!(
+                e[0] >= least[0] && e[1] >= least[1],
+                "ticks {ticks}, junction {j}: {} entries into the box from the road, {} from its crossing road",
+                e[0],
+                e[1]
+            );
+        }
     }
 
     /// Two junctions on a generated road (a T-junction, then the
@@ -2066,17 +2074,7 @@ mod tests {
         for ticks in [false, true] {
             let mut sim = Simulation::new(scn.clone(), 5).expect("world");
             // The T's arm is 150 m: a machine or two each way.
-            for (j, e) in traffic_through_every_box(&mut sim, 600.0, ticks)
-                .iter()
-                .enumerate()
-            {
-                assert!(
-                    e[0] >= 8 && e[1] >= 4,
-                    "ticks {ticks}, junction {j}: {} entries into the box from the road, {} from its crossing road",
-                    e[0],
-                    e[1]
-                );
-            }
+            traffic_through_every_box(&mut sim, 600.0, ticks, [8, 4]);
         }
     }
 
@@ -2164,17 +2162,7 @@ mod tests {
         assert!(ids.contains(&"crossing-a"), "{ids:?}");
         let second = format!("{}/crossing-a", b.id);
         assert!(ids.contains(&second.as_str()), "{ids:?}");
-        for (j, e) in traffic_through_every_box(&mut sim, 400.0, false)
-            .iter()
-            .enumerate()
-        {
-            assert!(
-                e[0] >= 8 && e[1] >= 8,
-                "junction {j}: {} entries into the box from the road, {} from its crossing road",
-                e[0],
-                e[1]
-            );
-        }
+        traffic_through_every_box(&mut sim, 400.0, false, [8, 8]);
     }
 
     #[test]
