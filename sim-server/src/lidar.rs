@@ -123,7 +123,7 @@ impl Lidar {
     /// pose `world_from_ego`, stamping them with `t` seconds since the sweep
     /// start. `rng` is the sweep's stream: each column draws from its own
     /// block of it, so the points do not depend on how columns are split
-    /// over threads.
+    /// over threads. One LiDAR of [`cast_all_until`].
     #[allow(clippy::too_many_arguments)]
     pub fn cast_until(
         &mut self,
@@ -137,73 +137,18 @@ impl Lidar {
         rng: &ChaCha8Rng,
         medium: &SweepMedium<'_>,
     ) {
-        let target = ((fraction.clamp(0.0, 1.0) * self.spec.columns as f32).round() as u32)
-            .min(self.spec.columns);
-        if target <= self.next_column {
-            return;
-        }
-        let first = self.next_column;
-        let threads = medium.threads.clamp(1, 16).min((target - first) as usize);
-        let world_from_sensor = *world_from_ego * self.mount;
-        // The machines in range, once for all the chunk's column blocks.
-        let targets = targets(
+        cast_all_until(
+            std::slice::from_mut(self),
             world,
+            terrain,
             terrain_collider,
             ego,
-            world_from_sensor.translation,
-            self.spec.range_max_m as f32,
-        );
-        let caster = ColumnCaster {
-            lidar: self,
-            terrain,
-            targets: &targets,
-            world_from_sensor,
+            world_from_ego,
+            fraction,
             t,
-            rng,
+            std::slice::from_ref(rng),
             medium,
-        };
-        let chunks: Vec<(Vec<u8>, usize)> = if threads <= 1 {
-            vec![caster.cast(first..target)]
-        } else {
-            // Threads take blocks of columns from a shared counter until
-            // none are left: columns cost very different amounts (sky,
-            // road, a machine), and fixed halves left one thread idle
-            // while the other finished.
-            let blocks = (target - first).div_ceil(COLUMN_BLOCK);
-            let next = std::sync::atomic::AtomicU32::new(0);
-            let (caster, next) = (&caster, &next);
-            let mut done: Vec<(u32, (Vec<u8>, usize))> = std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..threads)
-                    .map(|_| {
-                        scope.spawn(move || {
-                            let mut mine = Vec::new();
-                            loop {
-                                let b = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                                if b >= blocks {
-                                    return mine;
-                                }
-                                let lo = first + b * COLUMN_BLOCK;
-                                mine.push((b, caster.cast(lo..(lo + COLUMN_BLOCK).min(target))));
-                            }
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                    .collect()
-            });
-            done.sort_unstable_by_key(|(b, _)| *b);
-            done.into_iter().map(|(_, c)| c).collect()
-        };
-        // Column order, whatever the split.
-        for (points, count) in chunks {
-            self.points.extend_from_slice(&points);
-            self.count += count;
-        }
-        self.segments
-            .push((*world_from_ego * self.mount, self.count));
-        self.next_column = target;
+        );
     }
 
     /// Ends the sweep: returns its packed points and their count, and starts
@@ -235,6 +180,138 @@ impl Lidar {
             start = end;
         }
         out
+    }
+}
+
+/// [`Lidar::cast_until`] for every LiDAR at once (`rngs[k]` is LiDAR k's
+/// sweep stream): the due columns of all of them, in blocks of
+/// `COLUMN_BLOCK`, are shared out over `medium.threads` threads from one
+/// counter. One set of threads a physics step for all the sensors (not one
+/// for each), and more, smaller blocks to share: each thread ends its step
+/// nearer the other's end.
+#[allow(clippy::too_many_arguments)]
+pub fn cast_all_until(
+    lidars: &mut [Lidar],
+    world: &PhysicsWorld,
+    terrain: &TerrainRaycaster,
+    terrain_collider: ColliderHandle,
+    ego: RigidBodyHandle,
+    world_from_ego: &Pose,
+    fraction: f32,
+    t: f32,
+    rngs: &[ChaCha8Rng],
+    medium: &SweepMedium<'_>,
+) {
+    assert_eq!(lidars.len(), rngs.len(), "one sweep stream per LiDAR");
+    // Each LiDAR's columns due now.
+    let due: Vec<std::ops::Range<u32>> = lidars
+        .iter()
+        .map(|l| {
+            let target = ((fraction.clamp(0.0, 1.0) * l.spec.columns as f32).round() as u32)
+                .min(l.spec.columns);
+            l.next_column..target.max(l.next_column)
+        })
+        .collect();
+    // (LiDAR, its columns) of each block, LiDAR by LiDAR in column order.
+    let blocks: Vec<(usize, std::ops::Range<u32>)> = due
+        .iter()
+        .enumerate()
+        .flat_map(|(k, r)| {
+            let end = r.end;
+            r.clone()
+                .step_by(COLUMN_BLOCK as usize)
+                .map(move |lo| (k, lo..(lo + COLUMN_BLOCK).min(end)))
+        })
+        .collect();
+    if blocks.is_empty() {
+        return;
+    }
+    let poses: Vec<Pose> = lidars.iter().map(|l| *world_from_ego * l.mount).collect();
+    let done: Vec<(Vec<u8>, usize)> = {
+        // The machines in range of each sensor due, once for all its blocks.
+        let targets: Vec<Vec<Target<'_>>> = lidars
+            .iter()
+            .zip(&due)
+            .zip(&poses)
+            .map(|((l, r), pose)| {
+                if r.is_empty() {
+                    Vec::new()
+                } else {
+                    targets(
+                        world,
+                        terrain_collider,
+                        ego,
+                        pose.translation,
+                        l.spec.range_max_m as f32,
+                    )
+                }
+            })
+            .collect();
+        let casters: Vec<ColumnCaster<'_>> = lidars
+            .iter()
+            .zip(rngs)
+            .zip(&targets)
+            .zip(&poses)
+            .map(
+                |(((lidar, rng), targets), &world_from_sensor)| ColumnCaster {
+                    lidar,
+                    terrain,
+                    targets,
+                    world_from_sensor,
+                    t,
+                    rng,
+                    medium,
+                },
+            )
+            .collect();
+        let threads = medium.threads.clamp(1, 16).min(blocks.len());
+        if threads <= 1 {
+            blocks
+                .iter()
+                .map(|(k, r)| casters[*k].cast(r.clone()))
+                .collect()
+        } else {
+            // Threads take blocks from a shared counter until none are
+            // left: columns cost very different amounts (sky, road, a
+            // machine), and fixed shares left one thread idle while the
+            // other finished.
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let (casters, blocks, next) = (&casters, &blocks, &next);
+            let mut done: Vec<(usize, (Vec<u8>, usize))> = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..threads)
+                    .map(|_| {
+                        scope.spawn(move || {
+                            let mut mine = Vec::new();
+                            loop {
+                                let b = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                let Some((k, r)) = blocks.get(b) else {
+                                    return mine;
+                                };
+                                mine.push((b, casters[*k].cast(r.clone())));
+                            }
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                    .collect()
+            });
+            done.sort_unstable_by_key(|(b, _)| *b);
+            done.into_iter().map(|(_, c)| c).collect()
+        }
+    };
+    // Column order, whatever the split.
+    for ((k, _), (points, count)) in blocks.iter().zip(done) {
+        let l = &mut lidars[*k];
+        l.points.extend_from_slice(&points);
+        l.count += count;
+    }
+    for ((l, r), pose) in lidars.iter_mut().zip(due).zip(poses) {
+        if !r.is_empty() {
+            l.segments.push((pose, l.count));
+            l.next_column = r.end;
+        }
     }
 }
 
@@ -692,6 +769,67 @@ mod tests {
             farthest > 80.0 && farthest < limit + 0.2,
             "{farthest} vs {limit}"
         );
+    }
+
+    #[test]
+    fn lidars_cast_together_return_what_each_returns_alone() {
+        let terrain = flat();
+        let caster = TerrainRaycaster::new(&terrain);
+        let world = PhysicsWorld::new();
+        let dust = WeatherSpec {
+            kind: WeatherKind::Dust,
+            intensity: 0.6,
+        };
+        let medium = |threads| SweepMedium {
+            weather: &dust,
+            plumes: &[],
+            terrain: &terrain,
+            threads,
+        };
+        // Different heights, beams and columns, so that their blocks differ.
+        let specs = [spec(16, 200, 6.0), spec(8, 90, 3.0), spec(32, 45, 9.0)];
+        let rngs: Vec<_> = (0..3).map(|k| sweep_rng(9, k, 0)).collect();
+        let steps = |cast: &mut dyn FnMut(&Pose, f32)| {
+            for k in 0..7u32 {
+                let pose = Pose::from_translation(Vector::new(0.3 * k as f32, 0.0, 0.0));
+                let f = (k + 1) as f32 / 7.0;
+                cast(&pose, f);
+            }
+        };
+        let mut together: Vec<Lidar> = specs.iter().cloned().map(Lidar::new).collect();
+        steps(&mut |pose, f| {
+            cast_all_until(
+                &mut together,
+                &world,
+                &caster,
+                ColliderHandle::invalid(),
+                RigidBodyHandle::invalid(),
+                pose,
+                f,
+                f * 0.1,
+                &rngs,
+                &medium(2),
+            )
+        });
+        for (k, spec) in specs.iter().enumerate() {
+            let mut alone = Lidar::new(spec.clone());
+            steps(&mut |pose, f| {
+                alone.cast_until(
+                    &world,
+                    &caster,
+                    ColliderHandle::invalid(),
+                    RigidBodyHandle::invalid(),
+                    pose,
+                    f,
+                    f * 0.1,
+                    &rngs[k],
+                    &medium(1),
+                )
+            });
+            let mine = points(&together[k].finish_sweep().0);
+            assert!(!mine.is_empty(), "LiDAR {k}");
+            assert_eq!(mine, points(&alone.finish_sweep().0), "LiDAR {k}");
+        }
     }
 
     #[test]

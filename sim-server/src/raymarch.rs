@@ -243,9 +243,9 @@ impl TerrainRaycaster {
             } else {
                 (ray.o[1], self.y0)
             };
-            ((o + ray.d[axis] * t - lo) / self.res)
-                .floor()
-                .clamp(0.0, cells as f32 - 1.0) as usize
+            // Clamped first, truncation is floor (and no call to `floorf`
+            // on the baseline x86-64 target).
+            ((o + ray.d[axis] * t - lo) / self.res).clamp(0.0, cells as f32 - 1.0) as u32 as usize
         };
         let (xa, xb) = (cell(0, t_min), cell(0, t_end));
         let (ya, yb) = (cell(1, t_min), cell(1, t_end));
@@ -425,8 +425,10 @@ impl TerrainRaycaster {
         let (lx1, ly1) = (cx1.div_ceil(span), cy1.div_ceil(span));
         let cell_of = |axis: usize, t: f32, lo: usize, hi: usize| {
             let origin = if axis == 0 { self.x0 } else { self.y0 };
-            let c = ((ray.o[axis] + ray.d[axis] * t - origin) / size).floor();
-            (c.max(lo as f32) as usize).min(hi - 1)
+            // Raised to `lo` (whole, not negative) first, truncation is
+            // floor (and no call to `floorf` on the baseline x86-64 target).
+            let c = (ray.o[axis] + ray.d[axis] * t - origin) / size;
+            (c.max(lo as f32) as u32 as usize).min(hi - 1)
         };
         let mut ix = cell_of(0, a, lx0, lx1);
         let mut iy = cell_of(1, a, ly0, ly1);

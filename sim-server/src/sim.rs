@@ -103,6 +103,9 @@ pub struct RenderedFrame {
     pub jpeg: Option<Result<Vec<u8>, String>>,
 }
 
+/// Most threads the cameras render on (each keeps its linear image).
+const MAX_RENDER_THREADS: usize = 16;
+
 /// The simulation of one episode.
 pub struct Simulation {
     /// The scenario.
@@ -127,6 +130,9 @@ pub struct Simulation {
     /// ([`crate::camera::sunlit_nodes`]): cast on the first render, with
     /// that render's weather and thread count; `None` at night.
     sunlit: std::sync::OnceLock<Option<Vec<u8>>>,
+    /// One linear image per rendering thread, kept between frames
+    /// ([`crate::camera::Camera::render_with`]).
+    camera_scratch: Vec<std::sync::Mutex<Vec<[f32; 3]>>>,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -243,6 +249,9 @@ impl Simulation {
             lidar_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             cameras,
             sunlit: std::sync::OnceLock::new(),
+            camera_scratch: (0..MAX_RENDER_THREADS)
+                .map(|_| std::sync::Mutex::new(Vec::new()))
+                .collect(),
             tick: 0,
             projection,
             road_projection,
@@ -416,7 +425,7 @@ impl Simulation {
                 )
             })
             .as_deref();
-        let render = |i: usize| {
+        let render = |i: usize, scratch: &mut Vec<[f32; 3]>| {
             let scene = Scene {
                 road: self.scenario.road.condition,
                 terrain: &self.world.terrain,
@@ -433,7 +442,7 @@ impl Simulation {
                 time_s: self.sim_time_ns() as f64 * 1e-9,
                 plumes: &plumes,
             };
-            let frame = self.cameras[i].render(&scene);
+            let frame = self.cameras[i].render_with(&scene, scratch);
             let jpeg = (encode && self.cameras[i].spec.format == "jpeg")
                 .then(|| crate::camera::jpeg(&frame));
             RenderedFrame {
@@ -442,23 +451,35 @@ impl Simulation {
                 jpeg,
             }
         };
-        let threads = self.lidar_threads.max(1).min(which.len().max(1));
+        let threads = self
+            .lidar_threads
+            .clamp(1, MAX_RENDER_THREADS)
+            .min(which.len().max(1));
+        // A poisoned scratch (a render panicked) is only pixels that are
+        // all drawn again.
+        let scratch = |t: usize| {
+            self.camera_scratch[t]
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+        };
         if threads <= 1 {
-            return which.iter().map(|&i| render(i)).collect();
+            let mut scratch = scratch(0);
+            return which.iter().map(|&i| render(i, &mut scratch)).collect();
         }
         // Each thread takes the next camera due until none is left (the
         // cameras differ in cost).
         let next = std::sync::atomic::AtomicUsize::new(0);
-        let (render, next) = (&render, &next);
+        let (render, next, scratch) = (&render, &next, &scratch);
         std::thread::scope(|s| {
             let handles: Vec<_> = (0..threads)
-                .map(|_| {
+                .map(|t| {
                     s.spawn(move || {
                         let mut mine = Vec::new();
+                        let mut scratch = scratch(t);
                         while let Some(&i) =
                             which.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
                         {
-                            mine.push(render(i));
+                            mine.push(render(i, &mut scratch));
                         }
                         mine
                     })
@@ -517,19 +538,18 @@ impl Simulation {
             terrain: &self.world.terrain,
             threads: self.lidar_threads,
         };
-        for (l, rng) in self.lidars.iter_mut().zip(rngs.iter()) {
-            l.cast_until(
-                &self.physics,
-                &self.terrain_caster,
-                self.terrain_collider,
-                self.truck.body,
-                &pose,
-                fraction,
-                t,
-                rng,
-                &medium,
-            );
-        }
+        crate::lidar::cast_all_until(
+            &mut self.lidars,
+            &self.physics,
+            &self.terrain_caster,
+            self.terrain_collider,
+            self.truck.body,
+            &pose,
+            fraction,
+            t,
+            rngs,
+            &medium,
+        );
     }
 
     /// Whether `tick` is a keyframe.

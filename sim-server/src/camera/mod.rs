@@ -244,16 +244,25 @@ impl Camera {
 
     /// Renders the scene from `world_from_ego`.
     pub fn render(&self, scene: &Scene<'_>) -> Frame {
+        self.render_with(scene, &mut Vec::new())
+    }
+
+    /// [`Camera::render`], drawing the linear image in `scratch` (kept
+    /// for the next frame: a 1920 x 1080 image is 25 MB, whose fresh pages
+    /// cost a fault each on every frame).
+    pub fn render_with(&self, scene: &Scene<'_>, scratch: &mut Vec<[f32; 3]>) -> Frame {
         let (w, h) = (self.spec.width as usize, self.spec.height as usize);
+        let buffer = std::mem::take(scratch);
         let Linear {
             rgb,
             depth,
             exposure,
         } = match &self.lens {
-            None => self.render_linear(scene),
+            None => self.render_linear(scene, buffer),
             Some((pinhole, remap)) => {
-                let l = pinhole.render_linear(scene);
+                let l = pinhole.render_linear(scene, buffer);
                 let (rgb, depth) = remap.apply(&l.rgb, &l.depth);
+                *scratch = l.rgb;
                 Linear { rgb, depth, ..l }
             }
         };
@@ -261,34 +270,40 @@ impl Camera {
         // Sensor noise, in display values: grows as the light fades (the
         // gain goes up at night).
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
-        let lut = gamma_table();
-        let steps = GAMMA_STEPS as f32;
-        let scale = exposure * steps;
         // Display values, written row-major a 32 x 32 tile at a time: the
         // tile's column-major floats and its row-major bytes both stay in
-        // cache. Noise, gamma and the conversions are integer-friendly
-        // (32-bit hash, rounding by `round_small` in place of saturating
-        // casts) so the pass stays cheap.
+        // cache. A tile column's pixels go through passes that vectorise
+        // (no look-ups, branches or saturating casts): the noise (a 32-bit
+        // hash), then exposure, gamma ([`display_level`]), noise and
+        // rounding ([`round_small`]) over its channels, then the bytes to
+        // their rows.
         let mut out = vec![0u8; w * h * 3];
         let noise_seed = splitmix64(scene.noise_seed) as u32;
         const TILE: usize = 32;
+        let mut noise = [0f32; 3 * TILE];
+        let mut bytes = [0u8; 3 * TILE];
         for r0 in (0..h).step_by(TILE) {
             let r1 = (r0 + TILE).min(h);
+            let n = 3 * (r1 - r0);
             for i0 in (0..w).step_by(TILE) {
                 for i in i0..(i0 + TILE).min(w) {
-                    let column = &rgb[i * h + r0..i * h + r1];
-                    for (r, c) in (r0..r1).zip(column) {
-                        let k = r * w + i;
-                        let n = pixel_noise(noise_seed, k) * sigma;
-                        let o = &mut out[3 * k..3 * k + 3];
-                        for (o, &v) in o.iter_mut().zip(c) {
-                            let step = round_small((v * scale).clamp(0.0, steps));
-                            let d = lut[step as usize & GAMMA_STEPS];
-                            *o = round_small((d + n).clamp(0.0, 255.0)) as u8;
-                        }
+                    let column = rgb[i * h + r0..i * h + r1].as_flattened();
+                    for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
+                        z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
+                    }
+                    for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
+                        let d = display_level((v * exposure).clamp(0.0, 1.0));
+                        *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
+                    }
+                    for (r, p) in (r0..r1).zip(bytes[..n].chunks_exact(3)) {
+                        let k = 3 * (r * w + i);
+                        out[k..k + 3].copy_from_slice(p);
                     }
                 }
             }
+        }
+        if scratch.is_empty() {
+            *scratch = rgb;
         }
         Frame {
             width: w as u32,
@@ -299,14 +314,15 @@ impl Camera {
     }
 
     /// The frame in linear light, before noise and display values (the
-    /// pinhole image, at this camera's size).
-    fn render_linear(&self, scene: &Scene<'_>) -> Linear {
+    /// pinhole image, at this camera's size), drawn in `rgb` (resized to
+    /// the frame; every pixel is drawn, so what it held does not matter).
+    fn render_linear(&self, scene: &Scene<'_>, mut rgb: Vec<[f32; 3]>) -> Linear {
         let (w, h) = (self.spec.width as usize, self.spec.height as usize);
         let world_from_cam = scene.world_from_ego * self.mount;
         // Column-major while drawing (pixel (i, r) at `i * h + r`): the
         // terrain is drawn a column at a time, and a row-major buffer
         // took a cache miss per pixel.
-        let mut rgb = vec![[0f32; 3]; w * h];
+        rgb.resize(w * h, [0.0; 3]);
         let mut depth = vec![f32::INFINITY; w * h];
         let eye = world_from_cam.translation;
         let right = world_from_cam.rotation * Vector::X;
@@ -346,12 +362,36 @@ impl Camera {
             // The machines whose shadows this column may show, and where.
             shadows.along([eye.x, eye.y], [dir.x, dir.y], 1.0, far, &mut spans);
             let mut top = h as i64; // rows [top, h) are drawn
+            // A sample can draw only if its row is at most `top - 1`, its
+            // `v - c` at most `limit` (with a thousandth of a pixel to
+            // spare for rounding; the row test below stays exact), that is
+            // `f * rd <= limit * zc` for its optical depth `zc` and offset
+            // `rd` along `down`. With the sample `d` along `dir` and `dz`
+            // above the eye, `zc = d a + dz fwd.z` and `rd = d b + dz down.z`,
+            // so the test is `dz k1 <= d k2`: two products a sample, without
+            // the division (or the dot products) most samples would not need.
+            let (a_fwd, b_down) = (
+                dir.x * fwd.x + dir.y * fwd.y,
+                dir.x * down.x + dir.y * down.y,
+            );
+            let bounds = |top: i64| {
+                let limit = (top - 1) as f32 - self.c[1] + 1e-3;
+                (
+                    self.f * down.z - limit * fwd.z,
+                    limit * a_fwd - self.f * b_down,
+                )
+            };
+            let (mut k1, mut k2) = bounds(top);
             let mut d = 1.0f32;
             while d < far && top > 0 {
                 let px = eye.x + dir.x * d;
                 let py = eye.y + dir.y * d;
                 let g = ground_grid.at(px, py);
                 let z = g.height;
+                if (z - eye.z) * k1 > d * k2 {
+                    d += (0.004 * d).max(0.25);
+                    continue;
+                }
                 let rel = Vector::new(px - eye.x, py - eye.y, z - eye.z);
                 let zc = rel.dot(fwd);
                 if zc > 0.1 {
@@ -384,6 +424,7 @@ impl Camera {
                         rgb[span.clone()].fill(c);
                         depth[span].fill(zc);
                         top = row;
+                        (k1, k2) = bounds(top);
                     }
                 }
                 d += (0.004 * d).max(0.25);
@@ -837,20 +878,24 @@ const SUN_RAY_LIFT_M: f32 = 0.1;
 /// How far a sun ray looks for terrain in its way (m).
 const SUN_RAY_MAX_M: f32 = 5000.0;
 
-/// Display values (0 to 255) of linear intensities 0..=1 in `GAMMA_STEPS`
-/// even steps, gamma 2.2: a look-up (16 KB, in the first-level cache) in
-/// place of three `powf` a pixel. A step is under 1.2 display levels above
-/// linear 0.002 (far less than the sensor noise), 5.8 at the very bottom.
-fn gamma_table() -> &'static [f32; GAMMA_STEPS + 1] {
-    static TABLE: std::sync::OnceLock<[f32; GAMMA_STEPS + 1]> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        std::array::from_fn(|i| (i as f32 / GAMMA_STEPS as f32).powf(1.0 / 2.2) * 255.0)
-    })
+/// Display value (0 to 255) of a linear intensity `x` in 0..=1, gamma 2.2:
+/// `255 x^(1 / 2.2)` as a quintic in `sqrt(x)`, within 0.3 of a display
+/// level everywhere (the sensor noise is several). It vectorises where a
+/// table look-up or three `powf` a pixel would not; one square root, as
+/// their throughput bounds the pass (a quartic in `x^(1/4)`, within 0.09,
+/// took two and ran slower).
+fn display_level(x: f32) -> f32 {
+    const C: [f32; 6] = [
+        0.001_136_879_7,
+        1.339_853_6,
+        -1.350_774_8,
+        2.625_700_5,
+        -2.529_411_3,
+        0.914_635_5,
+    ];
+    let s = x.sqrt();
+    255.0 * (C[0] + s * (C[1] + s * (C[2] + s * (C[3] + s * (C[4] + s * C[5])))))
 }
-
-/// Steps of [`gamma_table`]: one less than a power of two, so that an index
-/// masked with it needs no bounds check.
-const GAMMA_STEPS: usize = 4095;
 
 /// `x` (0 to 2^22) rounded to the nearest whole number, ties to even: adding
 /// 1.5 * 2^23 leaves exactly that in the low bits of the sum's mantissa. It
@@ -924,7 +969,12 @@ impl<'a> Ground<'a> {
         // Non-negative: truncation is floor. The last node is the far
         // corner of the last cell.
         let n = self.t.n;
-        let (ix, iy) = ((fx as usize).min(n - 2), (fy as usize).min(n - 2));
+        // (Through `u32`: from `f32` to `usize` takes a longer saturating
+        // conversion.)
+        let (ix, iy) = (
+            (fx as u32 as usize).min(n - 2),
+            (fy as u32 as usize).min(n - 2),
+        );
         let (tx, ty) = (fx - ix as f32, fy - iy as f32);
         let cell = iy * n + ix;
         let [h00, h10, h01, h11] = self.corners(cell);
@@ -1216,16 +1266,17 @@ mod tests {
     }
 
     #[test]
-    fn the_gamma_table_is_within_a_display_level_of_powf() {
-        let lut = gamma_table();
-        let steps = GAMMA_STEPS as f32;
-        for k in 0..=100_000 {
-            let v = k as f32 / 100_000.0;
+    fn display_levels_are_within_a_third_of_a_level_of_powf() {
+        let mut worst = 0.0f32;
+        for k in 0..=1_000_000 {
+            let v = k as f32 / 1_000_000.0;
             let exact = v.powf(1.0 / 2.2) * 255.0;
-            let table = lut[round_small(v * steps) as usize];
-            let bound = if v >= 0.002 { 0.6 } else { 6.0 };
-            assert!((table - exact).abs() <= bound, "{v}: {table} vs {exact}");
+            let err = (display_level(v) - exact).abs();
+            assert!(err <= 0.3, "{v}: {} vs {exact}", display_level(v));
+            worst = worst.max(err);
         }
+        // The fit's error, not a looser bound than it needs.
+        assert!(worst > 0.2, "{worst}");
     }
 
     #[test]
@@ -1395,6 +1446,44 @@ mod tests {
             intensity: 1.0,
         };
         assert!(sunlit_nodes(&t, &caster, &night, &light, 2).is_none());
+    }
+
+    /// A frame drawn over a reused linear image is the frame drawn fresh:
+    /// every pixel is drawn again (the sky rows of one view are ground in
+    /// the other).
+    #[test]
+    fn rendering_into_a_used_scratch_image_gives_the_fresh_frame() {
+        let t = ridge();
+        let light = low_western_sun();
+        let weather = WeatherSpec::default();
+        let scene = |world_from_ego: Pose| Scene {
+            road: crate::scenario::RoadCondition::default(),
+            terrain: &t,
+            boxes: &[],
+            unseen: &[],
+            weather: &weather,
+            world_from_ego,
+            noise_seed: 3,
+            light: &light,
+            sunlit: None,
+            episode_seed: 5,
+            time_s: 0.0,
+            plumes: &[],
+        };
+        let cam = ridge_camera();
+        let at = Pose::from_translation(Vector::from_array(RIDGE_EGO));
+        // Nose down towards the ground, then level.
+        let down = at * Pose::from_parts(Vector::ZERO, Rotation::from_rotation_y(0.5));
+        let mut scratch = Vec::new();
+        let first = cam.render_with(&scene(down), &mut scratch);
+        assert_eq!(scratch.len(), (cam.spec.width * cam.spec.height) as usize);
+        let again = cam.render_with(&scene(at), &mut scratch);
+        let fresh = cam.render(&scene(at));
+        assert_ne!(first.rgb, fresh.rgb);
+        assert!(
+            again.rgb == fresh.rgb,
+            "the reused image left pixels of the first view"
+        );
     }
 
     fn ridge_frame(

@@ -84,26 +84,53 @@ impl Sky {
             return;
         }
         let table = glow_table();
-        for (c, &b) in out.iter_mut().zip(rows) {
-            let d = ray + down * b;
-            let inv = 1.0 / d.length();
-            let up = (d.z * inv).max(0.0);
-            let cos = d.dot(self.sun) * inv;
-            let t = (1.41 * up).min(1.0);
-            // sin(theta / 2) from the cosine, without a trigonometric call.
-            let half = ((1.0 - cos) * 0.5).max(0.0).sqrt();
-            let [clear_glow, haze_glow] = table[(half * GLOW_STEPS as f32) as usize & GLOW_STEPS];
-            // A low sun warms the horizon on its side of the sky.
-            let band = (1.0 - up * 4.0).max(0.0);
-            let w = band * band * (0.5 + 0.5 * cos);
-            let disc = if cos > self.cos_disc { self.disc } else { 0.0 };
-            for (k, c) in c.iter_mut().enumerate() {
-                *c = (self.horizon[k] - self.zenith_fall[k] * t
-                    + self.glow[k] * clear_glow
-                    + self.warm[k] * w
-                    + self.haze[k] * haze_glow)
-                    .max(0.0)
-                    + disc;
+        // `|ray + down b|` and the ray's rise and cosine to the sun, as
+        // polynomials in `b`.
+        let (rr, rd, dd) = (ray.dot(ray), 2.0 * ray.dot(down), down.dot(down));
+        let (rz, dz) = (ray.z, down.z);
+        let (rs, ds) = (ray.dot(self.sun), down.dot(self.sun));
+        // A chunk of rows at a time, in two passes: the first (square
+        // roots and divisions, no look-ups or branches) vectorises, the
+        // second takes the glow from the table and sums the terms.
+        const CHUNK: usize = 64;
+        let mut t = [0f32; CHUNK];
+        let mut band = [0f32; CHUNK];
+        let mut glow = [0i32; CHUNK];
+        let mut disc = [0f32; CHUNK];
+        for (rows, out) in rows.chunks(CHUNK).zip(out.chunks_mut(CHUNK)) {
+            let n = rows.len();
+            for ((((&b, t), band), glow), disc) in rows
+                .iter()
+                .zip(&mut t[..n])
+                .zip(&mut band[..n])
+                .zip(&mut glow[..n])
+                .zip(&mut disc[..n])
+            {
+                let inv = 1.0 / (rr + b * (rd + b * dd)).sqrt();
+                let up = ((rz + b * dz) * inv).max(0.0);
+                let cos = (rs + b * ds) * inv;
+                *t = (1.41 * up).min(1.0);
+                // sin(theta / 2) from the cosine, without a trigonometric
+                // call.
+                let half = ((1.0 - cos) * 0.5).max(0.0).sqrt();
+                *glow = (half * GLOW_STEPS as f32) as i32;
+                // A low sun warms the horizon on its side of the sky.
+                let low = (1.0 - up * 4.0).max(0.0);
+                *band = low * low * (0.5 + 0.5 * cos);
+                *disc = if cos > self.cos_disc { self.disc } else { 0.0 };
+            }
+            for ((((c, &t), &w), &g), &disc) in
+                out.iter_mut().zip(&t).zip(&band).zip(&glow).zip(&disc)
+            {
+                let [clear_glow, haze_glow] = table[g as usize & GLOW_STEPS];
+                for (k, c) in c.iter_mut().enumerate() {
+                    *c = (self.horizon[k] - self.zenith_fall[k] * t
+                        + self.glow[k] * clear_glow
+                        + self.warm[k] * w
+                        + self.haze[k] * haze_glow)
+                        .max(0.0)
+                        + disc;
+                }
             }
         }
     }
