@@ -426,6 +426,7 @@ impl ColumnCaster<'_> {
         let rot = self.world_from_sensor.rotation;
         let weather = self.medium.weather;
         let murky = weather.affects_lidar() || !self.medium.plumes.is_empty();
+        let extinction = weather.extinction_profile();
         let o64 = [origin.x as f64, origin.y as f64, origin.z as f64];
         let ground = self.medium.terrain.height_at(o64[0], o64[1]);
         let sensor_height = o64[2] - ground;
@@ -481,7 +482,7 @@ impl ColumnCaster<'_> {
                         return 0.0;
                     }
                     let z1 = sensor_height + dir.z as f64 * r as f64;
-                    let mut tau = weather.mean_extinction(sensor_height, z1) * r as f64;
+                    let mut tau = extinction.mean(sensor_height, z1) * r as f64;
                     let d64 = [dir.x as f64, dir.y as f64, dir.z as f64];
                     for p in self.medium.plumes {
                         if let Some((len, _)) = p.chord(o64, d64, r as f64) {

@@ -127,17 +127,16 @@ impl WeatherSpec {
     /// Mean ambient extinction along a ray from height `z0` to `z1` above
     /// the ground (m), in 1/m. Dust thins with height; fog and rain do not.
     pub fn mean_extinction(&self, z0: f64, z1: f64) -> f64 {
-        let a = self.extinction();
-        if self.kind != WeatherKind::Dust || a == 0.0 {
-            return a;
+        self.extinction_profile().mean(z0, z1)
+    }
+
+    /// The extinction's profile over height, worked out once for the
+    /// many rays of a sweep or a frame (the visibility takes logarithms).
+    pub fn extinction_profile(&self) -> Extinction {
+        Extinction {
+            ground: self.extinction(),
+            dust: self.kind == WeatherKind::Dust,
         }
-        let h = DUST_SCALE_HEIGHT_M;
-        let (z0, z1) = (z0.max(0.0), z1.max(0.0));
-        if (z1 - z0).abs() < 1e-6 {
-            return a * (-z0 / h).exp();
-        }
-        // Mean of a * exp(-z / h) over [z0, z1].
-        a * h * ((-z0 / h).exp() - (-z1 / h).exp()) / (z1 - z0)
     }
 
     /// The plume behind a machine at `centre` heading `heading` (rad) at
@@ -178,6 +177,33 @@ impl Plume {
         let root = disc.sqrt();
         let (t0, t1) = ((-b - root).max(0.0), (-b + root).min(t_max));
         (t1 > t0).then_some((t1 - t0, t0))
+    }
+}
+
+/// Ambient extinction over height ([`WeatherSpec::extinction_profile`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Extinction {
+    /// At the road surface (1/m).
+    pub ground: f64,
+    /// Thinning with height (dust); fog and rain are even.
+    dust: bool,
+}
+
+impl Extinction {
+    /// Mean extinction along a ray from height `z0` to `z1` above the
+    /// ground (m), in 1/m.
+    pub fn mean(&self, z0: f64, z1: f64) -> f64 {
+        let a = self.ground;
+        if !self.dust || a == 0.0 {
+            return a;
+        }
+        let h = DUST_SCALE_HEIGHT_M;
+        let (z0, z1) = (z0.max(0.0), z1.max(0.0));
+        if (z1 - z0).abs() < 1e-6 {
+            return a * (-z0 / h).exp();
+        }
+        // Mean of a * exp(-z / h) over [z0, z1].
+        a * h * ((-z0 / h).exp() - (-z1 / h).exp()) / (z1 - z0)
     }
 }
 

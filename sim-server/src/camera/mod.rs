@@ -331,6 +331,7 @@ impl Camera {
         let weather = scene.weather;
         let night = weather.kind == WeatherKind::Night;
         let light = Light::new(scene);
+        let haze = Haze::new(weather, night);
         let t = scene.terrain;
         let ground = t.height_at(eye.x as f64, eye.y as f64);
         let eye_h = eye.z as f64 - ground;
@@ -408,8 +409,6 @@ impl Camera {
                         let n = ground_grid.normal(&g);
                         let (surface, condition) = ground_grid.surface(&g, scene.road);
                         let base = surface_color(surface, z, condition);
-                        let dist = rel.length();
-                        let hit_h = z as f64 - ground;
                         let mut lit = ground_grid.sunlit(&g, scene.sunlit);
                         let p = Vector::new(px, py, z);
                         if !spans.is_empty()
@@ -419,7 +418,11 @@ impl Camera {
                             lit = 0.0;
                         }
                         let c = light.shade(base, n, p, lit);
-                        let c = fog(weather, c, dist, eye_h, hit_h, night);
+                        let c = if haze.any() {
+                            haze.fog(c, rel.length(), eye_h, z as f64 - ground)
+                        } else {
+                            c
+                        };
                         let span = i * h + row.max(0) as usize..i * h + top.min(h as i64) as usize;
                         rgb[span.clone()].fill(c);
                         depth[span].fill(zc);
@@ -544,6 +547,7 @@ impl Camera {
     ) {
         let (w, h) = (self.spec.width as i64, self.spec.height as i64);
         let cam_from_world = world_from_cam.inverse();
+        let haze = Haze::new(scene.weather, scene.weather.kind == WeatherKind::Night);
         let [hx, hy, hz] = b.half;
         let corner = |sx: f32, sy: f32, sz: f32| b.pose * Vector::new(sx * hx, sy * hy, sz * hz);
         // Faces as (outward normal in box axes, 4 corners in order).
@@ -641,13 +645,11 @@ impl Camera {
             // Work lights and beacons keep a machine faintly visible at night.
             let emissive = if night { 0.006 } else { 0.0 };
             let shaded = shaded.map(|v| v + emissive);
-            let c = fog(
-                scene.weather,
+            let c = haze.fog(
                 shaded,
                 dist,
                 eye.z as f64 - ground,
                 centre.z as f64 - ground,
-                night,
             );
             // The face as one convex quad: inside where all four edge
             // functions are, 1 / z from the face's plane (affine on
@@ -1052,16 +1054,37 @@ fn airlight(w: &WeatherSpec, night: bool) -> [f32; 3] {
     if night { c.map(|v| v * 0.005) } else { c }
 }
 
-/// Koschmieder: the object's colour attenuated by `exp(-alpha d)`, plus
-/// airlight for the rest.
-fn fog(w: &WeatherSpec, c: [f32; 3], dist: f32, h0: f64, h1: f64, night: bool) -> [f32; 3] {
-    let alpha = w.mean_extinction(h0, h1);
-    if alpha <= 0.0 {
-        return c;
+/// The weather between the camera and what it sees, for a frame: its
+/// extinction over height and its airlight.
+struct Haze {
+    extinction: crate::weather::Extinction,
+    air: [f32; 3],
+}
+
+impl Haze {
+    fn new(w: &WeatherSpec, night: bool) -> Haze {
+        Haze {
+            extinction: w.extinction_profile(),
+            air: airlight(w, night),
+        }
     }
-    let t = (-alpha * dist as f64).exp() as f32;
-    let air = airlight(w, night);
-    veil(c, air, t)
+
+    /// Whether the air veils anything (not in clear air or at night).
+    fn any(&self) -> bool {
+        self.extinction.ground > 0.0
+    }
+
+    /// Koschmieder: colour `c` at `dist` attenuated by `exp(-alpha d)`,
+    /// plus airlight for the rest (`h0`, `h1`: the eye's and the point's
+    /// heights above the ground under the eye).
+    fn fog(&self, c: [f32; 3], dist: f32, h0: f64, h1: f64) -> [f32; 3] {
+        let alpha = self.extinction.mean(h0, h1);
+        if alpha <= 0.0 {
+            return c;
+        }
+        let t = (-alpha * dist as f64).exp() as f32;
+        veil(c, self.air, t)
+    }
 }
 
 /// `c` seen through a medium that lets `t` of it through and scatters
