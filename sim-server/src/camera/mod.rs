@@ -342,13 +342,7 @@ impl Camera {
             .min(weather.visibility_m().min(1e9) as f32 * 2.0)
             .max(60.0);
         let ground_grid = Ground::new(t);
-        let sky = sky::Sky::new(
-            weather,
-            scene.light,
-            light.sun / DAY_SUN,
-            airlight(weather, night),
-            night,
-        );
+        let sky = sky::Sky::new(weather, scene.light, light.sun / DAY_SUN, haze.air, night);
         let shadows = shadow::Shadows::new(
             scene.boxes.iter().chain(scene.unseen),
             (light.sun > 0.0).then_some(light.dir),
@@ -450,13 +444,13 @@ impl Camera {
                 &mut rgb,
                 &mut depth,
                 &light,
+                &haze,
                 scene,
                 unshaded,
             );
         }
-        let air = airlight(weather, night);
         for p in scene.plumes {
-            self.draw_plume(p, &world_from_cam, &mut rgb, &depth, air);
+            self.draw_plume(p, &world_from_cam, &mut rgb, &depth, haze.air);
         }
         if weather.kind == WeatherKind::Rain && weather.intensity > 0.0 {
             rain_streaks(&mut rgb, w, h, weather.intensity, scene.noise_seed);
@@ -542,12 +536,12 @@ impl Camera {
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
         light: &Light,
+        haze: &Haze,
         scene: &Scene<'_>,
         unshaded: impl Fn(Vector) -> bool,
     ) {
         let (w, h) = (self.spec.width as i64, self.spec.height as i64);
         let cam_from_world = world_from_cam.inverse();
-        let haze = Haze::new(scene.weather, scene.weather.kind == WeatherKind::Night);
         let [hx, hy, hz] = b.half;
         let corner = |sx: f32, sy: f32, sz: f32| b.pose * Vector::new(sx * hx, sy * hy, sz * hz);
         // Faces as (outward normal in box axes, 4 corners in order).
