@@ -74,6 +74,8 @@ pub struct Lidar {
     /// Sweeps completed so far.
     pub seq: u64,
     elevations: Vec<f32>,
+    /// `(sin, cos)` of each beam's elevation.
+    elevation_sin_cos: Vec<(f32, f32)>,
     next_column: u32,
     points: Vec<u8>,
     count: usize,
@@ -93,7 +95,7 @@ impl Lidar {
     /// A LiDAR with its beams spread uniformly over the vertical field.
     pub fn new(spec: LidarSpec) -> Lidar {
         let half = (spec.vertical_fov_deg as f32 / 2.0).to_radians();
-        let elevations = (0..spec.beams)
+        let elevations: Vec<f32> = (0..spec.beams)
             .map(|b| {
                 if spec.beams == 1 {
                     0.0
@@ -106,6 +108,7 @@ impl Lidar {
             mount: mount_pose(&spec),
             spec,
             seq: 0,
+            elevation_sin_cos: elevations.iter().map(|e| e.sin_cos()).collect(),
             elevations,
             next_column: 0,
             points: Vec::new(),
@@ -445,10 +448,12 @@ impl ColumnCaster<'_> {
             column_targets(targets, origin, ahead, normal, &mut near);
             // The column's beams are one fan, in elevation order.
             dirs.clear();
-            dirs.extend(self.lidar.elevations.iter().map(|&el| {
-                let (sel, cel) = el.sin_cos();
-                Vector::new(cel * caz, cel * saz, sel)
-            }));
+            dirs.extend(
+                self.lidar
+                    .elevation_sin_cos
+                    .iter()
+                    .map(|&(sel, cel)| Vector::new(cel * caz, cel * saz, sel)),
+            );
             world_dirs.clear();
             world_dirs.extend(dirs.iter().map(|&d| (rot * d).to_array()));
             self.terrain

@@ -21,6 +21,8 @@ pub struct TerrainHit {
 pub struct TerrainRaycaster {
     n: usize,
     res: f32,
+    /// 1 / `res`.
+    inv_res: f32,
     x0: f32,
     y0: f32,
     heights: Vec<f32>,
@@ -61,6 +63,7 @@ impl TerrainRaycaster {
         TerrainRaycaster {
             n,
             res: terrain.res as f32,
+            inv_res: 1.0 / terrain.res as f32,
             x0: terrain.x0 as f32,
             y0: terrain.y0 as f32,
             heights: h.clone(),
@@ -103,10 +106,13 @@ impl TerrainRaycaster {
     /// ground below the surface at each `s` is an interval `w < g(s)`: so
     /// a ray above another reaches the ground at an `s` no nearer than the
     /// lower one does, and cannot hit before the `s` up to which the lower
-    /// one found nothing. Each ray's cast starts there. Where the plane
-    /// leans more, a ray points backwards, or the fan may leave the
-    /// terrain's grid (outside it there is no ground to bound anything),
-    /// every ray is cast alone from its origin.
+    /// one found nothing. Each ray's cast starts there. Outside the
+    /// terrain's grid there is no ground, so where a leaning fan crosses
+    /// the grid's edge the ground at an `s` may not be such an interval:
+    /// the bound is used only up to the `s` where the fan may first leave
+    /// the grid, and each ray is cast on from there. Where the plane leans
+    /// more, a ray points backwards, or the sensor is off the grid, every
+    /// ray is cast alone from its origin.
     pub fn cast_fan(
         &self,
         origin: [f32; 3],
@@ -119,9 +125,9 @@ impl TerrainRaycaster {
             out.extend(dirs.iter().map(|&d| self.cast(origin, d, max_t)));
             return;
         };
-        let (along, ascending) = frame;
+        let (along, ascending, edge) = frame;
         // `s` up to which every ray above the last one cast is known to
-        // find no ground.
+        // find no ground (no further than `edge`).
         let mut clear = 0f32;
         out.resize(dirs.len(), None);
         let last = dirs.len() - 1;
@@ -130,7 +136,7 @@ impl TerrainRaycaster {
             let d = dirs[k];
             let c = d[0] * along[0] + d[1] * along[1];
             // A little before the bound, against rounding.
-            let start = (clear / c - FAN_START_SLACK_M).max(0.0);
+            let start = (clear.min(edge) / c - FAN_START_SLACK_M).max(0.0);
             let hit = if start < max_t {
                 self.cast_near(origin, d, start, max_t)
             } else {
@@ -141,10 +147,16 @@ impl TerrainRaycaster {
         }
     }
 
-    /// The fan's horizontal direction in its plane, and whether `dirs`
-    /// go upwards in that plane, where [`Self::cast_fan`]'s bound holds;
-    /// `None` where it does not.
-    fn fan_frame(&self, o: [f32; 3], dirs: &[[f32; 3]], max_t: f32) -> Option<([f32; 2], bool)> {
+    /// The fan's horizontal direction in its plane, whether `dirs` go
+    /// upwards in that plane, and the `s` up to which the fan stays on the
+    /// grid, where [`Self::cast_fan`]'s bound holds; `None` where it does
+    /// not.
+    fn fan_frame(
+        &self,
+        o: [f32; 3],
+        dirs: &[[f32; 3]],
+        max_t: f32,
+    ) -> Option<([f32; 2], bool, f32)> {
         let (first, last) = (*dirs.first()?, *dirs.last()?);
         let cross = |a: [f32; 3], b: [f32; 3]| {
             [
@@ -169,10 +181,12 @@ impl TerrainRaycaster {
         if first[0] * along[0] + first[1] * along[1] < 0.0 {
             along = [-along[0], -along[1]];
         }
-        if dirs
+        // The least horizontal component along the fan of any ray.
+        let c_min = dirs
             .iter()
-            .any(|d| d[0] * along[0] + d[1] * along[1] < FAN_MIN_ALONG)
-        {
+            .map(|d| d[0] * along[0] + d[1] * along[1])
+            .fold(f32::MAX, f32::min);
+        if c_min < FAN_MIN_ALONG {
             return None;
         }
         // Upwards in the plane: its unit vector across `along` with z > 0
@@ -204,24 +218,46 @@ impl TerrainRaycaster {
             return None;
         }
         let reach = max_t / cos_half;
-        // The triangle in grid units.
-        let corners = [
-            [o[0], o[1]],
-            [o[0] + first[0] * reach, o[1] + first[1] * reach],
-            [o[0] + last[0] * reach, o[1] + last[1] * reach],
-        ]
-        .map(|[x, y]| [(x - self.x0) / self.res, (y - self.y0) / self.res]);
+        // The triangle in grid units, shrunk towards the origin by the
+        // largest `f` (at most 1) that keeps it on the grid: scaled by `f`,
+        // it holds the rays up to `f max_t`, and so the fan's slices up to
+        // `s = f max_t c_min`.
+        let to_grid = |x: f32, y: f32| [(x - self.x0) * self.inv_res, (y - self.y0) * self.inv_res];
         let cells = (self.n - 1) as f32;
-        if corners
-            .iter()
-            .any(|&[u, v]| !(u > 0.0 && v > 0.0 && u < cells && v < cells))
-        {
+        let og = to_grid(o[0], o[1]);
+        let inside = |p: [f32; 2]| p.iter().all(|&u| u > 0.0 && u < cells);
+        if !inside(og) {
             return None;
         }
+        let mut f = 1f32;
+        let ends = [first, last].map(|d| to_grid(o[0] + d[0] * reach, o[1] + d[1] * reach));
+        for end in ends {
+            for k in 0..2 {
+                let step = end[k] - og[k];
+                // Inside by a hundredth of a cell, against rounding.
+                let room = if step > 0.0 {
+                    (cells - 0.01 - og[k]) / step
+                } else if step < 0.0 {
+                    (0.01 - og[k]) / step
+                } else {
+                    1.0
+                };
+                f = f.min(room);
+            }
+        }
+        if f <= 0.0 {
+            return None;
+        }
+        let corners = [og, ends[0], ends[1]].map(|p| [0, 1].map(|k| og[k] + (p[k] - og[k]) * f));
         let lo = |k: usize| corners.iter().map(|c| c[k]).fold(f32::MAX, f32::min) as usize;
         let hi = |k: usize| corners.iter().map(|c| c[k]).fold(0.0, f32::max) as usize + 1;
-        let slope = self.max_slope([lo(0), lo(1), hi(0), hi(1)]);
-        (slope * sin < FAN_SLOPE_MARGIN * cos).then_some((along, ascending))
+        let slope = self.max_slope([lo(0), lo(1), hi(0).min(self.n - 1), hi(1).min(self.n - 1)]);
+        let edge = if f >= 1.0 {
+            f32::MAX
+        } else {
+            f * max_t * c_min
+        };
+        (slope * sin < FAN_SLOPE_MARGIN * cos).then_some((along, ascending, edge))
     }
 
     /// [`Self::cast_span`] for a ray that is likely to hit soon after
@@ -245,11 +281,19 @@ impl TerrainRaycaster {
             };
             // Clamped first, truncation is floor (and no call to `floorf`
             // on the baseline x86-64 target).
-            ((o + ray.d[axis] * t - lo) / self.res).clamp(0.0, cells as f32 - 1.0) as u32 as usize
+            ((o + ray.d[axis] * t - lo) * self.inv_res).clamp(0.0, cells as f32 - 1.0) as u32
+                as usize
         };
         let (xa, xb) = (cell(0, t_min), cell(0, t_end));
         let (ya, yb) = (cell(1, t_min), cell(1, t_end));
-        let region = [xa.min(xb), ya.min(yb), xa.max(xb) + 1, ya.max(yb) + 1];
+        // A cell wider each way: the ray's position rounds, and a ray along
+        // a cell edge may lie in the cell beside the one it rounds to.
+        let region = [
+            xa.min(xb).saturating_sub(1),
+            ya.min(yb).saturating_sub(1),
+            (xa.max(xb) + 2).min(cells),
+            (ya.max(yb) + 2).min(cells),
+        ];
         if let Some((a, b)) = self.clip(&ray, region, (t_min, t_end))
             && let Some(hit) = self.walk(&ray, 0, region, a, b)
         {
@@ -370,15 +414,29 @@ impl TerrainRaycaster {
         let (kx0, ky0) = (2 * cx, 2 * cy);
         let xmid = self.x0 + ((kx0 + 1) * half) as f32 * self.res;
         let ymid = self.y0 + ((ky0 + 1) * half) as f32 * self.res;
-        let cross = |axis: usize, mid: f32| {
-            let t = (mid - ray.o[axis]) * ray.inv[axis];
+        // When the ray is on the high side of a mid line: from the time it
+        // crosses it, as the walk steps, not from its rounded position (a
+        // ray along the line, a hair to one side, would round onto it).
+        let crossing = |axis: usize, mid: f32| (mid - ray.o[axis]) * ray.inv[axis];
+        let (cx_t, cy_t) = (crossing(0, xmid), crossing(1, ymid));
+        let high = |axis: usize, mid: f32, crossing: f32, t: f32| {
+            let d = ray.d[axis];
+            if d.abs() < 1e-12 {
+                ray.o[axis] >= mid
+            } else if d > 0.0 {
+                t >= crossing
+            } else {
+                t < crossing
+            }
+        };
+        let cut = |t: f32| {
             if t.is_finite() && t > a && t < b {
                 t
             } else {
                 b
             }
         };
-        let (tx, ty) = (cross(0, xmid), cross(1, ymid));
+        let (tx, ty) = (cut(cx_t), cut(cy_t));
         let cuts = [a, tx.min(ty), tx.max(ty), b];
         for w in cuts.windows(2) {
             let (u, v) = (w[0], w[1]);
@@ -386,10 +444,8 @@ impl TerrainRaycaster {
                 continue;
             }
             let tm = 0.5 * (u + v);
-            let px = ray.o[0] + ray.d[0] * tm;
-            let py = ray.o[1] + ray.d[1] * tm;
-            let kx = kx0 + usize::from(px >= xmid);
-            let ky = ky0 + usize::from(py >= ymid);
+            let kx = kx0 + usize::from(high(0, xmid, cx_t, tm));
+            let ky = ky0 + usize::from(high(1, ymid, cy_t, tm));
             if kx < child_side
                 && ky < child_side
                 && let Some(hit) = self.node(ray, level - 1, kx, ky, u, v)
@@ -419,6 +475,7 @@ impl TerrainRaycaster {
         let (side, maxes) = (&self.levels[level].0, &self.levels[level].1);
         let span = 1usize << level;
         let size = self.res * span as f32;
+        let inv_size = self.inv_res / span as f32;
         let cells0 = self.n - 1;
         // The region in this level's cells.
         let (lx0, ly0) = (cx0 / span, cy0 / span);
@@ -427,7 +484,7 @@ impl TerrainRaycaster {
             let origin = if axis == 0 { self.x0 } else { self.y0 };
             // Raised to `lo` (whole, not negative) first, truncation is
             // floor (and no call to `floorf` on the baseline x86-64 target).
-            let c = (ray.o[axis] + ray.d[axis] * t - origin) / size;
+            let c = (ray.o[axis] + ray.d[axis] * t - origin) * inv_size;
             (c.max(lo as f32) as u32 as usize).min(hi - 1)
         };
         let mut ix = cell_of(0, a, lx0, lx1);
@@ -446,6 +503,9 @@ impl TerrainRaycaster {
         let (dtx, dty) = (size * ray.inv[0].abs(), size * ray.inv[1].abs());
         let mut t = a;
         let z = |t: f32| ray.o[2] + ray.d[2] * t;
+        // A ray along a cell edge may start in the cell beside the one it
+        // lies in (its position rounds onto the edge): the step to the
+        // right cell then crosses the edge before `t`, and `t` stays.
         loop {
             let exit = tx.min(ty).min(b).max(t);
             if z(t).min(z(exit)) <= maxes[iy * side + ix] {
@@ -479,7 +539,7 @@ impl TerrainRaycaster {
                     }
                     ix -= 1;
                 }
-                t = tx;
+                t = t.max(tx);
                 tx += dtx;
             } else {
                 if ray.d[1] > 0.0 {
@@ -493,28 +553,32 @@ impl TerrainRaycaster {
                     }
                     iy -= 1;
                 }
-                t = ty;
+                t = t.max(ty);
                 ty += dty;
             }
         }
     }
 
     /// Exact test in one cell over `[a, b]`: the height along the ray is
-    /// piecewise linear with one kink where it crosses the diagonal.
+    /// piecewise linear with one kink where it crosses the diagonal, so the
+    /// ray's height above the surface is worked out at `a`, `b` and the
+    /// kink, and interpolated between them.
     fn cell(&self, ray: &Ray, cx: usize, cy: usize, a: f32, b: f32) -> Option<TerrainHit> {
         let n = self.n;
-        let h00 = self.heights[cy * n + cx];
-        let h10 = self.heights[cy * n + cx + 1];
-        let h01 = self.heights[(cy + 1) * n + cx];
-        let h11 = self.heights[(cy + 1) * n + cx + 1];
+        let i = cy * n + cx;
+        let (h00, h10) = (self.heights[i], self.heights[i + 1]);
+        let (h01, h11) = (self.heights[i + n], self.heights[i + n + 1]);
         let (ox, oy) = (
             self.x0 + cx as f32 * self.res,
             self.y0 + cy as f32 * self.res,
         );
-        let uv = |t: f32| {
+        let inv = self.inv_res;
+        // The ray in the cell's units (u, v in [0, 1]) and its height.
+        let at = |t: f32| {
             (
-                (ray.o[0] + ray.d[0] * t - ox) / self.res,
-                (ray.o[1] + ray.d[1] * t - oy) / self.res,
+                (ray.o[0] + ray.d[0] * t - ox) * inv,
+                (ray.o[1] + ray.d[1] * t - oy) * inv,
+                ray.o[2] + ray.d[2] * t,
             )
         };
         // Which triangle, and its height and slopes.
@@ -533,41 +597,62 @@ impl TerrainRaycaster {
                 )
             }
         };
-        let above = |t: f32| {
-            let (u, v) = uv(t);
-            ray.o[2] + ray.d[2] * t - surface(u, v).0
-        };
+        let (ua, va, za) = at(a);
+        let (ub, vb, zb) = at(b);
+        let fa = za - surface(ua, va).0;
+        if fa <= 0.0 {
+            return Some(self.hit(a, surface(ua.clamp(0.0, 1.0), va.clamp(0.0, 1.0))));
+        }
+        let fb = zb - surface(ub, vb).0;
         // Split at the diagonal (u = v) when the ray crosses it inside [a, b].
-        let (ua, va) = uv(a);
-        let (ub, vb) = uv(b);
         let (ga, gb) = (ua - va, ub - vb);
-        let mut cuts = [a, b, b];
-        let mut m = 2;
-        if (ga > 0.0) != (gb > 0.0) && (ga - gb).abs() > 1e-12 {
-            cuts[1] = a + (b - a) * ga / (ga - gb);
-            cuts[2] = b;
-            m = 3;
-        }
-        for w in cuts[..m].windows(2) {
-            let (ta, tb) = (w[0], w[1]);
-            let (fa, fb) = (above(ta), above(tb));
-            if fa <= 0.0 || fb <= 0.0 {
-                let t = if fa <= 0.0 {
-                    ta
-                } else {
-                    ta + (tb - ta) * fa / (fa - fb)
-                };
-                let (u, v) = uv(t);
-                let (_, sx, sy) = surface(u.clamp(0.0, 1.0), v.clamp(0.0, 1.0));
-                let (nx, ny, nz) = (-sx / self.res, -sy / self.res, 1.0);
-                let len = (nx * nx + ny * ny + nz * nz).sqrt();
-                return Some(TerrainHit {
-                    t,
-                    normal: [nx / len, ny / len, nz / len],
-                });
+        let (tb, fb) = if (ga > 0.0) != (gb > 0.0) && (ga - gb).abs() > 1e-12 {
+            let r = ga / (ga - gb);
+            let tm = a + (b - a) * r;
+            let (um, vm, zm) = at(tm);
+            let fm = zm - surface(um, vm).0;
+            if fm <= 0.0 {
+                let t = a + (tm - a) * fa / (fa - fm);
+                return Some(self.hit_at(ray, t, ox, oy, &surface));
             }
+            // The second piece, from the kink.
+            if fb <= 0.0 {
+                let t = tm + (b - tm) * fm / (fm - fb);
+                return Some(self.hit_at(ray, t, ox, oy, &surface));
+            }
+            return None;
+        } else {
+            (b, fb)
+        };
+        (fb <= 0.0).then(|| {
+            let t = a + (tb - a) * fa / (fa - fb);
+            self.hit_at(ray, t, ox, oy, &surface)
+        })
+    }
+
+    /// The hit at `t` of a ray in the cell at `(ox, oy)` whose triangles
+    /// `surface` gives.
+    fn hit_at(
+        &self,
+        ray: &Ray,
+        t: f32,
+        ox: f32,
+        oy: f32,
+        surface: &impl Fn(f32, f32) -> (f32, f32, f32),
+    ) -> TerrainHit {
+        let u = (ray.o[0] + ray.d[0] * t - ox) * self.inv_res;
+        let v = (ray.o[1] + ray.d[1] * t - oy) * self.inv_res;
+        self.hit(t, surface(u.clamp(0.0, 1.0), v.clamp(0.0, 1.0)))
+    }
+
+    /// The hit at `t` on the triangle of height and slopes `(_, sx, sy)`.
+    fn hit(&self, t: f32, (_, sx, sy): (f32, f32, f32)) -> TerrainHit {
+        let (nx, ny) = (-sx * self.inv_res, -sy * self.inv_res);
+        let len = (nx * nx + ny * ny + 1.0).sqrt();
+        TerrainHit {
+            t,
+            normal: [nx / len, ny / len, 1.0 / len],
         }
-        None
     }
 }
 
@@ -707,15 +792,26 @@ mod tests {
     /// lean from nothing to past where its bound holds.
     #[test]
     fn a_fan_finds_the_hits_its_rays_find_alone() {
+        // Fans cast ray by ray, over both worlds (the pit's benches are too
+        // steep for the bound under some leaning fans).
+        let mut unbounded = 0;
         for (name, span) in [("haul-road-short", 330.0f32), ("open-pit", 420.0)] {
             let mut scn = Scenario::load(name).expect("builtin");
             scn.lidar.clear();
             let sim = Simulation::new(scn, 4).expect("world");
             let caster = TerrainRaycaster::new(&sim.world.terrain);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-            let (mut bounded, mut hits, mut out) = (0, 0, Vec::new());
+            let (mut bounded, mut at_edge, mut hits, mut out) = (0, 0, 0, Vec::new());
             for _ in 0..600 {
                 let (x, y) = (rng.random_range(-span..span), rng.random_range(-span..span));
+                // One in five is level, on a grid node, and looks along a
+                // grid axis: its rays run along cell edges.
+                let level = rng.random::<f32>() < 0.2;
+                let (x, y) = if level {
+                    (x.round(), y.round())
+                } else {
+                    (x, y)
+                };
                 let ground = sim.world.terrain.height_at(x as f64, y as f64) as f32;
                 let o = [x, y, ground + rng.random_range(1.0..8.0)];
                 // A sensor yawed at random and pitched or rolled by up to
@@ -726,7 +822,12 @@ mod tests {
                     rng.random_range(-0.5..0.5f32) * rng.random::<f32>(),
                     rng.random_range(-0.5..0.5f32) * rng.random::<f32>(),
                 );
-                let az: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+                let rot = if level { Rotation::IDENTITY } else { rot };
+                let az: f32 = if level {
+                    std::f32::consts::FRAC_PI_2 * rng.random_range(0..4) as f32
+                } else {
+                    rng.random_range(0.0..std::f32::consts::TAU)
+                };
                 let half = 11.25f32.to_radians();
                 let mut dirs: Vec<[f32; 3]> = (0..128)
                     .map(|b| {
@@ -739,7 +840,9 @@ mod tests {
                 if rng.random::<bool>() {
                     dirs.reverse();
                 }
-                bounded += usize::from(caster.fan_frame(o, &dirs, 200.0).is_some());
+                let frame = caster.fan_frame(o, &dirs, 200.0);
+                bounded += usize::from(frame.is_some());
+                at_edge += usize::from(frame.is_some_and(|(_, _, edge)| edge < f32::MAX));
                 caster.cast_fan(o, &dirs, 200.0, &mut out);
                 for (d, fan) in dirs.iter().zip(&out) {
                     match (fan, caster.cast(o, *d, 200.0)) {
@@ -763,12 +866,13 @@ mod tests {
                     }
                 }
             }
-            assert!(
-                bounded > 300 && bounded < 600,
-                "{name}: {bounded} of 600 fans bounded"
-            );
+            println!("{name}: {bounded} of 600 fans bounded, {at_edge} up to the grid's edge");
+            assert!(bounded > 300, "{name}: {bounded} of 600 fans bounded");
+            assert!(at_edge > 100, "{name}: {at_edge} fans bounded to the edge");
+            unbounded += 600 - bounded;
             assert!(hits > 20_000, "{name}: {hits} hits");
         }
+        assert!(unbounded > 10, "{unbounded} fans cast ray by ray");
     }
 
     /// The slope pyramid's answer for a box is never below the steepest
