@@ -499,7 +499,11 @@ impl ColumnCaster<'_> {
                 // The hard target's echo, if strong enough.
                 let hard = hard.and_then(|(toi, normal, refl)| {
                     let cos = normal.dot(-dir).abs();
-                    let atten = (-2.0 * depth(toi)).exp();
+                    let atten = if murky {
+                        (-2.0 * depth(toi)).exp()
+                    } else {
+                        1.0
+                    };
                     let power = refl * cos * atten / (toi * toi);
                     (power >= DETECTION_THRESHOLD).then_some((toi, refl * cos * atten, power))
                 });

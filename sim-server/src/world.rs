@@ -251,13 +251,20 @@ impl Terrain {
     /// The index of the grid node nearest a world position (clamped to
     /// the grid).
     fn nearest_node(&self, x: f64, y: f64) -> usize {
-        let ix = ((x - self.x0) / self.res)
-            .round()
-            .clamp(0.0, (self.n - 1) as f64) as usize;
-        let iy = ((y - self.y0) / self.res)
-            .round()
-            .clamp(0.0, (self.n - 1) as f64) as usize;
-        iy * self.n + ix
+        // `v.round().clamp(0, n - 1)`, without the call to `round` (the
+        // baseline x86-64 target has no instruction for it): below zero
+        // clamps to 0, and above it truncation and the fraction round.
+        let nearest = |v: f64| {
+            let i = if v > 0.0 {
+                let v = v.min((self.n - 1) as f64);
+                let i = v as usize;
+                i + usize::from(v - i as f64 >= 0.5)
+            } else {
+                0
+            };
+            i.min(self.n - 1)
+        };
+        nearest((y - self.y0) / self.res) * self.n + nearest((x - self.x0) / self.res)
     }
 
     /// The surface at the grid node nearest a world position.
@@ -2751,6 +2758,38 @@ pub(crate) mod tests {
     fn world() -> World {
         let scn = Scenario::load("haul-road-short").expect("builtin");
         generate(&scn, scn.seed).expect("fits")
+    }
+
+    /// The nearest node without `round` is the nearest node with it, at
+    /// ties, off the grid either side, and for numbers that are not.
+    #[test]
+    fn the_nearest_node_is_the_rounded_and_clamped_position() {
+        use rand::{Rng, SeedableRng};
+        let t = Terrain::flat(50);
+        let reference = |x: f64, y: f64| {
+            let at =
+                |v: f64, o: f64| ((v - o) / t.res).round().clamp(0.0, (t.n - 1) as f64) as usize;
+            at(y, t.y0) * t.n + at(x, t.x0)
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut cases: Vec<f64> = (0..2000).map(|_| rng.random_range(-80.0..80.0)).collect();
+        for k in -60..60 {
+            let tie = k as f64 + 0.5;
+            cases.extend([tie, tie.next_down(), tie.next_up(), k as f64]);
+        }
+        cases.extend([
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e300,
+            -1e300,
+            -0.0,
+        ]);
+        for (i, &x) in cases.iter().enumerate() {
+            let y = cases[(i * 7 + 3) % cases.len()];
+            let (a, b) = (t.nearest_node(x, y), reference(x, y));
+            assert_eq!(a, b, "({x}, {y})");
+        }
     }
 
     #[test]
