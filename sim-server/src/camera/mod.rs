@@ -270,35 +270,36 @@ impl Camera {
         // Sensor noise, in display values: grows as the light fades (the
         // gain goes up at night).
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
-        // Display values, written row-major a 32 x 32 tile at a time: the
-        // tile's column-major floats and its row-major bytes both stay in
-        // cache. A tile column's pixels go through passes that vectorise
-        // (no look-ups, branches or saturating casts): the noise (a 32-bit
-        // hash), then exposure, gamma ([`display_level`]), noise and
-        // rounding ([`round_small`]) over its channels, then the bytes to
-        // their rows.
+        // Display values, written row-major a column at a time: each
+        // column's floats are read from top to bottom (a stream the
+        // prefetcher follows through the 25 MB image; 32 x 32 tiles read it
+        // in 384-byte runs, and waited on memory), and the lines of bytes
+        // its rows write stay in cache for the next columns, which write
+        // beside them. A column's pixels go, 32 rows at a
+        // time, through passes that vectorise (no look-ups, branches or
+        // saturating casts): the noise (a 32-bit hash), then exposure,
+        // gamma ([`display_level`]), noise and rounding ([`round_small`])
+        // over its channels, then the bytes to their rows.
         let mut out = vec![0u8; w * h * 3];
         let noise_seed = splitmix64(scene.noise_seed) as u32;
         const TILE: usize = 32;
         let mut noise = [0f32; 3 * TILE];
         let mut bytes = [0u8; 3 * TILE];
-        for r0 in (0..h).step_by(TILE) {
-            let r1 = (r0 + TILE).min(h);
-            let n = 3 * (r1 - r0);
-            for i0 in (0..w).step_by(TILE) {
-                for i in i0..(i0 + TILE).min(w) {
-                    let column = rgb[i * h + r0..i * h + r1].as_flattened();
-                    for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
-                        z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
-                    }
-                    for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
-                        let d = display_level((v * exposure).clamp(0.0, 1.0));
-                        *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
-                    }
-                    for (r, p) in (r0..r1).zip(bytes[..n].chunks_exact(3)) {
-                        let k = 3 * (r * w + i);
-                        out[k..k + 3].copy_from_slice(p);
-                    }
+        for i in 0..w {
+            for r0 in (0..h).step_by(TILE) {
+                let r1 = (r0 + TILE).min(h);
+                let n = 3 * (r1 - r0);
+                let column = rgb[i * h + r0..i * h + r1].as_flattened();
+                for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
+                    z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
+                }
+                for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
+                    let d = display_level((v * exposure).clamp(0.0, 1.0));
+                    *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
+                }
+                for (r, p) in (r0..r1).zip(bytes[..n].chunks_exact(3)) {
+                    let k = 3 * (r * w + i);
+                    out[k..k + 3].copy_from_slice(p);
                 }
             }
         }
