@@ -129,6 +129,8 @@ impl TerrainRaycaster {
         // `s` up to which every ray above the last one cast is known to
         // find no ground (no further than `edge`).
         let mut clear = 0f32;
+        // Whether the last ray cast found nothing at all.
+        let mut missed = false;
         out.resize(dirs.len(), None);
         let last = dirs.len() - 1;
         for i in 0..dirs.len() {
@@ -137,11 +139,17 @@ impl TerrainRaycaster {
             let c = d[0] * along[0] + d[1] * along[1];
             // A little before the bound, against rounding.
             let start = (clear.min(edge) / c - FAN_START_SLACK_M).max(0.0);
-            let hit = if start < max_t {
-                self.cast_near(origin, d, start, max_t)
-            } else {
+            let hit = if start >= max_t {
                 None
+            } else if missed {
+                // Above a ray that found nothing (so bounded only by the
+                // grid's edge), a hit soon after the start is unlikely:
+                // the pyramid first, without the walk.
+                self.cast_span(origin, d, start, max_t)
+            } else {
+                self.cast_near(origin, d, start, max_t)
             };
+            missed = hit.is_none();
             clear = clear.max(hit.map_or(max_t, |h| h.t) * c);
             out[k] = hit;
         }
@@ -273,27 +281,8 @@ impl TerrainRaycaster {
         let t_end = (t_min + FAN_NEAR_M).min(max_t);
         let ray = Ray::new(origin, dir);
         let cells = self.n - 1;
-        let cell = |axis: usize, t: f32| {
-            let (o, lo) = if axis == 0 {
-                (ray.o[0], self.x0)
-            } else {
-                (ray.o[1], self.y0)
-            };
-            // Clamped first, truncation is floor (and no call to `floorf`
-            // on the baseline x86-64 target).
-            ((o + ray.d[axis] * t - lo) * self.inv_res).clamp(0.0, cells as f32 - 1.0) as u32
-                as usize
-        };
-        let (xa, xb) = (cell(0, t_min), cell(0, t_end));
-        let (ya, yb) = (cell(1, t_min), cell(1, t_end));
-        // A cell wider each way: the ray's position rounds, and a ray along
-        // a cell edge may lie in the cell beside the one it rounds to.
-        let region = [
-            xa.min(xb).saturating_sub(1),
-            ya.min(yb).saturating_sub(1),
-            (xa.max(xb) + 2).min(cells),
-            (ya.max(yb) + 2).min(cells),
-        ];
+        // The walk stops at `t_end`, so the whole grid bounds it.
+        let region = [0, 0, cells, cells];
         if let Some((a, b)) = self.clip(&ray, region, (t_min, t_end))
             && let Some(hit) = self.walk(&ray, 0, region, a, b)
         {
