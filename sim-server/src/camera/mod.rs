@@ -270,39 +270,9 @@ impl Camera {
         // Sensor noise, in display values: grows as the light fades (the
         // gain goes up at night).
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
-        // Display values, written row-major a column at a time: each
-        // column's floats are read from top to bottom (a stream the
-        // prefetcher follows through the 25 MB image; 32 x 32 tiles read it
-        // in 384-byte runs, and waited on memory), and the lines of bytes
-        // its rows write stay in cache for the next columns, which write
-        // beside them. A column's pixels go, 32 rows at a
-        // time, through passes that vectorise (no look-ups, branches or
-        // saturating casts): the noise (a 32-bit hash), then exposure,
-        // gamma ([`display_level`]), noise and rounding ([`round_small`])
-        // over its channels, then the bytes to their rows.
         let mut out = vec![0u8; w * h * 3];
         let noise_seed = splitmix64(scene.noise_seed) as u32;
-        const TILE: usize = 32;
-        let mut noise = [0f32; 3 * TILE];
-        let mut bytes = [0u8; 3 * TILE];
-        for i in 0..w {
-            for r0 in (0..h).step_by(TILE) {
-                let r1 = (r0 + TILE).min(h);
-                let n = 3 * (r1 - r0);
-                let column = rgb[i * h + r0..i * h + r1].as_flattened();
-                for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
-                    z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
-                }
-                for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
-                    let d = display_level((v * exposure).clamp(0.0, 1.0));
-                    *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
-                }
-                for (r, p) in (r0..r1).zip(bytes[..n].chunks_exact(3)) {
-                    let k = 3 * (r * w + i);
-                    out[k..k + 3].copy_from_slice(p);
-                }
-            }
-        }
+        display(&rgb, [w, h], exposure, sigma, noise_seed, &mut out);
         if scratch.is_empty() {
             *scratch = rgb;
         }
@@ -902,6 +872,87 @@ fn round_small(x: f32) -> u32 {
     (x + 12_582_912.0).to_bits() & 0x003F_FFFF
 }
 
+/// The display values of the linear image `rgb` (column-major, `[w, h]`)
+/// into `out` (row-major RGB8): exposure, gamma, the sensor's noise of
+/// `sigma` levels and rounding. Compiled twice, for the baseline x86-64
+/// target and with AVX2 (chosen at run time where the processor has it):
+/// the passes vectorise, and AVX2 takes twice the lanes and multiplies
+/// 32-bit integers (the noise hash) in one instruction. The bytes are the
+/// same: no operation is fused or reordered.
+fn display(
+    rgb: &[[f32; 3]],
+    wh: [usize; 2],
+    exposure: f32,
+    sigma: f32,
+    noise_seed: u32,
+    out: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor has AVX2, which is all the function
+        // enables.
+        unsafe { display_avx2(rgb, wh, exposure, sigma, noise_seed, out) };
+        return;
+    }
+    display_any(rgb, wh, exposure, sigma, noise_seed, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn display_avx2(
+    rgb: &[[f32; 3]],
+    wh: [usize; 2],
+    exposure: f32,
+    sigma: f32,
+    noise_seed: u32,
+    out: &mut [u8],
+) {
+    display_any(rgb, wh, exposure, sigma, noise_seed, out);
+}
+
+/// [`display`]'s body, inlined into each of its compilations.
+#[inline(always)]
+fn display_any(
+    rgb: &[[f32; 3]],
+    [w, h]: [usize; 2],
+    exposure: f32,
+    sigma: f32,
+    noise_seed: u32,
+    out: &mut [u8],
+) {
+    // Display values, written row-major a column at a time: each
+    // column's floats are read from top to bottom (a stream the
+    // prefetcher follows through the 25 MB image; 32 x 32 tiles read it
+    // in 384-byte runs, and waited on memory), and the lines of bytes
+    // its rows write stay in cache for the next columns, which write
+    // beside them. A column's pixels go, 32 rows at a
+    // time, through passes that vectorise (no look-ups, branches or
+    // saturating casts): the noise (a 32-bit hash), then exposure,
+    // gamma ([`display_level`]), noise and rounding ([`round_small`])
+    // over its channels, then the bytes to their rows.
+    const TILE: usize = 32;
+    let mut noise = [0f32; 3 * TILE];
+    let mut bytes = [0u8; 3 * TILE];
+    for i in 0..w {
+        for r0 in (0..h).step_by(TILE) {
+            let r1 = (r0 + TILE).min(h);
+            let n = 3 * (r1 - r0);
+            let column = rgb[i * h + r0..i * h + r1].as_flattened();
+            for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
+                z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
+            }
+            for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
+                let d = display_level((v * exposure).clamp(0.0, 1.0));
+                *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
+            }
+            for (r, p) in (r0..r1).zip(bytes[..n].chunks_exact(3)) {
+                let k = 3 * (r * w + i);
+                out[k..k + 3].copy_from_slice(p);
+            }
+        }
+    }
+}
+
 /// Uniform noise in [-1, 1) for pixel `k` of a frame: a 32-bit integer
 /// hash (Wellons' "lowbias32") of the pixel and the frame's seed (already
 /// mixed, [`splitmix64`]), so it needs no generator state and any pixel's
@@ -1281,6 +1332,32 @@ mod tests {
             deep as f32 >= 0.95 * on as f32,
             "{distortion:?}: {deep} of {on} at their depth"
         );
+    }
+
+    /// The display pass compiled for AVX2 gives the bytes the baseline
+    /// compilation gives, over linear values below black, above white and
+    /// in between, at both noise levels.
+    #[test]
+    fn the_avx2_display_pass_gives_the_baseline_bytes() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+            let (w, h) = (67, 45);
+            let rgb: Vec<[f32; 3]> = (0..w * h)
+                .map(|_| {
+                    [(); 3].map(|_| rng.random_range(-0.2..1.3f32).max(0.0) * rng.random::<f32>())
+                })
+                .collect();
+            for sigma in [1.5 * 1.7, 5.0 * 1.7] {
+                let (mut a, mut b) = (vec![0u8; w * h * 3], vec![0u8; w * h * 3]);
+                display_any(&rgb, [w, h], 1.3, sigma, 77, &mut a);
+                // SAFETY: the processor has AVX2.
+                unsafe { display_avx2(&rgb, [w, h], 1.3, sigma, 77, &mut b) };
+                assert!(a == b, "sigma {sigma}");
+                assert!(a.contains(&255) && a.contains(&0));
+            }
+        }
     }
 
     #[test]
