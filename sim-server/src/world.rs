@@ -257,7 +257,9 @@ impl Terrain {
         let nearest = |v: f64| {
             let i = if v > 0.0 {
                 let v = v.min((self.n - 1) as f64);
-                let i = v as usize;
+                // (Through `u32`, which holds it: from `f64` to `usize`
+                // takes a longer conversion.)
+                let i = v as u32 as usize;
                 i + usize::from(v - i as f64 >= 0.5)
             } else {
                 0
