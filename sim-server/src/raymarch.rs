@@ -700,8 +700,10 @@ const FAN_SLOPE_MARGIN: f32 = 0.9;
 /// Smallest horizontal component, along the fan, of a ray it bounds.
 const FAN_MIN_ALONG: f32 = 0.05;
 /// How far past its start a fan ray is walked cell by cell before the
-/// pyramid takes over (m).
-const FAN_NEAR_M: f32 = 8.0;
+/// pyramid takes over (m). Measured on the four corner OS2-128s' sweeps at
+/// the full suite's start, one thread, alternated: 4, 8, 16, 32 and 64 m
+/// took about 50, 48, 46, 46 and 47 ms.
+const FAN_NEAR_M: f32 = 16.0;
 /// How far before its bound a fan ray's cast starts (m): rounding in the
 /// ray below it must not hide a hit.
 const FAN_START_SLACK_M: f32 = 0.01;
