@@ -428,8 +428,8 @@ impl ColumnCaster<'_> {
         let mut ground_hits = Vec::with_capacity(self.lidar.elevations.len());
         let rot = self.world_from_sensor.rotation;
         let weather = self.medium.weather;
-        let murky = weather.affects_lidar() || !self.medium.plumes.is_empty();
         let extinction = weather.extinction_profile();
+        let murky = extinction.any() || !self.medium.plumes.is_empty();
         let o64 = [origin.x as f64, origin.y as f64, origin.z as f64];
         let ground = self.medium.terrain.height_at(o64[0], o64[1]);
         let sensor_height = o64[2] - ground;

@@ -119,11 +119,6 @@ impl WeatherSpec {
         if v.is_finite() { KOSCHMIEDER / v } else { 0.0 }
     }
 
-    /// Whether the weather degrades a LiDAR at all.
-    pub fn affects_lidar(&self) -> bool {
-        self.extinction() > 0.0
-    }
-
     /// Mean ambient extinction along a ray from height `z0` to `z1` above
     /// the ground (m), in 1/m. Dust thins with height; fog and rain do not.
     pub fn mean_extinction(&self, z0: f64, z1: f64) -> f64 {
@@ -190,6 +185,12 @@ pub struct Extinction {
 }
 
 impl Extinction {
+    /// Whether the air attenuates anything (not in clear air or at
+    /// night): the LiDAR's echoes and the cameras' view.
+    pub fn any(&self) -> bool {
+        self.ground > 0.0
+    }
+
     /// Mean extinction along a ray from height `z0` to `z1` above the
     /// ground (m), in 1/m.
     pub fn mean(&self, z0: f64, z1: f64) -> f64 {

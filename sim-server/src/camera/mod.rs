@@ -1117,7 +1117,7 @@ impl Haze {
 
     /// Whether the air veils anything (not in clear air or at night).
     fn any(&self) -> bool {
-        self.extinction.ground > 0.0
+        self.extinction.any()
     }
 
     /// Koschmieder: colour `c` at `dist` attenuated by `exp(-alpha d)`,
