@@ -298,7 +298,10 @@ fn drive_headless(
     let ticks = (seconds / sim.dt()).round() as usize;
     let start = Instant::now();
     for _ in 0..ticks {
-        sim.render_cameras(&sim.cameras_due(), true);
+        // As the simulator process does: the frames' buffers go back.
+        for r in sim.render_cameras(&sim.cameras_due(), true) {
+            sim.recycle(r.frame);
+        }
         let (report, _) = follow_one_tick(&mut sim, &mut policy);
         if report.ending.is_some() {
             break;
@@ -355,7 +358,9 @@ pub fn camera_speed(
         .sum();
     let start = Instant::now();
     for _ in 0..frames {
-        sim.render_cameras(&all, false);
+        for r in sim.render_cameras(&all, false) {
+            sim.recycle(r.frame);
+        }
     }
     let rate = (pixels * frames) as f64 / start.elapsed().as_secs_f64();
     // Rendering and encoding together, as the simulator does.
@@ -369,6 +374,7 @@ pub fn camera_speed(
                 .unwrap_or(Ok(Vec::new()))
                 .map_err(anyhow::Error::msg)?
                 .len();
+            sim.recycle(r.frame);
         }
     }
     let both = start.elapsed().as_secs_f64() / frames as f64 * 1e3;

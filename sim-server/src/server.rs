@@ -519,6 +519,7 @@ fn publish_sensors(
                 },
                 att,
             )?;
+            sim.recycle(frame);
             t
         };
         pubs.put(

@@ -133,6 +133,9 @@ pub struct Simulation {
     /// One linear image per rendering thread, kept between frames
     /// ([`crate::camera::Camera::render_with`]).
     camera_scratch: Vec<std::sync::Mutex<Vec<[f32; 3]>>>,
+    /// Frames handed back ([`Simulation::recycle`]), whose buffers the
+    /// next renders draw in.
+    spare_frames: std::sync::Mutex<Vec<crate::camera::Frame>>,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -252,6 +255,7 @@ impl Simulation {
             camera_scratch: (0..MAX_RENDER_THREADS)
                 .map(|_| std::sync::Mutex::new(Vec::new()))
                 .collect(),
+            spare_frames: std::sync::Mutex::new(Vec::new()),
             tick: 0,
             projection,
             road_projection,
@@ -367,9 +371,22 @@ impl Simulation {
             .collect()
     }
 
+    /// Hands a frame done with back: the next renders draw in its buffers
+    /// rather than in fresh memory. At most one frame per camera is kept.
+    pub fn recycle(&self, frame: crate::camera::Frame) {
+        let mut spare = self
+            .spare_frames
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if spare.len() < self.cameras.len() {
+            spare.push(frame);
+        }
+    }
+
     /// Renders cameras `which` at the current tick, on `lidar_threads`
     /// threads (the images do not depend on it). With `encode`, cameras in
-    /// `jpeg` format are also JPEG-encoded, in the same threads.
+    /// `jpeg` format are also JPEG-encoded, in the same threads. Frames
+    /// handed back with [`Simulation::recycle`] lend their buffers.
     pub fn render_cameras(&self, which: &[usize], encode: bool) -> Vec<RenderedFrame> {
         use crate::camera::{DrawBox, Scene};
         // Most ticks have no camera due: skip collecting the boxes.
@@ -442,7 +459,12 @@ impl Simulation {
                 time_s: self.sim_time_ns() as f64 * 1e-9,
                 plumes: &plumes,
             };
-            let frame = self.cameras[i].render_with(&scene, scratch);
+            let spare = self
+                .spare_frames
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .pop();
+            let frame = self.cameras[i].render_with(&scene, scratch, spare);
             let jpeg = (encode && self.cameras[i].spec.format == "jpeg")
                 .then(|| crate::camera::jpeg(&frame));
             RenderedFrame {

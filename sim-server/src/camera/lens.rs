@@ -172,11 +172,19 @@ impl Remap {
     }
 
     /// The distorted image (colour and depth, column-major) sampled from
-    /// the pinhole one (column-major, `width` x `height`).
-    pub(super) fn apply(&self, rgb: &[[f32; 3]], depth: &[f32]) -> (Vec<[f32; 3]>, Vec<f32>) {
+    /// the pinhole one (column-major, `width` x `height`), the depth into
+    /// `out_depth` (cleared first).
+    pub(super) fn apply(
+        &self,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+        mut out_depth: Vec<f32>,
+    ) -> (Vec<[f32; 3]>, Vec<f32>) {
         let h = self.height;
         let n = self.out[0] * self.out[1];
-        let (mut out_rgb, mut out_depth) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut out_rgb = Vec::with_capacity(n);
+        out_depth.clear();
+        out_depth.reserve(n);
         for &[x, y] in &self.at {
             // Inside the canvas by its margin: truncation is floor.
             let (ix, iy) = (x as usize, y as usize);

@@ -244,24 +244,33 @@ impl Camera {
 
     /// Renders the scene from `world_from_ego`.
     pub fn render(&self, scene: &Scene<'_>) -> Frame {
-        self.render_with(scene, &mut Vec::new())
+        self.render_with(scene, &mut Vec::new(), None)
     }
 
     /// [`Camera::render`], drawing the linear image in `scratch` (kept
-    /// for the next frame: a 1920 x 1080 image is 25 MB, whose fresh pages
-    /// cost a fault each on every frame).
-    pub fn render_with(&self, scene: &Scene<'_>, scratch: &mut Vec<[f32; 3]>) -> Frame {
+    /// for the next frame) and the frame in the buffers of `spare`, a
+    /// frame done with (of any size): a 1920 x 1080 linear image is 25 MB
+    /// and a frame 14 MB, whose fresh pages cost a fault each on every
+    /// frame (measured: a sixth of a second of system time per simulated
+    /// second with the full suite's six cameras).
+    pub fn render_with(
+        &self,
+        scene: &Scene<'_>,
+        scratch: &mut Vec<[f32; 3]>,
+        spare: Option<Frame>,
+    ) -> Frame {
         let (w, h) = (self.spec.width as usize, self.spec.height as usize);
         let buffer = std::mem::take(scratch);
+        let (mut out, spare_depth) = spare.map_or_else(Default::default, |f| (f.rgb, f.depth));
         let Linear {
             rgb,
             depth,
             exposure,
         } = match &self.lens {
-            None => self.render_linear(scene, buffer),
+            None => self.render_linear(scene, buffer, spare_depth),
             Some((pinhole, remap)) => {
-                let l = pinhole.render_linear(scene, buffer);
-                let (rgb, depth) = remap.apply(&l.rgb, &l.depth);
+                let l = pinhole.render_linear(scene, buffer, Vec::new());
+                let (rgb, depth) = remap.apply(&l.rgb, &l.depth, spare_depth);
                 *scratch = l.rgb;
                 Linear { rgb, depth, ..l }
             }
@@ -270,7 +279,11 @@ impl Camera {
         // Sensor noise, in display values: grows as the light fades (the
         // gain goes up at night).
         let sigma = if night { 5.0 } else { 1.5 } * 1.7;
-        let mut out = vec![0u8; w * h * 3];
+        // Every byte is written: a spare frame's need not be cleared.
+        if out.len() != w * h * 3 {
+            out.clear();
+            out.resize(w * h * 3, 0);
+        }
         let noise_seed = splitmix64(scene.noise_seed) as u32;
         display(&rgb, [w, h], exposure, sigma, noise_seed, &mut out);
         if scratch.is_empty() {
@@ -285,16 +298,24 @@ impl Camera {
     }
 
     /// The frame in linear light, before noise and display values (the
-    /// pinhole image, at this camera's size), drawn in `rgb` (resized to
-    /// the frame; every pixel is drawn, so what it held does not matter).
-    fn render_linear(&self, scene: &Scene<'_>, mut rgb: Vec<[f32; 3]>) -> Linear {
+    /// pinhole image, at this camera's size), drawn in `rgb` and `depth`
+    /// (resized to the frame; every pixel is drawn, so what they held does
+    /// not matter).
+    fn render_linear(
+        &self,
+        scene: &Scene<'_>,
+        mut rgb: Vec<[f32; 3]>,
+        mut depth: Vec<f32>,
+    ) -> Linear {
         let (w, h) = (self.spec.width as usize, self.spec.height as usize);
         let world_from_cam = scene.world_from_ego * self.mount;
         // Column-major while drawing (pixel (i, r) at `i * h + r`): the
         // terrain is drawn a column at a time, and a row-major buffer
         // took a cache miss per pixel.
         rgb.resize(w * h, [0.0; 3]);
-        let mut depth = vec![f32::INFINITY; w * h];
+        // The sky's rows are set infinite a column at a time, the ground's
+        // to its depth.
+        depth.resize(w * h, f32::INFINITY);
         let eye = world_from_cam.translation;
         let right = world_from_cam.rotation * Vector::X;
         let down = world_from_cam.rotation * Vector::Y;
@@ -400,6 +421,7 @@ impl Camera {
             // The sky above the horizon line reached, along each pixel's
             // ray.
             let top = top.clamp(0, h as i64) as usize;
+            depth[i * h..i * h + top].fill(f32::INFINITY);
             sky.fill(
                 fwd + right * a,
                 down,
@@ -1252,6 +1274,36 @@ mod tests {
         Simulation::new(scn, 3).expect("world")
     }
 
+    /// A frame drawn in the buffers of another camera's frame handed back
+    /// ([`Simulation::recycle`]: another size, another view) is the frame
+    /// drawn fresh, through a pinhole and a barrel lens.
+    #[test]
+    fn a_frame_drawn_in_a_recycled_frame_is_the_fresh_frame() {
+        for d in [[0.0; 5], [-0.25, 0.06, 0.0, 0.0, 0.0]] {
+            let mut sim = truck_ahead(d);
+            sim.scenario.camera.push(cam("back", 180.0, 480, 270, 70.0));
+            sim.cameras = sim
+                .scenario
+                .camera
+                .iter()
+                .map(|s| Camera::new(s.clone()).expect("camera"))
+                .collect();
+            let fresh = sim.render_cameras(&[0], false).pop().expect("frame").frame;
+            let back = sim.render_cameras(&[1], false).pop().expect("frame").frame;
+            assert_ne!(back.rgb.len(), fresh.rgb.len());
+            sim.recycle(back);
+            let again = sim.render_cameras(&[0], false).pop().expect("frame").frame;
+            assert!(
+                again.rgb == fresh.rgb,
+                "{d:?}: pixels of the back view left"
+            );
+            assert!(
+                again.depth == fresh.depth,
+                "{d:?}: depths of the back view left"
+            );
+        }
+    }
+
     /// LiDAR points on a broken-down truck's parts that the camera sees
     /// land on the truck's pixels (its red paint or its dark tyres, frame
     /// and glass) at their depth: through a pinhole lens, a barrel lens
@@ -1543,11 +1595,11 @@ mod tests {
         assert!(sunlit_nodes(&t, &caster, &night, &light, 2).is_none());
     }
 
-    /// A frame drawn over a reused linear image is the frame drawn fresh:
-    /// every pixel is drawn again (the sky rows of one view are ground in
-    /// the other).
+    /// A frame drawn over a reused linear image, into the buffers of a
+    /// spare frame, is the frame drawn fresh: every pixel and its depth
+    /// are drawn again (the sky rows of one view are ground in the other).
     #[test]
-    fn rendering_into_a_used_scratch_image_gives_the_fresh_frame() {
+    fn rendering_into_a_used_scratch_image_and_frame_gives_the_fresh_frame() {
         let t = ridge();
         let light = low_western_sun();
         let weather = WeatherSpec::default();
@@ -1570,14 +1622,20 @@ mod tests {
         // Nose down towards the ground, then level.
         let down = at * Pose::from_parts(Vector::ZERO, Rotation::from_rotation_y(0.5));
         let mut scratch = Vec::new();
-        let first = cam.render_with(&scene(down), &mut scratch);
+        let first = cam.render_with(&scene(down), &mut scratch, None);
         assert_eq!(scratch.len(), (cam.spec.width * cam.spec.height) as usize);
-        let again = cam.render_with(&scene(at), &mut scratch);
         let fresh = cam.render(&scene(at));
         assert_ne!(first.rgb, fresh.rgb);
+        let sky = |f: &Frame| f.depth.iter().filter(|d| d.is_infinite()).count();
+        assert!(sky(&fresh) > sky(&first), "the level view sees more sky");
+        let again = cam.render_with(&scene(at), &mut scratch, Some(first));
         assert!(
             again.rgb == fresh.rgb,
             "the reused image left pixels of the first view"
+        );
+        assert!(
+            again.depth == fresh.depth,
+            "the reused depth left depths of the first view"
         );
     }
 
