@@ -436,6 +436,7 @@ impl ColumnCaster<'_> {
         for col in cols {
             let mut rng = self.rng.clone();
             rng.set_word_pos(col as u128 * WORDS_PER_COLUMN);
+            let mut noise = Gaussian::default();
             let az = std::f32::consts::TAU * col as f32 / spec.columns as f32;
             let (saz, caz) = az.sin_cos();
             // The column's rays lie in one plane through the sensor, on the
@@ -470,8 +471,7 @@ impl ColumnCaster<'_> {
                         machine_reflectivity(m.collider.user_data),
                     )),
                     (Some(g), None) => {
-                        let p = origin + dir * g.t;
-                        let r = match self.medium.terrain.surface_at(p.x as f64, p.y as f64) {
+                        let r = match self.medium.terrain.surface[g.node] {
                             Surface::Road => ROAD_REFLECTIVITY,
                             Surface::Berm => BERM_REFLECTIVITY,
                             Surface::Rock => ROCK_REFLECTIVITY,
@@ -534,7 +534,7 @@ impl ColumnCaster<'_> {
                     (None, None) => continue,
                 };
                 let sigma = 0.01 + 0.0003 * toi;
-                let range = toi + sigma * gaussian(&mut rng);
+                let range = toi + sigma * noise.sample(&mut rng);
                 if range < rmin || range > rmax {
                     continue;
                 }
@@ -563,11 +563,27 @@ pub fn unpack(data: &[u8]) -> impl Iterator<Item = ([f32; 5], u16)> + '_ {
     })
 }
 
-/// One standard normal sample (Box-Muller) from the episode's RNG.
-fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
-    let u2: f32 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+/// Standard normal samples from the episode's RNG, by Box-Muller: each
+/// pair of uniform draws gives two independent samples, and both are
+/// used (half the draws, logarithms and square roots of using one).
+#[derive(Default)]
+struct Gaussian {
+    /// The second sample of the last pair, not yet used.
+    spare: Option<f32>,
+}
+
+impl Gaussian {
+    fn sample(&mut self, rng: &mut ChaCha8Rng) -> f32 {
+        if let Some(z) = self.spare.take() {
+            return z;
+        }
+        let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+        let u2: f32 = rng.random();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (sin, cos) = (std::f32::consts::TAU * u2).sin_cos();
+        self.spare = Some(r * sin);
+        r * cos
+    }
 }
 
 /// The RNG of one sensor's sweep: derived from the episode seed, the sensor
@@ -840,6 +856,25 @@ mod tests {
             assert!(!mine.is_empty(), "LiDAR {k}");
             assert_eq!(mine, points(&alone.finish_sweep().0), "LiDAR {k}");
         }
+    }
+
+    /// The range noise is standard normal: mean 0, variance 1, a normal
+    /// tail, and the two samples of a pair uncorrelated.
+    #[test]
+    fn the_range_noise_is_standard_normal_and_its_pairs_uncorrelated() {
+        let mut rng = sweep_rng(3, 0, 0);
+        let mut g = Gaussian::default();
+        let n = 200_000;
+        let z: Vec<f64> = (0..n).map(|_| g.sample(&mut rng) as f64).collect();
+        let mean = z.iter().sum::<f64>() / n as f64;
+        let var = z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+        let pairs = z.chunks_exact(2).map(|p| p[0] * p[1]).sum::<f64>() / (n / 2) as f64;
+        // P(|z| > 2) = 0.0455 for a normal.
+        let tail = z.iter().filter(|v| v.abs() > 2.0).count() as f64 / n as f64;
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.02, "variance {var}");
+        assert!(pairs.abs() < 0.01, "pair correlation {pairs}");
+        assert!((tail - 0.0455).abs() < 0.003, "tail {tail}");
     }
 
     #[test]

@@ -15,6 +15,9 @@ pub struct TerrainHit {
     pub t: f32,
     /// Unit surface normal of the triangle hit.
     pub normal: [f32; 3],
+    /// Index (`iy * n + ix`) of the grid node nearest the hit, for the
+    /// terrain's per-node maps (its surface).
+    pub node: usize,
 }
 
 /// The terrain with its max-height pyramid.
@@ -590,7 +593,8 @@ impl TerrainRaycaster {
         let (ub, vb, zb) = at(b);
         let fa = za - surface(ua, va).0;
         if fa <= 0.0 {
-            return Some(self.hit(a, surface(ua.clamp(0.0, 1.0), va.clamp(0.0, 1.0))));
+            let (u, v) = (ua.clamp(0.0, 1.0), va.clamp(0.0, 1.0));
+            return Some(self.hit(a, surface(u, v), self.nearest(i, u, v)));
         }
         let fb = zb - surface(ub, vb).0;
         // Split at the diagonal (u = v) when the ray crosses it inside [a, b].
@@ -602,12 +606,12 @@ impl TerrainRaycaster {
             let fm = zm - surface(um, vm).0;
             if fm <= 0.0 {
                 let t = a + (tm - a) * fa / (fa - fm);
-                return Some(self.hit_at(ray, t, ox, oy, &surface));
+                return Some(self.hit_at(ray, t, (i, ox, oy), &surface));
             }
             // The second piece, from the kink.
             if fb <= 0.0 {
                 let t = tm + (b - tm) * fm / (fm - fb);
-                return Some(self.hit_at(ray, t, ox, oy, &surface));
+                return Some(self.hit_at(ray, t, (i, ox, oy), &surface));
             }
             return None;
         } else {
@@ -615,32 +619,39 @@ impl TerrainRaycaster {
         };
         (fb <= 0.0).then(|| {
             let t = a + (tb - a) * fa / (fa - fb);
-            self.hit_at(ray, t, ox, oy, &surface)
+            self.hit_at(ray, t, (i, ox, oy), &surface)
         })
     }
 
-    /// The hit at `t` of a ray in the cell at `(ox, oy)` whose triangles
-    /// `surface` gives.
+    /// The hit at `t` of a ray in the cell of lower-left node `i` at
+    /// `(ox, oy)` whose triangles `surface` gives.
     fn hit_at(
         &self,
         ray: &Ray,
         t: f32,
-        ox: f32,
-        oy: f32,
+        (i, ox, oy): (usize, f32, f32),
         surface: &impl Fn(f32, f32) -> (f32, f32, f32),
     ) -> TerrainHit {
-        let u = (ray.o[0] + ray.d[0] * t - ox) * self.inv_res;
-        let v = (ray.o[1] + ray.d[1] * t - oy) * self.inv_res;
-        self.hit(t, surface(u.clamp(0.0, 1.0), v.clamp(0.0, 1.0)))
+        let u = ((ray.o[0] + ray.d[0] * t - ox) * self.inv_res).clamp(0.0, 1.0);
+        let v = ((ray.o[1] + ray.d[1] * t - oy) * self.inv_res).clamp(0.0, 1.0);
+        self.hit(t, surface(u, v), self.nearest(i, u, v))
     }
 
-    /// The hit at `t` on the triangle of height and slopes `(_, sx, sy)`.
-    fn hit(&self, t: f32, (_, sx, sy): (f32, f32, f32)) -> TerrainHit {
+    /// The node nearest the point `(u, v)` (in `[0, 1]`) of the cell of
+    /// lower-left node `i`.
+    fn nearest(&self, i: usize, u: f32, v: f32) -> usize {
+        i + usize::from(u >= 0.5) + self.n * usize::from(v >= 0.5)
+    }
+
+    /// The hit at `t` on the triangle of height and slopes `(_, sx, sy)`,
+    /// nearest node `node`.
+    fn hit(&self, t: f32, (_, sx, sy): (f32, f32, f32), node: usize) -> TerrainHit {
         let (nx, ny) = (-sx * self.inv_res, -sy * self.inv_res);
         let len = (nx * nx + ny * ny + 1.0).sqrt();
         TerrainHit {
             t,
             normal: [nx / len, ny / len, 1.0 / len],
+            node,
         }
     }
 }
@@ -752,6 +763,14 @@ mod tests {
             match (ours, theirs) {
                 (Some(a), Some((_, b))) => {
                     hits += 1;
+                    // The nearest node, as the terrain rounds the hit
+                    // point (but a hair from a half-cell line).
+                    let p = [0, 1].map(|k| o[k] as f64 + d[k] as f64 * a.t as f64);
+                    let t = &sim.world.terrain;
+                    let frac = [p[0] - t.x0, p[1] - t.y0].map(|v| (v / t.res).fract());
+                    if frac.iter().all(|f| (f - 0.5).abs() > 1e-3) {
+                        assert_eq!(a.node, t.nearest_node(p[0], p[1]), "{o:?} {d:?}");
+                    }
                     assert!(
                         (a.t - b.time_of_impact).abs() < 2e-3 * (1.0 + a.t),
                         "{o:?} {d:?}: {} vs {}",

@@ -250,7 +250,7 @@ impl Terrain {
 
     /// The index of the grid node nearest a world position (clamped to
     /// the grid).
-    fn nearest_node(&self, x: f64, y: f64) -> usize {
+    pub(crate) fn nearest_node(&self, x: f64, y: f64) -> usize {
         // `v.round().clamp(0, n - 1)`, without the call to `round` (the
         // baseline x86-64 target has no instruction for it): below zero
         // clamps to 0, and above it truncation and the fraction round.
