@@ -427,6 +427,7 @@ impl ColumnCaster<'_> {
         let mut world_dirs = Vec::with_capacity(self.lidar.elevations.len());
         let mut ground_hits = Vec::with_capacity(self.lidar.elevations.len());
         let rot = self.world_from_sensor.rotation;
+        let up = rot * Vector::Z;
         let weather = self.medium.weather;
         let extinction = weather.extinction_profile();
         let murky = extinction.any() || !self.medium.plumes.is_empty();
@@ -455,8 +456,15 @@ impl ColumnCaster<'_> {
                     .iter()
                     .map(|&(sel, cel)| Vector::new(cel * caz, cel * saz, sel)),
             );
+            // In the world: `cos(el) ahead + sin(el) up`, two products a
+            // beam where turning each took a quaternion product.
             world_dirs.clear();
-            world_dirs.extend(dirs.iter().map(|&d| (rot * d).to_array()));
+            world_dirs.extend(
+                self.lidar
+                    .elevation_sin_cos
+                    .iter()
+                    .map(|&(sel, cel)| (ahead * cel + up * sel).to_array()),
+            );
             self.terrain
                 .cast_fan(origin.to_array(), &world_dirs, rmax, &mut ground_hits);
             for (ring, ((&dir_sensor, &dir), &hit_ground)) in
@@ -539,11 +547,12 @@ impl ColumnCaster<'_> {
                     continue;
                 }
                 let p = dir_sensor * range;
-                for v in [p.x, p.y, p.z, intensity, self.t] {
-                    out.extend_from_slice(&v.to_le_bytes());
+                let mut point = [0u8; POINT_STRIDE];
+                for (k, v) in [p.x, p.y, p.z, intensity, self.t].into_iter().enumerate() {
+                    point[4 * k..4 * k + 4].copy_from_slice(&v.to_le_bytes());
                 }
-                out.extend_from_slice(&(ring as u16).to_le_bytes());
-                out.extend_from_slice(&[0, 0]);
+                point[20..22].copy_from_slice(&(ring as u16).to_le_bytes());
+                out.extend_from_slice(&point);
                 count += 1;
             }
         }

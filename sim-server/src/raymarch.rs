@@ -292,7 +292,7 @@ impl TerrainRaycaster {
             return Some(hit);
         }
         if t_end < max_t {
-            self.cast_span(origin, dir, t_end, max_t)
+            self.cast_ray_span(&ray, t_end, max_t)
         } else {
             None
         }
@@ -306,11 +306,15 @@ impl TerrainRaycaster {
         t_min: f32,
         max_t: f32,
     ) -> Option<TerrainHit> {
-        let ray = Ray::new(origin, dir);
+        self.cast_ray_span(&Ray::new(origin, dir), t_min, max_t)
+    }
+
+    /// [`Self::cast_span`] of a ray already set up.
+    fn cast_ray_span(&self, ray: &Ray, t_min: f32, max_t: f32) -> Option<TerrainHit> {
         let top = self.levels.len() - 1;
         let cells = self.n - 1;
-        let (a, b) = self.clip(&ray, [0, 0, cells, cells], (t_min, max_t))?;
-        self.node(&ray, top, 0, 0, a, b)
+        let (a, b) = self.clip(ray, [0, 0, cells, cells], (t_min, max_t))?;
+        self.node(ray, top, 0, 0, a, b)
     }
 
     /// First hit of the ray `origin + t * dir` (`dir` a unit vector) with
@@ -647,10 +651,10 @@ impl TerrainRaycaster {
     /// nearest node `node`.
     fn hit(&self, t: f32, (_, sx, sy): (f32, f32, f32), node: usize) -> TerrainHit {
         let (nx, ny) = (-sx * self.inv_res, -sy * self.inv_res);
-        let len = (nx * nx + ny * ny + 1.0).sqrt();
+        let inv_len = 1.0 / (nx * nx + ny * ny + 1.0).sqrt();
         TerrainHit {
             t,
-            normal: [nx / len, ny / len, 1.0 / len],
+            normal: [nx * inv_len, ny * inv_len, inv_len],
             node,
         }
     }
