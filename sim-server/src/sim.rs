@@ -136,6 +136,9 @@ pub struct Simulation {
     /// Frames handed back ([`Simulation::recycle`]), whose buffers the
     /// next renders draw in.
     spare_frames: std::sync::Mutex<Vec<crate::camera::Frame>>,
+    /// How long each camera's last render took (ns), to hand the costliest
+    /// out first.
+    camera_cost_ns: Vec<std::sync::atomic::AtomicU64>,
     /// The terrain's ray caster (LiDAR).
     pub terrain_caster: TerrainRaycaster,
     /// The terrain heightfield collider.
@@ -238,6 +241,9 @@ impl Simulation {
         let road_projection = world.road.project(start.x, start.y, None);
         let terrain_caster = TerrainRaycaster::new(&world.terrain);
         let entered_junctions = vec![false; world.junctions.len()];
+        let camera_cost_ns = (0..scenario.camera.len())
+            .map(|_| std::sync::atomic::AtomicU64::new(0))
+            .collect();
         let mut sim = Simulation {
             entered_junctions,
             terrain_caster,
@@ -256,6 +262,7 @@ impl Simulation {
                 .map(|_| std::sync::Mutex::new(Vec::new()))
                 .collect(),
             spare_frames: std::sync::Mutex::new(Vec::new()),
+            camera_cost_ns,
             tick: 0,
             projection,
             road_projection,
@@ -443,6 +450,7 @@ impl Simulation {
             })
             .as_deref();
         let render = |i: usize, scratch: &mut Vec<[f32; 3]>| {
+            let started = std::time::Instant::now();
             let scene = Scene {
                 road: self.scenario.road.condition,
                 terrain: &self.world.terrain,
@@ -467,6 +475,10 @@ impl Simulation {
             let frame = self.cameras[i].render_with(&scene, scratch, spare);
             let jpeg = (encode && self.cameras[i].spec.format == "jpeg")
                 .then(|| crate::camera::jpeg(&frame));
+            if let Some(c) = self.camera_cost_ns.get(i) {
+                let ns = started.elapsed().as_nanos().min(u64::MAX as u128) as u64;
+                c.store(ns, std::sync::atomic::Ordering::Relaxed);
+            }
             RenderedFrame {
                 camera: i,
                 frame,
@@ -488,8 +500,18 @@ impl Simulation {
             let mut scratch = scratch(0);
             return which.iter().map(|&i| render(i, &mut scratch)).collect();
         }
-        // Each thread takes the next camera due until none is left (the
-        // cameras differ in cost).
+        // Each thread takes the next camera due until none is left, the
+        // costliest (at their last render) first: the cameras differ in
+        // cost by up to twice, and a costly one last left a thread idle.
+        let mut which = which.to_vec();
+        which.sort_by_key(|&i| {
+            std::cmp::Reverse(
+                self.camera_cost_ns
+                    .get(i)
+                    .map_or(0, |c| c.load(std::sync::atomic::Ordering::Relaxed)),
+            )
+        });
+        let which = &which;
         let next = std::sync::atomic::AtomicUsize::new(0);
         let (render, next, scratch) = (&render, &next, &scratch);
         std::thread::scope(|s| {
