@@ -942,34 +942,43 @@ fn display_any(
     noise_seed: u32,
     out: &mut [u8],
 ) {
-    // Display values, written row-major a column at a time: each
-    // column's floats are read from top to bottom (a stream the
+    // Display values, written row-major 8 columns at a time: each
+    // column's floats are read from top to bottom (streams the
     // prefetcher follows through the 25 MB image; 32 x 32 tiles read it
     // in 384-byte runs, and waited on memory), and the lines of bytes
-    // its rows write stay in cache for the next columns, which write
-    // beside them. A column's pixels go, 32 rows at a
-    // time, through passes that vectorise (no look-ups, branches or
-    // saturating casts): the noise (a 32-bit hash), then exposure,
-    // gamma ([`display_level`]), noise and rounding ([`round_small`])
-    // over its channels, then the bytes to their rows.
+    // the rows write stay in cache for the next columns, which write
+    // beside them. 32 rows of a column at a time go through passes
+    // that vectorise (no look-ups, branches or saturating casts): the
+    // noise (a 32-bit hash), then exposure, gamma ([`display_level`]),
+    // noise and rounding ([`round_small`]) over its channels; then each
+    // row takes its 8 columns' bytes, 24 side by side (a column at a
+    // time wrote 3 bytes to each of 32 lines: measured 7 % of a frame
+    // slower; 4 columns at a time were as fast as 8, 16 slower).
     const TILE: usize = 32;
+    const COLS: usize = 8;
     let mut noise = [0f32; 3 * TILE];
-    let mut bytes = [0u8; 3 * TILE];
-    for i in 0..w {
+    let mut bytes = [[0u8; 3 * TILE]; COLS];
+    for i0 in (0..w).step_by(COLS) {
+        let i1 = (i0 + COLS).min(w);
         for r0 in (0..h).step_by(TILE) {
             let r1 = (r0 + TILE).min(h);
             let n = 3 * (r1 - r0);
-            let column = rgb[i * h + r0..i * h + r1].as_flattened();
-            for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
-                z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
+            for (i, bytes) in (i0..i1).zip(bytes.iter_mut()) {
+                let column = rgb[i * h + r0..i * h + r1].as_flattened();
+                for (r, z) in (r0..r1).zip(noise.chunks_exact_mut(3)) {
+                    z.fill(pixel_noise(noise_seed, r * w + i) * sigma);
+                }
+                for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
+                    let d = display_level((v * exposure).clamp(0.0, 1.0));
+                    *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
+                }
             }
-            for ((b, &v), &z) in bytes[..n].iter_mut().zip(column).zip(&noise[..n]) {
-                let d = display_level((v * exposure).clamp(0.0, 1.0));
-                *b = round_small((d + z).clamp(0.0, 255.0)) as u8;
-            }
-            for (r, p) in (r0..r1).zip(bytes[..n].chunks_exact(3)) {
-                let k = 3 * (r * w + i);
-                out[k..k + 3].copy_from_slice(p);
+            for r in r0..r1 {
+                let k = 3 * (r * w + i0);
+                let q = 3 * (r - r0);
+                for (p, bytes) in out[k..k + 3 * (i1 - i0)].chunks_exact_mut(3).zip(&bytes) {
+                    p.copy_from_slice(&bytes[q..q + 3]);
+                }
             }
         }
     }
@@ -1408,6 +1417,37 @@ mod tests {
                 unsafe { display_avx2(&rgb, [w, h], 1.3, sigma, 77, &mut b) };
                 assert!(a == b, "sigma {sigma}");
                 assert!(a.contains(&255) && a.contains(&0));
+            }
+        }
+    }
+
+    /// The tiled display pass gives, pixel by pixel, the display value of
+    /// the linear pixel at the same place: on a frame whose sides are not
+    /// whole tiles.
+    #[test]
+    fn the_display_pass_puts_each_pixel_where_it_belongs() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let (w, h) = (29, 71);
+        let rgb: Vec<[f32; 3]> = (0..w * h)
+            .map(|_| [(); 3].map(|_| rng.random::<f32>()))
+            .collect();
+        let (exposure, sigma, seed) = (1.1, 2.5, 5);
+        let mut out = vec![0u8; w * h * 3];
+        display_any(&rgb, [w, h], exposure, sigma, seed, &mut out);
+        for r in 0..h {
+            for i in 0..w {
+                let z = pixel_noise(seed, r * w + i) * sigma;
+                for c in 0..3 {
+                    let v = rgb[i * h + r][c];
+                    let d = display_level((v * exposure).clamp(0.0, 1.0));
+                    let want = round_small((d + z).clamp(0.0, 255.0)) as u8;
+                    assert_eq!(
+                        out[3 * (r * w + i) + c],
+                        want,
+                        "pixel ({i}, {r}) channel {c}"
+                    );
+                }
             }
         }
     }
