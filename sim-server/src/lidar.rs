@@ -278,27 +278,27 @@ pub fn cast_all_until(
             // left: columns cost very different amounts (sky, road, a
             // machine), and fixed shares left one thread idle while the
             // other finished.
+            // The calling thread takes blocks too: a cast runs at every
+            // physics substep, and one spawn fewer is one fewer each time.
             let next = std::sync::atomic::AtomicUsize::new(0);
             let (casters, blocks, next) = (&casters, &blocks, &next);
+            let work = move || {
+                let mut mine = Vec::new();
+                loop {
+                    let b = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some((k, r)) = blocks.get(b) else {
+                        return mine;
+                    };
+                    mine.push((b, casters[*k].cast(r.clone())));
+                }
+            };
             let mut done: Vec<(usize, (Vec<u8>, usize))> = std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..threads)
-                    .map(|_| {
-                        scope.spawn(move || {
-                            let mut mine = Vec::new();
-                            loop {
-                                let b = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                                let Some((k, r)) = blocks.get(b) else {
-                                    return mine;
-                                };
-                                mine.push((b, casters[*k].cast(r.clone())));
-                            }
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                    .collect()
+                let handles: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
+                let mut all = work();
+                for h in handles {
+                    all.extend(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+                }
+                all
             });
             done.sort_unstable_by_key(|(b, _)| *b);
             done.into_iter().map(|(_, c)| c).collect()

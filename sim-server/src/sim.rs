@@ -514,25 +514,22 @@ impl Simulation {
         let which = &which;
         let next = std::sync::atomic::AtomicUsize::new(0);
         let (render, next, scratch) = (&render, &next, &scratch);
+        let work = move |t: usize| {
+            let mut mine = Vec::new();
+            let mut scratch = scratch(t);
+            while let Some(&i) = which.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
+            {
+                mine.push(render(i, &mut scratch));
+            }
+            mine
+        };
+        // The calling thread renders too.
         std::thread::scope(|s| {
-            let handles: Vec<_> = (0..threads)
-                .map(|t| {
-                    s.spawn(move || {
-                        let mut mine = Vec::new();
-                        let mut scratch = scratch(t);
-                        while let Some(&i) =
-                            which.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
-                        {
-                            mine.push(render(i, &mut scratch));
-                        }
-                        mine
-                    })
-                })
-                .collect();
-            let mut out: Vec<_> = handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                .collect();
+            let handles: Vec<_> = (1..threads).map(|t| s.spawn(move || work(t))).collect();
+            let mut out = work(0);
+            for h in handles {
+                out.extend(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+            }
             out.sort_by_key(|r| r.camera);
             out
         })
