@@ -559,6 +559,9 @@ impl TerrainRaycaster {
     /// piecewise linear with one kink where it crosses the diagonal, so the
     /// ray's height above the surface is worked out at `a`, `b` and the
     /// kink, and interpolated between them.
+    // Inlined into the walk and the descent: as a call, the caller's
+    // live floats were spilled around it on every cell tested.
+    #[inline(always)]
     fn cell(&self, ray: &Ray, cx: usize, cy: usize, a: f32, b: f32) -> Option<TerrainHit> {
         let n = self.n;
         let i = cy * n + cx;
