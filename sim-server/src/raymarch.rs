@@ -601,7 +601,11 @@ impl TerrainRaycaster {
         let fa = za - surface(ua, va).0;
         if fa <= 0.0 {
             let (u, v) = (ua.clamp(0.0, 1.0), va.clamp(0.0, 1.0));
-            return Some(self.hit(a, surface(u, v), self.nearest(i, u, v)));
+            return Some(self.hit(
+                a,
+                surface(u, v),
+                crate::world::nearest_corner(self.n, i, u, v),
+            ));
         }
         let fb = zb - surface(ub, vb).0;
         // Split at the diagonal (u = v) when the ray crosses it inside [a, b].
@@ -641,13 +645,11 @@ impl TerrainRaycaster {
     ) -> TerrainHit {
         let u = ((ray.o[0] + ray.d[0] * t - ox) * self.inv_res).clamp(0.0, 1.0);
         let v = ((ray.o[1] + ray.d[1] * t - oy) * self.inv_res).clamp(0.0, 1.0);
-        self.hit(t, surface(u, v), self.nearest(i, u, v))
-    }
-
-    /// The node nearest the point `(u, v)` (in `[0, 1]`) of the cell of
-    /// lower-left node `i`.
-    fn nearest(&self, i: usize, u: f32, v: f32) -> usize {
-        i + usize::from(u >= 0.5) + self.n * usize::from(v >= 0.5)
+        self.hit(
+            t,
+            surface(u, v),
+            crate::world::nearest_corner(self.n, i, u, v),
+        )
     }
 
     /// The hit at `t` on the triangle of height and slopes `(_, sx, sy)`,

@@ -237,6 +237,14 @@ impl Terrain {
     }
 }
 
+/// The node nearest the point at fractions `(u, v)` (in `[0, 1]`) of the
+/// cell whose lower-left node is `cell`, on a grid of `n` nodes a side: the
+/// camera's ground samples and the LiDAR's terrain hits take their
+/// surface there.
+pub(crate) fn nearest_corner(n: usize, cell: usize, u: f32, v: f32) -> usize {
+    cell + usize::from(u >= 0.5) + n * usize::from(v >= 0.5)
+}
+
 impl Terrain {
     /// Side length (m).
     pub fn size(&self) -> f64 {
@@ -249,7 +257,7 @@ impl Terrain {
     }
 
     /// The index of the grid node nearest a world position (clamped to
-    /// the grid).
+    /// the grid). Within a known cell, [`nearest_corner`] does it.
     pub(crate) fn nearest_node(&self, x: f64, y: f64) -> usize {
         // `v.round().clamp(0, n - 1)`, without the call to `round` (the
         // baseline x86-64 target has no instruction for it): below zero

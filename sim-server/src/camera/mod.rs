@@ -1094,7 +1094,7 @@ impl<'a> Ground<'a> {
         g: &GroundSample,
         road: crate::scenario::RoadCondition,
     ) -> (Surface, crate::scenario::RoadCondition) {
-        let k = g.cell + usize::from(g.tx >= 0.5) + self.t.n * usize::from(g.ty >= 0.5);
+        let k = crate::world::nearest_corner(self.t.n, g.cell, g.tx, g.ty);
         let condition = self.t.condition.get(k).copied().flatten().unwrap_or(road);
         (self.t.surface[k], condition)
     }
