@@ -75,6 +75,25 @@ impl TerrainRaycaster {
         }
     }
 
+    /// The highest terrain node of the cells `[cx0, cx1] x [cy0, cy1]`
+    /// (inclusive; every cell on the grid), or higher: the largest of the
+    /// at most 2 x 2 blocks of the pyramid level whose blocks are at least
+    /// as wide as the box.
+    #[inline]
+    pub(crate) fn max_height_in(&self, [cx0, cy0, cx1, cy1]: [usize; 4]) -> f32 {
+        let span = (cx1 - cx0).max(cy1 - cy0);
+        let level = ((usize::BITS - span.leading_zeros()) as usize).min(self.levels.len() - 1);
+        let (side, maxes) = &self.levels[level];
+        let (bx0, by0) = (cx0 >> level, cy0 >> level);
+        let (bx1, by1) = ((cx1 >> level).min(side - 1), (cy1 >> level).min(side - 1));
+        let row0 = by0 * side;
+        let row1 = by1 * side;
+        maxes[row0 + bx0]
+            .max(maxes[row0 + bx1])
+            .max(maxes[row1 + bx0])
+            .max(maxes[row1 + bx1])
+    }
+
     /// The steepest slope in the cells `[cx0, cx1) x [cy0, cy1)`, or more:
     /// the blocks of the pyramid level where the box is at most 4 blocks
     /// wide (it may touch 5 x 5 of them).
@@ -892,6 +911,44 @@ mod tests {
             assert!(hits > 20_000, "{name}: {hits} hits");
         }
         assert!(unbounded > 10, "{unbounded} fans cast ray by ray");
+    }
+
+    /// The height pyramid's answer for a box of cells is never below the
+    /// highest node of its cells, nor above the highest node of a box
+    /// grown by twice its size on every side.
+    #[test]
+    fn the_height_query_covers_the_box() {
+        let mut scn = Scenario::load("open-pit").expect("builtin");
+        scn.lidar.clear();
+        let sim = Simulation::new(scn, 4).expect("world");
+        let caster = TerrainRaycaster::new(&sim.world.terrain);
+        let (n, cells) = (caster.n, caster.n - 1);
+        let h = &caster.heights;
+        // Every node of the cells [x0, x1] x [y0, y1].
+        let brute = |[x0, y0, x1, y1]: [usize; 4]| {
+            (y0..=y1 + 1)
+                .flat_map(|y| (x0..=x1 + 1).map(move |x| h[y * n + x]))
+                .fold(f32::MIN, f32::max)
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for k in 0..600 {
+            let (x0, y0) = (rng.random_range(0..cells), rng.random_range(0..cells));
+            // Single cells, lines of cells and boxes up to the whole grid.
+            let reach = [1, 4, 40, cells][k % 4];
+            let (w, hh) = (rng.random_range(0..reach), rng.random_range(0..reach));
+            let b = [x0, y0, (x0 + w).min(cells - 1), (y0 + hh).min(cells - 1)];
+            let q = caster.max_height_in(b);
+            assert!(q >= brute(b), "{b:?}: {q} under {}", brute(b));
+            // No more than the nodes of the box grown by its size.
+            let span = w.max(hh).max(1);
+            let wide = [
+                b[0].saturating_sub(2 * span),
+                b[1].saturating_sub(2 * span),
+                (b[2] + 2 * span).min(cells - 1),
+                (b[3] + 2 * span).min(cells - 1),
+            ];
+            assert!(q <= brute(wide), "{b:?}: {q} over {}", brute(wide));
+        }
     }
 
     /// The slope pyramid's answer for a box is never below the steepest

@@ -466,6 +466,7 @@ impl Simulation {
                 episode_seed: self.seed,
                 time_s: self.sim_time_ns() as f64 * 1e-9,
                 plumes: &plumes,
+                terrain_max: Some(&self.terrain_caster),
             };
             let spare = self
                 .spare_frames

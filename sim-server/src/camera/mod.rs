@@ -19,6 +19,7 @@
 //! pixel (i, j) has its centre at (u, v) = (i, j), and `K` uses that
 //! convention.
 
+mod jpeg;
 pub mod lens;
 mod shadow;
 mod sky;
@@ -109,6 +110,10 @@ pub struct Scene<'a> {
     /// Dust plumes behind moving trucks (world frame), as the LiDAR sees
     /// them.
     pub plumes: &'a [Plume],
+    /// The terrain's max-height pyramid, with which the ground's march
+    /// skips runs of samples that cannot show; every sample is looked up
+    /// without it (the same frame, slower).
+    pub terrain_max: Option<&'a crate::raymarch::TerrainRaycaster>,
 }
 
 /// A rendered frame: RGB8 pixels, row-major, and the depth (optical z, m;
@@ -342,6 +347,15 @@ impl Camera {
         );
         // Each row's offset along `down` of its pixels' rays.
         let sky_rows: Vec<f32> = (0..h).map(|r| (r as f32 - self.c[1]) / self.f).collect();
+        // The samples' distances along every column's ray, the same for
+        // each: worked out once, a column's samples do not wait on a
+        // chain of additions.
+        let mut steps = Vec::with_capacity(1024);
+        let mut d = 1.0f32;
+        while d < far {
+            steps.push(d);
+            d += (0.004 * d).max(0.25);
+        }
         let mut spans = Vec::new();
         for i in 0..w {
             let a = (i as f32 - self.c[0]) / self.f;
@@ -369,14 +383,51 @@ impl Camera {
                 )
             };
             let (mut k1, mut k2) = bounds(top);
-            let mut d = 1.0f32;
-            while d < far && top > 0 {
+            let mut k = 0;
+            // Samples left to look up one by one before the next try at
+            // skipping a run.
+            let mut plain = 0;
+            while k < steps.len() && top > 0 {
+                let d = steps[k];
+                // A run of samples none of which can draw is skipped
+                // without looking them up: with `k1` negative (a camera
+                // not pitched far from level) a sample is culled below,
+                // whatever its distance, when its height is under the line
+                // `eye.z + d k2 / k1`, and the highest node under the run
+                // (raised a little against rounding) is under that line
+                // at both of its ends. Measured with the full suite's six
+                // cameras at the route start (one thread, alternated): runs
+                // of 8, 16, 32 and 64 samples took 44, 43, 44 and 44 ms a
+                // frame, against 49 ms looking every sample up.
+                if plain == 0 {
+                    if let Some(p) = scene.terrain_max
+                        && k1 < 0.0
+                    {
+                        let end = (k + SKIP_RUN).min(steps.len());
+                        let last = steps[end - 1];
+                        let h = ground_grid.max_between(
+                            p,
+                            [eye.x + dir.x * d, eye.y + dir.y * d],
+                            [eye.x + dir.x * last, eye.y + dir.y * last],
+                        );
+                        let (under, line) =
+                            ((h + SKIP_MARGIN_M - eye.z) * k1, (d * k2).max(last * k2));
+                        // With room for the rounding of each sample's two
+                        // products.
+                        if under - line > 1e-6 * (under.abs() + line.abs()) {
+                            k = end;
+                            continue;
+                        }
+                    }
+                    plain = SKIP_RUN;
+                }
+                plain -= 1;
                 let px = eye.x + dir.x * d;
                 let py = eye.y + dir.y * d;
                 let g = ground_grid.at(px, py);
                 let z = g.height;
                 if (z - eye.z) * k1 > d * k2 {
-                    d += (0.004 * d).max(0.25);
+                    k += 1;
                     continue;
                 }
                 let rel = Vector::new(px - eye.x, py - eye.y, z - eye.z);
@@ -416,7 +467,7 @@ impl Camera {
                         (k1, k2) = bounds(top);
                     }
                 }
-                d += (0.004 * d).max(0.25);
+                k += 1;
             }
             // The sky above the horizon line reached, along each pixel's
             // ray.
@@ -1065,6 +1116,24 @@ impl<'a> Ground<'a> {
         }
     }
 
+    /// The highest terrain node, or higher, under every sample between
+    /// `a` and `b` (world x, y; clamped to the grid as [`Self::at`] does).
+    #[inline]
+    fn max_between(&self, p: &crate::raymarch::TerrainRaycaster, a: [f32; 2], b: [f32; 2]) -> f32 {
+        let n = self.t.n;
+        let cell = |u: f32, o: f32, pad: f32| {
+            (((u - o) * self.inv_res + pad).clamp(0.0, self.last) as u32 as usize).min(n - 2)
+        };
+        let (x0, x1) = (a[0].min(b[0]), a[0].max(b[0]));
+        let (y0, y1) = (a[1].min(b[1]), a[1].max(b[1]));
+        p.max_height_in([
+            cell(x0, self.x0, -0.01),
+            cell(y0, self.y0, -0.01),
+            cell(x1, self.x0, 0.01),
+            cell(y1, self.y0, 0.01),
+        ])
+    }
+
     /// Unit normal of the bilinear surface at a sample.
     fn normal(&self, g: &GroundSample) -> Vector {
         let [h00, h10, h01, h11] = self.corners(g.cell);
@@ -1188,23 +1257,26 @@ fn rain_streaks(rgb: &mut [[f32; 3]], w: usize, h: usize, intensity: f64, seed: 
     }
 }
 
+/// Samples the ground's march tries to skip at a time.
+const SKIP_RUN: usize = 16;
+/// Height added to a run's highest node against rounding (m): the
+/// bilinear height of a sample may round a few ulps above its cell's
+/// corners.
+const SKIP_MARGIN_M: f32 = 0.01;
+
 /// Encodes a frame as JPEG (quality 85).
 pub fn jpeg(frame: &Frame) -> Result<Vec<u8>, String> {
     jpeg_rgb(&frame.rgb, frame.width, frame.height)
 }
 
-/// Encodes packed row-major RGB8 pixels as JPEG (quality 85).
+/// Encodes packed row-major RGB8 pixels as JPEG (quality 85, 4:2:0, the
+/// camera module's own baseline encoder).
 pub fn jpeg_rgb(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
-    let (w, h) = (
-        u16::try_from(width).map_err(|_| format!("image width {width} is over 65535"))?,
-        u16::try_from(height).map_err(|_| format!("image height {height} is over 65535"))?,
-    );
-    let mut out = Vec::new();
-    let enc = jpeg_encoder::Encoder::new(&mut out, 85);
-    enc.encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
-        .map_err(|e| e.to_string())?;
-    Ok(out)
+    jpeg::encode(rgb, width, height, JPEG_QUALITY)
 }
+
+/// The cameras' JPEG quality.
+const JPEG_QUALITY: u8 = 85;
 
 #[cfg(test)]
 mod tests {
@@ -1281,6 +1353,59 @@ mod tests {
             ..cam("front", 0.0, 640, 360, 90.0)
         }];
         Simulation::new(scn, 3).expect("world")
+    }
+
+    /// The ground's march skipping runs of samples that cannot show (with
+    /// the terrain's max-height pyramid) draws the frame it draws looking
+    /// every sample up: on the full suite's terrain (a bench road in a
+    /// pit, hidden ground behind berms and crests) all around, from level
+    /// cameras and cameras pitched up and down.
+    #[test]
+    fn skipping_the_hidden_ground_draws_the_same_frame() {
+        let sim = Simulation::new(Scenario::load("haul-road-full-suite").expect("builtin"), 7)
+            .expect("world");
+        let (light, weather) = (LightSpec::default(), WeatherSpec::default());
+        for (yaw, pitch) in [
+            (0.0, 0.0),
+            (60.0, 0.0),
+            (120.0, 0.0),
+            (180.0, 0.0),
+            (240.0, 10.0),
+            (300.0, -10.0),
+        ] {
+            let camera = Camera::new(CameraSpec {
+                mount_rpy_deg: [0.0, pitch, yaw],
+                ..cam("c", 0.0, 480, 270, 70.0)
+            })
+            .expect("pinhole");
+            let frame = |terrain_max| {
+                camera.render(&Scene {
+                    road: crate::scenario::RoadCondition::default(),
+                    terrain: &sim.world.terrain,
+                    boxes: &[],
+                    unseen: &[],
+                    weather: &weather,
+                    world_from_ego: sim.ego_pose(),
+                    noise_seed: 1,
+                    light: &light,
+                    sunlit: None,
+                    episode_seed: 1,
+                    time_s: 0.0,
+                    plumes: &[],
+                    terrain_max,
+                })
+            };
+            let (every, skipping) = (frame(None), frame(Some(&sim.terrain_caster)));
+            assert!(
+                every.rgb == skipping.rgb,
+                "yaw {yaw}, pitch {pitch}: the pixels differ"
+            );
+            let bits = |f: &Frame| f.depth.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
+            assert!(
+                bits(&every) == bits(&skipping),
+                "yaw {yaw}, pitch {pitch}: the depths differ"
+            );
+        }
     }
 
     /// A frame drawn in the buffers of another camera's frame handed back
@@ -1656,6 +1781,7 @@ mod tests {
             episode_seed: 5,
             time_s: 0.0,
             plumes: &[],
+            terrain_max: None,
         };
         let cam = ridge_camera();
         let at = Pose::from_translation(Vector::from_array(RIDGE_EGO));
@@ -1736,6 +1862,7 @@ mod tests {
             episode_seed: 5,
             time_s,
             plumes,
+            terrain_max: None,
         })
     }
 
@@ -1808,6 +1935,7 @@ mod tests {
                 episode_seed: 5,
                 time_s: 0.0,
                 plumes: &[],
+                terrain_max: None,
             })
         };
         let dry = render(&t);
