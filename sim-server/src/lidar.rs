@@ -92,18 +92,26 @@ fn mount_pose(spec: &LidarSpec) -> Pose {
 }
 
 impl Lidar {
-    /// A LiDAR with its beams spread uniformly over the vertical field.
+    /// A LiDAR with its beams at the elevations of its beam table, or
+    /// spread uniformly over the vertical field (top beam first) without one.
     pub fn new(spec: LidarSpec) -> Lidar {
         let half = (spec.vertical_fov_deg as f32 / 2.0).to_radians();
-        let elevations: Vec<f32> = (0..spec.beams)
-            .map(|b| {
-                if spec.beams == 1 {
-                    0.0
-                } else {
-                    half - 2.0 * half * b as f32 / (spec.beams - 1) as f32
-                }
-            })
-            .collect();
+        let elevations: Vec<f32> = if spec.beam_altitudes_deg.is_empty() {
+            (0..spec.beams)
+                .map(|b| {
+                    if spec.beams == 1 {
+                        0.0
+                    } else {
+                        half - 2.0 * half * b as f32 / (spec.beams - 1) as f32
+                    }
+                })
+                .collect()
+        } else {
+            spec.beam_altitudes_deg
+                .iter()
+                .map(|&a| (a as f32).to_radians())
+                .collect()
+        };
         Lidar {
             mount: mount_pose(&spec),
             spec,
@@ -623,6 +631,7 @@ mod tests {
             vertical_fov_deg: 22.5,
             range_min_m: 0.8,
             range_max_m: 200.0,
+            beam_altitudes_deg: Vec::new(),
         }
     }
 
@@ -763,9 +772,38 @@ mod tests {
 
     #[test]
     fn over_a_flat_plane_each_beam_returns_the_range_of_its_elevation() {
+        flat_plane_ranges(spec(32, 128, 10.0));
+    }
+
+    /// The same with a beam table (denser towards the horizon, as many
+    /// sensors' are): each ring keeps its own elevation, in either order.
+    #[test]
+    fn a_beam_table_places_each_ring_at_its_elevation() {
+        let table: Vec<f64> = (0..32)
+            .map(|b| {
+                let x = 1.0 - 2.0 * b as f64 / 31.0;
+                15.0 * x * x * x + 1.5 * x
+            })
+            .collect();
+        for table in [table.clone(), table.into_iter().rev().collect()] {
+            let s = LidarSpec {
+                beam_altitudes_deg: table.clone(),
+                ..spec(32, 128, 10.0)
+            };
+            let lidar = Lidar::new(s.clone());
+            for (e, a) in lidar.elevations.iter().zip(&table) {
+                assert!((e.to_degrees() as f64 - a).abs() < 1e-4);
+            }
+            flat_plane_ranges(s);
+        }
+    }
+
+    /// Over a flat plane 10 m below, every point's range is that of its
+    /// ring's elevation, and a ring is seen all round or not at all.
+    fn flat_plane_ranges(spec: LidarSpec) {
         let terrain = flat();
         let world = PhysicsWorld::new();
-        let mut lidar = Lidar::new(spec(32, 128, 10.0));
+        let mut lidar = Lidar::new(spec);
         let elevations = lidar.elevations.clone();
         let pts = sweep(
             &world,

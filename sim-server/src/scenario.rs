@@ -915,7 +915,8 @@ pub struct LidarSpec {
     pub mount_xyz: [f64; 3],
     /// Mount roll, pitch, yaw in the ego frame (degrees).
     pub mount_rpy_deg: [f64; 3],
-    /// Number of beams (rings), spread uniformly over the vertical field.
+    /// Number of beams (rings), spread uniformly over the vertical field
+    /// unless `beam_altitudes_deg` places them.
     pub beams: u32,
     /// Columns per sweep (azimuth steps).
     pub columns: u32,
@@ -925,6 +926,15 @@ pub struct LidarSpec {
     pub range_min_m: f64,
     /// Farthest range reported (m).
     pub range_max_m: f64,
+    /// Each beam's elevation above the sensor's horizontal plane (degrees),
+    /// ring 0 first, for a sensor whose beams are not evenly spread: one a
+    /// beam, strictly descending or ascending. An Ouster's
+    /// `beam_altitude_angles` (from its metadata JSON, top beam first) can be
+    /// pasted as they are; `vertical_fov_deg` is then not used. Empty (the
+    /// default): `beams` spread uniformly over `vertical_fov_deg`, top beam
+    /// first.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub beam_altitudes_deg: Vec<f64>,
 }
 
 impl Scenario {
@@ -1062,6 +1072,30 @@ impl Scenario {
             }
             if self.lidar[..i].iter().any(|o| o.id == l.id) {
                 return Err(bad(&f("id"), "repeats an earlier lidar id"));
+            }
+            let table = &l.beam_altitudes_deg;
+            if !table.is_empty() {
+                let name = f("beam_altitudes_deg");
+                if table.len() != l.beams as usize {
+                    return Err(bad(
+                        &name,
+                        &format!("has {} angles for {} beams", table.len(), l.beams),
+                    ));
+                }
+                if let Some(k) = table.iter().position(|a| a.is_nan() || a.abs() >= 90.0) {
+                    return Err(bad(
+                        &name,
+                        &format!("angle {k} ({}) must be between -90 and 90", table[k]),
+                    ));
+                }
+                let down = table.windows(2).all(|p| p[1] < p[0]);
+                let up = table.windows(2).all(|p| p[1] > p[0]);
+                if !(down || up) {
+                    return Err(bad(
+                        &name,
+                        "must be strictly descending or ascending (the beams in ring order)",
+                    ));
+                }
             }
         }
         for (i, c) in self.camera.iter().enumerate() {
@@ -1753,6 +1787,57 @@ mod tests {
             .expect_err("folds")
             .to_string();
         assert!(e.contains("camera[0].distortion"), "{e}");
+    }
+
+    /// A beam table reads from the file (one angle a beam, in ring
+    /// order), is checked, and is written back only where it is set.
+    #[test]
+    fn a_lidar_beam_table_is_checked_and_round_trips() {
+        let base = include_str!("../scenarios/haul-road-short.toml");
+        assert!(
+            !Scenario::parse(base, "x.toml")
+                .expect("builtin")
+                .to_toml()
+                .contains("beam_altitudes_deg"),
+            "no table is written"
+        );
+        let with = |table: &str| base.replacen("beams = 128", &format!("beams = 4\n{table}"), 1);
+        let s = Scenario::parse(
+            &with("beam_altitudes_deg = [10.0, 2.0, -1.0, -16.5]"),
+            "x.toml",
+        )
+        .expect("a valid table");
+        assert_eq!(s.lidar[0].beam_altitudes_deg, [10.0, 2.0, -1.0, -16.5]);
+        assert_eq!(
+            Scenario::parse(&s.to_toml(), "again").expect("round trip"),
+            s
+        );
+        for (table, says) in [
+            (
+                "beam_altitudes_deg = [1.0, 2.0, 3.0]",
+                "has 3 angles for 4 beams",
+            ),
+            (
+                "beam_altitudes_deg = [1.0, 2.0, 2.0, 3.0]",
+                "strictly descending",
+            ),
+            (
+                "beam_altitudes_deg = [3.0, 1.0, 2.0, -3.0]",
+                "strictly descending",
+            ),
+            (
+                "beam_altitudes_deg = [95.0, 1.0, 0.0, -3.0]",
+                "angle 0 (95)",
+            ),
+        ] {
+            let e = Scenario::parse(&with(table), "x.toml")
+                .expect_err(table)
+                .to_string();
+            assert!(
+                e.contains("lidar[0].beam_altitudes_deg") && e.contains(says),
+                "{table}: {e}"
+            );
+        }
     }
 
     #[test]

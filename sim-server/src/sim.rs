@@ -1021,6 +1021,46 @@ mod tests {
     }
 
     #[test]
+    fn a_50_ms_tick_sweeps_at_20_hz_with_2048_columns() {
+        // The OS2's 20 Hz mode: a scenario with a 50 ms tick (a sweep a
+        // tick) and 2048 columns, through the file's checks.
+        let mut scn = short();
+        scn.episode.dt_s = 0.05;
+        scn.camera.clear();
+        for l in &mut scn.lidar {
+            l.columns = 2048;
+        }
+        let scn = Scenario::parse(&scn.to_toml(), "20hz.toml").expect("a valid scenario");
+        let mut sim = Simulation::new(scn, 3).expect("world");
+        for tick in 1..=3u64 {
+            let (_, sweeps) = sim.step(Actuation::default());
+            assert_eq!(sweeps.len(), sim.lidars.len());
+            for s in &sweeps {
+                assert_eq!(s.seq, tick - 1, "one sweep a tick");
+                let points: Vec<_> = crate::lidar::unpack(&s.data).collect();
+                // Every one of the 2048 columns returns (the rings below the
+                // horizon reach the ground all round).
+                let column = |p: &[f32; 5]| {
+                    let az = p[1].atan2(p[0]).rem_euclid(std::f32::consts::TAU);
+                    (az / std::f32::consts::TAU * 2048.0).round() as usize % 2048
+                };
+                let mut seen = vec![false; 2048];
+                for (p, _) in &points {
+                    seen[column(p)] = true;
+                }
+                assert!(seen.iter().all(|&c| c), "sweep {tick}: a column is missing");
+                // Stamped over the 50 ms of the sweep (each physics
+                // substep's columns at its end: 10 substeps of 5 ms).
+                let (first, last) = points.iter().fold((f32::MAX, 0f32), |(a, b), (p, _)| {
+                    (a.min(p[4]), b.max(p[4]))
+                });
+                assert!(first > 0.0 && first <= 0.005 + 1e-6, "first stamp {first}");
+                assert!(last > 0.045 && last <= 0.05 + 1e-6, "last stamp {last}");
+            }
+        }
+    }
+
+    #[test]
     fn lidar_sweep_hits_the_ground_around_the_truck() {
         let mut sim = Simulation::new(short(), 3).expect("world");
         let sweeps = sim.initial_sweeps();
