@@ -103,7 +103,7 @@ struct ChannelState {
 /// Writes MineLoop samples to an MCAP file: one channel per distinct key,
 /// topic `/` + the key suffix below `mineloop/<session>/`, protobuf schemas
 /// from the protocol crate (one schema record per message type), zstd
-/// chunks of [`CHUNK_SIZE`], and a `mineloop` metadata record.
+/// chunks (level 1) of [`CHUNK_SIZE`], and a `mineloop` metadata record.
 ///
 /// Keys the scheme does not define are recorded raw on a schema-less
 /// [`RAW_ENCODING`] channel. Log and publish time are the attachment's
@@ -169,6 +169,13 @@ impl<W: Write + Seek> McapSink<W> {
     pub fn new(w: W, keys: Keys) -> Result<Self, SinkError> {
         let options = WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            // zstd's fastest level, not its default (3): with the full
+            // sensor suite the recorder compresses about 45 MB a simulated
+            // second, and at level 3 that took a sixth of both cores.
+            // Measured, 10 simulated seconds of `mineloop run --scenario
+            // haul-road-full-suite`, three alternated runs: 9.9 s to 8.5 s
+            // of episode wall time, logs 13 % larger (427 to 483 MB).
+            .compression_level(1)
             .chunk_size(Some(CHUNK_SIZE))
             .library(format!("mineloop-recorder {}", env!("CARGO_PKG_VERSION")));
         let mut writer = options.create(w).map_err(mcap_err("header"))?;
