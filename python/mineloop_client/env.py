@@ -4,9 +4,11 @@ one control and returns the next synchronized observation."""
 
 import os
 import pathlib
+import random
 import shutil
 import socket
 import subprocess
+import time
 import uuid
 
 import gymnasium as gym
@@ -24,7 +26,24 @@ _TERMINAL = {
 }
 
 
+# Where listening ports are drawn: below Linux's default ephemeral range
+# (32768 to 60999), from which the kernel gives outgoing connections (other
+# runs' Zenoh peers) their ports, as the Rust side's free_loopback_port does.
+# A port 0 answer comes from the ephemeral range and was seen taken before
+# the simulator could bind it.
+_LISTEN_PORTS = range(20000, 32000)
+_ports = random.SystemRandom()
+
+
 def _free_port() -> int:
+    for _ in range(64):
+        port = _ports.choice(_LISTEN_PORTS)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -102,19 +121,29 @@ class MineLoopEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self._stop()
-        session = f"gym-{uuid.uuid4().hex[:12]}"
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
-        args = [self._sim_bin, "--session", session, "--listen", endpoint, "--wait-for", "policy", "--scenario", self._scenario]
-        if seed is not None:
-            args += ["--seed", str(seed)]
-        if self._time_limit is not None:
-            args += ["--time-limit", str(self._time_limit)]
-        if not self._lidar:
-            args.append("--no-lidar")
-        args += self._extra
-        self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
-        self._client = Client(session, endpoint)
-        route = self._client.route()
+        # A simulator that exits before it serves the route (its port taken
+        # between the check and its bind, say) is started again on another
+        # port, up to three times.
+        for attempt in range(3):
+            session = f"gym-{uuid.uuid4().hex[:12]}"
+            endpoint = f"tcp/127.0.0.1:{_free_port()}"
+            args = [self._sim_bin, "--session", session, "--listen", endpoint, "--wait-for", "policy", "--scenario", self._scenario]
+            if seed is not None:
+                args += ["--seed", str(seed)]
+            if self._time_limit is not None:
+                args += ["--time-limit", str(self._time_limit)]
+            if not self._lidar:
+                args.append("--no-lidar")
+            args += self._extra
+            self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+            self._client = Client(session, endpoint)
+            route = self._route()
+            if route is not None:
+                break
+            code = self._proc.returncode
+            self._stop()
+            if attempt == 2:
+                raise RuntimeError(f"mineloop-sim exited with status {code} before serving its route, three times (its stderr says why)")
         self._client.ready()
         first = self._client.next()
         if isinstance(first, EpisodeEnd):
@@ -122,6 +151,18 @@ class MineLoopEnv(gym.Env):
         self._bundle = first
         self._obs = self._observe(first)
         return self._obs, {"tick": first.stamp.tick, "route_length_m": route.length_m, "session": session}
+
+    def _route(self, timeout=30.0):
+        """The route, or None where the simulator exited first."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self._proc.poll() is not None:
+                return None
+            try:
+                return self._client.route(timeout=1.0)
+            except TimeoutError:
+                continue
+        raise TimeoutError(f"no route from mineloop-sim after {timeout:.0f} s ({self._client.prefix}/sim/route)")
 
     def step(self, action):
         if self._bundle is None:
