@@ -40,17 +40,20 @@ pub fn encode(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8
     // A first guess (the suite's frames take about 0.4 bits a pixel).
     let mut out = Vec::with_capacity(w * h / 16 + 1024);
     write_headers(&mut out, &tables, width as u16, height as u16);
+    scan(rgb, w, h, &tables, &mut out);
+    out.extend_from_slice(&[0xFF, 0xD9]);
+    Ok(out)
+}
+
+/// The scan, compiled with AVX2 where the processor has it.
+fn scan(rgb: &[u8], w: usize, h: usize, tables: &Tables, out: &mut Vec<u8>) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the processor has AVX2, which is all the function
         // enables.
-        unsafe { scan_avx2(rgb, w, h, &tables, &mut out) };
-        out.extend_from_slice(&[0xFF, 0xD9]);
-        return Ok(out);
+        return unsafe { scan_avx2(rgb, w, h, tables, out) };
     }
-    scan_any(rgb, w, h, &tables, &mut out);
-    out.extend_from_slice(&[0xFF, 0xD9]);
-    Ok(out)
+    scan_any(rgb, w, h, tables, out);
 }
 
 /// Natural (row-major) index of each zigzag position.
@@ -356,12 +359,18 @@ impl Bits<'_> {
                 self.out.extend_from_slice(&word.to_be_bytes());
             } else {
                 for byte in word.to_be_bytes() {
-                    self.out.push(byte);
-                    if byte == 0xFF {
-                        self.out.push(0);
-                    }
+                    self.push(byte);
                 }
             }
+        }
+    }
+
+    /// Writes one byte, and a zero byte after it where it is 0xFF.
+    #[inline(always)]
+    fn push(&mut self, byte: u8) {
+        self.out.push(byte);
+        if byte == 0xFF {
+            self.out.push(0);
         }
     }
 
@@ -371,11 +380,7 @@ impl Bits<'_> {
         self.put((1 << pad) - 1, pad);
         let bytes = self.n / 8;
         for k in (0..bytes).rev() {
-            let byte = (self.acc >> (8 * k)) as u8;
-            self.out.push(byte);
-            if byte == 0xFF {
-                self.out.push(0);
-            }
+            self.push((self.acc >> (8 * k)) as u8);
         }
     }
 }
