@@ -1096,15 +1096,8 @@ impl<'a> Ground<'a> {
     fn at(&self, x: f32, y: f32) -> GroundSample {
         let fx = ((x - self.x0) * self.inv_res).clamp(0.0, self.last);
         let fy = ((y - self.y0) * self.inv_res).clamp(0.0, self.last);
-        // Non-negative: truncation is floor. The last node is the far
-        // corner of the last cell.
         let n = self.t.n;
-        // (Through `u32`: from `f32` to `usize` takes a longer saturating
-        // conversion.)
-        let (ix, iy) = (
-            (fx as u32 as usize).min(n - 2),
-            (fy as u32 as usize).min(n - 2),
-        );
+        let (ix, iy) = (self.cell_of(fx), self.cell_of(fy));
         let (tx, ty) = (fx - ix as f32, fy - iy as f32);
         let cell = iy * n + ix;
         let [h00, h10, h01, h11] = self.corners(cell);
@@ -1116,13 +1109,21 @@ impl<'a> Ground<'a> {
         }
     }
 
+    /// The column (or row) of the cell holding a grid coordinate clamped
+    /// to `[0, last]`: non-negative, so truncation is floor, and the last
+    /// node is the far corner of the last cell. (Through `u32`: from `f32`
+    /// to `usize` takes a longer saturating conversion.)
+    #[inline(always)]
+    fn cell_of(&self, f: f32) -> usize {
+        (f as u32 as usize).min(self.t.n - 2)
+    }
+
     /// The highest terrain node, or higher, under every sample between
     /// `a` and `b` (world x, y; clamped to the grid as [`Self::at`] does).
     #[inline]
     fn max_between(&self, p: &crate::raymarch::TerrainRaycaster, a: [f32; 2], b: [f32; 2]) -> f32 {
-        let n = self.t.n;
         let cell = |u: f32, o: f32, pad: f32| {
-            (((u - o) * self.inv_res + pad).clamp(0.0, self.last) as u32 as usize).min(n - 2)
+            self.cell_of(((u - o) * self.inv_res + pad).clamp(0.0, self.last))
         };
         let (x0, x1) = (a[0].min(b[0]), a[0].max(b[0]));
         let (y0, y1) = (a[1].min(b[1]), a[1].max(b[1]));
